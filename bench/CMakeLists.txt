@@ -1,0 +1,8 @@
+find_package(benchmark REQUIRED)
+file(GLOB ISONEEDLE_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
+foreach(src IN LISTS ISONEEDLE_BENCH_SOURCES)
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE isoneedle::host benchmark::benchmark nlohmann_json::nlohmann_json fmt::fmt isoneedle_warnings)
+  target_compile_definitions(${name} PRIVATE ISONEEDLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endforeach()

@@ -1,0 +1,30 @@
+#pragma once
+/// The interface every internal-force model implements (SOFA's four force-field methods).
+#include "isoneedle/core/state.hpp"
+#include "isoneedle/core/types.hpp"
+
+namespace isoneedle {
+
+/// An internal-force model over the nodes of one object (tetrahedra, membrane, beams).
+///
+/// Sign conventions: `add_force` adds the internal force f(x) = −∂E/∂x; `add_stiffness` adds
+/// `scale`·K with K the tangent stiffness ≈ −∂f/∂x (symmetric positive semi-definite; see each
+/// model for whether it is the exact or the corotational approximation). For 6-DOF objects the
+/// rotational "position" derivative is taken w.r.t. world-frame rotation-vector increments.
+/// Entries are appended to `K` as (row, col, value) with DOF numbering from ObjectState; the order
+/// of appended entries depends only on the topology, never on the state, so an assembler may
+/// cache the mapping from entry index to matrix slot (fixed sparsity pattern).
+class ForceField {
+public:
+  virtual ~ForceField() = default;
+  /// Elastic potential energy at `state`, J.
+  virtual double potential_energy(const ObjectState& state) const = 0;
+  /// f += internal force at `state`: `state.dof_count()` entries, N and N·m.
+  virtual void add_force(const ObjectState& state, Eigen::Ref<VectorX> f) const = 0;
+  /// Appends scale·K at `state` (N/m, N, N·m/rad) to `K`.
+  virtual void add_stiffness(const ObjectState& state, double scale, Triplets& K) const = 0;
+  /// m += lumped (diagonal) mass: kg for translations, kg·m² for rotations.
+  virtual void add_lumped_mass(Eigen::Ref<VectorX> m) const = 0;
+};
+
+}  // namespace isoneedle

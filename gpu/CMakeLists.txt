@@ -1,0 +1,1 @@
+# gpu/ — the Vulkan compliance backend (added by the GPU issue).

@@ -1,0 +1,26 @@
+# One test executable per source file (tests/<area>/test_<name>.cpp -> test_<area>_<name>),
+# so a change rebuilds and reruns only what it touches.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+add_library(isoneedle_test_support INTERFACE)
+target_include_directories(isoneedle_test_support INTERFACE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(isoneedle_test_support INTERFACE
+  ISONEEDLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}" ISONEEDLE_BINARY_DIR="${PROJECT_BINARY_DIR}")
+
+function(isoneedle_add_tests area)
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${area}/test_*.cpp)
+  foreach(src IN LISTS sources)
+    get_filename_component(name ${src} NAME_WE)
+    string(REPLACE "test_" "test_${area}_" target ${name})
+    add_executable(${target} ${src})
+    target_link_libraries(${target} PRIVATE ${ARGN} isoneedle_test_support GTest::gtest_main isoneedle_warnings)
+    gtest_discover_tests(${target} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
+                         PROPERTIES LABELS ${area})
+  endforeach()
+endfunction()
+
+isoneedle_add_tests(core isoneedle::core)
+isoneedle_add_tests(host isoneedle::host CHOLMOD::CHOLMOD nlohmann_json::nlohmann_json)
+if(TARGET isoneedle_gpu)
+  isoneedle_add_tests(gpu isoneedle::gpu isoneedle::host)
+endif()

@@ -1,16 +1,27 @@
-// The isoneedle command-line tool.
+// The isoneedle command-line tool: subcommands live in command_*.cpp.
 #include <CLI/CLI.hpp>
-#include <cstdio>
 #include <exception>
+#include <iostream>
+
+#include "commands.hpp"
+#include "isoneedle/core/error.hpp"
 
 int main(int argc, char** argv) {
   CLI::App app{"isoneedle — flexible needle steering by inverse FE simulation with isolated objective constraints"};
   app.set_version_flag("--version", ISONEEDLE_VERSION);
   app.require_subcommand(1);
+  isoneedle::cli::add_demo_command(app);
+  isoneedle::cli::add_mesh_commands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
+  } catch (const isoneedle::InputError& e) {
+    std::cerr << "isoneedle: error: " << e.what() << '\n';
+    return isoneedle::cli::exit_bad_input;
+  } catch (const std::exception& e) {
+    std::cerr << "isoneedle: internal error: " << e.what() << '\n';
+    return 1;
   }
   return 0;
 }

@@ -1,0 +1,15 @@
+#pragma once
+// Each file command_<name>.cpp adds one group of subcommands to the isoneedle CLI.
+#include <CLI/CLI.hpp>
+
+namespace isoneedle::cli {
+
+/// `isoneedle mesh info|make|convert`.
+void add_mesh_commands(CLI::App& app);
+/// `isoneedle demo`: the foundation demo (needle cantilever, tissue block under gravity).
+void add_demo_command(CLI::App& app);
+
+/// Exit code for bad input (a file, a scenario, a parameter); 1 is reserved for internal errors.
+inline constexpr int exit_bad_input = 2;
+
+}  // namespace isoneedle::cli

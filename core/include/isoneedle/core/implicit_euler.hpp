@@ -1,0 +1,80 @@
+#pragma once
+/// Linearized backward Euler: the system A dx = b of one object for one time step.
+#include <vector>
+
+#include "isoneedle/core/force_field.hpp"
+#include "isoneedle/core/state.hpp"
+#include "isoneedle/core/types.hpp"
+
+namespace isoneedle {
+
+/// Time-integration parameters (DESIGN.md §3). Rayleigh damping D = α_M M + α_K K.
+struct ImplicitEulerParameters {
+  double time_step = 0.02;           ///< h, s (50 Hz control)
+  double rayleigh_mass = 0.1;        ///< α_M, 1/s
+  double rayleigh_stiffness = 0.01;  ///< α_K, s
+  Vec3 gravity{0.0, 0.0, -9.81};     ///< m/s², applied to translational DOFs
+};
+
+/// Validates the parameters (finite, h > 0, α ≥ 0); throws InputError naming the field.
+void validate(const ImplicitEulerParameters& p);
+
+/// Assembles, for one object and one step, the linearized backward-Euler system
+///
+///   A dx = b,   A = (1/h² + α_M/h) M + (1 + α_K/h) K(x),   b = f(x) + f_ext + M v / h,
+///
+/// obtained from M (v⁺ − v)/h = f(x + dx) + f_ext − D v⁺ with v⁺ = dx/h and f(x + dx) ≈ f(x) − K dx.
+/// dx (`#dofs`: m, and world rotation vectors in rad for 6-DOF nodes) is the increment of the step;
+/// afterwards v⁺ = dx/h. A is SPD whenever K is PSD and M > 0 (all force fields' default tangents).
+/// Constraint forces enter as A dx = b + Hᵀλ (λ in N; docs/conventions.md).
+///
+/// Fixed (Dirichlet) DOFs keep their row and column in the pattern: the row and column are zeroed,
+/// the diagonal keeps its assembled value d, and b_i = d·u_i for the prescribed increment u_i (the
+/// coupling A_ji u_i is moved to the right-hand side), so dx_i = u_i exactly and A stays SPD.
+/// The sparsity pattern is built on the first call and reused: later calls write values in place
+/// and do not allocate (the symbolic factorization of A can therefore be reused too).
+class ImplicitEulerSystem {
+public:
+  /// `force_fields` are borrowed and must outlive this object; `dof_count` = state.dof_count().
+  ImplicitEulerSystem(std::vector<const ForceField*> force_fields, Index dof_count, int dofs_per_node,
+                      const ImplicitEulerParameters& parameters);
+
+  /// Marks DOF `dof` as prescribed (Dirichlet); its increment defaults to 0 (fixed).
+  void fix_dof(Index dof);
+  /// Fixes all DOFs (3 or 6) of node `node`.
+  void fix_node(Index node);
+  /// Prescribed increment of a fixed DOF for the next assemble(), m or rad.
+  void set_prescribed_increment(Index dof, double value);
+  bool is_fixed(Index dof) const { return m_fixed[static_cast<std::size_t>(dof)] != 0; }
+
+  /// Assembles A (`#dofs by #dofs`, full symmetric storage) and b (`#dofs`) at `state`.
+  /// `external_force` (`#dofs`, N and N·m) is added to b, may be empty. Gravity is added here.
+  void assemble(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force, SparseMatrix& A,
+                VectorX& b);
+
+  /// Lumped mass diagonal (`#dofs`).
+  const VectorX& lumped_mass() const { return m_mass; }
+  const ImplicitEulerParameters& parameters() const { return m_parameters; }
+  /// Total kinetic energy ½ vᵀ M v of `state`, J.
+  double kinetic_energy(const ObjectState& state) const;
+  /// Sum of the force fields' potential energies, J.
+  double potential_energy(const ObjectState& state) const;
+
+private:
+  void build_pattern(SparseMatrix& A);
+
+  std::vector<const ForceField*> m_force_fields;
+  ImplicitEulerParameters m_parameters;
+  Index m_dof_count;
+  int m_dofs_per_node;
+  VectorX m_mass;
+  std::vector<char> m_fixed;
+  VectorX m_prescribed;
+  VectorX m_force;       // scratch: internal force
+  Triplets m_triplets;   // scratch: stiffness entries, capacity kept between steps
+  std::vector<int> m_slot_of_triplet;  // triplet k -> index into A.valuePtr()
+  std::vector<int> m_diagonal_slot;    // dof i -> index of A(i,i)
+  bool m_pattern_built = false;
+};
+
+}  // namespace isoneedle

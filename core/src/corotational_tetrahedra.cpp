@@ -1,0 +1,255 @@
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+
+#include <Eigen/LU>
+#include <Eigen/SVD>
+#include <cmath>
+#include <string>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+
+namespace isoneedle {
+namespace {
+
+using Vec12 = Eigen::Matrix<double, 12, 1>;
+using Mat12 = CorotationalTetrahedra::Mat12;
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+using Mat6x12 = Eigen::Matrix<double, 6, 12>;
+
+std::string element_where(Index e) { return "element " + std::to_string(e); }
+
+/// Isotropic Hooke matrix in Voigt order (xx, yy, zz, yz, zx, xy) with engineering shear strains.
+Mat6 hooke_matrix(const TetrahedronMaterial& m) {
+  const double E = m.young_modulus;
+  const double nu = m.poisson_ratio;
+  const double lambda = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu));
+  const double mu = E / (2.0 * (1.0 + nu));
+  Mat6 C = Mat6::Zero();
+  C.topLeftCorner<3, 3>().setConstant(lambda);
+  C.topLeftCorner<3, 3>().diagonal().array() += 2.0 * mu;
+  C.bottomRightCorner<3, 3>().diagonal().setConstant(mu);
+  return C;
+}
+
+/// Gradient of the shape function of local node a (1/m): row a−1 of D_m⁻¹ for a ≥ 1, minus their sum for a = 0.
+Vec3 shape_gradient(const Mat3& Dm_inv, int a) {
+  if (a == 0) return -Dm_inv.colwise().sum().transpose();
+  return Dm_inv.row(a - 1).transpose();
+}
+
+/// Voigt stress of a Voigt strain vector → symmetric 3×3 tensor.
+Mat3 voigt_to_tensor(const Eigen::Matrix<double, 6, 1>& s) {
+  Mat3 t;
+  t << s(0), s(5), s(4),  //
+      s(5), s(1), s(3),   //
+      s(4), s(3), s(2);
+  return t;
+}
+
+}  // namespace
+
+void validate(const TetrahedronMaterial& m, const std::string& where) {
+  if (!std::isfinite(m.young_modulus) || !(m.young_modulus > 0.0))
+    throw InputError(where, "young_modulus must be finite and > 0 Pa, got " + std::to_string(m.young_modulus));
+  if (!std::isfinite(m.poisson_ratio) || !(m.poisson_ratio > -1.0) || !(m.poisson_ratio < 0.5))
+    throw InputError(where, "poisson_ratio must be finite with -1 < nu < 0.5, got " + std::to_string(m.poisson_ratio));
+  if (!std::isfinite(m.density) || !(m.density > 0.0))
+    throw InputError(where, "density must be finite and > 0 kg/m^3, got " + std::to_string(m.density));
+}
+
+double von_mises_stress(const Mat3& s) {
+  const double dxy = s(0, 0) - s(1, 1);
+  const double dyz = s(1, 1) - s(2, 2);
+  const double dzx = s(2, 2) - s(0, 0);
+  const double shear = s(0, 1) * s(0, 1) + s(1, 2) * s(1, 2) + s(2, 0) * s(2, 0);
+  return std::sqrt(0.5 * (dxy * dxy + dyz * dyz + dzx * dzx) + 3.0 * shear);
+}
+
+Mat3 polar_rotation(const Mat3& F, Mat3* S) {
+  const Eigen::JacobiSVD<Mat3> svd(F, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Mat3 U = svd.matrixU();
+  const Mat3& V = svd.matrixV();
+  // Singular values are sorted decreasingly: flipping the last column of U turns an improper
+  // U Vᵀ into the closest proper rotation (the smallest stretch becomes the negative one).
+  if ((U * V.transpose()).determinant() < 0.0) U.col(2) = -U.col(2);
+  const Mat3 R = U * V.transpose();
+  if (S != nullptr) *S = R.transpose() * F;
+  return R;
+}
+
+CorotationalTetrahedra::CorotationalTetrahedra(const Positions& rest_positions, const Tetrahedra& tetrahedra,
+                                               const TetrahedronMaterial& material, TetrahedronTangent tangent)
+    : m_rest(rest_positions), m_tets(tetrahedra), m_material(material), m_tangent(tangent) {
+  validate(material);
+  for (Index i = 0; i < m_rest.rows(); ++i)
+    if (!m_rest.row(i).allFinite()) throw InputError("node " + std::to_string(i), "rest position is not finite");
+
+  const Mat6 C = hooke_matrix(material);
+  const auto n = static_cast<std::size_t>(m_tets.rows());
+  m_rest_shape_inverse.resize(n);
+  m_volume.resize(n);
+  m_stiffness.resize(n);
+  m_strain_displacement.resize(n);
+  const Index nv = m_rest.rows();
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    for (int a = 0; a < 4; ++a) {
+      const int v = m_tets(e, a);
+      if (v < 0 || v >= nv)
+        throw InputError(element_where(e), "node index " + std::to_string(v) + " (local " + std::to_string(a) +
+                                               ") out of range [0, " + std::to_string(nv) + ")");
+    }
+    Mat3 Dm;
+    double longest = 0.0;
+    for (int a = 1; a < 4; ++a) Dm.col(a - 1) = (m_rest.row(m_tets(e, a)) - m_rest.row(m_tets(e, 0))).transpose();
+    for (int a = 0; a < 4; ++a)
+      for (int b = a + 1; b < 4; ++b)
+        longest = std::max(longest, (m_rest.row(m_tets(e, a)) - m_rest.row(m_tets(e, b))).norm());
+    const double det = Dm.determinant();
+    if (!(det > 1e-12 * longest * longest * longest))
+      throw InputError(element_where(e), "non-positive or degenerate rest volume (6V = " + std::to_string(det) +
+                                             " m^3); expected positively oriented nodes with det(D_m) > 0");
+    const auto k = static_cast<std::size_t>(e);
+    m_rest_shape_inverse[k] = Dm.inverse();
+    m_volume[k] = det / 6.0;
+    Mat6x12 B = Mat6x12::Zero();
+    for (int a = 0; a < 4; ++a) {
+      const Vec3 g = shape_gradient(m_rest_shape_inverse[k], a);
+      const int c = 3 * a;
+      B(0, c) = g.x();
+      B(1, c + 1) = g.y();
+      B(2, c + 2) = g.z();
+      B(3, c + 1) = g.z();
+      B(3, c + 2) = g.y();
+      B(4, c) = g.z();
+      B(4, c + 2) = g.x();
+      B(5, c) = g.y();
+      B(5, c + 1) = g.x();
+    }
+    m_strain_displacement[k] = B;
+    m_stiffness[k] = m_volume[k] * B.transpose() * C * B;
+  }
+}
+
+void CorotationalTetrahedra::element_kinematics(const ObjectState& state, Index e, Mat3& R, Vec12& u) const {
+  const auto k = static_cast<std::size_t>(e);
+  const auto x0 = state.positions.row(m_tets(e, 0));
+  const auto X0 = m_rest.row(m_tets(e, 0));
+  Mat3 Ds;
+  for (int a = 1; a < 4; ++a) Ds.col(a - 1) = (state.positions.row(m_tets(e, a)) - x0).transpose();
+  R = polar_rotation(Ds * m_rest_shape_inverse[k]);
+  // Centred at node 0 (K₀ annihilates translations, so this equals Rᵀx − X) to keep rounding
+  // independent of where the mesh sits in space.
+  u.segment<3>(0).setZero();
+  for (int a = 1; a < 4; ++a)
+    u.segment<3>(3 * a) = R.transpose() * Ds.col(a - 1) - (m_rest.row(m_tets(e, a)) - X0).transpose();
+}
+
+double CorotationalTetrahedra::potential_energy(const ObjectState& state) const {
+  ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  double energy = 0.0;
+  Mat3 R;
+  Vec12 u;
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    element_kinematics(state, e, R, u);
+    energy += 0.5 * u.dot(m_stiffness[static_cast<std::size_t>(e)] * u);
+  }
+  return energy;
+}
+
+void CorotationalTetrahedra::add_force(const ObjectState& state, Eigen::Ref<VectorX> f) const {
+  ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  Mat3 R;
+  Vec12 u;
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    element_kinematics(state, e, R, u);
+    const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
+    for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
+  }
+}
+
+void CorotationalTetrahedra::add_stiffness(const ObjectState& state, double scale, Triplets& K) const {
+  ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  const bool exact = m_tangent == TetrahedronTangent::exact;
+  Mat3 R;
+  Vec12 u;
+  Mat12 Kw;
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    const auto k = static_cast<std::size_t>(e);
+    const Mat12& K0 = m_stiffness[k];
+    element_kinematics(state, e, R, u);
+    // Kw = R K₀ Rᵀ (node blocks), the corotational tangent.
+    for (int a = 0; a < 4; ++a)
+      for (int b = 0; b < 4; ++b) Kw.block<3, 3>(3 * a, 3 * b) = R * K0.block<3, 3>(3 * a, 3 * b) * R.transpose();
+    if (exact) {
+      // ∂R/∂x term (docs/mechanics/tetrahedra.md §5): dR = R ω̂ with
+      // ω = (tr(S) I − S)⁻¹ (g_a × Rᵀe_i) for a unit displacement of node a along axis i.
+      const Vec12 ku = K0 * u;
+      // Corotated current edge vectors z_b = Rᵀ(x_b − x₀) = ū_b + (X_b − X₀).
+      Vec12 z = u;
+      for (int b = 1; b < 4; ++b) z.segment<3>(3 * b) += (m_rest.row(m_tets(e, b)) - m_rest.row(m_tets(e, 0))).transpose();
+      // S = Rᵀ F = Z D_m⁻¹ with Z = [z₁ z₂ z₃].
+      Mat3 Z;
+      for (int b = 1; b < 4; ++b) Z.col(b - 1) = z.segment<3>(3 * b);
+      const Mat3 Sym = Z * m_rest_shape_inverse[k];
+      const Mat3 M_inv = (Sym.trace() * Mat3::Identity() - 0.5 * (Sym + Sym.transpose())).inverse();
+      for (int a = 0; a < 4; ++a) {
+        const Vec3 g = shape_gradient(m_rest_shape_inverse[k], a);
+        for (int i = 0; i < 3; ++i) {
+          const Vec3 omega = M_inv * g.cross(R.row(i).transpose());
+          Vec12 w;
+          for (int b = 0; b < 4; ++b) w.segment<3>(3 * b) = omega.cross(z.segment<3>(3 * b));
+          const Vec12 kw = K0 * w;
+          for (int b = 0; b < 4; ++b)
+            Kw.block<3, 1>(3 * b, 3 * a + i) += R * (omega.cross(ku.segment<3>(3 * b)) - kw.segment<3>(3 * b));
+        }
+      }
+    }
+    for (int a = 0; a < 4; ++a) {
+      const int ra = 3 * m_tets(e, a);
+      for (int b = 0; b < 4; ++b) {
+        const int cb = 3 * m_tets(e, b);
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j) K.emplace_back(ra + i, cb + j, scale * Kw(3 * a + i, 3 * b + j));
+      }
+    }
+  }
+}
+
+void CorotationalTetrahedra::add_lumped_mass(Eigen::Ref<VectorX> m) const {
+  ISONEEDLE_ASSERT(m.size() == 3 * m_rest.rows(), "mass vector must have 3 entries per node");
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    const double quarter = 0.25 * m_material.density * m_volume[static_cast<std::size_t>(e)];
+    for (int a = 0; a < 4; ++a) m.segment<3>(3 * Index{m_tets(e, a)}).array() += quarter;
+  }
+}
+
+std::vector<Mat3> CorotationalTetrahedra::element_rotations(const ObjectState& state) const {
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  std::vector<Mat3> rotations(static_cast<std::size_t>(m_tets.rows()));
+  Vec12 u;
+  for (Index e = 0; e < m_tets.rows(); ++e) element_kinematics(state, e, rotations[static_cast<std::size_t>(e)], u);
+  return rotations;
+}
+
+Mat3 CorotationalTetrahedra::element_stress(const ObjectState& state, Index e) const {
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  ISONEEDLE_ASSERT(e >= 0 && e < m_tets.rows(), "element index out of range");
+  Mat3 R;
+  Vec12 u;
+  element_kinematics(state, e, R, u);
+  const auto k = static_cast<std::size_t>(e);
+  const Eigen::Matrix<double, 6, 1> sigma = hooke_matrix(m_material) * (m_strain_displacement[k] * u);
+  return voigt_to_tensor(sigma);
+}
+
+VectorX CorotationalTetrahedra::element_von_mises(const ObjectState& state) const {
+  VectorX out(m_tets.rows());
+  for (Index e = 0; e < m_tets.rows(); ++e) out(e) = von_mises_stress(element_stress(state, e));
+  return out;
+}
+
+}  // namespace isoneedle

@@ -1,0 +1,47 @@
+#include "isoneedle/host/simulated_object.hpp"
+
+#include "isoneedle/core/assert.hpp"
+
+namespace isoneedle::host {
+namespace {
+std::vector<const ForceField*> borrow(const std::vector<std::unique_ptr<ForceField>>& owned) {
+  std::vector<const ForceField*> raw;
+  raw.reserve(owned.size());
+  for (const auto& f : owned) raw.push_back(f.get());
+  return raw;
+}
+}  // namespace
+
+SimulatedObject::SimulatedObject(std::string name, ObjectState state,
+                                 std::vector<std::unique_ptr<ForceField>> force_fields,
+                                 const ImplicitEulerParameters& parameters, CholmodOptions factor_options)
+    : m_name(std::move(name)),
+      m_state(std::move(state)),
+      m_force_fields(std::move(force_fields)),
+      m_system(borrow(m_force_fields), m_state.dof_count(), m_state.dofs_per_node(), parameters),
+      m_factor(factor_options),
+      m_free_motion(VectorX::Zero(m_state.dof_count())),
+      m_increment(m_state.dof_count()) {
+  if (m_state.velocity.size() != m_state.dof_count()) m_state.velocity = VectorX::Zero(m_state.dof_count());
+}
+
+void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& external_force) {
+  m_system.assemble(m_state, external_force, m_A, m_b);
+  if (!m_factor.is_analyzed()) m_factor.analyze(m_A);
+  m_factor.factorize(m_A);
+  m_factor.solve(m_b, m_free_motion);
+  m_free_motion_ready = true;
+}
+
+void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {
+  ISONEEDLE_ASSERT(m_free_motion_ready, "finish_step() before compute_free_motion()");
+  ISONEEDLE_ASSERT(correction.size() == 0 || correction.size() == m_state.dof_count(),
+                   "correction must be empty or #dofs");
+  m_increment = m_free_motion;
+  if (correction.size() != 0) m_increment += correction;
+  m_state.velocity = m_increment / m_system.parameters().time_step;
+  apply_increment(m_state, m_increment);
+  m_free_motion_ready = false;
+}
+
+}  // namespace isoneedle::host

@@ -1,0 +1,262 @@
+// CPU reference compliance backend: see cpu_compliance_backend.hpp and docs/factorization.md.
+// The Vulkan backend's shaders mirror solve_columns() (one reach-pruned solve per column) and the
+// row-wise accumulation of Xᵀ D⁻¹ X in compute().
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <limits>
+#include <string>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
+
+namespace isoneedle::host {
+
+CpuComplianceBackend::CpuComplianceBackend(const CholmodFactorization& factorization) {
+  set_factor(factorization.factor_view());
+}
+
+void CpuComplianceBackend::set_factor(const SparseFactor& f) {
+  const auto n = static_cast<size_t>(f.n);
+  ISONEEDLE_ASSERT(f.n >= 0, "set_factor: negative n");
+  ISONEEDLE_ASSERT(f.perm.size() == n && f.parent.size() == n && f.col_ptr.size() == n + 1,
+                   "set_factor: perm/parent must have n entries and col_ptr n+1");
+  ISONEEDLE_ASSERT(f.row_index.size() == f.values.size() && f.col_ptr[n] == static_cast<int>(f.values.size()),
+                   "set_factor: row_index/values must have col_ptr[n] entries");
+  ISONEEDLE_ASSERT(f.diagonal.empty() || f.diagonal.size() == n, "set_factor: diagonal must be empty or have n entries");
+
+  const bool same_pattern = m_has_factor && m_factor.n == f.n && m_factor.is_ldlt() == f.is_ldlt() &&
+                            m_factor.perm == f.perm && m_factor.col_ptr == f.col_ptr &&
+                            m_factor.row_index == f.row_index && m_factor.parent == f.parent;
+  if (same_pattern) {
+    // Per-step path: values only, into the existing storage.
+    std::copy(f.values.begin(), f.values.end(), m_factor.values.begin());
+    std::copy(f.diagonal.begin(), f.diagonal.end(), m_factor.diagonal.begin());
+    return;
+  }
+
+  m_has_factor = false;
+  // New pattern: validate what the pruned solves rely on before accepting it.
+  //  (1) diagonal first in each column, rows ascending below it;
+  //  (2) parent[j] = first off-diagonal row of column j (−1 if none);
+  //  (3) rows(j) \ {j, parent(j)} ⊆ rows(parent(j)); by induction from the last column this makes
+  //      every row i of column j an ancestor of j, so x = L⁻¹ b is zero off Reach(b).
+  const int nn = f.n;
+  for (int j = 0; j < nn; ++j) {
+    const int b = f.col_ptr[j], e = f.col_ptr[j + 1];
+    ISONEEDLE_ASSERT(e > b && f.row_index[b] == j, "set_factor: column of L without its diagonal first");
+    for (int p = b + 1; p < e; ++p)
+      ISONEEDLE_ASSERT(f.row_index[p] > f.row_index[p - 1] && f.row_index[p] < nn,
+                       "set_factor: rows of a column of L must ascend below the diagonal and be < n");
+    ISONEEDLE_ASSERT(f.parent[j] == (e - b > 1 ? f.row_index[b + 1] : -1),
+                     "set_factor: parent[j] must be the first off-diagonal row of column j of L");
+  }
+  {
+    std::vector<int> child_ptr(n + 1, 0), children(n), mark(n, -1);
+    for (int j = 0; j < nn; ++j)
+      if (f.parent[j] >= 0) ++child_ptr[f.parent[j] + 1];
+    for (size_t p = 0; p < n; ++p) child_ptr[p + 1] += child_ptr[p];
+    std::vector<int> fill(child_ptr.begin(), child_ptr.end() - 1);
+    for (int j = 0; j < nn; ++j)
+      if (f.parent[j] >= 0) children[fill[f.parent[j]]++] = j;
+    for (int p = 0; p < nn; ++p) {
+      for (int q = f.col_ptr[p]; q < f.col_ptr[p + 1]; ++q) mark[f.row_index[q]] = p;
+      for (int c = child_ptr[p]; c < child_ptr[p + 1]; ++c) {
+        const int j = children[c];
+        for (int q = f.col_ptr[j] + 2; q < f.col_ptr[j + 1]; ++q)
+          ISONEEDLE_ASSERT(mark[f.row_index[q]] == p,
+                           "set_factor: pattern of L violates the elimination-tree property (a row of a "
+                           "column is missing from its parent column)");
+      }
+    }
+  }
+  m_factor = f;
+  m_inverse_perm.assign(n, -1);
+  for (int k = 0; k < nn; ++k) {
+    ISONEEDLE_ASSERT(f.perm[k] >= 0 && f.perm[k] < nn && m_inverse_perm[f.perm[k]] == -1,
+                     "set_factor: perm is not a permutation");
+    m_inverse_perm[f.perm[k]] = k;
+  }
+  m_mark.assign(n, -1);
+  m_stamp = 0;
+  m_stack.assign(n, 0);
+  m_path.assign(n, 0);
+  m_x.assign(n, 0.0);
+  m_has_factor = true;
+}
+
+int CpuComplianceBackend::reach_into(const int* start, int count, int top) {
+  // Davis 2006 §4.3 (cs_ereach), for a sparse right-hand side: climb the elimination tree from
+  // each start row until a row already in the reach; push each path so that the stack, read from
+  // `top`, lists children before parents (a topological order for forward substitution).
+  const int* parent = m_factor.parent.data();
+  for (int s = 0; s < count; ++s) {
+    int len = 0;
+    for (int i = start[s]; i != -1 && m_mark[i] != m_stamp; i = parent[i]) {
+      m_path[len++] = i;
+      m_mark[i] = m_stamp;
+    }
+    while (len > 0) m_stack[--top] = m_path[--len];
+  }
+  return top;
+}
+
+std::vector<int> CpuComplianceBackend::reach(const std::vector<int>& start) const {
+  ISONEEDLE_ASSERT(m_has_factor, "reach: set_factor() first");
+  const int n = m_factor.n;
+  std::vector<int> mark(n, 0), path(n), stack(n);
+  int top = n;
+  for (int s : start) {
+    ISONEEDLE_ASSERT(s >= 0 && s < n, "reach: start row out of range");
+    int len = 0;
+    for (int i = s; i != -1 && !mark[i]; i = m_factor.parent[i]) {
+      path[len++] = i;
+      mark[i] = 1;
+    }
+    while (len > 0) stack[--top] = path[--len];
+  }
+  return {stack.begin() + top, stack.end()};
+}
+
+void CpuComplianceBackend::solve_columns(const SparseMatrix& M, SparseColumns& X) {
+  const int n = m_factor.n;
+  const int rows = static_cast<int>(M.rows());
+  // Row-wise pattern of M: row r of M is column r of Mᵀ, the right-hand side of solve r.
+  m_rowptr_H.assign(static_cast<size_t>(rows) + 1, 0);
+  for (int c = 0; c < M.outerSize(); ++c)
+    for (SparseMatrix::InnerIterator it(M, c); it; ++it) ++m_rowptr_H[it.row() + 1];
+  for (int r = 0; r < rows; ++r) m_rowptr_H[r + 1] += m_rowptr_H[r];
+  const auto nnz = static_cast<size_t>(m_rowptr_H[rows]);
+  m_cols_H.resize(nnz);
+  m_vals_H.resize(nnz);
+  m_start.assign(m_rowptr_H.begin(), m_rowptr_H.end() - 1);  // fill cursor, reused below
+  for (int c = 0; c < M.outerSize(); ++c)
+    for (SparseMatrix::InnerIterator it(M, c); it; ++it) {
+      const int q = m_start[it.row()]++;
+      m_cols_H[q] = c;
+      m_vals_H[q] = it.value();
+    }
+
+  const int* Lp = m_factor.col_ptr.data();
+  const int* Li = m_factor.row_index.data();
+  const double* Lx = m_factor.values.data();
+  const bool llt = !m_factor.is_ldlt();
+  X.col_ptr.assign(static_cast<size_t>(rows) + 1, 0);
+  X.row.clear();
+  X.value.clear();
+  int widest = 0;
+  for (int r = 0; r < rows; ++r) widest = std::max(widest, m_rowptr_H[r + 1] - m_rowptr_H[r]);
+  m_start.resize(static_cast<size_t>(std::max(n, widest)));
+  for (int r = 0; r < rows; ++r) {
+    if (m_stamp == std::numeric_limits<int>::max()) {
+      std::fill(m_mark.begin(), m_mark.end(), -1);
+      m_stamp = 0;
+    }
+    ++m_stamp;
+    // b = P Mᵀ e_r: (P v)_k = v[perm[k]], so DOF c lands on row inverse_perm[c].
+    int count = 0;
+    for (int q = m_rowptr_H[r]; q < m_rowptr_H[r + 1]; ++q) {
+      const int k = m_inverse_perm[m_cols_H[q]];
+      m_x[k] += m_vals_H[q];
+      m_start[count++] = k;
+    }
+    const int top = reach_into(m_start.data(), count, n);
+    // Column-oriented forward substitution L x = b over the reach only (Gilbert–Peierls).
+    for (int t = top; t < n; ++t) {
+      const int j = m_stack[t];
+      double xj = m_x[j];
+      if (llt) xj /= Lx[Lp[j]];
+      m_x[j] = xj;
+      for (int p = Lp[j] + 1; p < Lp[j + 1]; ++p) m_x[Li[p]] -= Lx[p] * xj;
+      m_work.solve_flops += Lp[j + 1] - Lp[j];
+    }
+    for (int t = top; t < n; ++t) {
+      const int j = m_stack[t];
+      X.row.push_back(j);
+      X.value.push_back(m_x[j]);
+      m_x[j] = 0.0;  // leave the accumulator zero for the next column
+    }
+    X.col_ptr[r + 1] = static_cast<int>(X.row.size());
+  }
+  m_work.x_nonzeros += static_cast<Index>(X.row.size());
+  m_work.dense_solve_flops += static_cast<double>(rows) * static_cast<double>(m_factor.nnz());
+}
+
+void CpuComplianceBackend::to_rows(const SparseColumns& X, int cols, SparseRows& R) {
+  const int n = m_factor.n;
+  R.row_ptr.assign(static_cast<size_t>(n) + 1, 0);
+  for (int k : X.row) ++R.row_ptr[k + 1];
+  for (int k = 0; k < n; ++k) R.row_ptr[k + 1] += R.row_ptr[k];
+  R.col.resize(X.row.size());
+  R.value.resize(X.row.size());
+  std::vector<int>& cursor = m_path;  // n ints of workspace
+  std::copy(R.row_ptr.begin(), R.row_ptr.end() - 1, cursor.begin());
+  for (int c = 0; c < cols; ++c)  // ascending c: columns ascend within each row
+    for (int q = X.col_ptr[c]; q < X.col_ptr[c + 1]; ++q) {
+      const int dst = cursor[X.row[q]]++;
+      R.col[dst] = c;
+      R.value[dst] = X.value[q];
+    }
+}
+
+void CpuComplianceBackend::compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) {
+  ISONEEDLE_ASSERT(m_has_factor, "CpuComplianceBackend::compute: set_factor() first");
+  ISONEEDLE_ASSERT(H.cols() == m_factor.n, "compute: H must have n columns");
+  ISONEEDLE_ASSERT(H_O.rows() == 0 || H_O.cols() == m_factor.n, "compute: H_O must have n columns");
+  const int n = m_factor.n;
+  const int m = static_cast<int>(H.rows());
+  const int k = static_cast<int>(H_O.rows());
+  m_work = {};
+  W.setZero(m, m);
+  W_O.setZero(k, m);
+  if (m == 0 || n == 0) return;
+
+  // X = L⁻¹ P Hᵀ, then W = Σ_rows q (1/d_q) x_qᵀ x_q over the rows x_q of X: only pairs of
+  // columns that overlap on row q cost anything. Accumulate the lower triangle, then mirror.
+  solve_columns(H, m_X);
+  to_rows(m_X, m, m_R);
+  const bool ldlt = m_factor.is_ldlt();
+  for (int q = 0; q < n; ++q) {
+    const int b = m_R.row_ptr[q], e = m_R.row_ptr[q + 1];
+    const double dinv = ldlt ? 1.0 / m_factor.diagonal[q] : 1.0;
+    for (int a = b; a < e; ++a) {
+      const double y = m_R.value[a] * dinv;
+      double* column = W.col(m_R.col[a]).data();
+      for (int c = a; c < e; ++c) column[m_R.col[c]] += y * m_R.value[c];  // W(s, r), s ≥ r
+    }
+    m_work.product_flops += 0.5 * double(e - b) * double(e - b + 1);
+  }
+  for (int r = 0; r < m; ++r)
+    for (int c = r + 1; c < m; ++c) W(r, c) = W(c, r);  // mirror: W is exactly symmetric
+
+  if (k == 0) return;
+  // X_O = L⁻¹ P H_Oᵀ, W_O(o, r) = Σ_q X_O(q, o) X(q, r) / d_q.
+  solve_columns(H_O, m_XO);
+  for (int o = 0; o < k; ++o) {
+    for (int t = m_XO.col_ptr[o]; t < m_XO.col_ptr[o + 1]; ++t) {
+      const int q = m_XO.row[t];
+      const double y = ldlt ? m_XO.value[t] / m_factor.diagonal[q] : m_XO.value[t];
+      for (int c = m_R.row_ptr[q]; c < m_R.row_ptr[q + 1]; ++c) W_O(o, m_R.col[c]) += y * m_R.value[c];
+      m_work.product_flops += m_R.row_ptr[q + 1] - m_R.row_ptr[q];
+    }
+  }
+}
+
+MatrixX CpuComplianceBackend::compliance(const SparseMatrix& H) {
+  MatrixX W, W_O;
+  compute(H, SparseMatrix(0, H.cols()), W, W_O);
+  return W;
+}
+
+MatrixX dense_compliance(const SparseMatrix& A, const SparseMatrix& H_left, const SparseMatrix& H_right) {
+  ISONEEDLE_ASSERT(A.rows() == A.cols(), "dense_compliance: A must be square");
+  ISONEEDLE_ASSERT(H_left.cols() == A.rows() && H_right.cols() == A.rows(), "dense_compliance: H must have n columns");
+  const Eigen::LDLT<MatrixX, Eigen::Lower> ldlt{MatrixX(A)};
+  if (ldlt.info() != Eigen::Success || (A.rows() > 0 && !(ldlt.vectorD().minCoeff() > 0.0)))
+    throw NumericalError("dense_compliance: A is not positive definite");
+  return MatrixX(H_left) * ldlt.solve(MatrixX(H_right.transpose()));
+}
+
+}  // namespace isoneedle::host

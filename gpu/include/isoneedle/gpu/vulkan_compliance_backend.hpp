@@ -1,0 +1,83 @@
+#pragma once
+/// The Vulkan compute backend for W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5, docs/gpu.md).
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "isoneedle/core/compliance_backend.hpp"
+#include "isoneedle/gpu/vulkan_context.hpp"
+#include "isoneedle/gpu/vulkan_error.hpp"
+
+namespace isoneedle::gpu {
+
+/// Tuning of the kernels. Workgroup sizes reach the shaders as specialization constants and are
+/// clamped to the device limits; nothing depends on the subgroup size.
+struct VulkanBackendOptions {
+  std::uint32_t solve_workgroup_size = 64;  ///< invocations per constraint column in the solve
+  std::uint32_t gram_workgroup_size = 64;   ///< invocations per workgroup of the W/W_O pass
+};
+
+/// Deterministic fault injection for tests of the failure paths (the CPU fallback decorator lives
+/// in host/). The real fence is always waited first, so the device stays consistent.
+enum class InjectedFault {
+  none,
+  fence_timeout,  ///< the next fence wait reports VK_TIMEOUT
+  device_lost,    ///< the next fence wait reports VK_ERROR_DEVICE_LOST; the backend stays lost
+};
+
+/// ComplianceBackend on a Vulkan device, fp64.
+///
+/// set_factor() uploads L (CSC, diagonal first), D and the permutation; compute() analyses the
+/// pattern of P [Hᵀ H_Oᵀ] (elimination-tree reach of every column, cached while the pattern of H,
+/// H_O and the factor stay the same), uploads the values of H and H_O, and records ONE command
+/// buffer with two dispatches — X = L⁻¹ P [Hᵀ H_Oᵀ] (shaders/compliance_forward_solve.comp) and
+/// [W; W_O] = [X; X_O]ᵀ D⁻¹ X (shaders/compliance_gram.comp) — submitted with ONE fence waited
+/// with the context's deadline. Buffers grow only; equal sizes allocate nothing.
+/// Errors: VulkanError (device lost, out of memory, fence timeout); InputError for a factor whose
+/// arrays are inconsistent; ContractViolation for size mismatches and compute() before set_factor().
+class VulkanComplianceBackend final : public isoneedle::ComplianceBackend {
+public:
+  /// Creates its own context.
+  explicit VulkanComplianceBackend(const ContextOptions& context_options = {},
+                                   const VulkanBackendOptions& options = {});
+  /// Shares `context` (several objects, one device).
+  explicit VulkanComplianceBackend(std::shared_ptr<VulkanContext> context,
+                                   const VulkanBackendOptions& options = {});
+  ~VulkanComplianceBackend() override;
+  VulkanComplianceBackend(const VulkanComplianceBackend&) = delete;
+  VulkanComplianceBackend& operator=(const VulkanComplianceBackend&) = delete;
+
+  /// "vulkan (<device name>)".
+  std::string name() const override;
+  /// `factor`: A = Pᵀ L D Lᵀ P of the object (n by n). Same pattern as before: uploads values only.
+  void set_factor(const SparseFactor& factor) override;
+  /// `H`: m by n, `H_O`: k by n (k may be 0) → `W` (m by m, m/N), `W_O` (k by m).
+  /// W = H A⁻¹ Hᵀ, W_O = H_O A⁻¹ Hᵀ (paper eq. (2), Algorithm 1 lines 3–4).
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
+
+  /// GPU time of the last compute() between its first and last timestamp (ms; NaN if the queue
+  /// has no timestamps or nothing ran).
+  double last_gpu_time_ms() const;
+  /// GPU time of the solve dispatch alone (ms), NaN as above.
+  double last_solve_time_ms() const;
+  /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
+  std::size_t buffer_allocation_count() const;
+  /// Bytes currently allocated on the device by this backend.
+  std::size_t device_bytes() const;
+  /// Number of times the H pattern analysis (reach computation) ran.
+  std::size_t pattern_analysis_count() const;
+
+  VulkanContext& context() { return *m_context; }
+  const VulkanContext& context() const { return *m_context; }
+  /// Test hook: see InjectedFault. Applies to the next compute() only (device_lost persists).
+  void inject_fault_for_test(InjectedFault fault);
+
+  struct Impl;
+
+private:
+  std::shared_ptr<VulkanContext> m_context;
+  std::unique_ptr<Impl> m_impl;
+};
+
+}  // namespace isoneedle::gpu

@@ -1,0 +1,438 @@
+#include "isoneedle/gpu/vulkan_compliance_backend.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+#include "vulkan_context_impl.hpp"
+#include "vulkan_raii.hpp"
+
+#include "isoneedle/shaders/compliance_forward_solve.spv.h"
+#include "isoneedle/shaders/compliance_gram.spv.h"
+
+namespace isoneedle::gpu {
+namespace detail {
+
+/// Mirrors `CompliancePushConstants` in shaders/common/compliance_push_constants.glsl (std430:
+/// eleven 8-byte buffer device addresses, then four uint).
+struct CompliancePushConstants {
+  VkDeviceAddress col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, x, result;
+  std::uint32_t n, m, num_columns, is_ldlt;
+};
+static_assert(sizeof(CompliancePushConstants) == 104, "must match the GLSL push-constant block");
+
+}  // namespace detail
+
+namespace {
+constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
+constexpr std::uint32_t k_query_count = 3;  // start, after solve, after Gram
+}  // namespace
+
+struct VulkanComplianceBackend::Impl {
+  VulkanContext::Impl* ctx = nullptr;
+  VkDevice device = VK_NULL_HANDLE;
+  detail::UniquePipelineLayout layout;
+  detail::ComputePipeline solve;
+  detail::ComputePipeline gram;
+  detail::UniqueCommandPool pool;
+  detail::UniqueCommandBuffer cb;
+  detail::UniqueFence fence;
+  detail::UniqueQueryPool queries;
+  bool timestamps = false;
+
+  // Device arrays (grow-only, persistently mapped, addressed by buffer device address).
+  detail::DeviceBuffer col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, x, result;
+  std::size_t allocations = 0;
+  std::size_t pattern_analyses = 0;
+
+  // Factor pattern (host copies for the equality test and the reach computation).
+  bool has_factor = false;
+  bool ldlt = false;
+  int n = 0;
+  std::vector<int> f_col_ptr, f_row_index, f_perm, inv_perm, parent;
+
+  // Pattern of [H; H_O] and what was derived from it.
+  bool h_valid = false;
+  Index hm = -1, hk = -1;
+  std::vector<int> h_outer, h_inner, ho_outer, ho_inner;
+  std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, value_slot;
+  std::vector<int> mark;
+
+  bool in_flight = false;
+  bool lost = false;
+  InjectedFault fault = InjectedFault::none;
+  double last_total_ms = k_nan;
+  double last_solve_ms = k_nan;
+
+  void ensure(detail::DeviceBuffer& b, std::size_t bytes) {
+    if (!b.empty() && b.size() >= bytes) return;
+    const std::size_t grown = b.empty() ? bytes : std::max<std::size_t>(bytes, b.size() + b.size() / 4);
+    b = detail::DeviceBuffer();  // release before allocating the larger one
+    b = detail::DeviceBuffer(ctx->physical, device, grown);
+    ++allocations;
+  }
+
+  std::uint64_t timeout_ns() const {
+    const auto t = ctx->fence_timeout.count();
+    return t <= 0 ? 0u : static_cast<std::uint64_t>(t);
+  }
+
+  [[noreturn]] void fail_wait(VkResult r, const char* what) {
+    if (r == VK_ERROR_DEVICE_LOST) lost = true;
+    const double ms = static_cast<double>(ctx->fence_timeout.count()) * 1e-6;
+    throw VulkanError("vkWaitForFences", r,
+                      r == VK_TIMEOUT ? std::string(what) + ": fence deadline of " + std::to_string(ms) + " ms passed"
+                                      : std::string(what));
+  }
+
+  /// Waits for a submission left running by an earlier timeout before touching its buffers.
+  void finish_in_flight() {
+    if (lost) throw VulkanError("VulkanComplianceBackend", VK_ERROR_DEVICE_LOST, "device was lost earlier");
+    if (!in_flight) return;
+    const VkFence f = fence.get();
+    const VkResult r = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
+    if (r != VK_SUCCESS) fail_wait(r, "previous submission still running");
+    in_flight = false;
+  }
+
+  void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
+  void record_and_submit(std::uint32_t m, std::uint32_t num_columns);
+};
+
+VulkanComplianceBackend::VulkanComplianceBackend(const ContextOptions& context_options,
+                                                 const VulkanBackendOptions& options)
+    : VulkanComplianceBackend(std::make_shared<VulkanContext>(context_options), options) {}
+
+VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> context,
+                                                 const VulkanBackendOptions& options)
+    : m_context(std::move(context)), m_impl(std::make_unique<Impl>()) {
+  ISONEEDLE_ASSERT(m_context != nullptr, "VulkanComplianceBackend needs a context");
+  Impl& s = *m_impl;
+  s.ctx = &m_context->impl();
+  s.device = s.ctx->device.get();
+  const auto& limits = s.ctx->limits;
+  if (limits.maxPushConstantsSize < sizeof(detail::CompliancePushConstants))
+    throw VulkanError("vkGetPhysicalDeviceProperties", VK_ERROR_FEATURE_NOT_PRESENT,
+                      "maxPushConstantsSize " + std::to_string(limits.maxPushConstantsSize) + " < 104");
+
+  VkPushConstantRange range{VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(detail::CompliancePushConstants)};
+  VkPipelineLayoutCreateInfo layout_info{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
+  layout_info.pushConstantRangeCount = 1;
+  layout_info.pPushConstantRanges = &range;
+  VkPipelineLayout layout = VK_NULL_HANDLE;
+  detail::check(vkCreatePipelineLayout(s.device, &layout_info, nullptr, &layout), "vkCreatePipelineLayout");
+  s.layout = detail::UniquePipelineLayout(layout, {s.device});
+
+  const std::uint32_t max_wg = std::min(limits.maxComputeWorkGroupSize[0], limits.maxComputeWorkGroupInvocations);
+  auto clamp_wg = [&](std::uint32_t w) { return std::clamp<std::uint32_t>(w, 1u, max_wg); };
+  s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
+                                    sizeof(isoneedle_spv_compliance_forward_solve), clamp_wg(options.solve_workgroup_size));
+  s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
+                                   clamp_wg(options.gram_workgroup_size));
+  s.pool = detail::make_command_pool(s.device, s.ctx->queue_family);
+  s.cb = detail::make_command_buffer(s.device, s.pool.get());
+  s.fence = detail::make_fence(s.device);
+  s.timestamps = s.ctx->timestamp_valid_bits > 0 && s.ctx->limits.timestampPeriod > 0.0f;
+  if (s.timestamps) s.queries = detail::make_timestamp_query_pool(s.device, k_query_count);
+}
+
+VulkanComplianceBackend::~VulkanComplianceBackend() {
+  if (m_impl && m_impl->in_flight && !m_impl->lost) {
+    const VkFence f = m_impl->fence.get();
+    if (vkWaitForFences(m_impl->device, 1, &f, VK_TRUE, m_impl->timeout_ns()) != VK_SUCCESS)
+      vkDeviceWaitIdle(m_impl->device);  // nothing else is safe before freeing buffers in use
+  }
+}
+
+std::string VulkanComplianceBackend::name() const { return "vulkan (" + m_context->device_info().name + ")"; }
+
+void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
+  Impl& s = *m_impl;
+  s.finish_in_flight();
+  const int n = f.n;
+  const std::size_t nnz = f.values.size();
+  auto bad = [](const std::string& what) { throw InputError("SparseFactor", what); };
+  if (n <= 0) bad("n = " + std::to_string(n) + ", expected > 0");
+  if (f.col_ptr.size() != static_cast<std::size_t>(n) + 1) bad("col_ptr has " + std::to_string(f.col_ptr.size()) + " entries, expected n+1");
+  if (f.perm.size() != static_cast<std::size_t>(n)) bad("perm has " + std::to_string(f.perm.size()) + " entries, expected n");
+  if (f.row_index.size() != nnz) bad("row_index and values differ in length");
+  if (!f.diagonal.empty() && f.diagonal.size() != static_cast<std::size_t>(n)) bad("diagonal must be empty (LLᵀ) or have n entries");
+  if (f.col_ptr.front() != 0 || static_cast<std::size_t>(f.col_ptr.back()) != nnz) bad("col_ptr must start at 0 and end at nnz");
+
+  const bool same = s.has_factor && s.n == n && s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm;
+  if (!same) {
+    // New pattern: validate it, derive P⁻¹ and the elimination tree of L, upload the structure.
+    std::vector<int> inv(n, -1);
+    for (int k = 0; k < n; ++k) {
+      const int p = f.perm[k];
+      if (p < 0 || p >= n || inv[p] != -1) bad("perm is not a permutation of 0..n-1 (entry " + std::to_string(k) + ")");
+      inv[p] = k;
+    }
+    std::vector<int> parent(n, -1);
+    for (int j = 0; j < n; ++j) {
+      const int b = f.col_ptr[j], e = f.col_ptr[j + 1];
+      if (e <= b || f.row_index[b] != j) bad("column " + std::to_string(j) + " of L does not start with its diagonal");
+      for (int p = b + 1; p < e; ++p) {
+        const int r = f.row_index[p];
+        if (r <= j || r >= n) bad("L(" + std::to_string(r) + ", " + std::to_string(j) + ") is not strictly lower");
+        // The first off-diagonal row of column j is its parent in the elimination tree of L
+        // (Liu 1990); it also covers CHOLMOD's amalgamated supernodal pattern.
+        if (parent[j] < 0 || r < parent[j]) parent[j] = r;
+      }
+    }
+    s.f_col_ptr = f.col_ptr;
+    s.f_row_index = f.row_index;
+    s.f_perm = f.perm;
+    s.inv_perm = std::move(inv);
+    s.parent = std::move(parent);
+    s.n = n;
+    s.mark.assign(n, -1);
+    s.h_valid = false;  // reaches depend on the factor pattern
+    s.ensure(s.col_ptr, sizeof(std::uint32_t) * (n + 1));
+    s.ensure(s.row_index, sizeof(std::uint32_t) * nnz);
+    s.ensure(s.values, sizeof(double) * nnz);
+    s.ensure(s.diagonal, sizeof(double) * n);
+    std::memcpy(s.col_ptr.mapped(), f.col_ptr.data(), sizeof(std::uint32_t) * (n + 1));
+    std::memcpy(s.row_index.mapped(), f.row_index.data(), sizeof(std::uint32_t) * nnz);
+  }
+  std::memcpy(s.values.mapped(), f.values.data(), sizeof(double) * nnz);
+  s.ldlt = f.is_ldlt();
+  double* d = s.diagonal.data<double>();
+  if (s.ldlt)
+    std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
+  else
+    std::fill(d, d + n, 1.0);  // LLᵀ: D = I
+  s.has_factor = true;
+}
+
+void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O) {
+  const Index m = H.rows(), k = H_O.rows();
+  const std::size_t cols = static_cast<std::size_t>(m + k);
+  const std::size_t nnz_h = static_cast<std::size_t>(H.nonZeros());
+  const std::size_t nnz_o = static_cast<std::size_t>(H_O.nonZeros());
+  // Rows of [H; H_O] as columns of P [Hᵀ H_Oᵀ] (counting sort by row).
+  host_h_ptr.assign(cols + 1, 0);
+  for (std::size_t p = 0; p < nnz_h; ++p) ++host_h_ptr[H.innerIndexPtr()[p] + 1];
+  for (std::size_t p = 0; p < nnz_o; ++p) ++host_h_ptr[m + H_O.innerIndexPtr()[p] + 1];
+  for (std::size_t c = 0; c < cols; ++c) host_h_ptr[c + 1] += host_h_ptr[c];
+  host_h_index.resize(nnz_h + nnz_o);
+  value_slot.resize(nnz_h + nnz_o);
+  std::vector<std::uint32_t> next(host_h_ptr.begin(), host_h_ptr.end() - 1);
+  auto place = [&](const SparseMatrix& M, Index row_offset, std::size_t slot_offset) {
+    for (Index j = 0; j < M.outerSize(); ++j)
+      for (int p = M.outerIndexPtr()[j]; p < M.outerIndexPtr()[j + 1]; ++p) {
+        const std::uint32_t pos = next[row_offset + M.innerIndexPtr()[p]]++;
+        host_h_index[pos] = static_cast<std::uint32_t>(inv_perm[j]);  // (P h)_k = h[perm[k]]
+        value_slot[slot_offset + p] = pos;
+      }
+  };
+  place(H, 0, 0);
+  place(H_O, m, nnz_h);
+
+  // Elimination-tree reach of each column: union of the tree paths from its nonzeros to the root
+  // (Gilbert 1994; Davis 2006 §4.1), sorted ascending = a topological order of the solve.
+  std::fill(mark.begin(), mark.end(), -1);
+  host_reach_ptr.assign(cols + 1, 0);
+  host_reach.clear();
+  for (std::size_t c = 0; c < cols; ++c) {
+    const std::size_t begin = host_reach.size();
+    for (std::uint32_t p = host_h_ptr[c]; p < host_h_ptr[c + 1]; ++p)
+      for (int i = static_cast<int>(host_h_index[p]); i != -1 && mark[i] != static_cast<int>(c); i = parent[i]) {
+        mark[i] = static_cast<int>(c);
+        host_reach.push_back(static_cast<std::uint32_t>(i));
+      }
+    std::sort(host_reach.begin() + static_cast<std::ptrdiff_t>(begin), host_reach.end());
+    host_reach_ptr[c + 1] = static_cast<std::uint32_t>(host_reach.size());
+  }
+
+  ensure(h_ptr, sizeof(std::uint32_t) * (cols + 1));
+  ensure(h_index, sizeof(std::uint32_t) * host_h_index.size());
+  ensure(reach_ptr, sizeof(std::uint32_t) * (cols + 1));
+  ensure(reach, sizeof(std::uint32_t) * host_reach.size());
+  std::memcpy(h_ptr.mapped(), host_h_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
+  std::memcpy(h_index.mapped(), host_h_index.data(), sizeof(std::uint32_t) * host_h_index.size());
+  std::memcpy(reach_ptr.mapped(), host_reach_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
+  std::memcpy(reach.mapped(), host_reach.data(), sizeof(std::uint32_t) * host_reach.size());
+
+  hm = m;
+  hk = k;
+  h_outer.assign(H.outerIndexPtr(), H.outerIndexPtr() + H.outerSize() + 1);
+  h_inner.assign(H.innerIndexPtr(), H.innerIndexPtr() + nnz_h);
+  ho_outer.assign(H_O.outerIndexPtr(), H_O.outerIndexPtr() + H_O.outerSize() + 1);
+  ho_inner.assign(H_O.innerIndexPtr(), H_O.innerIndexPtr() + nnz_o);
+  h_valid = true;
+  ++pattern_analyses;
+}
+
+void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint32_t num_columns) {
+  detail::CompliancePushConstants pc{};
+  pc.col_ptr = col_ptr.address();
+  pc.row_index = row_index.address();
+  pc.values = values.address();
+  pc.diagonal = diagonal.address();
+  pc.h_ptr = h_ptr.address();
+  pc.h_index = h_index.address();
+  pc.h_value = h_value.address();
+  pc.reach_ptr = reach_ptr.address();
+  pc.reach = reach.address();
+  pc.x = x.address();
+  pc.result = result.address();
+  pc.n = static_cast<std::uint32_t>(n);
+  pc.m = m;
+  pc.num_columns = num_columns;
+  pc.is_ldlt = ldlt ? 1u : 0u;
+
+  const std::uint64_t gram_invocations = static_cast<std::uint64_t>(num_columns) * m;
+  const std::uint64_t gram_groups = (gram_invocations + gram.workgroup_size() - 1) / gram.workgroup_size();
+  const std::uint32_t max_groups = ctx->limits.maxComputeWorkGroupCount[0];
+  if (num_columns > max_groups || gram_groups > max_groups)
+    throw InputError("VulkanComplianceBackend", "m+k = " + std::to_string(num_columns) +
+                                                    " exceeds maxComputeWorkGroupCount[0] = " + std::to_string(max_groups));
+
+  VkCommandBuffer c = cb.get();
+  detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
+  VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+  begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
+  detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
+  if (timestamps) {
+    vkCmdResetQueryPool(c, queries.get(), 0, k_query_count);
+    vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries.get(), 0);
+  }
+  vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(pc), &pc);
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
+  vkCmdDispatch(c, num_columns, 1, 1);
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 1);
+
+  VkMemoryBarrier x_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+  x_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+  x_ready.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
+  // Reason: the Gram pass reads the columns of X that the solve dispatch wrote.
+  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &x_ready, 0,
+                       nullptr, 0, nullptr);
+
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, gram.get());
+  vkCmdDispatch(c, static_cast<std::uint32_t>(gram_groups), 1, 1);
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
+
+  VkMemoryBarrier w_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+  w_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+  w_ready.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
+  // Reason: the host reads W and W_O through the mapped result buffer after the fence.
+  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &w_ready, 0, nullptr,
+                       0, nullptr);
+  detail::check(vkEndCommandBuffer(c), "vkEndCommandBuffer");
+
+  const VkFence f = fence.get();
+  detail::check(vkResetFences(device, 1, &f), "vkResetFences");
+  VkSubmitInfo submit{VK_STRUCTURE_TYPE_SUBMIT_INFO};
+  submit.commandBufferCount = 1;
+  submit.pCommandBuffers = &c;
+  // Host writes to the mapped (coherent) inputs are made visible by the submission itself.
+  const VkResult sr = vkQueueSubmit(ctx->queue, 1, &submit, f);
+  if (sr == VK_ERROR_DEVICE_LOST) lost = true;
+  detail::check(sr, "vkQueueSubmit");
+  in_flight = true;
+
+  const VkResult wr = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
+  if (wr != VK_SUCCESS) fail_wait(wr, "W/W_O assembly");
+  in_flight = false;
+  const InjectedFault injected = fault;
+  fault = InjectedFault::none;
+  if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
+  if (injected == InjectedFault::device_lost) fail_wait(VK_ERROR_DEVICE_LOST, "injected device loss (test hook)");
+
+  last_total_ms = last_solve_ms = k_nan;
+  if (timestamps) {
+    std::uint64_t t[k_query_count] = {};
+    const VkResult qr = vkGetQueryPoolResults(device, queries.get(), 0, k_query_count, sizeof(t), t, sizeof(std::uint64_t),
+                                              VK_QUERY_RESULT_64_BIT);
+    if (qr == VK_SUCCESS) {
+      const std::uint32_t bits = ctx->timestamp_valid_bits;
+      const std::uint64_t mask = bits >= 64 ? ~0ull : ((1ull << bits) - 1);
+      const double tick_ms = static_cast<double>(ctx->limits.timestampPeriod) * 1e-6;
+      last_solve_ms = static_cast<double>((t[1] - t[0]) & mask) * tick_ms;
+      last_total_ms = static_cast<double>((t[2] - t[0]) & mask) * tick_ms;
+    } else if (qr != VK_NOT_READY) {
+      detail::check(qr, "vkGetQueryPoolResults");
+    }  // VK_NOT_READY: no time for this step (NaN), the results themselves are complete
+  }
+}
+
+void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatrix& H_O_in, MatrixX& W, MatrixX& W_O) {
+  Impl& s = *m_impl;
+  ISONEEDLE_ASSERT(s.has_factor, "VulkanComplianceBackend::compute() before set_factor()");
+  ISONEEDLE_ASSERT(H_in.cols() == s.n, "H must have n columns");
+  ISONEEDLE_ASSERT(H_O_in.rows() == 0 || H_O_in.cols() == s.n, "H_O must have n columns");
+  s.finish_in_flight();
+  const Index m = H_in.rows(), k = H_O_in.rows();
+  W.resize(m, m);
+  W_O.resize(k, m);
+  s.last_total_ms = s.last_solve_ms = k_nan;
+  if (m == 0) return;
+
+  // Compressed storage is what the pattern cache compares; copy only if the caller's is not.
+  SparseMatrix H_copy, H_O_copy;
+  const SparseMatrix* Hp = &H_in;
+  const SparseMatrix* Op = &H_O_in;
+  if (!H_in.isCompressed()) { H_copy = H_in; H_copy.makeCompressed(); Hp = &H_copy; }
+  if (!H_O_in.isCompressed() || (k == 0 && H_O_in.cols() != s.n)) {
+    H_O_copy = k == 0 ? SparseMatrix(0, s.n) : H_O_in;
+    H_O_copy.makeCompressed();
+    Op = &H_O_copy;
+  }
+  const SparseMatrix& H = *Hp;
+  const SparseMatrix& H_O = *Op;
+  const std::uint64_t cols = static_cast<std::uint64_t>(m + k);
+  if (cols * static_cast<std::uint64_t>(s.n) >= (1ull << 32))
+    throw InputError("VulkanComplianceBackend", "n*(m+k) = " + std::to_string(cols * s.n) +
+                                                    " exceeds the 32-bit index range of the shaders");
+
+  auto same_array = [](const std::vector<int>& v, const int* p, std::size_t len) {
+    return v.size() == len && std::equal(v.begin(), v.end(), p);
+  };
+  const bool same_pattern =
+      s.h_valid && s.hm == m && s.hk == k &&
+      same_array(s.h_outer, H.outerIndexPtr(), static_cast<std::size_t>(H.outerSize()) + 1) &&
+      same_array(s.h_inner, H.innerIndexPtr(), static_cast<std::size_t>(H.nonZeros())) &&
+      same_array(s.ho_outer, H_O.outerIndexPtr(), static_cast<std::size_t>(H_O.outerSize()) + 1) &&
+      same_array(s.ho_inner, H_O.innerIndexPtr(), static_cast<std::size_t>(H_O.nonZeros()));
+  if (!same_pattern) s.analyse_pattern(H, H_O);
+
+  const std::size_t nnz_h = static_cast<std::size_t>(H.nonZeros());
+  const std::size_t nnz_o = static_cast<std::size_t>(H_O.nonZeros());
+  s.ensure(s.h_value, sizeof(double) * (nnz_h + nnz_o));
+  double* hv = s.h_value.data<double>();
+  for (std::size_t p = 0; p < nnz_h; ++p) hv[s.value_slot[p]] = H.valuePtr()[p];
+  for (std::size_t p = 0; p < nnz_o; ++p) hv[s.value_slot[nnz_h + p]] = H_O.valuePtr()[p];
+  s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n));
+  s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m));
+
+  s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
+
+  const double* out = s.result.data<double>();
+  for (Index c = 0; c < m; ++c) {
+    for (Index r = 0; r < m; ++r) W(r, c) = out[r + cols * c];
+    for (Index r = 0; r < k; ++r) W_O(r, c) = out[m + r + cols * c];
+  }
+}
+
+double VulkanComplianceBackend::last_gpu_time_ms() const { return m_impl->last_total_ms; }
+double VulkanComplianceBackend::last_solve_time_ms() const { return m_impl->last_solve_ms; }
+std::size_t VulkanComplianceBackend::buffer_allocation_count() const { return m_impl->allocations; }
+std::size_t VulkanComplianceBackend::pattern_analysis_count() const { return m_impl->pattern_analyses; }
+std::size_t VulkanComplianceBackend::device_bytes() const {
+  const Impl& s = *m_impl;
+  std::size_t total = 0;
+  for (const auto* b : {&s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
+                        &s.reach_ptr, &s.reach, &s.x, &s.result})
+    total += b->size();
+  return total;
+}
+void VulkanComplianceBackend::inject_fault_for_test(InjectedFault fault) { m_impl->fault = fault; }
+
+}  // namespace isoneedle::gpu

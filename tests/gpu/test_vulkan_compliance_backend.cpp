@@ -1,0 +1,421 @@
+// VulkanComplianceBackend against references: W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5)
+// on seeded random SPD systems, with LDLᵀ and LLᵀ factors, the validation layer on, and zero
+// validation errors required at the end of every test. Also buffer reuse and the failure paths.
+#include <gtest/gtest.h>
+
+#include <Eigen/SparseCholesky>
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <numeric>
+#include <random>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/gpu/vulkan_compliance_backend.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "support/seeded.hpp"
+
+namespace isoneedle::gpu {
+namespace {
+
+bool cpu_only() {
+  const char* v = std::getenv("ISONEEDLE_CPU_ONLY");
+  return v != nullptr && std::strcmp(v, "1") == 0;
+}
+
+/// A 3-D grid of nodes with 3 DOFs each, neighbours coupled by random 3×3 blocks, made SPD by
+/// diagonal dominance: the sparsity of a tetrahedral FE stiffness plus mass term.
+SparseMatrix random_spd(int nx, int ny, int nz, std::mt19937& rng) {
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const int nodes = nx * ny * nz;
+  const int n = 3 * nodes;
+  auto id = [&](int i, int j, int k) { return (k * ny + j) * nx + i; };
+  Triplets t;
+  VectorX row_sum = VectorX::Zero(n);
+  for (int k = 0; k < nz; ++k)
+    for (int j = 0; j < ny; ++j)
+      for (int i = 0; i < nx; ++i)
+        for (int dk = 0; dk <= 1; ++dk)
+          for (int dj = -1; dj <= 1; ++dj)
+            for (int di = -1; di <= 1; ++di) {
+              const int a = id(i, j, k);
+              const int ii = i + di, jj = j + dj, kk = k + dk;
+              if (ii < 0 || jj < 0 || ii >= nx || jj >= ny || kk >= nz) continue;
+              const int b = id(ii, jj, kk);
+              if (b <= a) continue;
+              for (int r = 0; r < 3; ++r)
+                for (int c = 0; c < 3; ++c) {
+                  const double v = u(rng);
+                  t.emplace_back(3 * a + r, 3 * b + c, v);
+                  t.emplace_back(3 * b + c, 3 * a + r, v);
+                  row_sum[3 * a + r] += std::abs(v);
+                  row_sum[3 * b + c] += std::abs(v);
+                }
+            }
+  for (int i = 0; i < n; ++i) t.emplace_back(i, i, row_sum[i] + 0.5 + 0.5 * (u(rng) + 1.0));
+  SparseMatrix A(n, n);
+  A.setFromTriplets(t.begin(), t.end());
+  return A;
+}
+
+/// `rows by n` constraint rows: each couples 4 random nodes with barycentric-like weights along a
+/// random direction (a tissue point), as the needle–tissue rows of DESIGN.md §4 do.
+SparseMatrix random_constraints(int rows, int n, std::mt19937& rng) {
+  std::uniform_int_distribution<int> node(0, n / 3 - 1);
+  std::uniform_real_distribution<double> u(0.05, 1.0);
+  std::normal_distribution<double> g;
+  Triplets t;
+  for (int r = 0; r < rows; ++r) {
+    Vec3 dir(g(rng), g(rng), g(rng));
+    dir.normalize();
+    for (int v = 0; v < 4; ++v) {
+      const int nd = node(rng);
+      const double w = u(rng);
+      for (int d = 0; d < 3; ++d) t.emplace_back(r, 3 * nd + d, w * dir[d]);
+    }
+  }
+  SparseMatrix H(rows, n);
+  H.setFromTriplets(t.begin(), t.end());
+  return H;
+}
+
+/// `rows by n` objective selector: one DOF per row (H_O = Ī_O, paper §III-C).
+SparseMatrix random_selector(int rows, int n, std::mt19937& rng) {
+  std::uniform_int_distribution<int> dof(0, n - 1);
+  Triplets t;
+  for (int r = 0; r < rows; ++r) t.emplace_back(r, dof(rng), 1.0);
+  SparseMatrix H(rows, n);
+  H.setFromTriplets(t.begin(), t.end());
+  return H;
+}
+
+/// SparseFactor of A with the given permutation (B = P A Pᵀ, B(k,l) = A(perm[k], perm[l])),
+/// factorized by Eigen's simplicial LDLᵀ / LLᵀ without further ordering.
+SparseFactor eigen_factor(const SparseMatrix& A, const std::vector<int>& perm, bool ldlt) {
+  const int n = static_cast<int>(A.rows());
+  std::vector<int> inv(n);
+  for (int k = 0; k < n; ++k) inv[perm[k]] = k;
+  Triplets t;
+  for (int j = 0; j < n; ++j)
+    for (SparseMatrix::InnerIterator it(A, j); it; ++it) t.emplace_back(inv[it.row()], inv[j], it.value());
+  SparseMatrix B(n, n);
+  B.setFromTriplets(t.begin(), t.end());
+
+  SparseFactor f;
+  f.n = n;
+  f.perm = perm;
+  std::vector<std::vector<std::pair<int, double>>> cols(n);
+  if (ldlt) {
+    Eigen::SimplicialLDLT<SparseMatrix, Eigen::Lower, Eigen::NaturalOrdering<int>> solver(B);
+    EXPECT_EQ(solver.info(), Eigen::Success);
+    const SparseMatrix L = solver.matrixL().nestedExpression();
+    for (int j = 0; j < n; ++j)
+      for (SparseMatrix::InnerIterator it(L, j); it; ++it)
+        if (it.row() > j) cols[j].emplace_back(static_cast<int>(it.row()), it.value());
+    const VectorX D = solver.vectorD();  // returned by value
+    f.diagonal.assign(D.data(), D.data() + n);
+    for (int j = 0; j < n; ++j) cols[j].insert(cols[j].begin(), {j, 1.0});
+  } else {
+    Eigen::SimplicialLLT<SparseMatrix, Eigen::Lower, Eigen::NaturalOrdering<int>> solver(B);
+    EXPECT_EQ(solver.info(), Eigen::Success);
+    const SparseMatrix L = solver.matrixL().nestedExpression();
+    for (int j = 0; j < n; ++j) {
+      for (SparseMatrix::InnerIterator it(L, j); it; ++it)
+        if (it.row() > j) cols[j].emplace_back(static_cast<int>(it.row()), it.value());
+      cols[j].insert(cols[j].begin(), {j, L.coeff(j, j)});
+    }
+  }
+  f.col_ptr.assign(1, 0);
+  f.parent.assign(n, -1);
+  for (int j = 0; j < n; ++j) {
+    std::sort(cols[j].begin() + 1, cols[j].end());
+    if (cols[j].size() > 1) f.parent[j] = cols[j][1].first;
+    for (const auto& [r, v] : cols[j]) {
+      f.row_index.push_back(r);
+      f.values.push_back(v);
+    }
+    f.col_ptr.push_back(static_cast<int>(f.row_index.size()));
+  }
+  return f;
+}
+
+std::vector<int> amd_permutation(const SparseMatrix& A) {
+  Eigen::AMDOrdering<int> amd;
+  Eigen::PermutationMatrix<Eigen::Dynamic, Eigen::Dynamic, int> P;
+  amd(A.selfadjointView<Eigen::Lower>(), P);  // either P or P⁻¹: any permutation is a valid P
+  return std::vector<int>(P.indices().data(), P.indices().data() + A.rows());
+}
+
+std::vector<int> random_permutation(int n, std::mt19937& rng) {
+  std::vector<int> p(n);
+  std::iota(p.begin(), p.end(), 0);
+  std::shuffle(p.begin(), p.end(), rng);
+  return p;
+}
+
+/// Reference by an independent sparse solve: Y = A⁻¹ Hᵀ, W = H Y, W_O = H_O Y.
+void reference(const SparseMatrix& A, const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) {
+  Eigen::SimplicialLLT<SparseMatrix> llt(A);
+  ASSERT_EQ(llt.info(), Eigen::Success);
+  const MatrixX Y = llt.solve(MatrixX(H.transpose()));
+  W = H * Y;
+  W_O = H_O * Y;
+}
+
+double relative_difference(const MatrixX& a, const MatrixX& b) {
+  if (a.size() == 0 && b.size() == 0) return 0.0;
+  return (a - b).cwiseAbs().maxCoeff() / std::max(b.cwiseAbs().maxCoeff(), 1e-300);
+}
+
+class VulkanBackendTest : public ::testing::Test {
+protected:
+  void SetUp() override {
+    bool usable = false;
+    for (const auto& d : list_devices()) usable = usable || d.usable;
+    if (!usable) {
+      if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1 and no usable Vulkan device: GPU test skipped";
+      FAIL() << "no usable Vulkan device (fp64 + bufferDeviceAddress); set ISONEEDLE_CPU_ONLY=1 to skip GPU tests";
+    }
+    ContextOptions o;
+    o.validation = true;
+    m_context = std::make_shared<VulkanContext>(o);
+    VulkanBackendOptions b;
+    b.solve_workgroup_size = 32;
+    m_backend = std::make_unique<VulkanComplianceBackend>(m_context, b);
+  }
+  void TearDown() override {
+    if (!m_context) return;
+    m_backend.reset();
+    EXPECT_EQ(m_context->validation_error_count(), 0u) << [&] {
+      std::string all;
+      for (const auto& msg : m_context->validation_error_messages()) all += msg + "\n";
+      return all;
+    }();
+  }
+  std::shared_ptr<VulkanContext> m_context;
+  std::unique_ptr<VulkanComplianceBackend> m_backend;
+};
+
+struct Case {
+  int nx, ny, nz, m, k;
+  bool ldlt;
+  bool amd;
+};
+
+class VulkanBackendCases : public VulkanBackendTest, public ::testing::WithParamInterface<Case> {};
+
+TEST_P(VulkanBackendCases, MatchesIndependentSparseReference) {
+  const Case c = GetParam();
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(c.nx, c.ny, c.nz, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(c.m, n, rng);
+  const SparseMatrix H_O = random_selector(c.k, n, rng);
+  const auto perm = c.amd ? amd_permutation(A) : random_permutation(n, rng);
+  m_backend->set_factor(eigen_factor(A, perm, c.ldlt));
+  MatrixX W, W_O, W_ref, W_O_ref;
+  m_backend->compute(H, H_O, W, W_O);
+  reference(A, H, H_O, W_ref, W_O_ref);
+  ASSERT_EQ(W.rows(), c.m);
+  ASSERT_EQ(W.cols(), c.m);
+  ASSERT_EQ(W_O.rows(), c.k);
+  ASSERT_EQ(W_O.cols(), c.m);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10) << "n = " << n;
+  if (c.k > 0) EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << "n = " << n;
+  EXPECT_EQ(W, W.transpose()) << "W must be exactly symmetric";
+  EXPECT_TRUE(std::isfinite(m_backend->last_gpu_time_ms()));
+  EXPECT_GE(m_backend->last_gpu_time_ms(), 0.0);
+}
+
+INSTANTIATE_TEST_SUITE_P(RandomSpd, VulkanBackendCases,
+                         ::testing::Values(Case{3, 3, 3, 5, 2, true, false}, Case{3, 3, 3, 5, 2, false, false},
+                                           Case{6, 6, 6, 40, 8, true, true}, Case{6, 6, 6, 40, 8, false, true},
+                                           Case{9, 9, 8, 100, 20, true, true}, Case{9, 9, 8, 100, 20, false, true}),
+                         [](const auto& info) {
+                           const Case& c = info.param;
+                           return "n" + std::to_string(3 * c.nx * c.ny * c.nz) + "_m" + std::to_string(c.m) + "_k" +
+                                  std::to_string(c.k) + (c.ldlt ? "_ldlt" : "_llt") + (c.amd ? "_amd" : "_random");
+                         });
+
+TEST_F(VulkanBackendTest, NameNamesTheDevice) {
+  EXPECT_EQ(m_backend->name(), "vulkan (" + m_context->device_info().name + ")");
+}
+
+TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(5, 5, 4, rng);
+  const int n = static_cast<int>(A.rows());
+  SparseMatrix H = random_constraints(12, n, rng);
+  const SparseMatrix H_O = random_selector(3, n, rng);
+  const auto perm = amd_permutation(A);
+  MatrixX W, W_O, W_ref, W_O_ref;
+  m_backend->set_factor(eigen_factor(A, perm, true));
+  m_backend->compute(H, H_O, W, W_O);
+  const std::size_t allocations = m_backend->buffer_allocation_count();
+  const std::size_t analyses = m_backend->pattern_analysis_count();
+  EXPECT_EQ(analyses, 1u);
+
+  // Next step: new values, same patterns.
+  const SparseMatrix A2 = 2.0 * A;
+  for (int p = 0; p < H.nonZeros(); ++p) H.valuePtr()[p] *= 1.0 + 0.1 * std::sin(p);
+  m_backend->set_factor(eigen_factor(A2, perm, true));
+  m_backend->compute(H, H_O, W, W_O);
+  reference(A2, H, H_O, W_ref, W_O_ref);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
+  EXPECT_EQ(m_backend->buffer_allocation_count(), allocations) << "equal sizes must allocate nothing";
+  EXPECT_EQ(m_backend->pattern_analysis_count(), analyses);
+
+  // A new constraint set (pattern change, fewer rows): analysed again, still no allocation.
+  const SparseMatrix H3 = random_constraints(8, n, rng);
+  m_backend->compute(H3, H_O, W, W_O);
+  reference(A2, H3, H_O, W_ref, W_O_ref);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
+  EXPECT_EQ(m_backend->pattern_analysis_count(), analyses + 1);
+  EXPECT_EQ(m_backend->buffer_allocation_count(), allocations);
+}
+
+TEST_F(VulkanBackendTest, HandlesNoObjectivesAndEmptyConstraintRows) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(4, 3, 3, rng);
+  const int n = static_cast<int>(A.rows());
+  SparseMatrix H = random_constraints(6, n, rng);
+  H.prune([](Index row, Index, double) { return row != 2; });  // row 2 couples nothing
+  const SparseMatrix H_O(0, n);
+  m_backend->set_factor(eigen_factor(A, amd_permutation(A), false));
+  MatrixX W, W_O, W_ref, W_O_ref;
+  m_backend->compute(H, H_O, W, W_O);
+  reference(A, H, H_O, W_ref, W_O_ref);
+  EXPECT_EQ(W_O.rows(), 0);
+  EXPECT_EQ(W_O.cols(), 6);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_EQ(W.row(2).cwiseAbs().maxCoeff(), 0.0);
+}
+
+TEST_F(VulkanBackendTest, RejectsMalformedFactorAndCallOrder) {
+  const SparseMatrix H(1, 3);
+  MatrixX W, W_O;
+  EXPECT_THROW(m_backend->compute(H, SparseMatrix(0, 3), W, W_O), ContractViolation);
+  SparseFactor f;
+  f.n = 2;
+  f.perm = {0, 1};
+  f.col_ptr = {0, 2, 3};
+  f.row_index = {1, 0, 1};  // column 0 does not start with its diagonal
+  f.values = {0.5, 1.0, 1.0};
+  f.parent = {1, -1};
+  EXPECT_THROW(m_backend->set_factor(f), InputError);
+  f.row_index = {0, 1, 1};
+  f.perm = {0, 0};
+  EXPECT_THROW(m_backend->set_factor(f), InputError);
+}
+
+TEST_F(VulkanBackendTest, InjectedFenceTimeoutThrowsAndTheNextStepRecovers) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(4, 4, 3, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(10, n, rng);
+  const SparseMatrix H_O = random_selector(2, n, rng);
+  m_backend->set_factor(eigen_factor(A, amd_permutation(A), true));
+  MatrixX W, W_O, W_ref, W_O_ref;
+  m_backend->inject_fault_for_test(InjectedFault::fence_timeout);
+  try {
+    m_backend->compute(H, H_O, W, W_O);
+    ADD_FAILURE() << "expected VulkanError(VK_TIMEOUT)";
+  } catch (const VulkanError& e) {
+    EXPECT_TRUE(e.timed_out()) << e.what();
+    EXPECT_EQ(e.call(), "vkWaitForFences");
+  }
+  m_backend->compute(H, H_O, W, W_O);
+  reference(A, H, H_O, W_ref, W_O_ref);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+}
+
+TEST_F(VulkanBackendTest, ZeroDeadlineTimesOutOrCompletesButNeverReturnsStaleData) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(6, 6, 5, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(40, n, rng);
+  const SparseMatrix H_O = random_selector(4, n, rng);
+  m_backend->set_factor(eigen_factor(A, amd_permutation(A), true));
+  MatrixX W, W_O, W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  m_context->set_fence_timeout(std::chrono::nanoseconds(0));  // a real vkWaitForFences deadline
+  bool completed = false;
+  try {
+    m_backend->compute(H, H_O, W, W_O);
+    completed = true;
+  } catch (const VulkanError& e) {
+    EXPECT_TRUE(e.timed_out()) << e.what();
+  }
+  if (completed) EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  m_context->set_fence_timeout(std::chrono::seconds(5));
+  m_backend->compute(H, H_O, W, W_O);  // waits for the abandoned submission first
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
+}
+
+TEST_F(VulkanBackendTest, InjectedDeviceLossIsReportedAndSticky) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(3, 3, 3, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(4, n, rng);
+  m_backend->set_factor(eigen_factor(A, amd_permutation(A), true));
+  MatrixX W, W_O;
+  m_backend->inject_fault_for_test(InjectedFault::device_lost);
+  try {
+    m_backend->compute(H, SparseMatrix(0, n), W, W_O);
+    ADD_FAILURE() << "expected VulkanError(VK_ERROR_DEVICE_LOST)";
+  } catch (const VulkanError& e) {
+    EXPECT_TRUE(e.device_lost()) << e.what();
+  }
+  try {
+    m_backend->compute(H, SparseMatrix(0, n), W, W_O);
+    ADD_FAILURE() << "a lost backend must keep failing";
+  } catch (const VulkanError& e) {
+    EXPECT_TRUE(e.device_lost()) << e.what();
+  }
+}
+
+/// CHOLMOD's factors (simplicial LDLᵀ and supernodal LLᵀ, explicit supernode zeros included)
+/// against CHOLMOD's own solve: the factor_view() → GPU path end to end.
+class VulkanBackendCholmod : public VulkanBackendTest, public ::testing::WithParamInterface<host::FactorKind> {};
+
+TEST_P(VulkanBackendCholmod, MatchesCholmodSolve) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(8, 8, 8, rng);  // 1536 DOFs
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(60, n, rng);
+  const SparseMatrix H_O = random_selector(10, n, rng);
+  host::CholmodFactorization chol({.kind = GetParam()});
+  chol.factorize(A);
+  m_backend->set_factor(chol.factor_view());
+  MatrixX W, W_O;
+  m_backend->compute(H, H_O, W, W_O);
+  const MatrixX Y = chol.solve(MatrixX(H.transpose()));
+  const MatrixX W_ref = H * Y;
+  const MatrixX W_O_ref = H_O * Y;
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
+
+  // The CPU reference backend (the oracle of DESIGN.md §5) on the same factor.
+  host::CpuComplianceBackend cpu;
+  cpu.set_factor(chol.factor_view());
+  MatrixX W_cpu, W_O_cpu;
+  cpu.compute(H, H_O, W_cpu, W_O_cpu);
+  EXPECT_LE(relative_difference(W, W_cpu), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_cpu), 1e-10);
+}
+
+INSTANTIATE_TEST_SUITE_P(Kinds, VulkanBackendCholmod,
+                         ::testing::Values(host::FactorKind::simplicial_ldlt, host::FactorKind::supernodal_llt),
+                         [](const auto& info) {
+                           return info.param == host::FactorKind::simplicial_ldlt ? std::string("simplicial_ldlt")
+                                                                                  : std::string("supernodal_llt");
+                         });
+
+}  // namespace
+}  // namespace isoneedle::gpu

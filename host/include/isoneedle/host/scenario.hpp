@@ -1,0 +1,131 @@
+#pragma once
+/// The one scenario format (JSON with comments): what a simulation run is made of.
+/// Schema and examples: docs/scenario.md, scenarios/*.jsonc. Lengths are metres unless a field says
+/// otherwise; mesh files carry no unit, each mesh declares one (`unit`: "m", "cm" or "mm").
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "isoneedle/core/corotational_membrane.hpp"
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+#include "isoneedle/core/implicit_euler.hpp"
+#include "isoneedle/core/needle.hpp"
+#include "isoneedle/core/types.hpp"
+
+namespace isoneedle::host {
+
+/// Where a mesh comes from and how it is placed: world = rotation · (scale · unit · file) + translation.
+struct MeshPlacement {
+  std::filesystem::path file;       ///< absolute, resolved against the scenario file's folder
+  double unit = 1.0;                ///< metres per file unit ("m" 1, "cm" 0.01, "mm" 0.001)
+  double scale = 1.0;               ///< extra uniform scale
+  Quat rotation = Quat::Identity(); ///< from `rotation_deg` [rx, ry, rz] (applied x, then y, then z) or `quaternion_wxyz`
+  Vec3 translation = Vec3::Zero();  ///< m
+};
+
+/// A set of nodes, in world coordinates after placement: every node inside an axis-aligned box,
+/// or the nodes of elements with a physical region tag, or explicit 0-based node indices.
+struct NodeSelector {
+  enum class Kind { none, box, region, nodes } kind = Kind::none;
+  Vec3 box_min = Vec3::Zero(), box_max = Vec3::Zero();  ///< m
+  int region = 0;
+  std::vector<Index> nodes;
+};
+
+/// Respiration: a prescribed periodic displacement of the attachment nodes,
+/// u(t) = amplitude · ½ (1 − cos(2π t / period + phase)).
+struct Respiration {
+  NodeSelector nodes;
+  Vec3 amplitude = Vec3::Zero();  ///< m (cranio-caudal, 10–20 mm typical)
+  double period = 4.0;            ///< s
+  double phase = 0.0;             ///< rad; trials differ by phase
+};
+
+/// A volumetric organ or phantom (corotational tetrahedra).
+struct TissueSpec {
+  std::string name;
+  MeshPlacement mesh;
+  TetrahedronMaterial material{8e3, 0.4, 1000.0};
+  NodeSelector fixed;
+  std::optional<Respiration> respiration;
+};
+
+/// The skin membrane (corotational triangles) over the insertion site.
+struct SkinSpec {
+  MeshPlacement mesh;
+  MembraneMaterial material{20e3, 0.3, 2e-3, 1100.0};
+  NodeSelector fixed;  ///< e.g. its border
+};
+
+/// The needle, placed with its base at `base` pointing along `direction` (base → tip).
+struct NeedleSpec {
+  NeedleParameters parameters;
+  Vec3 base = Vec3::Zero();          ///< m
+  Vec3 direction = Vec3::UnitZ();    ///< unit after normalisation
+};
+
+/// The robot's end effector: rate limits, and the open-loop motion used when no controller runs:
+/// insertion along the needle's initial axis at `insertion_speed` from `start_time` until
+/// `insertion_depth` has been travelled.
+struct RobotSpec {
+  double max_linear_speed = 0.05;   ///< m/s (paper: 50 mm/s)
+  double max_angular_speed = 0.2;   ///< rad/s (paper: 0.2 rad/s)
+  double insertion_speed = 0.005;   ///< m/s
+  double start_time = 0.0;          ///< s
+  double insertion_depth = 0.05;    ///< m
+};
+
+/// Needle–tissue interaction laws (DESIGN.md §4, docs/constraints.md).
+struct InteractionSpec {
+  double constraint_spacing = 0.01;  ///< m of tip travel between shaft coupling points (paper: 10 mm)
+  double puncture_force = 1.0;       ///< N: the tip contact force at which the surface is punctured
+  double friction = 0.0;             ///< axial friction coefficient at coupling points (0: none)
+  double contact_distance = 0.002;   ///< m: tip–surface proximity that activates the contact row
+};
+
+/// The planned trajectory (polyline through `points`, m) and its moving target, which advances
+/// along it from the first point at `target_speed` (m/s); 0 keeps it at the last point.
+struct TrajectorySpec {
+  std::vector<Vec3> points;
+  double target_speed = 0.0;
+  /// Optional: the target is carried by a tissue (material point), e.g. a tumour.
+  std::string target_tissue;
+};
+
+struct ConstraintSolverSpec {
+  int max_iterations = 200;
+  double tolerance = 1e-10;
+  double time_limit_ms = 5.0;
+};
+
+struct OutputSpec {
+  bool vtu = false;      ///< write VTU/PVD frames
+  int frames_every = 5;  ///< steps between frames
+};
+
+struct Scenario {
+  std::string name;
+  std::filesystem::path source;  ///< the scenario file
+  double duration = 1.0;         ///< s
+  ImplicitEulerParameters integration;  ///< time_step, rayleigh_mass, rayleigh_stiffness, gravity
+  std::vector<TissueSpec> tissues;
+  std::optional<SkinSpec> skin;
+  NeedleSpec needle;
+  RobotSpec robot;
+  InteractionSpec interaction;
+  std::optional<TrajectorySpec> trajectory;
+  ConstraintSolverSpec solver;
+  OutputSpec output;
+};
+
+/// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths
+/// are resolved against the file's folder. Throws InputError whose where() is "file:/json/path"
+/// (e.g. "gel.jsonc:/tissues/0/material/poisson_ratio") and whose message says what was expected;
+/// unknown fields are errors (typos must not be silently ignored); a JSON syntax error names the
+/// line and column.
+Scenario load_scenario(const std::filesystem::path& file);
+/// Same, from text (`name` is used in messages; relative paths resolve against `base_dir`).
+Scenario parse_scenario(const std::string& text, const std::string& name, const std::filesystem::path& base_dir);
+
+}  // namespace isoneedle::host

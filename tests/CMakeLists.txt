@@ -24,3 +24,7 @@ isoneedle_add_tests(host isoneedle::host CHOLMOD::CHOLMOD nlohmann_json::nlohman
 if(TARGET isoneedle_gpu)
   isoneedle_add_tests(gpu isoneedle::gpu isoneedle::host)
 endif()
+option(ISONEEDLE_BUILD_FUZZERS "Build the libFuzzer targets of the mesh readers (clang++ only)" OFF)
+if(ISONEEDLE_BUILD_FUZZERS)
+  add_subdirectory(fuzz)
+endif()

@@ -9,6 +9,11 @@ void add_mesh_commands(CLI::App& app);
 /// `isoneedle demo`: the foundation demo (needle cantilever, tissue block under gravity).
 void add_demo_command(CLI::App& app);
 
+/// `isoneedle run SCENARIO` and `isoneedle export-system SCENARIO --step K`.
+void add_run_commands(CLI::App& app);
+/// `isoneedle info`: version, BLAS, Vulkan devices.
+void add_info_command(CLI::App& app);
+
 /// Exit code for bad input (a file, a scenario, a parameter); 1 is reserved for internal errors.
 inline constexpr int exit_bad_input = 2;
 

@@ -12,6 +12,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   isoneedle::cli::add_demo_command(app);
   isoneedle::cli::add_mesh_commands(app);
+  isoneedle::cli::add_run_commands(app);
+  isoneedle::cli::add_info_command(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

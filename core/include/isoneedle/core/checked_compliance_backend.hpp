@@ -1,0 +1,61 @@
+#pragma once
+/// Decorators over the compliance-backend interface: a cross-check of two backends, and a
+/// fallback that keeps a simulation going when the primary backend fails.
+#include <memory>
+#include <string>
+
+#include "isoneedle/core/compliance_backend.hpp"
+
+namespace isoneedle {
+
+/// Maximum absolute and relative (to the reference's max |entry|) difference of one output.
+struct PrecisionReport {
+  double max_absolute = 0;
+  double max_relative = 0;
+  void merge(const PrecisionReport& other);
+};
+
+/// Runs `tested` and `reference` on the same input and records how far `tested`'s W and W_O are
+/// from the reference (VkFFT-style precision report). The reference's results are returned.
+class CheckedComplianceBackend final : public ComplianceBackend {
+public:
+  CheckedComplianceBackend(std::unique_ptr<ComplianceBackend> tested, std::unique_ptr<ComplianceBackend> reference);
+  std::string name() const override;
+  void set_factor(const SparseFactor& factor) override;
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
+
+  /// Differences of the last compute() call, and the worst over all calls.
+  const PrecisionReport& last_W() const { return m_last_W; }
+  const PrecisionReport& last_W_O() const { return m_last_W_O; }
+  const PrecisionReport& worst_W() const { return m_worst_W; }
+  const PrecisionReport& worst_W_O() const { return m_worst_W_O; }
+
+private:
+  std::unique_ptr<ComplianceBackend> m_tested, m_reference;
+  MatrixX m_W, m_W_O;
+  PrecisionReport m_last_W, m_last_W_O, m_worst_W, m_worst_W_O;
+};
+
+/// Uses `primary` until it throws an isoneedle::Error (no device, out of memory, device lost, fence
+/// timeout), then switches for good to `fallback`, repeating the failed call on it so the step is
+/// not lost. `failure()` says why, empty while the primary works.
+class FallbackComplianceBackend final : public ComplianceBackend {
+public:
+  FallbackComplianceBackend(std::unique_ptr<ComplianceBackend> primary, std::unique_ptr<ComplianceBackend> fallback);
+  std::string name() const override;
+  void set_factor(const SparseFactor& factor) override;
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
+  bool fell_back() const { return !m_failure.empty(); }
+  const std::string& failure() const { return m_failure; }
+
+private:
+  void fail_over(const std::exception& e);
+  std::unique_ptr<ComplianceBackend> m_primary, m_fallback;
+  SparseFactor m_factor_copy;
+  std::string m_failure;
+};
+
+/// max |a − b| and max |a − b| / max(max |b|, tiny): the precision of `a` against reference `b`.
+PrecisionReport compare(const MatrixX& a, const MatrixX& b);
+
+}  // namespace isoneedle

@@ -1,0 +1,78 @@
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <memory>
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/insertion_run.hpp"
+#include "isoneedle/host/scenario.hpp"
+
+namespace isoneedle::cli {
+namespace {
+
+host::ComplianceBackendFactory backend_factory(const std::string& kind) {
+  host::make_compliance_backend(kind);  // fail early, before meshes are loaded, on a bad name or device
+  return [kind](const std::string&) { return host::make_compliance_backend(kind); };
+}
+
+void progress(const host::StepReport& r, int total) {
+  if (!isatty(fileno(stderr))) return;
+  const int width = 30, done = total ? width * r.step / total : width;
+  std::fprintf(stderr, "\r[%-*s] %d/%d  t=%.2fs  tip-target %.2f mm  %lld rows  %.1f ms/step", width,
+               std::string(static_cast<std::size_t>(done), '#').c_str(), r.step, total, r.time,
+               1e3 * r.tip_target_distance, static_cast<long long>(r.constraint_count), r.times.total());
+  if (r.step == total) std::fprintf(stderr, "\n");
+}
+
+}  // namespace
+
+void add_run_commands(CLI::App& app) {
+  struct RunArgs {
+    std::string scenario, out = "out/run", backend = "cpu";
+    double duration = -1;
+    bool vtu = false;
+  };
+  auto run = std::make_shared<RunArgs>();
+  CLI::App* cmd = app.add_subcommand("run", "Run a scenario (open-loop insertion) and write per-step results");
+  cmd->add_option("scenario", run->scenario, "Scenario file (.json/.jsonc)")->required();
+  cmd->add_option("--out", run->out, "Output folder")->capture_default_str();
+  cmd->add_option("--backend", run->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
+  cmd->add_option("--duration", run->duration, "Simulated time in s (default: the scenario's)");
+  cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
+  cmd->callback([run] {
+    const host::Scenario scenario = host::load_scenario(run->scenario);
+    host::InsertionSimulation simulation(scenario, backend_factory(run->backend));
+    host::RunOptions options;
+    options.out_dir = run->out;
+    options.write_frames = run->vtu;
+    options.duration = run->duration;
+    options.on_step = progress;
+    const nlohmann::json s = host::run_insertion(simulation, options);
+    fmt::print("{}: {} steps on {}; final tip-target distance {:.3f} mm, max {} constraint rows, p50 {:.2f} ms/step\n",
+               scenario.name, s["steps"].get<int>(), s["backend"].get<std::string>(),
+               s["final"]["distance_mm"].get<double>(), s["max_constraints"].get<int>(),
+               s["step_ms"]["p50"].get<double>());
+    fmt::print("results written to {}\n", run->out);
+  });
+
+  struct ExportArgs {
+    std::string scenario, out = "out/system";
+    int step = 1;
+  };
+  auto exp = std::make_shared<ExportArgs>();
+  CLI::App* ex = app.add_subcommand("export-system", "Write A, H, delta, W, lambda of one step as Matrix Market");
+  ex->add_option("scenario", exp->scenario, "Scenario file")->required();
+  ex->add_option("--step", exp->step, "Step number (1-based)")->capture_default_str();
+  ex->add_option("--out", exp->out, "Output folder")->capture_default_str();
+  ex->callback([exp] {
+    host::InsertionSimulation simulation(host::load_scenario(exp->scenario));
+    const nlohmann::json index = host::export_system(simulation, exp->step, exp->out);
+    fmt::print("step {}: {} constraint rows; matrices and index.json written to {}\n", exp->step,
+               index["constraints"].get<long long>(), exp->out);
+  });
+}
+
+}  // namespace isoneedle::cli

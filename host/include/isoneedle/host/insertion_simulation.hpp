@@ -1,0 +1,118 @@
+#pragma once
+/// The direct simulation of a needle insertion: needle held by the end effector, tissues, skin, and
+/// their interaction solved per step by the four-step Lagrange-multiplier method (paper §II, eq. (1)–(2);
+/// DESIGN.md §4). The laws, their parameters and the sign of λ: docs/constraints.md.
+#include <array>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "isoneedle/core/compliance_backend.hpp"
+#include "isoneedle/core/constraint_rows.hpp"
+#include "isoneedle/core/constraint_solver.hpp"
+#include "isoneedle/core/mesh.hpp"
+#include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/simulated_object.hpp"
+
+namespace isoneedle::host {
+
+/// Wall time of each phase of the last step, ms (steady_clock).
+struct PhaseTimes {
+  double free_motion = 0;  ///< assemble + factorize + solve, all objects (Algorithm 1 line 1)
+  double collision = 0;    ///< proximity queries and constraint rows (line 2)
+  double compliance = 0;   ///< W = Σ H A⁻¹ Hᵀ (line 3)
+  double solve = 0;        ///< W λ = δ (line 16)
+  double correction = 0;   ///< dx = dx_free + A⁻¹ Hᵀ λ and integration (line 17)
+  double total() const { return free_motion + collision + compliance + solve + correction; }
+};
+
+/// What one step did and measured.
+struct StepReport {
+  int step = 0;
+  double time = 0;                 ///< s, at the end of the step
+  Vec3 tip = Vec3::Zero();         ///< needle tip position, m
+  Vec3 tip_direction = Vec3::Zero();
+  Vec3 target = Vec3::Zero();      ///< current target on the trajectory, m (tip if none)
+  double tip_target_distance = 0;  ///< m
+  double tip_angle = 0;            ///< rad, tip direction vs trajectory tangent at the target
+  double mean_von_mises = 0;       ///< Pa, mean over all tetrahedra of all tissues
+  Index constraint_count = 0;
+  int contact_rows = 0, tip_rows = 0, shaft_rows = 0, skin_rows = 0;
+  ConstraintSolution solution;
+  double max_bilateral_violation = 0;  ///< m, |g| of bilateral rows after correction (linearized)
+  double insertion_depth = 0;      ///< m travelled by the end effector along the insertion axis
+  PhaseTimes times;
+  std::vector<std::string> events;  ///< e.g. "puncture skin", "coupling point 3 in liver"
+};
+
+/// The matrices of one step, for export and inspection (paper eq. (1)–(2)).
+struct StepSystem {
+  std::vector<std::string> object_names;
+  std::vector<SparseMatrix> A;  ///< per object, `#dofs by #dofs`
+  std::vector<SparseMatrix> H;  ///< per object, `m by #dofs` (columns of fixed DOFs removed)
+  VectorX delta;                ///< `m`
+  MatrixX W;                    ///< `m by m`
+  VectorX lambda;               ///< `m`, N
+};
+
+/// Creates a compliance backend for one object (the CPU reference by default).
+using ComplianceBackendFactory = std::function<std::unique_ptr<ComplianceBackend>(const std::string& object_name)>;
+
+class InsertionSimulation {
+public:
+  /// Loads the meshes and builds every object. Throws InputError for bad meshes or selectors
+  /// that select nothing.
+  explicit InsertionSimulation(const Scenario& scenario, ComplianceBackendFactory backends = {});
+  ~InsertionSimulation();
+  InsertionSimulation(const InsertionSimulation&) = delete;
+  InsertionSimulation& operator=(const InsertionSimulation&) = delete;
+
+  /// One time step: end-effector and respiration motion, free motion, collision and rows,
+  /// compliance, constraint solve, correction, puncture and coupling-point bookkeeping.
+  /// If `system` is given, the step's matrices are copied into it.
+  const StepReport& step(StepSystem* system = nullptr);
+
+  /// The end effector's pose increment for the next step (translation m, rotation vector rad),
+  /// saturated to the robot's rate limits. Replaces the open-loop insertion of the scenario
+  /// for that step (the inverse controller calls this).
+  void command_end_effector(const Vec3& translation, const Vec3& rotation);
+
+  double time() const { return m_time; }
+  int step_count() const { return m_step; }
+  const Scenario& scenario() const { return m_scenario; }
+  const SimulatedObject& needle() const;
+  std::size_t tissue_count() const;
+  const SimulatedObject& tissue(std::size_t i) const;
+  const Mesh& tissue_mesh(std::size_t i) const;  ///< placed in world coordinates, m
+  /// von Mises stress per tetrahedron of tissue i, Pa.
+  VectorX tissue_von_mises(std::size_t i) const;
+  const SimulatedObject* skin() const;
+  /// The skin mesh placed in world coordinates (m), or null without skin.
+  const Mesh* skin_mesh() const;
+  bool skin_punctured() const;
+  bool tissue_punctured(std::size_t i) const;
+  /// Coupling points (world positions, m) of all tissues and the skin, for output.
+  Positions coupling_points() const;
+  const StepReport& last_report() const { return m_report; }
+  std::string backend_name() const;
+
+private:
+  struct Impl;
+  std::unique_ptr<Impl> m_impl;
+  Scenario m_scenario;
+  double m_time = 0;
+  int m_step = 0;
+  StepReport m_report;
+};
+
+/// Applies a placement (unit, scale, rotation, translation) to file-unit vertices: metres, world frame.
+Positions place_vertices(const Positions& file_vertices, const MeshPlacement& placement);
+
+/// 0-based node indices selected by `selector` among `positions` (world, m); `region_nodes` gives
+/// the nodes of elements per region tag (for Kind::region). Throws InputError (where = `where`)
+/// if the selection is empty or a node index is out of range.
+std::vector<Index> select_nodes(const NodeSelector& selector, const Positions& positions, const Mesh& mesh,
+                                const std::string& where);
+
+}  // namespace isoneedle::host

@@ -1,0 +1,497 @@
+#include "isoneedle/host/insertion_simulation.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <numbers>
+#include <optional>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/collision/boundary_faces.hpp"
+#include "isoneedle/core/collision/polyline.hpp"
+#include "isoneedle/core/collision/surface_proximity.hpp"
+#include "isoneedle/core/collision/tetrahedron_locator.hpp"
+#include "isoneedle/core/corotational_membrane.hpp"
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/host/mesh_reader.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+/// Free positions x + dx_free (translations only), `#N by 3`.
+void free_positions(const SimulatedObject& object, Positions& out) {
+  const int d = object.state().dofs_per_node();
+  out = object.state().positions;
+  for (Index i = 0; i < out.rows(); ++i) out.row(i) += object.free_motion().segment<3>(i * d).transpose();
+}
+
+/// A point of the trajectory polyline at arc length `s` from its start (clamped), with its tangent.
+std::pair<Vec3, Vec3> trajectory_point(const std::vector<Vec3>& points, double s) {
+  for (std::size_t k = 0; k + 1 < points.size(); ++k) {
+    const Vec3 d = points[k + 1] - points[k];
+    const double len = d.norm();
+    if (s <= len || k + 2 == points.size()) return {points[k] + std::clamp(s / len, 0.0, 1.0) * d, d / len};
+    s -= len;
+  }
+  return {points.back(), Vec3::UnitZ()};
+}
+
+}  // namespace
+
+Positions place_vertices(const Positions& file_vertices, const MeshPlacement& p) {
+  Positions out(file_vertices.rows(), 3);
+  const Mat3 R = p.rotation.toRotationMatrix();
+  for (Index i = 0; i < file_vertices.rows(); ++i)
+    out.row(i) = (R * (p.scale * p.unit * file_vertices.row(i).transpose()) + p.translation).transpose();
+  return out;
+}
+
+std::vector<Index> select_nodes(const NodeSelector& selector, const Positions& positions, const Mesh& mesh,
+                                const std::string& where) {
+  std::vector<Index> nodes;
+  switch (selector.kind) {
+    case NodeSelector::Kind::none:
+      return nodes;
+    case NodeSelector::Kind::box:
+      for (Index i = 0; i < positions.rows(); ++i) {
+        const Vec3 p = positions.row(i).transpose();
+        if ((p.array() >= selector.box_min.array()).all() && (p.array() <= selector.box_max.array()).all())
+          nodes.push_back(i);
+      }
+      break;
+    case NodeSelector::Kind::region: {
+      std::vector<char> used(static_cast<std::size_t>(positions.rows()), 0);
+      for (Index t = 0; t < mesh.tetrahedra.rows(); ++t)
+        if (mesh.tetrahedron_regions[static_cast<std::size_t>(t)] == selector.region)
+          for (int c = 0; c < 4; ++c) used[static_cast<std::size_t>(mesh.tetrahedra(t, c))] = 1;
+      for (Index f = 0; f < mesh.triangles.rows(); ++f)
+        if (mesh.triangle_regions[static_cast<std::size_t>(f)] == selector.region)
+          for (int c = 0; c < 3; ++c) used[static_cast<std::size_t>(mesh.triangles(f, c))] = 1;
+      for (Index i = 0; i < positions.rows(); ++i)
+        if (used[static_cast<std::size_t>(i)]) nodes.push_back(i);
+      break;
+    }
+    case NodeSelector::Kind::nodes:
+      for (Index i : selector.nodes) {
+        if (i < 0 || i >= positions.rows())
+          throw InputError(where, "node " + std::to_string(i) + " does not exist (mesh has " +
+                                      std::to_string(positions.rows()) + " nodes)");
+        nodes.push_back(i);
+      }
+      break;
+  }
+  if (nodes.empty()) throw InputError(where, "the selector selects no node of the mesh");
+  return nodes;
+}
+
+/// A tissue: its object, world mesh, boundary surface, locator and insertion bookkeeping.
+struct TissueRuntime {
+  std::string name;
+  Mesh mesh;  // world, m
+  const CorotationalTetrahedra* tetrahedra = nullptr;
+  std::unique_ptr<SimulatedObject> object;
+  Triangles surface;
+  std::unique_ptr<SurfaceProximity> proximity;
+  std::unique_ptr<TetrahedronLocator> locator;
+  std::unique_ptr<ComplianceBackend> backend;
+  std::vector<Index> respiration_nodes;
+  std::optional<Respiration> respiration;
+  bool punctured = false;
+  std::vector<PointInTetrahedron> couplings;
+  std::optional<PointInTetrahedron> tip_anchor;  // material point at the tip, start of step
+  double travel_since_coupling = 0;
+  Positions free;  // scratch
+};
+
+struct SkinRuntime {
+  Mesh mesh;
+  std::unique_ptr<SimulatedObject> object;
+  std::unique_ptr<SurfaceProximity> proximity;
+  std::unique_ptr<ComplianceBackend> backend;
+  bool punctured = false;
+  std::optional<PointOnTriangle> entry;
+  Positions free;
+};
+
+struct InsertionSimulation::Impl {
+  std::unique_ptr<SimulatedObject> needle;
+  std::unique_ptr<ComplianceBackend> needle_backend;
+  std::vector<std::unique_ptr<TissueRuntime>> tissues;
+  std::unique_ptr<SkinRuntime> skin;
+  ConstraintRows rows{std::vector<Index>{}};
+  ConstraintSolver solver;
+  Vec3 insertion_axis;
+  double inserted = 0;  // m of open-loop insertion so far
+  std::optional<std::pair<Vec3, Vec3>> command;  // next step's EE increment (translation, rotation)
+  Positions needle_free;
+  std::vector<SparseMatrix> H;
+  VectorX lambda_warm;
+  // Contact rows of this step: (row, surface id: -1 skin, i tissue i, triangle point).
+  struct ContactRow {
+    Index row;
+    int surface;
+    PointOnTriangle point;
+  };
+  std::vector<ContactRow> contacts;
+  std::vector<int> object_of_tissue;
+
+  int skin_object() const { return 1 + static_cast<int>(tissues.size()); }
+  int object_count() const { return 1 + static_cast<int>(tissues.size()) + (skin ? 1 : 0); }
+  SimulatedObject& object(int o) {
+    if (o == 0) return *needle;
+    if (o <= static_cast<int>(tissues.size())) return *tissues[static_cast<std::size_t>(o - 1)]->object;
+    return *skin->object;
+  }
+  ComplianceBackend& backend(int o) {
+    if (o == 0) return *needle_backend;
+    if (o <= static_cast<int>(tissues.size())) return *tissues[static_cast<std::size_t>(o - 1)]->backend;
+    return *skin->backend;
+  }
+};
+
+InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBackendFactory backends)
+    : m_impl(std::make_unique<Impl>()), m_scenario(scenario) {
+  if (!backends) backends = [](const std::string&) { return std::make_unique<CpuComplianceBackend>(); };
+  Impl& s = *m_impl;
+  const ImplicitEulerParameters& integration = scenario.integration;
+
+  // Needle, base node held by the end effector (6 prescribed DOFs).
+  const NeedleSpec& ns = scenario.needle;
+  ObjectState needle_rest = straight_needle_state(ns.base, ns.direction, ns.parameters);
+  s.insertion_axis = ns.direction.normalized();
+  std::vector<std::unique_ptr<ForceField>> needle_fields;
+  needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, ns.parameters)));
+  s.needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration);
+  s.needle->system().fix_node(0);
+  s.needle_backend = backends("needle");
+
+  for (std::size_t i = 0; i < scenario.tissues.size(); ++i) {
+    const TissueSpec& ts = scenario.tissues[i];
+    const std::string where = scenario.source.filename().string() + ":/tissues/" + std::to_string(i);
+    auto t = std::make_unique<TissueRuntime>();
+    t->name = ts.name;
+    t->mesh = read_mesh(ts.mesh.file);
+    if (t->mesh.tetrahedra.rows() == 0) throw InputError(ts.mesh.file.string(), "expected a tetrahedral mesh, found no tetrahedra");
+    t->mesh.vertices = place_vertices(t->mesh.vertices, ts.mesh);
+    if (ts.mesh.rotation.toRotationMatrix().determinant() < 0) throw InputError(where + "/mesh", "rotation must be proper");
+    ObjectState rest;
+    rest.positions = t->mesh.vertices;
+    auto tets = std::make_unique<CorotationalTetrahedra>(t->mesh.vertices, t->mesh.tetrahedra, ts.material);
+    t->tetrahedra = tets.get();
+    std::vector<std::unique_ptr<ForceField>> fields;
+    fields.push_back(std::move(tets));
+    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration);
+    for (Index n : select_nodes(ts.fixed, t->mesh.vertices, t->mesh, where + "/fixed")) t->object->system().fix_node(n);
+    if (ts.respiration) {
+      t->respiration = ts.respiration;
+      t->respiration_nodes = select_nodes(ts.respiration->nodes, t->mesh.vertices, t->mesh, where + "/respiration/nodes");
+      for (Index n : t->respiration_nodes) t->object->system().fix_node(n);
+    }
+    t->surface = boundary_faces(t->mesh.vertices, t->mesh.tetrahedra);
+    t->proximity = std::make_unique<SurfaceProximity>(t->mesh.vertices, t->surface);
+    t->locator = std::make_unique<TetrahedronLocator>(t->mesh.vertices, t->mesh.tetrahedra);
+    t->backend = backends(ts.name);
+    s.tissues.push_back(std::move(t));
+  }
+
+  if (scenario.skin) {
+    const SkinSpec& ks = *scenario.skin;
+    auto k = std::make_unique<SkinRuntime>();
+    k->mesh = read_mesh(ks.mesh.file);
+    if (k->mesh.triangles.rows() == 0) throw InputError(ks.mesh.file.string(), "expected a triangle surface for the skin, found no triangles");
+    k->mesh.vertices = place_vertices(k->mesh.vertices, ks.mesh);
+    ObjectState rest;
+    rest.positions = k->mesh.vertices;
+    std::vector<std::unique_ptr<ForceField>> fields;
+    fields.push_back(std::make_unique<CorotationalMembrane>(k->mesh.vertices, k->mesh.triangles, ks.material));
+    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration);
+    for (Index n : select_nodes(ks.fixed, k->mesh.vertices, k->mesh, scenario.source.filename().string() + ":/skin/fixed"))
+      k->object->system().fix_node(n);
+    k->proximity = std::make_unique<SurfaceProximity>(k->mesh.vertices, k->mesh.triangles);
+    k->backend = backends("skin");
+    s.skin = std::move(k);
+  }
+
+  std::vector<Index> dofs;
+  for (int o = 0; o < s.object_count(); ++o) dofs.push_back(s.object(o).state().dof_count());
+  s.rows = ConstraintRows(dofs);
+  s.H.resize(static_cast<std::size_t>(s.object_count()));
+}
+
+InsertionSimulation::~InsertionSimulation() = default;
+
+void InsertionSimulation::command_end_effector(const Vec3& translation, const Vec3& rotation) {
+  m_impl->command = std::make_pair(translation, rotation);
+}
+
+const StepReport& InsertionSimulation::step(StepSystem* system) {
+  Impl& s = *m_impl;
+  const double h = m_scenario.integration.time_step;
+  const RobotSpec& robot = m_scenario.robot;
+  const InteractionSpec& law = m_scenario.interaction;
+  StepReport report;
+  report.step = m_step + 1;
+  report.time = m_time + h;
+
+  // ---- 1. Prescribed motions and free motion (Algorithm 1 line 1) ----------------------------------
+  auto t0 = Clock::now();
+  Vec3 ee_translation = Vec3::Zero(), ee_rotation = Vec3::Zero();
+  if (s.command) {
+    std::tie(ee_translation, ee_rotation) = *s.command;
+    s.command.reset();
+  } else if (m_time + 0.5 * h >= robot.start_time && s.inserted < robot.insertion_depth) {
+    const double advance = std::min(robot.insertion_speed * h, robot.insertion_depth - s.inserted);
+    ee_translation = advance * s.insertion_axis;
+  }
+  // Rate limits of the robot (paper: 50 mm/s, 0.2 rad/s): scale, never change direction.
+  if (ee_translation.norm() > robot.max_linear_speed * h) ee_translation *= robot.max_linear_speed * h / ee_translation.norm();
+  if (ee_rotation.norm() > robot.max_angular_speed * h) ee_rotation *= robot.max_angular_speed * h / ee_rotation.norm();
+  s.inserted += ee_translation.dot(s.insertion_axis);
+  for (int k = 0; k < 3; ++k) {
+    s.needle->system().set_prescribed_increment(k, ee_translation[k]);
+    s.needle->system().set_prescribed_increment(3 + k, ee_rotation[k]);
+  }
+  for (auto& t : s.tissues) {
+    if (!t->respiration) continue;
+    const Respiration& r = *t->respiration;
+    auto u = [&](double time) { return 0.5 * (1.0 - std::cos(2.0 * std::numbers::pi * time / r.period + r.phase)); };
+    const Vec3 du = (u(m_time + h) - u(m_time)) * r.amplitude;
+    for (Index n : t->respiration_nodes)
+      for (int k = 0; k < 3; ++k) t->object->system().set_prescribed_increment(3 * n + k, du[k]);
+  }
+  for (int o = 0; o < s.object_count(); ++o) s.object(o).compute_free_motion();
+  report.times.free_motion = ms_since(t0);
+
+  // ---- 2. Collision, proximity and constraint rows (line 2) -----------------------------------------
+  t0 = Clock::now();
+  s.rows.clear();
+  s.contacts.clear();
+  free_positions(*s.needle, s.needle_free);
+  const Index tip_node = s.needle_free.rows() - 1;
+  const PointOnNeedle tip_point{tip_node - 1, 1.0};
+  const Vec3 tip_free = s.needle_free.row(tip_node).transpose();
+  const Vec3 tip_axis = (s.needle->state().positions.row(tip_node) - s.needle->state().positions.row(tip_node - 1)).transpose().normalized();
+  auto lateral = [](const Vec3& axis) {
+    const auto [a, b] = orthonormal_complement(axis);
+    return std::array<Vec3, 2>{a, b};
+  };
+  // Tip against a surface not yet punctured: unilateral contact g = n·(tip − q) ≥ 0.
+  auto contact = [&](SurfaceProximity& proximity, const Positions& free, int object, int surface_id) {
+    proximity.update(free);
+    const auto q = proximity.closest_point(tip_free, law.contact_distance + 0.05);
+    if (!q || q->signed_distance > law.contact_distance) return;
+    // Beyond the surface by more than a few mm: the tip is not at this surface (e.g. it passed it
+    // elsewhere); no contact.
+    if (q->signed_distance < -0.01) return;
+    const Vec3 n = q->face_normal;
+    PointOnTriangle p{q->triangle, q->barycentric, {}};
+    for (int c = 0; c < 3; ++c) p.nodes[static_cast<std::size_t>(c)] = proximity.triangles()(q->triangle, c);
+    const Index row = s.rows.add_point_pair_row(RowKind::unilateral, 0, tip_point, tip_free, object, p, q->point, n);
+    s.contacts.push_back({row, surface_id, p});
+    ++report.contact_rows;
+  };
+  if (s.skin) {
+    free_positions(*s.skin->object, s.skin->free);
+    if (!s.skin->punctured) contact(*s.skin->proximity, s.skin->free, s.skin_object(), -1);
+  }
+  for (std::size_t i = 0; i < s.tissues.size(); ++i) {
+    TissueRuntime& t = *s.tissues[i];
+    const int object = 1 + static_cast<int>(i);
+    free_positions(*t.object, t.free);
+    if (!t.punctured) {
+      if (!s.skin || s.skin->punctured) contact(*t.proximity, t.free, object, static_cast<int>(i));
+      continue;
+    }
+    // Tip cutting: laterally, the tip follows the material point it is cutting into.
+    if (t.tip_anchor) {
+      const auto dirs = lateral(tip_axis);
+      s.rows.add_point_coincidence_rows(0, tip_point, tip_free, object, *t.tip_anchor,
+                                        tetrahedron_point_position(t.free, *t.tip_anchor), dirs);
+      report.tip_rows += 2;
+    }
+    // Shaft coupling points: the needle slides through them, 2 rows orthogonal to the needle.
+    for (const PointInTetrahedron& c : t.couplings) {
+      const Vec3 p = tetrahedron_point_position(t.free, c);
+      const PolylinePoint q = closest_point_on_polyline(s.needle_free, p);
+      if (q.segment == tip_node - 1 && q.s >= 1.0 - 1e-9) continue;  // behind the tip: handled by the tip rows
+      const Vec3 axis = (s.needle_free.row(q.segment + 1) - s.needle_free.row(q.segment)).transpose().normalized();
+      const auto dirs = lateral(axis);
+      s.rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, object, c, p, dirs);
+      report.shaft_rows += 2;
+    }
+  }
+  if (s.skin && s.skin->entry) {
+    const Vec3 p = triangle_point_position(s.skin->free, *s.skin->entry);
+    const PolylinePoint q = closest_point_on_polyline(s.needle_free, p);
+    const Vec3 axis = (s.needle_free.row(q.segment + 1) - s.needle_free.row(q.segment)).transpose().normalized();
+    const auto dirs = lateral(axis);
+    s.rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, s.skin_object(), *s.skin->entry, p, dirs);
+    report.skin_rows += 2;
+  }
+  report.times.collision = ms_since(t0);
+
+  // ---- 3. Compliance W = Σ H_n A_n⁻¹ H_nᵀ (line 3) --------------------------------------------------
+  t0 = Clock::now();
+  const Index m = s.rows.size();
+  MatrixX W = MatrixX::Zero(m, m), W_n, W_O;
+  const SparseMatrix no_objectives;
+  for (int o = 0; o < s.object_count(); ++o) {
+    SparseMatrix& H = s.H[static_cast<std::size_t>(o)];
+    s.rows.jacobian(o, H);
+    // A prescribed DOF cannot be moved by a constraint force.
+    const ImplicitEulerSystem& sys = s.object(o).system();
+    H.prune([&](Index, Index col, double) { return !sys.is_fixed(col); });
+    if (m == 0 || H.nonZeros() == 0) continue;
+    ComplianceBackend& backend = s.backend(o);
+    backend.set_factor(s.object(o).factorization().factor_view());
+    backend.compute(H, SparseMatrix(0, H.cols()), W_n, W_O);
+    W += W_n;
+  }
+  report.times.compliance = ms_since(t0);
+
+  // ---- 4. Solve W λ = δ (line 16) ---------------------------------------------------------------------
+  t0 = Clock::now();
+  ConstraintSolverOptions options;
+  options.max_iterations = m_scenario.solver.max_iterations;
+  options.tolerance = m_scenario.solver.tolerance;
+  options.time_limit_ms = m_scenario.solver.time_limit_ms;
+  if (m > 0) {
+    s.solver.solve(W, s.rows.violations(), s.rows.kinds(), s.rows.normal_rows(), s.rows.friction_coefficients(),
+                   options, nullptr, report.solution);
+  } else {
+    report.solution = ConstraintSolution{};
+    report.solution.lambda.resize(0);
+  }
+  report.times.solve = ms_since(t0);
+  report.constraint_count = m;
+  if (m > 0) {
+    const VectorX g_after = W * report.solution.lambda - s.rows.violations();  // linearized g after correction
+    for (Index r = 0; r < m; ++r)
+      if (s.rows.kinds()[static_cast<std::size_t>(r)] == RowKind::bilateral)
+        report.max_bilateral_violation = std::max(report.max_bilateral_violation, std::abs(g_after[r]));
+  }
+  if (system) {
+    system->object_names.clear();
+    system->A.clear();
+    system->H.clear();
+    for (int o = 0; o < s.object_count(); ++o) {
+      system->object_names.push_back(s.object(o).name());
+      system->A.push_back(s.object(o).system_matrix());
+      system->H.push_back(s.H[static_cast<std::size_t>(o)]);
+    }
+    system->delta = s.rows.violations();
+    system->W = W;
+    system->lambda = report.solution.lambda;
+  }
+
+  // ---- 5. Correction dx = dx_free + A⁻¹ Hᵀ λ (line 17) and integration -------------------------------
+  t0 = Clock::now();
+  for (int o = 0; o < s.object_count(); ++o) {
+    SimulatedObject& object = s.object(o);
+    const SparseMatrix& H = s.H[static_cast<std::size_t>(o)];
+    if (m == 0 || H.nonZeros() == 0 || report.solution.lambda.size() != m) {
+      object.finish_step();
+      continue;
+    }
+    const VectorX force = H.transpose() * report.solution.lambda;
+    VectorX correction(object.state().dof_count());
+    object.factorization().solve(force, correction);
+    object.finish_step(correction);
+  }
+  report.times.correction = ms_since(t0);
+
+  // ---- Bookkeeping: puncture, tip anchor, coupling points ----------------------------------------------
+  for (const auto& c : s.contacts) {
+    const double force = report.solution.lambda.size() > c.row ? report.solution.lambda[c.row] : 0.0;
+    if (force < law.puncture_force) continue;
+    if (c.surface < 0) {
+      s.skin->punctured = true;
+      s.skin->entry = c.point;
+      report.events.push_back("puncture skin");
+    } else {
+      s.tissues[static_cast<std::size_t>(c.surface)]->punctured = true;
+      report.events.push_back("puncture " + s.tissues[static_cast<std::size_t>(c.surface)]->name);
+    }
+  }
+  const Vec3 tip = s.needle->state().positions.row(tip_node).transpose();
+  for (auto& tp : s.tissues) {
+    TissueRuntime& t = *tp;
+    if (!t.punctured) continue;
+    t.locator->update(t.object->state().positions);
+    const auto at_tip = t.locator->locate(tip, 1e-9);
+    if (!at_tip) {
+      t.tip_anchor.reset();
+      continue;
+    }
+    PointInTetrahedron anchor{at_tip->tetrahedron, at_tip->barycentric, {}};
+    for (int c = 0; c < 4; ++c) anchor.nodes[static_cast<std::size_t>(c)] = t.mesh.tetrahedra(at_tip->tetrahedron, c);
+    const double travel = t.tip_anchor ? (tip - tetrahedron_point_position(t.object->state().positions, *t.tip_anchor)).dot(tip_axis) : 0.0;
+    t.travel_since_coupling += std::max(0.0, travel);
+    if (t.couplings.empty() || t.travel_since_coupling >= law.constraint_spacing) {
+      t.couplings.push_back(anchor);
+      t.travel_since_coupling = 0.0;
+      report.events.push_back("coupling point " + std::to_string(t.couplings.size()) + " in " + t.name);
+    }
+    t.tip_anchor = anchor;
+  }
+
+  // ---- Metrics -------------------------------------------------------------------------------------------
+  report.tip = tip;
+  report.tip_direction = (tip - s.needle->state().positions.row(tip_node - 1).transpose()).normalized();
+  report.target = tip;
+  if (m_scenario.trajectory) {
+    const TrajectorySpec& tr = *m_scenario.trajectory;
+    double length = 0;
+    for (std::size_t k = 0; k + 1 < tr.points.size(); ++k) length += (tr.points[k + 1] - tr.points[k]).norm();
+    const double along = tr.target_speed > 0 ? std::min(length, tr.target_speed * report.time) : length;
+    const auto [target, tangent] = trajectory_point(tr.points, along);
+    report.target = target;
+    report.tip_angle = std::acos(std::clamp(tangent.dot(report.tip_direction), -1.0, 1.0));
+  }
+  report.tip_target_distance = (report.tip - report.target).norm();
+  double stress_sum = 0;
+  Index tets = 0;
+  for (std::size_t i = 0; i < s.tissues.size(); ++i) {
+    stress_sum += tissue_von_mises(i).sum();
+    tets += s.tissues[i]->mesh.tetrahedra.rows();
+  }
+  report.mean_von_mises = tets ? stress_sum / static_cast<double>(tets) : 0.0;
+  report.insertion_depth = s.inserted;
+
+  m_time = report.time;
+  m_step = report.step;
+  m_report = std::move(report);
+  return m_report;
+}
+
+const SimulatedObject& InsertionSimulation::needle() const { return *m_impl->needle; }
+std::size_t InsertionSimulation::tissue_count() const { return m_impl->tissues.size(); }
+const SimulatedObject& InsertionSimulation::tissue(std::size_t i) const { return *m_impl->tissues.at(i)->object; }
+const Mesh& InsertionSimulation::tissue_mesh(std::size_t i) const { return m_impl->tissues.at(i)->mesh; }
+VectorX InsertionSimulation::tissue_von_mises(std::size_t i) const {
+  const TissueRuntime& t = *m_impl->tissues.at(i);
+  return t.tetrahedra->element_von_mises(t.object->state());
+}
+const SimulatedObject* InsertionSimulation::skin() const { return m_impl->skin ? m_impl->skin->object.get() : nullptr; }
+const Mesh* InsertionSimulation::skin_mesh() const { return m_impl->skin ? &m_impl->skin->mesh : nullptr; }
+bool InsertionSimulation::skin_punctured() const { return m_impl->skin && m_impl->skin->punctured; }
+bool InsertionSimulation::tissue_punctured(std::size_t i) const { return m_impl->tissues.at(i)->punctured; }
+std::string InsertionSimulation::backend_name() const { return m_impl->needle_backend->name(); }
+
+Positions InsertionSimulation::coupling_points() const {
+  std::vector<Vec3> points;
+  for (const auto& t : m_impl->tissues)
+    for (const auto& c : t->couplings) points.push_back(tetrahedron_point_position(t->object->state().positions, c));
+  if (m_impl->skin && m_impl->skin->entry)
+    points.push_back(triangle_point_position(m_impl->skin->object->state().positions, *m_impl->skin->entry));
+  Positions out(static_cast<Index>(points.size()), 3);
+  for (std::size_t k = 0; k < points.size(); ++k) out.row(static_cast<Index>(k)) = points[k].transpose();
+  return out;
+}
+
+}  // namespace isoneedle::host

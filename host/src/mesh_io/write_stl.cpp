@@ -1,0 +1,46 @@
+// ASCII STL writer and the extension dispatch (see mesh_writer.hpp).
+#include <fmt/format.h>
+
+#include <fstream>
+#include <iterator>
+#include <string>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/mesh_writer.hpp"
+
+namespace isoneedle::host {
+
+void write_stl_ascii(const std::filesystem::path& path, const Mesh& mesh) {
+  const Index nv = mesh.vertices.rows();
+  const Index nf = mesh.triangles.rows();
+  ISONEEDLE_ASSERT(nf == 0 || (mesh.triangles.minCoeff() >= 0 && mesh.triangles.maxCoeff() < nv), "triangle index out of range");
+  std::string out;
+  auto it = std::back_inserter(out);
+  out += "solid isoneedle\n";
+  for (Index f = 0; f < nf; ++f) {
+    const Vec3 a = mesh.vertices.row(mesh.triangles(f, 0)).transpose();
+    const Vec3 b = mesh.vertices.row(mesh.triangles(f, 1)).transpose();
+    const Vec3 c = mesh.vertices.row(mesh.triangles(f, 2)).transpose();
+    Vec3 n = (b - a).cross(c - a);
+    if (n.norm() > 0) n.normalize();
+    fmt::format_to(it, "facet normal {} {} {}\n outer loop\n", n.x(), n.y(), n.z());
+    for (const Vec3* p : {&a, &b, &c}) fmt::format_to(it, "  vertex {} {} {}\n", p->x(), p->y(), p->z());
+    out += " endloop\nendfacet\n";
+  }
+  out += "endsolid isoneedle\n";
+  std::ofstream file(path, std::ios::binary);
+  if (!file) throw InputError(path.string(), "cannot open the file for writing");
+  file.write(out.data(), static_cast<std::streamsize>(out.size()));
+  if (!file) throw InputError(path.string(), "writing the STL file failed");
+}
+
+void write_mesh(const std::filesystem::path& path, const Mesh& mesh, bool binary) {
+  const std::string ext = path.extension().string();
+  if (ext == ".vtk") return write_vtk_legacy(path, mesh);
+  if (ext == ".msh") return write_msh22(path, mesh, binary);
+  if (ext == ".stl") return write_stl_ascii(path, mesh);
+  throw InputError(path.string(), "unknown mesh output extension '" + ext + "' (expected .msh, .vtk or .stl)");
+}
+
+}  // namespace isoneedle::host

@@ -1,0 +1,25 @@
+# libFuzzer targets for the mesh readers (configure a separate build dir with clang:
+#   cmake -S . -B build-fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_C_COMPILER=clang
+#         -DISONEEDLE_BUILD_FUZZERS=ON -DISONEEDLE_BUILD_GPU=OFF
+#   cmake --build build-fuzz --target fuzz_read_msh fuzz_read_vtk fuzz_read_vtu fuzz_read_obj
+# and run e.g. build-fuzz/tests/fuzz/fuzz_read_msh -max_total_time=90 corpus_msh tests/data/mesh).
+# The readers are compiled again here with the sanitizers, without the rest of isoneedle::host.
+if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+  message(FATAL_ERROR "ISONEEDLE_BUILD_FUZZERS needs clang++ (libFuzzer)")
+endif()
+file(GLOB ISONEEDLE_FUZZ_READER_SOURCES CONFIGURE_DEPENDS
+  ${PROJECT_SOURCE_DIR}/host/src/mesh_io/read_*.cpp)
+add_library(isoneedle_fuzz_readers STATIC ${ISONEEDLE_FUZZ_READER_SOURCES}
+  ${PROJECT_SOURCE_DIR}/core/src/mesh_check.cpp ${PROJECT_SOURCE_DIR}/core/src/assert.cpp)
+target_include_directories(isoneedle_fuzz_readers PUBLIC
+  ${PROJECT_SOURCE_DIR}/core/include ${PROJECT_SOURCE_DIR}/host/include)
+target_link_libraries(isoneedle_fuzz_readers PUBLIC Eigen3::Eigen)
+target_compile_definitions(isoneedle_fuzz_readers PUBLIC ISONEEDLE_ENABLE_ASSERTS=1)
+target_compile_options(isoneedle_fuzz_readers PUBLIC -g -O1 -fsanitize=fuzzer-no-link,address,undefined
+  -fno-sanitize-recover=undefined)
+target_link_options(isoneedle_fuzz_readers PUBLIC -fsanitize=address,undefined)
+foreach(format msh vtk vtu obj)
+  add_executable(fuzz_read_${format} fuzz_read_${format}.cpp)
+  target_link_libraries(fuzz_read_${format} PRIVATE isoneedle_fuzz_readers)
+  target_link_options(fuzz_read_${format} PRIVATE -fsanitize=fuzzer)
+endforeach()

@@ -1,0 +1,192 @@
+// Mesh writers (MSH 2.2 ASCII/binary, legacy VTK) round-tripped through the readers, and VTU/PVD
+// output checked with an independent reader: Python's meshio (Debian python3-meshio).
+#include <gtest/gtest.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+#include <string>
+
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/mesh_reader.hpp"
+#include "isoneedle/host/mesh_writer.hpp"
+#include "isoneedle/host/vtu_series.hpp"
+#include "support/seeded.hpp"
+
+namespace fs = std::filesystem;
+using namespace isoneedle;
+
+namespace {
+
+fs::path scratch(const std::string& name) {
+  const fs::path dir = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "mesh_writer";
+  fs::create_directories(dir);
+  return dir / name;
+}
+
+/// A small mixed mesh with awkward coordinates (random doubles: every bit matters) and regions.
+Mesh random_mesh(std::mt19937& rng) {
+  std::uniform_real_distribution<double> x(-1e3, 1e3);
+  Mesh m;
+  m.vertices.resize(9, 3);
+  for (Index i = 0; i < m.vertices.rows(); ++i)
+    for (int k = 0; k < 3; ++k) m.vertices(i, k) = x(rng) / 3.0 * std::pow(10.0, static_cast<double>(i % 5) - 2.0);
+  m.tetrahedra.resize(3, 4);
+  m.tetrahedra << 0, 1, 2, 3, 1, 2, 3, 4, 5, 6, 7, 8;
+  m.tetrahedron_regions = {1, 7, 1};
+  m.triangles.resize(2, 3);
+  m.triangles << 0, 1, 2, 6, 7, 8;
+  m.triangle_regions = {2, 3};
+  m.edges.resize(2, 2);
+  m.edges << 0, 8, 4, 5;
+  m.edge_regions = {5, 0};
+  return m;
+}
+
+void expect_same_geometry(const Mesh& a, const Mesh& b) {
+  ASSERT_EQ(a.vertices.rows(), b.vertices.rows());
+  for (Index i = 0; i < a.vertices.rows(); ++i)
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(a.vertices(i, k), b.vertices(i, k)) << "vertex " << i << " coordinate " << k;
+  EXPECT_EQ(a.tetrahedra, b.tetrahedra);
+  EXPECT_EQ(a.triangles, b.triangles);
+  EXPECT_EQ(a.edges, b.edges);
+}
+
+/// Runs `/usr/bin/python3 -c script` and returns its stdout; the test fails if python or meshio is
+/// missing (they are installed by the README's apt command).
+std::string run_python(const std::string& script) {
+  const fs::path script_file = scratch("check.py");
+  std::ofstream(script_file) << script;
+  const std::string command = "/usr/bin/python3 '" + script_file.string() + "' 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) {
+    ADD_FAILURE() << "cannot start /usr/bin/python3";
+    return {};
+  }
+  std::string out;
+  std::array<char, 4096> buffer{};
+  while (std::fgets(buffer.data(), static_cast<int>(buffer.size()), pipe)) out += buffer.data();
+  const int status = pclose(pipe);
+  EXPECT_EQ(status, 0) << "python failed (is python3-meshio installed?):\n" << out;
+  return out;
+}
+
+host::VtuPiece sample_tissue() {
+  Positions rest(5, 3);
+  rest << 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1;
+  Positions current = rest;
+  current(1, 2) = 0.125;  // displacement (0, 0, 0.125) at point 1
+  current(4, 0) = 1.5;
+  Tetrahedra tets(2, 4);
+  tets << 0, 1, 2, 3, 1, 2, 3, 4;
+  VectorX von_mises(2);
+  von_mises << 1234.5, 0.1 + 0.2;  // 0.30000000000000004: needs all 17 digits
+  return host::tissue_piece(rest, current, tets, von_mises);
+}
+
+}  // namespace
+
+TEST(MeshWriter, Msh22AsciiRoundTripIsBitExact) {
+  SEEDED_RNG(rng);
+  Mesh m = random_mesh(rng);
+  const fs::path p = scratch("round_trip_ascii.msh");
+  host::write_msh22(p, m);
+  const Mesh r = host::read_mesh(p);
+  expect_same_geometry(m, r);
+  EXPECT_EQ(r.tetrahedron_regions, m.tetrahedron_regions);
+  EXPECT_EQ(r.triangle_regions, m.triangle_regions);
+  EXPECT_EQ(r.edge_regions, m.edge_regions);
+}
+
+TEST(MeshWriter, Msh22BinaryRoundTripIsBitExact) {
+  SEEDED_RNG(rng);
+  Mesh m = random_mesh(rng);
+  const fs::path p = scratch("round_trip_binary.msh");
+  host::write_msh22(p, m, /*binary=*/true);
+  host::MeshReadInfo info;
+  const Mesh r = host::read_mesh(p, &info);
+  EXPECT_NE(info.format.find("binary"), std::string::npos) << info.format;
+  expect_same_geometry(m, r);
+  EXPECT_EQ(r.tetrahedron_regions, m.tetrahedron_regions);
+  EXPECT_EQ(r.triangle_regions, m.triangle_regions);
+  EXPECT_EQ(r.edge_regions, m.edge_regions);
+}
+
+TEST(MeshWriter, VtkLegacyRoundTripIsBitExact) {
+  SEEDED_RNG(rng);
+  Mesh m = random_mesh(rng);
+  const fs::path p = scratch("round_trip.vtk");
+  host::write_vtk_legacy(p, m);
+  const Mesh r = host::read_mesh(p);
+  // The legacy VTK reader keeps no regions (it stops at CELL_DATA): geometry and counts only.
+  expect_same_geometry(m, r);
+}
+
+TEST(MeshWriter, WriteMeshRejectsUnknownExtension) {
+  Mesh m;
+  EXPECT_THROW(host::write_mesh(scratch("mesh.xyz"), m), InputError);
+}
+
+TEST(MeshWriter, VtuFramesOpenInMeshio) {
+  for (const auto encoding : {host::VtuEncoding::ascii, host::VtuEncoding::base64}) {
+    const fs::path p = scratch(encoding == host::VtuEncoding::ascii ? "tissue_ascii.vtu" : "tissue_base64.vtu");
+    host::VtuPiece piece = sample_tissue();
+    piece.point_data.emplace_back("temperature", VectorX::LinSpaced(5, 10.0, 14.0));
+    host::write_vtu(p, piece, encoding);
+    const std::string out = run_python(
+        "import meshio\n"
+        "m = meshio.read('" + p.string() + "')\n"
+        "print(len(m.points), sum(len(c.data) for c in m.cells), m.cells[0].type)\n"
+        "print(repr(float(m.point_data['displacement'][1][2])), repr(float(m.cell_data['von_mises'][0][1])))\n"
+        "print(repr(float(m.point_data['temperature'][4])), repr(float(m.points[4][0])))\n");
+    EXPECT_EQ(out, "5 2 tetra\n0.125 0.30000000000000004\n14.0 1.5\n") << p;
+    // And our own VTU reader gets the same geometry back.
+    const Mesh r = host::read_mesh(p);
+    EXPECT_EQ(r.vertices, piece.points);
+    EXPECT_EQ(r.tetrahedra, piece.tetrahedra);
+  }
+}
+
+TEST(MeshWriter, NeedleAndConstraintPiecesOpenInMeshio) {
+  Positions nodes(4, 3);
+  nodes << 0, 0, 0, 0, 0, 1, 0, 0.1, 2, 0, 0.3, 3;
+  std::vector<Quat> q(4, Quat::Identity());
+  q[2] = Quat(Eigen::AngleAxisd(0.5 * M_PI, Vec3::UnitZ()));  // frame_x of node 2 becomes +y
+  const fs::path needle = scratch("needle.vtu");
+  host::write_vtu(needle, host::needle_piece(nodes, q));
+  const fs::path points = scratch("constraints.vtu");
+  host::write_vtu(points, host::point_cloud_piece(nodes.topRows(2)));
+  const std::string out = run_python(
+      "import meshio\n"
+      "n = meshio.read('" + needle.string() + "')\n"
+      "print(n.cells[0].type, len(n.cells[0].data), round(float(n.point_data['frame_x'][2][1]), 12),"
+      " round(float(n.point_data['frame_z'][0][2]), 12))\n"
+      "c = meshio.read('" + points.string() + "')\n"
+      "print(c.cells[0].type, len(c.cells[0].data), len(c.points))\n");
+  EXPECT_EQ(out, "line 3 1.0 1.0\nvertex 2 2\n");
+}
+
+TEST(MeshWriter, PvdSeriesListsEveryFrameAndIsValidXml) {
+  const fs::path dir = scratch("series");
+  fs::remove_all(dir);
+  host::VtuSeries series(dir, "tissue");
+  EXPECT_TRUE(fs::exists(series.pvd_path()));  // an empty collection exists before the first frame
+  for (int k = 0; k < 3; ++k) {
+    host::VtuPiece piece = sample_tissue();
+    piece.points *= 1.0 + k;
+    const fs::path frame = series.add_frame(0.25 * k, piece);
+    EXPECT_EQ(frame, dir / "tissue" / ("frame_0000" + std::to_string(k) + ".vtu"));
+  }
+  EXPECT_EQ(series.frame_count(), 3);
+  const std::string out = run_python(
+      "import xml.etree.ElementTree as ET, meshio, os\n"
+      "root = ET.parse('" + series.pvd_path().string() + "').getroot()\n"
+      "sets = root.find('Collection').findall('DataSet')\n"
+      "print(root.get('type'), len(sets), ' '.join(s.get('timestep') for s in sets))\n"
+      "last = meshio.read(os.path.join('" + dir.string() + "', sets[-1].get('file')))\n"
+      "print(float(last.points[1][0]))\n");
+  EXPECT_EQ(out, "Collection 3 0 0.25 0.5\n3.0\n");
+}

@@ -301,9 +301,62 @@ SparseMatrix CholmodFactorization::solve(const SparseMatrix& B, FactorSystem sys
   return SparseMatrix(map);
 }
 
+namespace {
+/// Columns of a supernodal LLᵀ factor read straight from its supernodes into `f`, without
+/// CHOLMOD's conversion (which allocates and copies the whole factor twice): column j = k1 + c of
+/// supernode s holds rows Ls[psi + c ..) and values Lx[psx + c·nsrow + c ..). Relaxed supernodes
+/// carry explicit zeros; they are kept, so the pattern is the same every step. Storage of `f` is
+/// reused when the pattern is unchanged (no allocation per step).
+void supernodal_view(const cholmod_factor& L, SparseFactor& f) {
+  const int n = static_cast<int>(L.n);
+  const auto* super = static_cast<const int*>(L.super);
+  const auto* pi = static_cast<const int*>(L.pi);
+  const auto* px = static_cast<const int*>(L.px);
+  const auto* Ls = static_cast<const int*>(L.s);
+  const auto* Lx = static_cast<const double*>(L.x);
+  const auto* perm = static_cast<const int*>(L.Perm);
+  f.n = n;
+  f.perm.assign(perm, perm + n);
+  f.diagonal.clear();
+  f.col_ptr.resize(static_cast<size_t>(n) + 1);
+  f.col_ptr[0] = 0;
+  const int nsuper = static_cast<int>(L.nsuper);
+  for (int sn = 0; sn < nsuper; ++sn) {
+    const int nsrow = pi[sn + 1] - pi[sn];
+    for (int j = super[sn]; j < super[sn + 1]; ++j) f.col_ptr[static_cast<size_t>(j) + 1] = f.col_ptr[j] + nsrow - (j - super[sn]);
+  }
+  const auto nnz = static_cast<size_t>(f.col_ptr[n]);
+  f.row_index.resize(nnz);
+  f.values.resize(nnz);
+  f.parent.resize(static_cast<size_t>(n));
+  for (int sn = 0; sn < nsuper; ++sn) {
+    const int nsrow = pi[sn + 1] - pi[sn];
+    for (int j = super[sn]; j < super[sn + 1]; ++j) {
+      const int c = j - super[sn];
+      const int count = nsrow - c;
+      const int dst = f.col_ptr[j];
+      std::copy(Ls + pi[sn] + c, Ls + pi[sn] + nsrow, f.row_index.begin() + dst);
+      std::copy(Lx + px[sn] + static_cast<std::ptrdiff_t>(c) * nsrow + c, Lx + px[sn] + static_cast<std::ptrdiff_t>(c) * nsrow + nsrow,
+                f.values.begin() + dst);
+      f.parent[static_cast<size_t>(j)] = count > 1 ? f.row_index[static_cast<size_t>(dst) + 1] : -1;
+    }
+  }
+}
+}  // namespace
+
 SparseFactor CholmodFactorization::factor_view() const {
+  SparseFactor f;
+  factor_view(f);
+  return f;
+}
+
+void CholmodFactorization::factor_view(SparseFactor& f) const {
   ISONEEDLE_ASSERT(m_impl && m_impl->factorized, "factor_view: factorize() first");
   Impl& s = *m_impl;
+  if (s.factor->is_super) {
+    supernodal_view(*s.factor, f);
+    return;
+  }
   FactorGuard copy{cholmod_copy_factor(s.factor, &s.common), &s.common};
   if (!copy.f) throw_cholmod("cholmod_copy_factor", s.common);
   // Simplicial, packed, monotonic, same LLᵀ/LDLᵀ kind (supernodal is always LLᵀ).
@@ -317,7 +370,6 @@ SparseFactor CholmodFactorization::factor_view() const {
   const auto* Lx = static_cast<const double*>(L.x);
   const auto* perm = static_cast<const int*>(L.Perm);
 
-  SparseFactor f;
   f.n = n;
   f.perm.assign(perm, perm + n);
   f.col_ptr.assign(static_cast<size_t>(n) + 1, 0);
@@ -327,7 +379,7 @@ SparseFactor CholmodFactorization::factor_view() const {
   f.values.resize(nnz);
   f.parent.assign(static_cast<size_t>(n), -1);
   const bool ldlt = !L.is_ll;
-  if (ldlt) f.diagonal.resize(static_cast<size_t>(n));
+  if (ldlt) f.diagonal.resize(static_cast<size_t>(n)); else f.diagonal.clear();
   std::vector<std::pair<int, double>> column;
   for (int j = 0; j < n; ++j) {
     const int src = Lp[j];
@@ -357,7 +409,6 @@ SparseFactor CholmodFactorization::factor_view() const {
     // Elimination tree of P A Pᵀ from the pattern of L: parent(j) = min{i > j : L(i,j) ≠ 0}.
     if (cnt > 1) f.parent[j] = f.row_index[dst + 1];
   }
-  return f;
 }
 
 int CholmodFactorization::rows() const { return m_impl ? m_impl->n : 0; }

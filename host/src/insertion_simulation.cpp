@@ -288,7 +288,10 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     // Beyond the surface by more than a few mm: the tip is not at this surface (e.g. it passed it
     // elsewhere); no contact.
     if (q->signed_distance < -0.01) return;
-    const Vec3 n = q->face_normal;
+    // The needle pushes along its axis: the contact normal is the tip axis (reversed), not the
+    // normal of whichever face of the dimple is closest, which would push the tip sideways and
+    // break the symmetry of a straight insertion.
+    const Vec3 n = -tip_axis;
     PointOnTriangle p{q->triangle, q->barycentric, {}};
     for (int c = 0; c < 3; ++c) p.nodes[static_cast<std::size_t>(c)] = proximity.triangles()(q->triangle, c);
     const Index row = s.rows.add_point_pair_row(RowKind::unilateral, 0, tip_point, tip_free, object, p, q->point, n);
@@ -348,7 +351,7 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     H.prune([&](Index, Index col, double) { return !sys.is_fixed(col); });
     if (m == 0 || H.nonZeros() == 0) continue;
     ComplianceBackend& backend = s.backend(o);
-    backend.set_factor(s.object(o).factorization().factor_view());
+    backend.set_factor(s.object(o).factor_view());
     backend.compute(H, SparseMatrix(0, H.cols()), W_n, W_O);
     W += W_n;
   }
@@ -366,6 +369,9 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   } else {
     report.solution = ConstraintSolution{};
     report.solution.lambda.resize(0);
+    report.solution.status = SolveStatus::converged;  // nothing to solve
+    report.solution.iterations = 0;
+    report.solution.residual = 0;
   }
   report.times.solve = ms_since(t0);
   report.constraint_count = m;

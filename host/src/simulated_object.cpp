@@ -31,6 +31,16 @@ void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& exter
   m_factor.factorize(m_A);
   m_factor.solve(m_b, m_free_motion);
   m_free_motion_ready = true;
+  m_factor_view_ready = false;
+}
+
+const SparseFactor& SimulatedObject::factor_view() {
+  ISONEEDLE_ASSERT(m_factor.is_factorized(), "factor_view() before compute_free_motion()");
+  if (!m_factor_view_ready) {
+    m_factor.factor_view(m_factor_view);
+    m_factor_view_ready = true;
+  }
+  return m_factor_view;
 }
 
 void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {

@@ -58,7 +58,9 @@ void expect_same_geometry(const Mesh& a, const Mesh& b) {
 /// Runs `/usr/bin/python3 -c script` and returns its stdout; the test fails if python or meshio is
 /// missing (they are installed by the README's apt command).
 std::string run_python(const std::string& script) {
-  const fs::path script_file = scratch("check.py");
+  // One script per test: ctest runs the tests of this file in parallel processes.
+  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+  const fs::path script_file = scratch(std::string("check_") + info->name() + ".py");
   std::ofstream(script_file) << script;
   const std::string command = "/usr/bin/python3 '" + script_file.string() + "' 2>&1";
   FILE* pipe = popen(command.c_str(), "r");

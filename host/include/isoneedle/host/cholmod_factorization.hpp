@@ -117,6 +117,10 @@ public:
   /// parent[j] = min{ i > j : L(i, j) ≠ 0 } (Liu 1990). A supernodal factor is converted on a
   /// copy (cholmod_change_factor), so the held factor stays supernodal. Requires is_factorized().
   SparseFactor factor_view() const;
+  /// Same, into `out`, reusing its storage when the pattern is unchanged (no allocation per step).
+  /// A supernodal factor is read directly from its supernodes (explicit zeros of relaxed
+  /// supernodes included).
+  void factor_view(SparseFactor& out) const;
 
   /// n (0 before analyze()).
   int rows() const;

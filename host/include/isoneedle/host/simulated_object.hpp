@@ -36,6 +36,9 @@ public:
   /// A of the current step (`#dofs by #dofs`, N/m).
   const SparseMatrix& system_matrix() const { return m_A; }
   const CholmodFactorization& factorization() const { return m_factor; }
+  /// The factor of the current step as plain arrays (for the compliance backends), extracted on
+  /// the first call after compute_free_motion() and cached for the rest of the step.
+  const SparseFactor& factor_view();
 
   /// Ends the step: dx = dx_free + `correction` (`#dofs` or empty), v = dx/h, x ⊕= dx
   /// (rotations by the exponential map). Requires compute_free_motion() first.
@@ -52,6 +55,8 @@ private:
   VectorX m_free_motion;
   VectorX m_increment;
   bool m_free_motion_ready = false;
+  SparseFactor m_factor_view;
+  bool m_factor_view_ready = false;
 };
 
 }  // namespace isoneedle::host

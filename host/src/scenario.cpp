@@ -1,0 +1,643 @@
+#include "isoneedle/host/scenario.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <fstream>
+#include <initializer_list>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
+#include <string_view>
+#include <unordered_map>
+
+#include "isoneedle/core/error.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+using Json = nlohmann::json;
+
+// ---------------------------------------------------------------------------------------------
+// JSON pointers (RFC 6901) name every field in error messages.
+
+std::string child(const std::string& path, std::string_view key) {
+  std::string out = path + "/";
+  for (char c : key) {
+    if (c == '~') out += "~0";
+    else if (c == '/') out += "~1";
+    else out += c;
+  }
+  return out;
+}
+
+std::string child(const std::string& path, std::size_t index) { return path + "/" + std::to_string(index); }
+
+/// Levenshtein distance, for "did you mean" suggestions on unknown fields.
+std::size_t edit_distance(std::string_view a, std::string_view b) {
+  std::vector<std::size_t> row(b.size() + 1);
+  for (std::size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (std::size_t i = 1; i <= a.size(); ++i) {
+    std::size_t diagonal = row[0];
+    row[0] = i;
+    for (std::size_t j = 1; j <= b.size(); ++j) {
+      const std::size_t up = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diagonal + (a[i - 1] == b[j - 1] ? 0 : 1)});
+      diagonal = up;
+    }
+  }
+  return row[b.size()];
+}
+
+std::string number_text(double v) { return fmt::format("{}", v); }
+
+/// "a string", "an array", … for "got …" in messages.
+std::string describe(const Json& j) {
+  const std::string type = j.type_name();
+  const bool vowel = !type.empty() && std::string_view("aeiou").find(type[0]) != std::string_view::npos;
+  std::string text = (vowel ? "an " : "a ") + type;
+  if (j.is_string()) {
+    std::string s = j.get<std::string>();
+    if (s.size() > 40) s = s.substr(0, 37) + "...";
+    text += " \"" + s + "\"";
+  } else if (j.is_boolean()) {
+    text += j.get<bool>() ? " (true)" : " (false)";
+  }
+  return text;
+}
+
+/// An open/closed numeric interval with its description for messages ("> 0", "in (-1, 0.5)").
+struct Range {
+  double lo = -std::numeric_limits<double>::infinity();
+  double hi = std::numeric_limits<double>::infinity();
+  bool lo_open = true;
+  bool hi_open = true;
+
+  static Range any() { return {}; }
+  static Range greater(double v) { return {v, std::numeric_limits<double>::infinity(), true, true}; }
+  static Range at_least(double v) { return {v, std::numeric_limits<double>::infinity(), false, true}; }
+  static Range open(double a, double b) { return {a, b, true, true}; }
+
+  bool contains(double v) const {
+    const bool lo_ok = lo_open ? v > lo : v >= lo;
+    const bool hi_ok = hi_open ? v < hi : v <= hi;
+    return lo_ok && hi_ok;
+  }
+  std::string text() const {
+    const bool has_lo = std::isfinite(lo), has_hi = std::isfinite(hi);
+    if (has_lo && has_hi)
+      return fmt::format("in {}{}, {}{}", lo_open ? "(" : "[", number_text(lo), number_text(hi), hi_open ? ")" : "]");
+    if (has_lo) return fmt::format("{} {}", lo_open ? ">" : ">=", number_text(lo));
+    if (has_hi) return fmt::format("{} {}", hi_open ? "<" : "<=", number_text(hi));
+    return "";
+  }
+};
+
+/// Reads one scenario document; every error names "<file>:<json pointer>".
+class Reader {
+public:
+  Reader(std::string name, std::filesystem::path base_dir) : m_name(std::move(name)), m_base_dir(std::move(base_dir)) {}
+
+  [[noreturn]] void fail(const std::string& path, const std::string& message) const {
+    throw InputError(where(path), message);
+  }
+  std::string where(const std::string& path) const { return m_name + ":" + (path.empty() ? std::string("/") : path); }
+  const std::filesystem::path& base_dir() const { return m_base_dir; }
+
+  void expect_object(const Json& j, const std::string& path) const {
+    if (!j.is_object()) fail(path, "expected an object, got " + describe(j));
+  }
+
+  /// Rejects any member of `j` not in `allowed`, suggesting the closest allowed name.
+  void allow_only(const Json& j, const std::string& path, std::initializer_list<std::string_view> allowed) const {
+    for (const auto& item : j.items()) {
+      const std::string& key = item.key();
+      if (std::find(allowed.begin(), allowed.end(), key) != allowed.end()) continue;
+      std::string_view best;
+      std::size_t best_distance = std::numeric_limits<std::size_t>::max();
+      for (std::string_view candidate : allowed) {
+        const std::size_t d = edit_distance(key, candidate);
+        if (d < best_distance) best_distance = d, best = candidate;
+      }
+      std::string message = "unknown field '" + key + "'";
+      if (!best.empty() && best_distance <= std::max<std::size_t>(2, key.size() / 4) && best_distance < key.size())
+        message += " (did you mean '" + std::string(best) + "'?)";
+      else {
+        message += "; expected one of";
+        bool first = true;
+        for (std::string_view candidate : allowed) message += (first ? " " : ", ") + std::string(candidate), first = false;
+      }
+      fail(child(path, key), message);
+    }
+  }
+
+  double number(const Json& j, const std::string& path, const Range& range = Range::any(),
+                std::string_view unit = {}) const {
+    if (!j.is_number()) fail(path, "expected a number, got " + describe(j));
+    const double v = j.get<double>();
+    const std::string suffix = unit.empty() ? std::string() : " " + std::string(unit);
+    if (!std::isfinite(v)) fail(path, "expected a finite number, got " + number_text(v));
+    if (!range.contains(v))
+      fail(path, "expected a number " + range.text() + suffix + ", got " + number_text(v));
+    return v;
+  }
+
+  long long integer(const Json& j, const std::string& path, long long min, long long max) const {
+    long long v = 0;
+    if (j.is_number_unsigned()) {
+      const auto u = j.get<std::uint64_t>();
+      if (u > static_cast<std::uint64_t>(max)) fail(path, fmt::format("expected an integer <= {}, got {}", max, u));
+      v = static_cast<long long>(u);
+    } else if (j.is_number_integer()) {
+      v = j.get<std::int64_t>();
+    } else if (j.is_number_float()) {
+      const double d = j.get<double>();
+      if (!(std::isfinite(d) && d == std::floor(d) && std::abs(d) < 9e15))
+        fail(path, "expected an integer, got " + number_text(d));
+      v = static_cast<long long>(d);
+    } else {
+      fail(path, "expected an integer, got " + describe(j));
+    }
+    if (v < min || v > max) {
+      if (max == std::numeric_limits<int>::max()) fail(path, fmt::format("expected an integer >= {}, got {}", min, v));
+      fail(path, fmt::format("expected an integer in [{}, {}], got {}", min, max, v));
+    }
+    return v;
+  }
+
+  std::string string(const Json& j, const std::string& path, bool non_empty = true) const {
+    if (!j.is_string()) fail(path, "expected a string, got " + describe(j));
+    std::string s = j.get<std::string>();
+    if (non_empty && s.empty()) fail(path, "expected a non-empty string");
+    return s;
+  }
+
+  bool boolean(const Json& j, const std::string& path) const {
+    if (!j.is_boolean()) fail(path, "expected true or false, got " + describe(j));
+    return j.get<bool>();
+  }
+
+  Vec3 vec3(const Json& j, const std::string& path, std::string_view unit = {}) const {
+    const std::string suffix = unit.empty() ? std::string() : " (" + std::string(unit) + ")";
+    if (!j.is_array() || j.size() != 3)
+      fail(path, "expected an array of 3 numbers" + suffix + ", got " +
+                     (j.is_array() ? "an array of " + std::to_string(j.size()) : describe(j)));
+    Vec3 v;
+    for (std::size_t i = 0; i < 3; ++i) v[static_cast<Index>(i)] = number(j[i], child(path, i));
+    return v;
+  }
+
+private:
+  std::string m_name;
+  std::filesystem::path m_base_dir;
+};
+
+/// A JSON object under validation: its reader, its value and its JSON pointer.
+class Section {
+public:
+  Section(const Reader& reader, const Json& j, std::string path,
+          std::initializer_list<std::string_view> allowed)
+      : m_reader(reader), m_json(j), m_path(std::move(path)) {
+    reader.expect_object(j, m_path);
+    reader.allow_only(j, m_path, allowed);
+  }
+
+  const Reader& reader() const { return m_reader; }
+  const std::string& path() const { return m_path; }
+  std::string path(std::string_view key) const { return child(m_path, key); }
+  bool has(std::string_view key) const { return m_json.contains(key); }
+  const Json& at(std::string_view key) const { return m_json.at(key); }
+
+  /// The member `key`, or an error naming it as missing.
+  const Json& required(std::string_view key, std::string_view expected) const {
+    if (!has(key)) m_reader.fail(path(key), "missing required field '" + std::string(key) + "' (expected " + std::string(expected) + ")");
+    return at(key);
+  }
+
+  /// Optional number: `out` keeps its default when the member is absent.
+  void number(std::string_view key, double& out, const Range& range = Range::any(), std::string_view unit = {}) const {
+    if (has(key)) out = m_reader.number(at(key), path(key), range, unit);
+  }
+  void integer(std::string_view key, int& out, int min, int max = std::numeric_limits<int>::max()) const {
+    if (has(key)) out = static_cast<int>(m_reader.integer(at(key), path(key), min, max));
+  }
+  void vec3(std::string_view key, Vec3& out, std::string_view unit = {}) const {
+    if (has(key)) out = m_reader.vec3(at(key), path(key), unit);
+  }
+  void boolean(std::string_view key, bool& out) const {
+    if (has(key)) out = m_reader.boolean(at(key), path(key));
+  }
+  void string(std::string_view key, std::string& out, bool non_empty = true) const {
+    if (has(key)) out = m_reader.string(at(key), path(key), non_empty);
+  }
+
+private:
+  const Reader& m_reader;
+  const Json& m_json;
+  std::string m_path;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Sections.
+
+constexpr std::string_view k_elastic_unit = "Pa";
+constexpr std::string_view k_density_unit = "kg/m^3";
+
+Quat rotation_from_degrees(const Vec3& degrees) {
+  const Vec3 r = degrees * (std::acos(-1.0) / 180.0);
+  // Applied x, then y, then z: R = Rz Ry Rx.
+  Quat q = Quat(Eigen::AngleAxisd(r.z(), Vec3::UnitZ())) * Quat(Eigen::AngleAxisd(r.y(), Vec3::UnitY())) *
+           Quat(Eigen::AngleAxisd(r.x(), Vec3::UnitX()));
+  q.normalize();
+  return q;
+}
+
+MeshPlacement read_mesh(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"file", "unit", "scale", "rotation_deg", "quaternion_wxyz", "translation"});
+  MeshPlacement mesh;
+
+  const std::string file = r.string(s.required("file", "a mesh file path, relative to the scenario file"), s.path("file"));
+  std::filesystem::path resolved(file);
+  if (resolved.is_relative()) resolved = r.base_dir() / resolved;
+  resolved = std::filesystem::absolute(resolved).lexically_normal();
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(resolved, ec)) r.fail(s.path("file"), "mesh file not found: " + resolved.string());
+  mesh.file = resolved;
+
+  const std::string unit = r.string(s.required("unit", "one of m, cm, mm"), s.path("unit"), false);
+  if (unit == "m") mesh.unit = 1.0;
+  else if (unit == "cm") mesh.unit = 0.01;
+  else if (unit == "mm") mesh.unit = 0.001;
+  else r.fail(s.path("unit"), "expected one of m, cm, mm, got \"" + unit + "\"");
+
+  s.number("scale", mesh.scale, Range::greater(0.0));
+  if (s.has("rotation_deg") && s.has("quaternion_wxyz"))
+    r.fail(s.path("quaternion_wxyz"), "expected at most one of rotation_deg, quaternion_wxyz");
+  if (s.has("rotation_deg")) mesh.rotation = rotation_from_degrees(r.vec3(s.at("rotation_deg"), s.path("rotation_deg"), "deg"));
+  if (s.has("quaternion_wxyz")) {
+    const Json& q = s.at("quaternion_wxyz");
+    const std::string qpath = s.path("quaternion_wxyz");
+    if (!q.is_array() || q.size() != 4)
+      r.fail(qpath, "expected an array of 4 numbers [w, x, y, z], got " +
+                        (q.is_array() ? "an array of " + std::to_string(q.size()) : describe(q)));
+    double c[4];
+    for (std::size_t i = 0; i < 4; ++i) c[i] = r.number(q[i], child(qpath, i));
+    const Quat quat(c[0], c[1], c[2], c[3]);
+    const double norm = quat.norm();
+    if (!(std::abs(norm - 1.0) <= 1e-6))
+      r.fail(qpath, fmt::format("expected a unit quaternion (|q| = 1 within 1e-6), got |q| = {}; it is not normalised "
+                                "silently: normalise it in the file",
+                                number_text(norm)));
+    mesh.rotation = quat;
+  }
+  s.vec3("translation", mesh.translation, "m");
+  return mesh;
+}
+
+NodeSelector read_selector(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"box", "region", "nodes"});
+  const int kinds = int(s.has("box")) + int(s.has("region")) + int(s.has("nodes"));
+  if (kinds != 1)
+    r.fail(path, fmt::format("expected exactly one of box, region, nodes, got {}", kinds));
+  NodeSelector selector;
+  if (s.has("box")) {
+    const Section box(r, s.at("box"), s.path("box"), {"min", "max"});
+    selector.kind = NodeSelector::Kind::box;
+    selector.box_min = r.vec3(box.required("min", "an array of 3 numbers (m)"), box.path("min"), "m");
+    selector.box_max = r.vec3(box.required("max", "an array of 3 numbers (m)"), box.path("max"), "m");
+    for (int a = 0; a < 3; ++a)
+      if (!(selector.box_min[a] < selector.box_max[a]))
+        r.fail(box.path(), fmt::format("box min must be < max on every axis (axis {}: min {} >= max {})", "xyz"[a],
+                                       number_text(selector.box_min[a]), number_text(selector.box_max[a])));
+  } else if (s.has("region")) {
+    selector.kind = NodeSelector::Kind::region;
+    selector.region = static_cast<int>(r.integer(s.at("region"), s.path("region"), 0, std::numeric_limits<int>::max()));
+  } else {
+    selector.kind = NodeSelector::Kind::nodes;
+    const Json& nodes = s.at("nodes");
+    if (!nodes.is_array() || nodes.empty())
+      r.fail(s.path("nodes"), "expected a non-empty array of 0-based node indices, got " +
+                                  (nodes.is_array() ? std::string("an empty array") : describe(nodes)));
+    std::set<long long> seen;
+    for (std::size_t i = 0; i < nodes.size(); ++i) {
+      const long long v = r.integer(nodes[i], child(s.path("nodes"), i), 0, std::numeric_limits<int>::max());
+      if (!seen.insert(v).second) r.fail(child(s.path("nodes"), i), fmt::format("duplicate node index {}", v));
+      selector.nodes.push_back(static_cast<Index>(v));
+    }
+  }
+  return selector;
+}
+
+Respiration read_respiration(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"nodes", "amplitude", "period", "phase"});
+  Respiration resp;
+  resp.nodes = read_selector(r, s.required("nodes", "a selector: {\"box\"|\"region\"|\"nodes\": ...}"), s.path("nodes"));
+  resp.amplitude = r.vec3(s.required("amplitude", "an array of 3 numbers (m)"), s.path("amplitude"), "m");
+  s.number("period", resp.period, Range::greater(0.0), "s");
+  s.number("phase", resp.phase, Range::any(), "rad");
+  return resp;
+}
+
+TissueSpec read_tissue(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"name", "mesh", "material", "fixed", "respiration"});
+  TissueSpec tissue;
+  tissue.name = r.string(s.required("name", "a non-empty string"), s.path("name"));
+  tissue.mesh = read_mesh(r, s.required("mesh", "an object {file, unit, ...}"), s.path("mesh"));
+  if (s.has("material")) {
+    const Section m(r, s.at("material"), s.path("material"), {"young_modulus", "poisson_ratio", "density"});
+    m.number("young_modulus", tissue.material.young_modulus, Range::greater(0.0), k_elastic_unit);
+    m.number("poisson_ratio", tissue.material.poisson_ratio, Range::open(-1.0, 0.5));
+    m.number("density", tissue.material.density, Range::greater(0.0), k_density_unit);
+  }
+  validate(tissue.material, r.where(s.path("material")));
+  if (s.has("fixed")) tissue.fixed = read_selector(r, s.at("fixed"), s.path("fixed"));
+  if (s.has("respiration")) tissue.respiration = read_respiration(r, s.at("respiration"), s.path("respiration"));
+  return tissue;
+}
+
+SkinSpec read_skin(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"mesh", "material", "fixed"});
+  SkinSpec skin;
+  skin.mesh = read_mesh(r, s.required("mesh", "an object {file, unit, ...}"), s.path("mesh"));
+  if (s.has("material")) {
+    const Section m(r, s.at("material"), s.path("material"), {"young_modulus", "poisson_ratio", "thickness", "density"});
+    m.number("young_modulus", skin.material.young_modulus, Range::greater(0.0), k_elastic_unit);
+    m.number("poisson_ratio", skin.material.poisson_ratio, Range::open(-1.0, 0.5));
+    m.number("thickness", skin.material.thickness, Range::greater(0.0), "m");
+    m.number("density", skin.material.density, Range::greater(0.0), k_density_unit);
+  }
+  validate(skin.material, r.where(s.path("material")));
+  if (s.has("fixed")) skin.fixed = read_selector(r, s.at("fixed"), s.path("fixed"));
+  return skin;
+}
+
+NeedleSpec read_needle(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path,
+                  {"length", "edges", "young_modulus", "poisson_ratio", "radius", "density", "base", "direction"});
+  NeedleSpec needle;
+  NeedleParameters& p = needle.parameters;
+  s.number("length", p.length, Range::greater(0.0), "m");
+  s.integer("edges", p.edges, 1, 100000);
+  s.number("young_modulus", p.section.young_modulus, Range::greater(0.0), k_elastic_unit);
+  s.number("poisson_ratio", p.section.poisson_ratio, Range::open(-1.0, 0.5));
+  s.number("radius", p.section.radius, Range::greater(0.0), "m");
+  s.number("density", p.section.density, Range::greater(0.0), k_density_unit);
+  if (s.has("radius") || s.has("length"))
+    if (!(p.section.radius < 0.5 * p.length))
+      r.fail(s.path("radius"), fmt::format("expected a radius < length / 2 ({} m), got {}", number_text(0.5 * p.length),
+                                           number_text(p.section.radius)));
+  validate(p, r.where(path));
+  s.vec3("base", needle.base, "m");
+  if (s.has("direction")) {
+    const Vec3 d = r.vec3(s.at("direction"), s.path("direction"));
+    const double n = d.norm();
+    if (!(n > 1e-12) || !std::isfinite(n)) r.fail(s.path("direction"), "expected a non-zero direction vector");
+    needle.direction = d / n;
+  }
+  return needle;
+}
+
+RobotSpec read_robot(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path,
+                  {"max_linear_speed", "max_angular_speed", "insertion_speed", "start_time", "insertion_depth"});
+  RobotSpec robot;
+  s.number("max_linear_speed", robot.max_linear_speed, Range::greater(0.0), "m/s");
+  s.number("max_angular_speed", robot.max_angular_speed, Range::greater(0.0), "rad/s");
+  s.number("insertion_speed", robot.insertion_speed, Range::at_least(0.0), "m/s");
+  s.number("start_time", robot.start_time, Range::at_least(0.0), "s");
+  s.number("insertion_depth", robot.insertion_depth, Range::at_least(0.0), "m");
+  if (robot.insertion_speed > robot.max_linear_speed)
+    r.fail(child(path, "insertion_speed"),
+           fmt::format("expected an insertion speed <= max_linear_speed ({} m/s), got {}",
+                       number_text(robot.max_linear_speed), number_text(robot.insertion_speed)));
+  return robot;
+}
+
+InteractionSpec read_interaction(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"constraint_spacing", "puncture_force", "friction", "contact_distance"});
+  InteractionSpec interaction;
+  s.number("constraint_spacing", interaction.constraint_spacing, Range::greater(0.0), "m");
+  s.number("puncture_force", interaction.puncture_force, Range::at_least(0.0), "N");
+  s.number("friction", interaction.friction, Range::at_least(0.0));
+  s.number("contact_distance", interaction.contact_distance, Range::greater(0.0), "m");
+  return interaction;
+}
+
+TrajectorySpec read_trajectory(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"points", "target_speed", "target_tissue"});
+  TrajectorySpec trajectory;
+  const Json& points = s.required("points", "an array of at least 2 points [x, y, z] (m)");
+  if (!points.is_array()) r.fail(s.path("points"), "expected an array of points [x, y, z] (m), got " + describe(points));
+  if (points.size() < 2)
+    r.fail(s.path("points"), fmt::format("trajectory needs at least 2 points, got {}", points.size()));
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const Vec3 p = r.vec3(points[i], child(s.path("points"), i), "m");
+    if (!trajectory.points.empty() && (p - trajectory.points.back()).norm() <= 1e-12)
+      r.fail(child(s.path("points"), i), "coincides with the previous point (zero-length segment has no tangent)");
+    trajectory.points.push_back(p);
+  }
+  s.number("target_speed", trajectory.target_speed, Range::at_least(0.0), "m/s");
+  s.string("target_tissue", trajectory.target_tissue, false);
+  return trajectory;
+}
+
+ConstraintSolverSpec read_solver(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"max_iterations", "tolerance", "time_limit_ms"});
+  ConstraintSolverSpec solver;
+  s.integer("max_iterations", solver.max_iterations, 1);
+  s.number("tolerance", solver.tolerance, Range::greater(0.0));
+  s.number("time_limit_ms", solver.time_limit_ms, Range::greater(0.0), "ms");
+  return solver;
+}
+
+OutputSpec read_output(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"vtu", "frames_every"});
+  OutputSpec output;
+  s.boolean("vtu", output.vtu);
+  s.integer("frames_every", output.frames_every, 1);
+  return output;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Parsing: syntax errors with line and column, duplicate keys, overflowing numbers.
+
+/// 1-based line and column of the 1-based byte offset `byte` (nlohmann's parse_error::byte, the
+/// position of the last character read).
+std::pair<std::size_t, std::size_t> line_and_column(const std::string& text, std::size_t byte) {
+  const std::size_t end = std::min(byte == 0 ? 0 : byte - 1, text.size());  // 0-based index of that character
+  std::size_t line = 1, line_start = 0;
+  for (std::size_t i = 0; i < end; ++i)
+    if (text[i] == '\n') ++line, line_start = i + 1;
+  return {line, end - line_start + 1};
+}
+
+/// nlohmann's message without its "[json.exception...] parse error at line L, column C: " prefix.
+std::string strip_nlohmann_prefix(const std::string& what) {
+  std::string s = what;
+  if (const auto p = s.find("] "); p != std::string::npos && s.rfind("[json.exception", 0) == 0) s = s.substr(p + 2);
+  if (const auto c = s.find("column "); c != std::string::npos)
+    if (const auto colon = s.find(": ", c); colon != std::string::npos) s = s.substr(colon + 2);
+  return s;
+}
+
+/// Tracks the JSON pointer of the parser's position so duplicate keys (which nlohmann would
+/// silently collapse to the last one) can be reported with their path.
+class DuplicateKeyCheck {
+public:
+  explicit DuplicateKeyCheck(const Reader& reader) : m_reader(reader) {}
+
+  bool operator()(int /*depth*/, Json::parse_event_t event, Json& parsed) {
+    switch (event) {
+      case Json::parse_event_t::object_start:
+      case Json::parse_event_t::array_start:
+        element_started();
+        m_frames.push_back({event == Json::parse_event_t::array_start, 0, {}, {}});
+        break;
+      case Json::parse_event_t::object_end:
+      case Json::parse_event_t::array_end:
+        if (!m_frames.empty()) m_frames.pop_back();
+        break;
+      case Json::parse_event_t::key: {
+        if (m_frames.empty()) break;
+        Frame& f = m_frames.back();
+        f.key = parsed.get<std::string>();
+        if (!f.keys.insert(f.key).second)
+          m_reader.fail(path(), "duplicate field '" + f.key + "' (JSON keys must be unique)");
+        break;
+      }
+      case Json::parse_event_t::value:
+        element_started();
+        break;
+    }
+    return true;
+  }
+
+private:
+  struct Frame {
+    bool array;
+    std::size_t count;  // elements started so far (arrays)
+    std::string key;    // current member (objects)
+    std::set<std::string> keys;
+  };
+
+  void element_started() {
+    if (!m_frames.empty() && m_frames.back().array) ++m_frames.back().count;
+  }
+  std::string path() const {
+    std::string p;
+    for (const Frame& f : m_frames) p = f.array ? child(p, f.count == 0 ? 0 : f.count - 1) : child(p, f.key);
+    return p;
+  }
+
+  const Reader& m_reader;
+  std::vector<Frame> m_frames;
+};
+
+Json parse_json(const Reader& reader, const std::string& text, const std::string& name) {
+  try {
+    DuplicateKeyCheck check(reader);
+    return Json::parse(text, std::ref(check), /*allow_exceptions=*/true, /*ignore_comments=*/true);
+  } catch (const Json::parse_error& e) {
+    const auto [line, column] = line_and_column(text, e.byte);
+    throw InputError(fmt::format("{}:{}:{}", name, line, column),
+                     fmt::format("JSON syntax error at line {}, column {}: {}", line, column, strip_nlohmann_prefix(e.what())));
+  } catch (const Json::out_of_range& e) {
+    // Number overflow (e.g. 1e400): nlohmann reports the token but not its position; locate the
+    // token's first occurrence in the text for the line.
+    const std::string what = strip_nlohmann_prefix(e.what());
+    std::string where = name;
+    if (const auto a = what.find('\''), b = what.rfind('\''); a != std::string::npos && b > a) {
+      const std::string token = what.substr(a + 1, b - a - 1);
+      if (const auto at = text.find(token); at != std::string::npos) {
+        const auto [line, column] = line_and_column(text, at + 1);
+        where = fmt::format("{}:{}:{}", name, line, column);
+      }
+      throw InputError(where, "number " + token + " is out of the range of a double (non-finite values are not allowed)");
+    }
+    throw InputError(where, what);
+  }
+}
+
+}  // namespace
+
+Scenario parse_scenario(const std::string& text, const std::string& name, const std::filesystem::path& base_dir) {
+  const Reader r(name, base_dir);
+  const Json root = parse_json(r, text, name);
+  const Section s(r, root, "",
+                  {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
+                   "interaction", "trajectory", "solver", "output"});
+
+  Scenario scenario;
+  scenario.source = base_dir / name;
+  scenario.name = std::filesystem::path(name).stem().string();
+  s.string("name", scenario.name);
+  s.number("duration", scenario.duration, Range::greater(0.0), "s");
+  s.number("time_step", scenario.integration.time_step, Range::greater(0.0), "s");
+  if (scenario.integration.time_step > scenario.duration)
+    r.fail(s.path("time_step"), fmt::format("expected a time step <= duration ({} s), got {}",
+                                            number_text(scenario.duration), number_text(scenario.integration.time_step)));
+  s.vec3("gravity", scenario.integration.gravity, "m/s^2");
+  if (s.has("integration")) {
+    const Section in(r, s.at("integration"), s.path("integration"), {"rayleigh_mass", "rayleigh_stiffness"});
+    in.number("rayleigh_mass", scenario.integration.rayleigh_mass, Range::at_least(0.0), "1/s");
+    in.number("rayleigh_stiffness", scenario.integration.rayleigh_stiffness, Range::at_least(0.0), "s");
+  }
+  try {
+    validate(scenario.integration);
+  } catch (const InputError& e) {
+    r.fail(s.path(e.where()), e.what());
+  }
+
+  if (!s.has("tissues")) r.fail(s.path("tissues"), "at least one tissue is required (missing field 'tissues')");
+  const Json& tissues = s.at("tissues");
+  if (!tissues.is_array()) r.fail(s.path("tissues"), "expected an array of tissues, got " + describe(tissues));
+  if (tissues.empty()) r.fail(s.path("tissues"), "at least one tissue is required");
+  std::unordered_map<std::string, std::size_t> first_index;
+  for (std::size_t i = 0; i < tissues.size(); ++i) {
+    const std::string path = child(s.path("tissues"), i);
+    scenario.tissues.push_back(read_tissue(r, tissues[i], path));
+    const auto [it, inserted] = first_index.emplace(scenario.tissues.back().name, i);
+    if (!inserted)
+      r.fail(child(path, "name"), fmt::format("duplicate tissue name '{}' (first used by {})", it->first,
+                                              child(s.path("tissues"), it->second)));
+  }
+
+  if (s.has("skin")) scenario.skin = read_skin(r, s.at("skin"), s.path("skin"));
+  if (s.has("needle")) scenario.needle = read_needle(r, s.at("needle"), s.path("needle"));
+  if (s.has("robot")) scenario.robot = read_robot(r, s.at("robot"), s.path("robot"));
+  if (scenario.robot.insertion_depth > scenario.needle.parameters.length)
+    r.fail(s.path("robot") + "/insertion_depth",
+           fmt::format("expected an insertion depth <= the needle length ({} m), got {}",
+                       number_text(scenario.needle.parameters.length), number_text(scenario.robot.insertion_depth)));
+  if (s.has("interaction")) scenario.interaction = read_interaction(r, s.at("interaction"), s.path("interaction"));
+  if (s.has("trajectory")) {
+    scenario.trajectory = read_trajectory(r, s.at("trajectory"), s.path("trajectory"));
+    const std::string& target = scenario.trajectory->target_tissue;
+    if (!target.empty() && first_index.count(target) == 0) {
+      std::string names;
+      for (const TissueSpec& t : scenario.tissues) names += (names.empty() ? "" : ", ") + t.name;
+      r.fail(s.path("trajectory") + "/target_tissue",
+             fmt::format("target_tissue '{}' is not one of the tissues ({})", target, names));
+    }
+  }
+  if (s.has("solver")) scenario.solver = read_solver(r, s.at("solver"), s.path("solver"));
+  if (s.has("output")) scenario.output = read_output(r, s.at("output"), s.path("output"));
+  return scenario;
+}
+
+Scenario load_scenario(const std::filesystem::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) throw InputError(file.string(), "cannot open scenario file");
+  std::ostringstream buffer;
+  buffer << in.rdbuf();
+  if (in.bad()) throw InputError(file.string(), "cannot read scenario file");
+  const std::filesystem::path absolute = std::filesystem::absolute(file).lexically_normal();
+  Scenario scenario = parse_scenario(buffer.str(), absolute.filename().string(), absolute.parent_path());
+  scenario.source = absolute;
+  return scenario;
+}
+
+}  // namespace isoneedle::host

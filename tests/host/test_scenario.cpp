@@ -1,0 +1,431 @@
+// Scenario loader: the shipped examples, defaults, transforms, and one specific error per
+// malformed input (where() = "<file>:<json pointer>" plus what was expected).
+#include "isoneedle/host/scenario.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <functional>
+#include <map>
+#include <set>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/mesh_reader.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+namespace fs = std::filesystem;
+using Json = nlohmann::json;
+
+const fs::path k_source = fs::path(ISONEEDLE_SOURCE_DIR);
+const fs::path k_data = k_source / "tests" / "data" / "scenarios";
+
+/// A valid document with every section, so each malformed case changes exactly one thing.
+Json valid_document() {
+  return Json::parse(R"({
+    "name": "case",
+    "duration": 2.0,
+    "time_step": 0.01,
+    "tissues": [
+      { "name": "a", "mesh": { "file": "one_tet.msh", "unit": "mm" },
+        "material": { "young_modulus": 5e3, "poisson_ratio": 0.45, "density": 1000 },
+        "fixed": { "box": { "min": [-1, -1, -1], "max": [1, 1, 0] } } }
+    ],
+    "needle": { "length": 0.1, "edges": 10, "base": [0, 0, 0.2], "direction": [0, 0, -1] },
+    "robot": { "insertion_speed": 0.005, "insertion_depth": 0.05 },
+    "trajectory": { "points": [[0, 0, 0.1], [0, 0, 0.05]], "target_tissue": "a" }
+  })");
+}
+
+Scenario parse(const Json& document) { return parse_scenario(document.dump(2), "case.jsonc", k_data); }
+
+/// Runs `load`, expecting an InputError whose where() equals `where` and whose message contains `message`.
+void expect_input_error(const std::function<void()>& load, const std::string& where, const std::string& message) {
+  try {
+    load();
+    ADD_FAILURE() << "no error; expected " << where << ": " << message;
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), where) << e.what();
+    EXPECT_NE(std::string(e.what()).find(message), std::string::npos)
+        << "message '" << e.what() << "' lacks '" << message << "'";
+  }
+}
+
+/// Applies `mutate` to the valid document and expects the error at "case.jsonc:" + `pointer`.
+void expect_document_error(const std::function<void(Json&)>& mutate, const std::string& pointer,
+                           const std::string& message) {
+  Json document = valid_document();
+  mutate(document);
+  SCOPED_TRACE(document.dump());
+  expect_input_error([&] { parse(document); }, "case.jsonc:" + pointer, message);
+}
+
+void expect_text_error(const std::string& text, const std::string& where, const std::string& message) {
+  SCOPED_TRACE(text);
+  expect_input_error([&] { parse_scenario(text, "case.jsonc", k_data); }, where, message);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shipped examples.
+
+TEST(Scenario, GelExampleLoadsWithItsValues) {
+  const Scenario s = load_scenario(k_source / "scenarios" / "gel_straight.jsonc");
+  EXPECT_EQ(s.name, "gel_straight");
+  EXPECT_EQ(s.source, (k_source / "scenarios" / "gel_straight.jsonc").lexically_normal());
+  EXPECT_DOUBLE_EQ(s.duration, 10.5);
+  EXPECT_DOUBLE_EQ(s.integration.time_step, 0.02);
+  EXPECT_EQ(s.integration.gravity, Vec3(0, 0, -9.81));
+  ASSERT_EQ(s.tissues.size(), 1u);
+  const TissueSpec& gel = s.tissues[0];
+  EXPECT_EQ(gel.name, "gel");
+  EXPECT_EQ(gel.mesh.file, (k_source / "data" / "meshes" / "gel_block.msh").lexically_normal());
+  EXPECT_DOUBLE_EQ(gel.mesh.unit, 0.001);
+  EXPECT_EQ(gel.mesh.translation, Vec3::Zero());
+  EXPECT_LT((gel.mesh.rotation * Vec3::UnitX() - Vec3(0, 0, -1)).norm(), 1e-12);
+  EXPECT_DOUBLE_EQ(gel.material.young_modulus, 15e3);
+  EXPECT_DOUBLE_EQ(gel.material.poisson_ratio, 0.45);
+  ASSERT_EQ(gel.fixed.kind, NodeSelector::Kind::box);
+  EXPECT_FALSE(gel.respiration.has_value());
+  EXPECT_FALSE(s.skin.has_value());
+  EXPECT_EQ(s.needle.parameters.edges, 13);
+  EXPECT_EQ(s.needle.direction, Vec3(0, 0, -1));
+  EXPECT_DOUBLE_EQ(s.robot.insertion_speed, 0.005);
+  EXPECT_DOUBLE_EQ(s.robot.insertion_depth, 0.05);
+  EXPECT_DOUBLE_EQ(s.interaction.puncture_force, 0.5);
+  ASSERT_TRUE(s.trajectory.has_value());
+  EXPECT_EQ(s.trajectory->points.size(), 2u);
+  EXPECT_EQ(s.trajectory->target_tissue, "gel");
+  EXPECT_TRUE(s.output.vtu);
+
+  // Geometry against the mesh: the tip starts above the top face, ends inside the block at the
+  // trajectory's last point, and the fixed box holds the bottom face.
+  const Mesh mesh = read_mesh(gel.mesh.file);
+  const Mat3 R = gel.mesh.rotation.toRotationMatrix();
+  const Positions world =
+      ((mesh.vertices * (gel.mesh.unit * gel.mesh.scale)) * R.transpose()).rowwise() + gel.mesh.translation.transpose();
+  EXPECT_LT((world.colwise().minCoeff() - Eigen::RowVector3d(-0.03, -0.03, -0.1)).norm(), 1e-9);
+  const Vec3 lo = world.colwise().minCoeff(), hi = world.colwise().maxCoeff();
+  const Vec3 tip0 = s.needle.base + s.needle.parameters.length * s.needle.direction;
+  const Vec3 tip1 = tip0 + s.robot.insertion_depth * s.needle.direction;
+  EXPECT_GT(tip0.z(), hi.z());
+  EXPECT_LT((tip1 - s.trajectory->points.back()).norm(), 1e-9);
+  EXPECT_TRUE((tip1.array() > lo.array()).all() && (tip1.array() < hi.array()).all());
+  int fixed = 0;
+  for (Index i = 0; i < world.rows(); ++i) {
+    const Vec3 p = world.row(i).transpose();
+    if ((p.array() >= gel.fixed.box_min.array()).all() && (p.array() <= gel.fixed.box_max.array()).all()) {
+      ++fixed;
+      EXPECT_NEAR(p.z(), lo.z(), 1e-9);
+    }
+  }
+  EXPECT_GT(fixed, 20);
+  EXPECT_GE(s.duration, s.robot.start_time + s.robot.insertion_depth / s.robot.insertion_speed);
+}
+
+TEST(Scenario, LiverExampleLoadsWithItsValues) {
+  const Scenario s = load_scenario(k_source / "scenarios" / "liver_straight.jsonc");
+  EXPECT_EQ(s.name, "liver_straight");
+  EXPECT_EQ(s.integration.gravity, Vec3(0, -9.81, 0));
+  ASSERT_EQ(s.tissues.size(), 1u);
+  const TissueSpec& liver = s.tissues[0];
+  EXPECT_EQ(liver.name, "liver");
+  EXPECT_DOUBLE_EQ(liver.mesh.unit, 0.001);
+  EXPECT_EQ(liver.fixed.kind, NodeSelector::Kind::none);
+  ASSERT_TRUE(liver.respiration.has_value());
+  EXPECT_EQ(liver.respiration->nodes.kind, NodeSelector::Kind::box);
+  EXPECT_EQ(liver.respiration->amplitude, Vec3(0, 0, 0.012));
+  EXPECT_DOUBLE_EQ(liver.respiration->period, 4.0);
+  ASSERT_TRUE(s.skin.has_value());
+  EXPECT_DOUBLE_EQ(s.skin->material.thickness, 2e-3);
+  ASSERT_EQ(s.skin->fixed.kind, NodeSelector::Kind::nodes);
+  EXPECT_EQ(s.skin->fixed.nodes.size(), 122u);
+  ASSERT_TRUE(s.trajectory.has_value());
+  EXPECT_EQ(s.trajectory->target_tissue, "liver");
+  EXPECT_DOUBLE_EQ(s.robot.insertion_depth, 0.077);
+
+  // Against the meshes: ~1000 liver vertices; the respiration box selects posterior nodes; the
+  // skin's fixed indices are in range; the needle ends at the target, inside the liver's box.
+  const Mesh liver_mesh = read_mesh(liver.mesh.file);
+  EXPECT_NEAR(static_cast<double>(liver_mesh.vertices.rows()), 1000.0, 50.0);
+  const Positions world = liver_mesh.vertices * liver.mesh.unit;
+  int attached = 0;
+  for (Index i = 0; i < world.rows(); ++i) {
+    const Vec3 p = world.row(i).transpose();
+    attached += (p.array() >= liver.respiration->nodes.box_min.array()).all() &&
+                (p.array() <= liver.respiration->nodes.box_max.array()).all();
+  }
+  EXPECT_GT(attached, 20);
+  EXPECT_LT(attached, world.rows() / 4);
+  const Mesh skin_mesh = read_mesh(s.skin->mesh.file);
+  // The skin's fixed nodes are exactly its border: the vertices of edges used by one triangle.
+  std::map<std::pair<int, int>, int> edge_uses;
+  for (Index f = 0; f < skin_mesh.triangles.rows(); ++f)
+    for (int k = 0; k < 3; ++k) {
+      const int a = skin_mesh.triangles(f, k), b = skin_mesh.triangles(f, (k + 1) % 3);
+      ++edge_uses[{std::min(a, b), std::max(a, b)}];
+    }
+  std::set<Index> border;
+  for (const auto& [edge, uses] : edge_uses)
+    if (uses == 1) border.insert(edge.first), border.insert(edge.second);
+  EXPECT_EQ(std::set<Index>(s.skin->fixed.nodes.begin(), s.skin->fixed.nodes.end()), border);
+  const Vec3 tip1 = s.needle.base + (s.needle.parameters.length + s.robot.insertion_depth) * s.needle.direction;
+  EXPECT_LT((tip1 - s.trajectory->points.back()).norm(), 1e-9);
+  const Vec3 lo = world.colwise().minCoeff(), hi = world.colwise().maxCoeff();
+  EXPECT_TRUE((tip1.array() > lo.array()).all() && (tip1.array() < hi.array()).all());
+  const Vec3 tip0 = s.needle.base + s.needle.parameters.length * s.needle.direction;
+  EXPECT_GT(tip0.y(), s.trajectory->points.front().y());  // starts outside the skin
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defaults and semantics.
+
+TEST(Scenario, MinimalScenarioGetsAllDefaults) {
+  const Scenario s = load_scenario(k_data / "minimal.jsonc");
+  const Scenario d;
+  EXPECT_EQ(s.name, "minimal");  // the file's stem
+  EXPECT_DOUBLE_EQ(s.duration, d.duration);
+  EXPECT_DOUBLE_EQ(s.integration.time_step, d.integration.time_step);
+  EXPECT_DOUBLE_EQ(s.integration.rayleigh_mass, d.integration.rayleigh_mass);
+  EXPECT_DOUBLE_EQ(s.integration.rayleigh_stiffness, d.integration.rayleigh_stiffness);
+  EXPECT_EQ(s.integration.gravity, d.integration.gravity);
+  ASSERT_EQ(s.tissues.size(), 1u);
+  const TissueSpec& t = s.tissues[0];
+  const TissueSpec td;
+  EXPECT_EQ(t.name, "block");
+  EXPECT_EQ(t.mesh.file, (k_data / "one_tet.msh").lexically_normal());
+  EXPECT_DOUBLE_EQ(t.mesh.unit, 1.0);
+  EXPECT_DOUBLE_EQ(t.mesh.scale, 1.0);
+  EXPECT_TRUE(t.mesh.rotation.isApprox(Quat::Identity()));
+  EXPECT_EQ(t.mesh.translation, Vec3::Zero());
+  EXPECT_DOUBLE_EQ(t.material.young_modulus, td.material.young_modulus);
+  EXPECT_DOUBLE_EQ(t.material.poisson_ratio, td.material.poisson_ratio);
+  EXPECT_DOUBLE_EQ(t.material.density, td.material.density);
+  EXPECT_EQ(t.fixed.kind, NodeSelector::Kind::none);
+  EXPECT_FALSE(t.respiration.has_value());
+  EXPECT_FALSE(s.skin.has_value());
+  EXPECT_FALSE(s.trajectory.has_value());
+  EXPECT_DOUBLE_EQ(s.needle.parameters.length, d.needle.parameters.length);
+  EXPECT_EQ(s.needle.parameters.edges, d.needle.parameters.edges);
+  EXPECT_DOUBLE_EQ(s.needle.parameters.section.radius, d.needle.parameters.section.radius);
+  EXPECT_DOUBLE_EQ(s.needle.parameters.section.young_modulus, d.needle.parameters.section.young_modulus);
+  EXPECT_EQ(s.needle.base, d.needle.base);
+  EXPECT_EQ(s.needle.direction, d.needle.direction);
+  EXPECT_DOUBLE_EQ(s.robot.max_linear_speed, d.robot.max_linear_speed);
+  EXPECT_DOUBLE_EQ(s.robot.max_angular_speed, d.robot.max_angular_speed);
+  EXPECT_DOUBLE_EQ(s.robot.insertion_speed, d.robot.insertion_speed);
+  EXPECT_DOUBLE_EQ(s.robot.insertion_depth, d.robot.insertion_depth);
+  EXPECT_DOUBLE_EQ(s.interaction.constraint_spacing, d.interaction.constraint_spacing);
+  EXPECT_DOUBLE_EQ(s.interaction.puncture_force, d.interaction.puncture_force);
+  EXPECT_DOUBLE_EQ(s.interaction.contact_distance, d.interaction.contact_distance);
+  EXPECT_EQ(s.solver.max_iterations, d.solver.max_iterations);
+  EXPECT_DOUBLE_EQ(s.solver.tolerance, d.solver.tolerance);
+  EXPECT_DOUBLE_EQ(s.solver.time_limit_ms, d.solver.time_limit_ms);
+  EXPECT_EQ(s.output.vtu, d.output.vtu);
+  EXPECT_EQ(s.output.frames_every, d.output.frames_every);
+}
+
+TEST(Scenario, TransformUnitsAndRotationOrder) {
+  Json doc = valid_document();
+  Json& mesh = doc["tissues"][0]["mesh"];
+  mesh["unit"] = "cm";
+  mesh["scale"] = 2.0;
+  mesh["rotation_deg"] = {90, 0, 90};  // x first, then z: R = Rz(90) Rx(90)
+  mesh["translation"] = {0.1, 0.2, 0.3};
+  const Scenario s = parse(doc);
+  const MeshPlacement& m = s.tissues[0].mesh;
+  EXPECT_DOUBLE_EQ(m.unit, 0.01);
+  EXPECT_DOUBLE_EQ(m.scale, 2.0);
+  EXPECT_EQ(m.translation, Vec3(0.1, 0.2, 0.3));
+  EXPECT_LT((m.rotation * Vec3::UnitX() - Vec3::UnitY()).norm(), 1e-12);  // Rx keeps x, Rz takes it to y
+  EXPECT_LT((m.rotation * Vec3::UnitY() - Vec3::UnitZ()).norm(), 1e-12);  // Rx takes y to z, Rz keeps z
+
+  mesh.erase("rotation_deg");
+  const double h = std::sqrt(0.5);
+  mesh["quaternion_wxyz"] = {h, 0, 0, h};  // 90 degrees about z
+  const Scenario q = parse(doc);
+  EXPECT_LT((q.tissues[0].mesh.rotation * Vec3::UnitX() - Vec3::UnitY()).norm(), 1e-12);
+}
+
+TEST(Scenario, SelectorFormsAndNormalisedDirection) {
+  Json doc = valid_document();
+  doc["tissues"][0]["fixed"] = {{"region", 3}};
+  doc["tissues"][0]["respiration"] = {{"nodes", {{"nodes", {4, 1, 7}}}}, {"amplitude", {0, 0, 0.01}}, {"phase", 1.5}};
+  doc["needle"]["direction"] = {0, 3, -4};
+  const Scenario s = parse(doc);
+  EXPECT_EQ(s.tissues[0].fixed.kind, NodeSelector::Kind::region);
+  EXPECT_EQ(s.tissues[0].fixed.region, 3);
+  ASSERT_TRUE(s.tissues[0].respiration.has_value());
+  EXPECT_EQ(s.tissues[0].respiration->nodes.kind, NodeSelector::Kind::nodes);
+  EXPECT_EQ(s.tissues[0].respiration->nodes.nodes, (std::vector<Index>{4, 1, 7}));
+  EXPECT_DOUBLE_EQ(s.tissues[0].respiration->period, 4.0);
+  EXPECT_DOUBLE_EQ(s.tissues[0].respiration->phase, 1.5);
+  EXPECT_LT((s.needle.direction - Vec3(0, 0.6, -0.8)).norm(), 1e-15);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Malformed scenarios: each asserts its own where() and message.
+
+TEST(ScenarioMalformed, SyntaxErrorNamesLineAndColumn) {
+  // Line 4, the string "mesh" where a ',' or '}' is expected; nlohmann stops at its closing quote (column 28).
+  expect_input_error([] { load_scenario(k_data / "syntax_error.jsonc"); }, "syntax_error.jsonc:4:28",
+                     "JSON syntax error at line 4, column 28");
+  expect_text_error("{\n  \"duration\": 1,\n  \"tissues\": ]\n}", "case.jsonc:3:14",
+                    "JSON syntax error at line 3, column 14");
+  expect_text_error("{ \"tissues\": [] /* never closed", "case.jsonc:1:32", "missing closing '*/'");
+}
+
+TEST(ScenarioMalformed, UnknownFieldSuggestsTheClosestName) {
+  expect_input_error([] { load_scenario(k_data / "unknown_field.jsonc"); },
+                     "unknown_field.jsonc:/tissues/0/material/young_modulu",
+                     "unknown field 'young_modulu' (did you mean 'young_modulus'?)");
+  expect_document_error([](Json& d) { d["tissue"] = Json::array(); }, "/tissue", "did you mean 'tissues'?");
+  expect_document_error([](Json& d) { d["needle"]["colour"] = "red"; }, "/needle/colour",
+                        "unknown field 'colour'; expected one of length, edges");
+}
+
+TEST(ScenarioMalformed, WrongType) {
+  expect_document_error([](Json& d) { d["duration"] = "fast"; }, "/duration",
+                        "expected a number, got a string \"fast\"");
+  expect_document_error([](Json& d) { d["tissues"][0]["material"] = 5e3; }, "/tissues/0/material",
+                        "expected an object, got a number");
+  expect_document_error([](Json& d) { d["output"] = {{"vtu", "yes"}}; }, "/output/vtu",
+                        "expected true or false, got a string");
+  expect_text_error("[1, 2]", "case.jsonc:/", "expected an object, got an array");
+}
+
+TEST(ScenarioMalformed, PoissonRatioOutOfRange) {
+  expect_document_error([](Json& d) { d["tissues"][0]["material"]["poisson_ratio"] = 0.7; },
+                        "/tissues/0/material/poisson_ratio", "expected a number in (-1, 0.5), got 0.7");
+  expect_document_error([](Json& d) { d["needle"]["poisson_ratio"] = 0.5; }, "/needle/poisson_ratio",
+                        "expected a number in (-1, 0.5), got 0.5");
+}
+
+TEST(ScenarioMalformed, NegativeTimeStep) {
+  expect_document_error([](Json& d) { d["time_step"] = -0.01; }, "/time_step",
+                        "expected a number > 0 s, got -0.01");
+  expect_document_error([](Json& d) { d["time_step"] = 5.0; }, "/time_step", "expected a time step <= duration");
+}
+
+TEST(ScenarioMalformed, MissingMeshFile) {
+  expect_input_error([] { load_scenario(k_data / "missing_mesh.jsonc"); }, "missing_mesh.jsonc:/tissues/0/mesh/file",
+                     "mesh file not found: " + (k_data / "no_such_mesh.msh").lexically_normal().string());
+  expect_document_error([](Json& d) { d["tissues"][0]["mesh"].erase("file"); }, "/tissues/0/mesh/file",
+                        "missing required field 'file'");
+}
+
+TEST(ScenarioMalformed, BadUnit) {
+  expect_document_error([](Json& d) { d["tissues"][0]["mesh"]["unit"] = "inch"; }, "/tissues/0/mesh/unit",
+                        "expected one of m, cm, mm, got \"inch\"");
+  expect_document_error([](Json& d) { d["tissues"][0]["mesh"].erase("unit"); }, "/tissues/0/mesh/unit",
+                        "missing required field 'unit' (expected one of m, cm, mm)");
+}
+
+TEST(ScenarioMalformed, SelectorWithTwoKinds) {
+  expect_document_error([](Json& d) { d["tissues"][0]["fixed"]["region"] = 1; }, "/tissues/0/fixed",
+                        "expected exactly one of box, region, nodes, got 2");
+  expect_document_error([](Json& d) { d["tissues"][0]["fixed"] = Json::object(); }, "/tissues/0/fixed",
+                        "expected exactly one of box, region, nodes, got 0");
+  expect_document_error([](Json& d) { d["tissues"][0]["fixed"] = {{"nodes", {0, -3}}}; },
+                        "/tissues/0/fixed/nodes/1", "expected an integer >= 0, got -3");
+}
+
+TEST(ScenarioMalformed, BoxMinNotBelowMax) {
+  expect_document_error([](Json& d) { d["tissues"][0]["fixed"]["box"]["min"] = {-1, 2, -1}; },
+                        "/tissues/0/fixed/box", "box min must be < max on every axis (axis y: min 2 >= max 1)");
+}
+
+TEST(ScenarioMalformed, TrajectoryWithOnePoint) {
+  expect_document_error([](Json& d) { d["trajectory"]["points"] = {{0, 0, 0.1}}; }, "/trajectory/points",
+                        "trajectory needs at least 2 points, got 1");
+  expect_document_error([](Json& d) { d["trajectory"]["points"][1] = {0, 0, 0.1}; }, "/trajectory/points/1",
+                        "coincides with the previous point");
+}
+
+TEST(ScenarioMalformed, UnknownTargetTissue) {
+  expect_document_error([](Json& d) { d["trajectory"]["target_tissue"] = "tumour"; }, "/trajectory/target_tissue",
+                        "target_tissue 'tumour' is not one of the tissues (a)");
+}
+
+TEST(ScenarioMalformed, DuplicateTissueName) {
+  expect_document_error([](Json& d) { d["tissues"].push_back(d["tissues"][0]); }, "/tissues/1/name",
+                        "duplicate tissue name 'a' (first used by /tissues/0)");
+}
+
+TEST(ScenarioMalformed, NonUnitQuaternionIsNotNormalisedSilently) {
+  expect_document_error([](Json& d) { d["tissues"][0]["mesh"]["quaternion_wxyz"] = {1.0, 0.0, 0.0, 0.01}; },
+                        "/tissues/0/mesh/quaternion_wxyz", "expected a unit quaternion (|q| = 1 within 1e-6)");
+  expect_document_error(
+      [](Json& d) {
+        d["tissues"][0]["mesh"]["quaternion_wxyz"] = {1, 0, 0, 0};
+        d["tissues"][0]["mesh"]["rotation_deg"] = {0, 0, 0};
+      },
+      "/tissues/0/mesh/quaternion_wxyz", "expected at most one of rotation_deg, quaternion_wxyz");
+}
+
+TEST(ScenarioMalformed, NeedleWithZeroEdges) {
+  expect_document_error([](Json& d) { d["needle"]["edges"] = 0; }, "/needle/edges",
+                        "expected an integer in [1, 100000], got 0");
+  expect_document_error([](Json& d) { d["needle"]["edges"] = 2.5; }, "/needle/edges", "expected an integer, got 2.5");
+  expect_document_error([](Json& d) { d["needle"]["direction"] = {0, 0, 0}; }, "/needle/direction",
+                        "expected a non-zero direction vector");
+}
+
+TEST(ScenarioMalformed, NanLikeStringWhereANumberIsExpected) {
+  expect_document_error([](Json& d) { d["tissues"][0]["material"]["young_modulus"] = "NaN"; },
+                        "/tissues/0/material/young_modulus", "expected a number, got a string \"NaN\"");
+}
+
+TEST(ScenarioMalformed, OverflowingNumberIsRejectedAsNonFinite) {
+  expect_input_error([] { load_scenario(k_data / "overflow.jsonc"); }, "overflow.jsonc:3:15",
+                     "number 1e400 is out of the range of a double (non-finite values are not allowed)");
+}
+
+TEST(ScenarioMalformed, EmptyOrMissingTissues) {
+  expect_document_error([](Json& d) { d["tissues"] = Json::array(); }, "/tissues", "at least one tissue is required");
+  expect_document_error([](Json& d) { d.erase("tissues"); d.erase("trajectory"); }, "/tissues",
+                        "at least one tissue is required");
+}
+
+TEST(ScenarioMalformed, VectorOfWrongLength) {
+  expect_document_error([](Json& d) { d["gravity"] = {0, -9.81}; }, "/gravity",
+                        "expected an array of 3 numbers (m/s^2), got an array of 2");
+  expect_document_error([](Json& d) { d["needle"]["base"] = {0, "x", 0}; }, "/needle/base/1",
+                        "expected a number, got a string");
+}
+
+TEST(ScenarioMalformed, DuplicateJsonKey) {
+  expect_text_error(R"({"tissues": [{"name": "a", "name": "b"}]})", "case.jsonc:/tissues/0/name",
+                    "duplicate field 'name'");
+}
+
+TEST(ScenarioMalformed, RespirationNeedsNodesAndAmplitude) {
+  expect_document_error([](Json& d) { d["tissues"][0]["respiration"] = {{"nodes", {{"region", 2}}}}; },
+                        "/tissues/0/respiration/amplitude", "missing required field 'amplitude'");
+  expect_document_error(
+      [](Json& d) { d["tissues"][0]["respiration"] = {{"nodes", {{"region", 2}}}, {"amplitude", {0, 0, 1}}, {"period", 0}}; },
+      "/tissues/0/respiration/period", "expected a number > 0 s, got 0");
+}
+
+TEST(ScenarioMalformed, RobotLimitsAreConsistent) {
+  expect_document_error([](Json& d) { d["robot"]["insertion_speed"] = 0.1; }, "/robot/insertion_speed",
+                        "expected an insertion speed <= max_linear_speed (0.05 m/s), got 0.1");
+  expect_document_error([](Json& d) { d["robot"]["insertion_depth"] = 0.2; }, "/robot/insertion_depth",
+                        "expected an insertion depth <= the needle length (0.1 m), got 0.2");
+}
+
+TEST(ScenarioMalformed, SkinMaterialAndSolver) {
+  expect_document_error(
+      [](Json& d) {
+        d["skin"] = {{"mesh", {{"file", "one_tet.msh"}, {"unit", "mm"}}}, {"material", {{"thickness", -1e-3}}}};
+      },
+      "/skin/material/thickness", "expected a number > 0 m, got -0.001");
+  expect_document_error([](Json& d) { d["solver"] = {{"max_iterations", 0}}; }, "/solver/max_iterations",
+                        "expected an integer >= 1, got 0");
+}
+
+}  // namespace
+}  // namespace isoneedle::host

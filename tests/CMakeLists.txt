@@ -15,7 +15,10 @@ function(isoneedle_add_tests area)
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${ARGN} isoneedle_test_support GTest::gtest_main isoneedle_warnings)
     gtest_discover_tests(${target} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
-                         PROPERTIES LABELS ${area})
+                         PROPERTIES LABELS ${area}
+                         # ctest runs two test processes on two cores: BLAS/OpenMP threads that
+                         # spin-wait for a busy core only slow both down.
+                         ENVIRONMENT "OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
   endforeach()
 endfunction()
 
@@ -28,3 +31,11 @@ option(ISONEEDLE_BUILD_FUZZERS "Build the libFuzzer targets of the mesh readers 
 if(ISONEEDLE_BUILD_FUZZERS)
   add_subdirectory(fuzz)
 endif()
+
+# Installs this build into a fresh prefix and builds + runs examples/embed against it (find_package).
+add_test(NAME package.find_package_embed
+         COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DBINARY_DIR=${PROJECT_BINARY_DIR}
+                 -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/package_embed -DGENERATOR=${CMAKE_GENERATOR}
+                 -DCXX_COMPILER=${CMAKE_CXX_COMPILER} -DBUILD_TYPE=${CMAKE_BUILD_TYPE}
+                 -P ${CMAKE_CURRENT_SOURCE_DIR}/package/run_embed_test.cmake)
+set_tests_properties(package.find_package_embed PROPERTIES LABELS package TIMEOUT 300 RESOURCE_LOCK isoneedle_install)

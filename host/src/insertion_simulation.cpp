@@ -326,6 +326,17 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
       const auto dirs = lateral(axis);
       s.rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, object, c, p, dirs);
       report.shaft_rows += 2;
+      if (law.friction > 0) {
+        // Axial friction: the needle material point that faced the coupling point at the start of
+        // the step may slip along the axis only once the axial force reaches the bound (Tresca:
+        // a constant bound in N per coupling point; docs/constraints.md).
+        const PolylinePoint q0 = closest_point_on_polyline(s.needle->state().positions,
+                                                           tetrahedron_point_position(t.object->state().positions, c));
+        const PointOnNeedle start{q0.segment, q0.s};
+        s.rows.add_point_pair_row(RowKind::friction, 0, start, needle_point_position(s.needle_free, start), object, c, p,
+                                  axis, -1, law.friction);
+        ++report.shaft_rows;
+      }
     }
   }
   if (s.skin && s.skin->entry) {

@@ -80,7 +80,7 @@ struct RobotSpec {
 struct InteractionSpec {
   double constraint_spacing = 0.01;  ///< m of tip travel between shaft coupling points (paper: 10 mm)
   double puncture_force = 1.0;       ///< N: the tip contact force at which the surface is punctured
-  double friction = 0.0;             ///< axial friction coefficient at coupling points (0: none)
+  double friction = 0.0;             ///< N: axial friction bound per coupling point (Tresca; 0: none)
   double contact_distance = 0.002;   ///< m: tip–surface proximity that activates the contact row
 };
 

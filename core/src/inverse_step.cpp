@@ -1,0 +1,106 @@
+#include "isoneedle/core/inverse_step.hpp"
+
+#include <Eigen/QR>
+#include <algorithm>
+#include <cmath>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+
+namespace isoneedle {
+
+Vec6 default_perturbation() {
+  Vec6 p;
+  p << 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3;
+  return p;
+}
+
+Vec6 default_command_weights() {
+  Vec6 w;
+  w << 1e3, 1e3, 1e3, 1e2, 1e2, 1e2;
+  return w;
+}
+
+VectorX default_objective_weights(const ObjectiveSet& set) {
+  VectorX w(objective_count(set));
+  Index row = 0;
+  const Index angle = set.signed_angles ? 2 : 1;
+  if (set.position) w.segment(row, 3).setConstant(1e3), row += 3;
+  if (set.tip_angle) w.segment(row, angle).setConstant(1e2), row += angle;
+  if (set.base_angle) w.segment(row, angle).setConstant(1e2), row += angle;
+  if (set.rcm) w.segment(row, 3).setConstant(1e3), row += 3;
+  ISONEEDLE_ASSERT(row == w.size(), "objective row count");
+  return w;
+}
+
+void validate(const InverseParameters& p, Index objective_count) {
+  if (!(std::isfinite(p.damping) && p.damping >= 0.0))
+    throw InputError("InverseParameters.damping", "must be finite and ≥ 0, got " + std::to_string(p.damping));
+  if (!(p.perturbation.allFinite() && (p.perturbation.array() > 0.0).all()))
+    throw InputError("InverseParameters.perturbation", "every entry must be finite and > 0");
+  if (!(p.command_weights.allFinite() && (p.command_weights.array() > 0.0).all()))
+    throw InputError("InverseParameters.command_weights", "every entry must be finite and > 0");
+  if (p.objective_weights.size() != 0 && p.objective_weights.size() != objective_count)
+    throw InputError("InverseParameters.objective_weights",
+                     "expected " + std::to_string(objective_count) + " weights (one per active objective) or none, got " +
+                         std::to_string(p.objective_weights.size()));
+  if (!(p.objective_weights.allFinite() && (p.objective_weights.array() >= 0.0).all()))
+    throw InputError("InverseParameters.objective_weights", "every entry must be finite and ≥ 0");
+}
+
+ObjectiveJacobian central_difference_jacobian(const std::function<VectorX(const Vec6& dX)>& objectives_at,
+                                              const Vec6& perturbation) {
+  if (!(perturbation.allFinite() && (perturbation.array() > 0.0).all()))
+    throw InputError("perturbation", "every ΔX_j must be finite and > 0");
+  ObjectiveJacobian J;
+  for (int j = 0; j < 6; ++j) {
+    const Vec6 dX = perturbation[j] * Vec6::Unit(j);
+    const VectorX minus = objectives_at(-dX);
+    const VectorX plus = objectives_at(dX);
+    ISONEEDLE_ASSERT(minus.size() == plus.size(), "objectives_at returned different sizes");
+    if (j == 0) J.resize(plus.size(), 6);
+    ISONEEDLE_ASSERT(plus.size() == J.rows(), "objectives_at returned different sizes");
+    J.col(j) = (plus - minus) / (2.0 * perturbation[j]);
+  }
+  return J;
+}
+
+Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters) {
+  ISONEEDLE_ASSERT(J.cols() == 6, "J must have 6 columns (EE pose DOFs)");
+  ISONEEDLE_ASSERT(J.rows() == e.size(), "J and e must have the same number of rows");
+  validate(parameters, e.size());
+  if (!J.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective Jacobian");
+  if (!e.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective error");
+  const Index m = e.size();
+  if (m == 0) return Vec6::Zero();
+  const VectorX we = parameters.objective_weights.size() == 0 ? VectorX::Ones(m) : parameters.objective_weights;
+  const Vec6& wx = parameters.command_weights;
+  // z = W_x ΔX: [W_e J W_x⁻¹; √α I] z = [−W_e e; 0].
+  MatrixX A = MatrixX::Zero(m + 6, 6);
+  A.topRows(m) = we.asDiagonal() * J * wx.cwiseInverse().asDiagonal();
+  A.bottomRows(6).diagonal().setConstant(std::sqrt(parameters.damping));
+  VectorX rhs = VectorX::Zero(m + 6);
+  rhs.head(m) = -(we.asDiagonal() * e);
+  const Eigen::CompleteOrthogonalDecomposition<MatrixX> cod(A);
+  const Vec6 z = cod.solve(rhs);
+  const Vec6 dX = z.cwiseQuotient(wx);
+  if (!dX.allFinite()) throw NumericalError("damped_least_squares_step: non-finite command");
+  return dX;
+}
+
+Vec6 saturate(const Vec6& dX, const RateLimits& limits, double h, bool* saturated) {
+  if (!(limits.linear > 0.0) || std::isnan(limits.linear))
+    throw InputError("RateLimits.linear", "must be > 0 (m/s; +inf for no limit)");
+  if (!(limits.angular > 0.0) || std::isnan(limits.angular))
+    throw InputError("RateLimits.angular", "must be > 0 (rad/s; +inf for no limit)");
+  if (!(std::isfinite(h) && h > 0.0)) throw InputError("h", "time step must be finite and > 0");
+  if (!dX.allFinite()) throw InputError("dX", "command must be finite");
+  const double t = dX.head<3>().norm(), r = dX.tail<3>().norm();
+  double c = 1.0;
+  if (t > limits.linear * h) c = std::min(c, limits.linear * h / t);
+  if (r > limits.angular * h) c = std::min(c, limits.angular * h / r);
+  if (saturated) *saturated = c < 1.0;
+  return c * dX;
+}
+
+}  // namespace isoneedle

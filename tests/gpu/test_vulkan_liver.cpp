@@ -1,0 +1,191 @@
+// VulkanComplianceBackend on the shipped liver meshes (data/meshes/liver_{500,1000}.msh): W = H A⁻¹ Hᵀ
+// and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5, paper eq. (2)) with A the backward-Euler system of the
+// corotational tissue (ImplicitEulerSystem, Dirichlet rows of the fixed nodes included), factorized
+// by CHOLMOD (supernodal LLᵀ and simplicial LDLᵀ), against CpuComplianceBackend: relative max
+// difference ≤ 1e-10. Constraint rows are needle–tissue couplings (DESIGN.md §4): barycentric
+// weights over the 4 nodes of a tetrahedron times a unit direction (12 nonzeros per row), some of
+// them on fixed nodes; H_O selects 10 DOFs. Validation layer on, zero validation errors required.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <random>
+#include <string>
+
+#include "isoneedle/core/checked_compliance_backend.hpp"
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+#include "isoneedle/gpu/vulkan_compliance_backend.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/host/mesh_reader.hpp"
+#include "isoneedle/host/simulated_object.hpp"
+#include "support/seeded.hpp"
+
+namespace isoneedle::gpu {
+namespace {
+
+bool cpu_only() {
+  const char* v = std::getenv("ISONEEDLE_CPU_ONLY");
+  return v != nullptr && std::strcmp(v, "1") == 0;
+}
+
+/// The liver of `vertices` vertices as a simulated object (mm → m; E = 8 kPa, ν = 0.4, ρ = 1000
+/// kg/m³, DESIGN.md §5), the nodes in the lowest 10 % of its height fixed, one free-motion step
+/// done so that A is assembled and factorized.
+std::unique_ptr<host::SimulatedObject> liver(int vertices, host::FactorKind kind) {
+  const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_" + std::to_string(vertices) + ".msh");
+  ObjectState rest;
+  rest.positions = mesh.vertices * 1e-3;
+  std::vector<std::unique_ptr<ForceField>> fields;
+  fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
+                                                            TetrahedronMaterial{8e3, 0.4, 1000.0}));
+  host::CholmodOptions options;
+  options.kind = kind;
+  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{}, options);
+  const double z_min = rest.positions.col(2).minCoeff();
+  const double z_max = rest.positions.col(2).maxCoeff();
+  for (Index v = 0; v < rest.positions.rows(); ++v)
+    if (rest.positions(v, 2) < z_min + 0.1 * (z_max - z_min)) object->system().fix_node(v);
+  object->compute_free_motion();
+  return object;
+}
+
+/// `m` needle–tissue rows: tetrahedron `t` (random), barycentric weights (random, sum 1) times a
+/// random unit direction; every fifth row sits on a tetrahedron with a fixed node if any exists.
+SparseMatrix coupling_rows(const host::SimulatedObject& object, const Tetrahedra& tets, int m, std::mt19937& rng) {
+  const Index n = object.state().dof_count();
+  std::uniform_int_distribution<Index> tet(0, tets.rows() - 1);
+  std::uniform_real_distribution<double> u(0.05, 1.0);
+  std::normal_distribution<double> g;
+  std::vector<Index> fixed_tets;
+  for (Index t = 0; t < tets.rows(); ++t)
+    for (int a = 0; a < 4; ++a)
+      if (object.system().is_fixed(3 * tets(t, a))) {
+        fixed_tets.push_back(t);
+        break;
+      }
+  Triplets trip;
+  for (int r = 0; r < m; ++r) {
+    Index t = tet(rng);
+    if (r % 5 == 0 && !fixed_tets.empty())
+      t = fixed_tets[std::uniform_int_distribution<std::size_t>(0, fixed_tets.size() - 1)(rng)];
+    Vec3 dir(g(rng), g(rng), g(rng));
+    dir.normalize();
+    double w[4], sum = 0;
+    for (double& x : w) sum += (x = u(rng));
+    for (int a = 0; a < 4; ++a)
+      for (int d = 0; d < 3; ++d) trip.emplace_back(r, 3 * tets(t, a) + d, w[a] / sum * dir[d]);
+  }
+  SparseMatrix H(m, n);
+  H.setFromTriplets(trip.begin(), trip.end());
+  return H;
+}
+
+/// `k` rows selecting distinct random DOFs (H_O = Ī_O, paper §III-C).
+SparseMatrix selector(Index n, int k, std::mt19937& rng) {
+  std::vector<Index> dofs(static_cast<std::size_t>(n));
+  for (Index i = 0; i < n; ++i) dofs[static_cast<std::size_t>(i)] = i;
+  std::shuffle(dofs.begin(), dofs.end(), rng);
+  Triplets trip;
+  for (int r = 0; r < k; ++r) trip.emplace_back(r, dofs[static_cast<std::size_t>(r)], 1.0);
+  SparseMatrix H(k, n);
+  H.setFromTriplets(trip.begin(), trip.end());
+  return H;
+}
+
+struct LiverCase {
+  int vertices;
+  host::FactorKind kind;
+  int rows;
+  StagingMode staging = StagingMode::automatic;
+};
+
+class VulkanLiver : public ::testing::TestWithParam<LiverCase> {
+protected:
+  void SetUp() override {
+    if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
+    ContextOptions o;
+    o.validation = true;
+    m_context = std::make_shared<VulkanContext>(o);
+  }
+  void TearDown() override {
+    if (!m_context) return;
+    EXPECT_EQ(m_context->validation_error_count(), 0u) << [&] {
+      std::string all;
+      for (const auto& msg : m_context->validation_error_messages()) all += msg + "\n";
+      return all;
+    }();
+  }
+  std::shared_ptr<VulkanContext> m_context;
+};
+
+TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
+  const LiverCase c = GetParam();
+  SEEDED_RNG(rng);
+  const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_" + std::to_string(c.vertices) + ".msh");
+  auto object = liver(c.vertices, c.kind);
+  const Index n = object->state().dof_count();
+  ASSERT_GT(n, 3 * c.vertices / 2);
+  int fixed = 0;
+  for (Index d = 0; d < n; ++d) fixed += object->system().is_fixed(d) ? 1 : 0;
+  ASSERT_GT(fixed, 0) << "the system must contain Dirichlet rows";
+
+  VulkanBackendOptions options;
+  options.staging = c.staging;
+  VulkanComplianceBackend gpu(m_context, options);
+  EXPECT_EQ(gpu.uses_staging(), c.staging == StagingMode::always || (c.staging == StagingMode::automatic &&
+                                                                     m_context->device_info().type == "discrete"));
+  host::CpuComplianceBackend cpu;
+  MatrixX W_gpu, W_O_gpu, W_cpu, W_O_cpu;
+  // Two steps: the second moves the tissue (new factor values, same pattern) and changes the
+  // constraint set (new pattern), as an insertion does.
+  for (int step = 0; step < 2; ++step) {
+    const SparseFactor& f = object->factor_view();
+    if (c.kind == host::FactorKind::simplicial_ldlt) EXPECT_TRUE(f.is_ldlt());
+    if (c.kind == host::FactorKind::supernodal_llt) EXPECT_FALSE(f.is_ldlt());
+    const SparseMatrix H = coupling_rows(*object, mesh.tetrahedra, c.rows + 7 * step, rng);
+    const SparseMatrix H_O = selector(n, 10, rng);
+    gpu.set_factor(f);
+    cpu.set_factor(f);
+    if (c.kind == host::FactorKind::supernodal_llt)
+      EXPECT_LT(gpu.panel_count(), static_cast<std::size_t>(f.n) / 2) << "supernodes must be detected as panels";
+    gpu.compute(H, H_O, W_gpu, W_O_gpu);
+    cpu.compute(H, H_O, W_cpu, W_O_cpu);
+    ASSERT_EQ(W_gpu.rows(), c.rows + 7 * step);
+    ASSERT_EQ(W_O_gpu.rows(), 10);
+    const PrecisionReport pw = compare(W_gpu, W_cpu);
+    const PrecisionReport po = compare(W_O_gpu, W_O_cpu);
+    EXPECT_LE(pw.max_relative, 1e-10) << "step " << step << ", max |W| " << W_cpu.cwiseAbs().maxCoeff();
+    EXPECT_LE(po.max_relative, 1e-10) << "step " << step;
+    EXPECT_GT(W_cpu.diagonal().minCoeff(), 0.0);  // SPD compliance: a meaningful comparison
+    EXPECT_EQ((W_gpu - W_gpu.transpose()).cwiseAbs().maxCoeff(), 0.0);
+
+    // Same pattern and values again: no reanalysis, identical result.
+    const std::size_t analyses = gpu.pattern_analysis_count();
+    MatrixX W2, W_O2;
+    gpu.compute(H, H_O, W2, W_O2);
+    EXPECT_EQ(gpu.pattern_analysis_count(), analyses);
+    EXPECT_EQ((W2 - W_gpu).cwiseAbs().maxCoeff(), 0.0);
+
+    VectorX force = VectorX::Zero(n);
+    for (Index d = 2; d < n; d += 3) force[d] = -0.05;  // push down: the corotated tangent changes
+    object->finish_step();
+    object->compute_free_motion(force);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Liver, VulkanLiver,
+                         ::testing::Values(LiverCase{500, host::FactorKind::supernodal_llt, 100},
+                                           LiverCase{500, host::FactorKind::supernodal_llt, 50, StagingMode::always},
+                                           LiverCase{500, host::FactorKind::simplicial_ldlt, 40},
+                                           LiverCase{1000, host::FactorKind::supernodal_llt, 60},
+                                           LiverCase{1000, host::FactorKind::simplicial_ldlt, 20}),
+                         [](const ::testing::TestParamInfo<LiverCase>& i) {
+                           return "liver" + std::to_string(i.param.vertices) + "_" +
+                                  (i.param.kind == host::FactorKind::supernodal_llt ? "supernodal_llt" : "simplicial_ldlt") +
+                                  "_m" + std::to_string(i.param.rows) +
+                                  (i.param.staging == StagingMode::always ? "_staged" : "");
+                         });
+
+}  // namespace
+}  // namespace isoneedle::gpu

@@ -1,0 +1,279 @@
+// The direct simulation of an insertion: puncture, tip and shaft constraints, the four-step solve,
+// symmetry, rotation invariance, determinism and the exported system.
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+
+#include "isoneedle/core/box_mesh.hpp"
+#include "isoneedle/core/collision/polyline.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/host/insertion_run.hpp"
+#include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/mesh_writer.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path scratch_dir(const std::string& name) {
+  const fs::path dir = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "insertion" / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+/// A box mesh that is mirror-symmetric about x = 0 and y = 0: one quadrant of Kuhn-subdivided
+/// cells mirrored into the other three (orientation restored by a vertex swap), shared vertices
+/// on the mirror planes merged. A straight insertion on the axis must then stay on the axis.
+Mesh mirrored_block(double half_width, double depth, int cells_xy, int cells_z) {
+  const Mesh q = box_tetrahedra(Vec3(0, 0, -depth), Vec3(half_width, half_width, 0), cells_xy, cells_xy, cells_z);
+  Mesh m;
+  std::map<std::array<long long, 3>, int> index;
+  std::vector<Vec3> vertices;
+  std::vector<Eigen::Vector4i> tets;
+  for (int sx : {1, -1})
+    for (int sy : {1, -1}) {
+      std::vector<int> map(static_cast<std::size_t>(q.vertices.rows()));
+      for (Index v = 0; v < q.vertices.rows(); ++v) {
+        const Vec3 p(sx * q.vertices(v, 0), sy * q.vertices(v, 1), q.vertices(v, 2));
+        const std::array<long long, 3> key{std::llround(p.x() * 1e6), std::llround(p.y() * 1e6), std::llround(p.z() * 1e6)};
+        auto [it, inserted] = index.try_emplace(key, static_cast<int>(vertices.size()));
+        if (inserted) vertices.push_back(p);
+        map[static_cast<std::size_t>(v)] = it->second;
+      }
+      for (Index t = 0; t < q.tetrahedra.rows(); ++t) {
+        Eigen::Vector4i e;
+        for (int c = 0; c < 4; ++c) e[c] = map[static_cast<std::size_t>(q.tetrahedra(t, c))];
+        if (sx * sy < 0) std::swap(e[1], e[2]);
+        tets.push_back(e);
+      }
+    }
+  m.vertices.resize(static_cast<Index>(vertices.size()), 3);
+  for (std::size_t v = 0; v < vertices.size(); ++v) m.vertices.row(static_cast<Index>(v)) = vertices[v].transpose();
+  m.tetrahedra.resize(static_cast<Index>(tets.size()), 4);
+  for (std::size_t t = 0; t < tets.size(); ++t) m.tetrahedra.row(static_cast<Index>(t)) = tets[t].transpose();
+  m.tetrahedron_regions.assign(tets.size(), 0);
+  return m;
+}
+
+/// A 40 mm gel cube (8³ cells, file in mm, x,y ∈ [−20, 20], z ∈ [−40, 0]) with a needle 2 mm above
+/// the centre of its top face, pushed 20 mm down at 10 mm/s. The bottom face is fixed.
+Scenario block_scenario(const fs::path& dir, const Quat& rotation = Quat::Identity(), const Vec3& offset = Vec3::Zero()) {
+  const Mesh block = mirrored_block(20, 40, 4, 8);
+  const fs::path file = dir / "block.msh";
+  if (!fs::exists(file)) write_mesh(file, block, false);
+  Scenario s;
+  s.name = "block";
+  s.source = dir / "block.jsonc";
+  s.duration = 2.4;
+  s.integration.gravity = rotation * Vec3(0, 0, -9.81);
+  TissueSpec t;
+  t.name = "gel";
+  t.mesh.file = file;
+  t.mesh.unit = 1e-3;
+  t.mesh.rotation = rotation;
+  t.material = {15e3, 0.45, 1000.0};
+  t.fixed.kind = NodeSelector::Kind::nodes;
+  for (Index v = 0; v < block.vertices.rows(); ++v)
+    if (block.vertices(v, 2) == -40.0) t.fixed.nodes.push_back(v);
+  s.tissues.push_back(t);
+  s.needle.base = rotation * (Vec3(0, 0, 0.152) + offset);
+  s.needle.direction = rotation * Vec3(0, 0, -1);
+  s.robot.insertion_speed = 0.01;
+  s.robot.insertion_depth = 0.02;
+  s.robot.start_time = 0.0;
+  s.interaction.puncture_force = 0.3;
+  s.interaction.constraint_spacing = 0.004;
+  TrajectorySpec tr;
+  tr.points = {rotation * (Vec3(0, 0, 0) + offset), rotation * (Vec3(0, 0, -0.02) + offset)};
+  s.trajectory = tr;
+  return s;
+}
+
+int steps_of(const Scenario& s) { return static_cast<int>(std::lround(s.duration / s.integration.time_step)); }
+
+TEST(InsertionSimulation, PunctureHappensOnlyOnceTheContactForcePassesTheThreshold) {
+  const Scenario s = block_scenario(scratch_dir("puncture"));
+  InsertionSimulation sim(s);
+  int puncture_step = -1, contact_steps = 0;
+  for (int k = 0; k < steps_of(s) && puncture_step < 0; ++k) {
+    const StepReport& r = sim.step();
+    if (r.contact_rows == 1) {
+      ++contact_steps;
+      const double force = r.solution.lambda[0];
+      EXPECT_GE(force, -1e-12) << "a unilateral contact pulls, step " << r.step;
+      const bool punctured = std::find(r.events.begin(), r.events.end(), "puncture gel") != r.events.end();
+      if (punctured) {
+        EXPECT_GE(force, s.interaction.puncture_force);
+        puncture_step = r.step;
+      } else {
+        EXPECT_LT(force, s.interaction.puncture_force) << "step " << r.step;
+        EXPECT_FALSE(sim.tissue_punctured(0));
+      }
+    }
+  }
+  ASSERT_GT(puncture_step, 0) << "the tip never punctured the gel";
+  EXPECT_GT(contact_steps, 3) << "the surface should resist for a while before it is punctured";
+  EXPECT_TRUE(sim.tissue_punctured(0));
+}
+
+TEST(InsertionSimulation, ConstraintsHoldAfterCorrectionAndContactsAreComplementary) {
+  const Scenario s = block_scenario(scratch_dir("constraints"));
+  InsertionSimulation sim(s);
+  StepSystem system;
+  int with_rows = 0;
+  for (int k = 0; k < steps_of(s); ++k) {
+    const StepReport& r = sim.step(&system);
+    if (r.constraint_count == 0) continue;
+    ++with_rows;
+    ASSERT_EQ(r.solution.status, SolveStatus::converged) << "step " << r.step;
+    EXPECT_LT(r.max_bilateral_violation, 1e-9) << "step " << r.step;
+    // Unilateral rows (contact before puncture): λ ≥ 0, gap ≥ 0, λ·gap = 0.
+    const VectorX gap = system.W * system.lambda - system.delta;
+    for (int c = 0; c < r.contact_rows; ++c) {
+      EXPECT_GE(system.lambda[c], -1e-10);
+      EXPECT_GE(gap[c], -1e-9);
+      EXPECT_LT(std::abs(system.lambda[c] * gap[c]), 1e-10);
+    }
+  }
+  EXPECT_GT(with_rows, 50);
+  EXPECT_GE(sim.last_report().shaft_rows, 6) << "coupling points every 4 mm of a ~15 mm insertion";
+  EXPECT_EQ(sim.last_report().tip_rows, 2);
+}
+
+TEST(InsertionSimulation, NeedleSlidesAxiallyThroughCouplingPointsButNotLaterally) {
+  const Scenario s = block_scenario(scratch_dir("sliding"));
+  InsertionSimulation sim(s);
+  std::vector<double> first_arc;  // arc length along the needle where each coupling point sat first
+  for (int k = 0; k < steps_of(s); ++k) {
+    sim.step();
+    const Positions points = sim.coupling_points();
+    const Positions& needle = sim.needle().state().positions;
+    for (Index c = 0; c < points.rows(); ++c) {
+      const PolylinePoint q = closest_point_on_polyline(needle, points.row(c).transpose());
+      EXPECT_LT(q.distance, 2e-5) << "coupling point " << c << " left the needle laterally at step " << k;
+      if (c >= static_cast<Index>(first_arc.size())) first_arc.push_back(arc_length_of(needle, q));
+    }
+  }
+  ASSERT_GE(first_arc.size(), 3u);
+  const Positions points = sim.coupling_points();
+  const Positions& needle = sim.needle().state().positions;
+  const double arc_now = arc_length_of(needle, closest_point_on_polyline(needle, points.row(0).transpose()));
+  EXPECT_LT(arc_now, first_arc[0] - 0.01) << "the needle should have slid ~15 mm through the first coupling point";
+}
+
+TEST(InsertionSimulation, AxialFrictionAtCouplingPointsStopsTheSliding) {
+  Scenario s = block_scenario(scratch_dir("friction"));
+  s.interaction.friction = 1e3;  // N: far above any axial force here, the needle sticks
+  InsertionSimulation sim(s);
+  double first_arc = -1;
+  for (int k = 0; k < steps_of(s); ++k) {
+    const StepReport& r = sim.step();
+    ASSERT_NE(r.solution.status, SolveStatus::failed) << "step " << r.step;
+    const Positions points = sim.coupling_points();
+    if (points.rows() == 0) continue;
+    const Positions& needle = sim.needle().state().positions;
+    const double arc = arc_length_of(needle, closest_point_on_polyline(needle, points.row(0).transpose()));
+    if (first_arc < 0) first_arc = arc;
+  }
+  ASSERT_GE(first_arc, 0);
+  const Positions points = sim.coupling_points();
+  const Positions& needle = sim.needle().state().positions;
+  const double arc = arc_length_of(needle, closest_point_on_polyline(needle, points.row(0).transpose()));
+  EXPECT_NEAR(arc, first_arc, 1e-3) << "with sticking friction the tissue moves with the needle";
+}
+
+TEST(InsertionSimulation, StraightInsertionIntoASymmetricBlockStaysStraight) {
+  const Scenario s = block_scenario(scratch_dir("straight"));
+  InsertionSimulation sim(s);
+  for (int k = 0; k < steps_of(s); ++k) sim.step();
+  const StepReport& r = sim.last_report();
+  EXPECT_TRUE(sim.tissue_punctured(0));
+  EXPECT_LT(r.tip.head<2>().norm(), 1e-9) << "lateral drift of the tip, m";
+  EXPECT_LT(r.tip_angle, 1e-7);
+  EXPECT_LT(r.tip.z(), -0.01) << "the tip should be well inside the gel";
+}
+
+TEST(InsertionSimulation, ARotatedSceneGivesTheRotatedResult) {
+  const Quat R = Quat(Eigen::AngleAxisd(0.7, Vec3(1, 2, -0.5).normalized()));
+  // Off the mirror planes and with a coupling spacing that is not a multiple of the step's travel,
+  // so that no discrete decision (which tetrahedron holds the tip, when a coupling point is due)
+  // sits on a tie that rounding could break differently in the two frames.
+  const Vec3 offset(1.3e-3, 0.7e-3, 0);
+  Scenario a = block_scenario(scratch_dir("unrotated"), Quat::Identity(), offset);
+  Scenario b = block_scenario(scratch_dir("rotated"), R, offset);
+  a.interaction.constraint_spacing = b.interaction.constraint_spacing = 0.0041;
+  InsertionSimulation sa(a), sb(b);
+  for (int k = 0; k < steps_of(a); ++k) {
+    const StepReport& ra = sa.step();
+    const StepReport& rb = sb.step();
+    ASSERT_EQ(ra.constraint_count, rb.constraint_count) << "step " << ra.step;
+  }
+  const Positions& na = sa.needle().state().positions;
+  const Positions& nb = sb.needle().state().positions;
+  for (Index i = 0; i < na.rows(); ++i)
+    EXPECT_LT((R * na.row(i).transpose() - nb.row(i).transpose()).norm(), 1e-8) << "needle node " << i;
+  const Positions& ta = sa.tissue(0).state().positions;
+  const Positions& tb = sb.tissue(0).state().positions;
+  double worst = 0;
+  for (Index i = 0; i < ta.rows(); ++i) worst = std::max(worst, (R * ta.row(i).transpose() - tb.row(i).transpose()).norm());
+  EXPECT_LT(worst, 1e-8);
+}
+
+TEST(InsertionSimulation, RunsAreBitIdentical) {
+  const Scenario s = block_scenario(scratch_dir("determinism"));
+  InsertionSimulation a(s), b(s);
+  for (int k = 0; k < steps_of(s); ++k) {
+    a.step();
+    b.step();
+  }
+  EXPECT_TRUE((a.needle().state().positions.array() == b.needle().state().positions.array()).all());
+  EXPECT_TRUE((a.tissue(0).state().positions.array() == b.tissue(0).state().positions.array()).all());
+}
+
+TEST(InsertionSimulation, ExportedSystemReproducesTheComplianceMatrix) {
+  const fs::path dir = scratch_dir("export");
+  const Scenario s = block_scenario(dir);
+  InsertionSimulation sim(s);
+  const nlohmann::json index = export_system(sim, 100, dir / "system");
+  ASSERT_GT(index["constraints"].get<int>(), 2);
+  // Recompute W = Σ H_n A_n⁻¹ H_nᵀ densely from what step 100 used, independently of the backend.
+  InsertionSimulation replay(s);
+  StepSystem system;
+  for (int k = 0; k < 100; ++k) replay.step(&system);
+  MatrixX W = MatrixX::Zero(system.W.rows(), system.W.cols());
+  for (std::size_t o = 0; o < system.A.size(); ++o) W += dense_compliance(system.A[o], system.H[o], system.H[o]);
+  EXPECT_LT((W - system.W).norm(), 1e-10 * W.norm());
+  // And scipy, reading the Matrix Market files, agrees (the researchers' independent check).
+  const fs::path script = dir / "check.py";
+  std::ofstream(script) << "import json, numpy as np, scipy.io, scipy.sparse.linalg as sl\n"
+                           "d = '" << (dir / "system").string() << "/'\n"
+                           "ix = json.load(open(d + 'index.json'))\n"
+                           "W = np.asarray(scipy.io.mmread(d + 'W.mtx'))\n"
+                           "S = np.zeros_like(W)\n"
+                           "for o in ix['objects']:\n"
+                           "    A = scipy.io.mmread(d + o['A']).tocsc(); H = scipy.io.mmread(d + o['H']).tocsc()\n"
+                           "    if H.nnz == 0: continue\n"
+                           "    S += H @ sl.spsolve(A, H.T.toarray())\n"
+                           "lam = np.asarray(scipy.io.mmread(d + 'lambda.mtx')).ravel()\n"
+                           "delta = np.asarray(scipy.io.mmread(d + 'delta.mtx')).ravel()\n"
+                           "print('%.3e %.3e' % (np.abs(S - W).max() / np.abs(W).max(), np.abs(W @ lam - delta).max()))\n";
+  FILE* p = popen(("/usr/bin/python3 " + script.string() + " 2>&1").c_str(), "r");
+  ASSERT_NE(p, nullptr);
+  char buffer[512] = {};
+  const std::string out = fgets(buffer, sizeof buffer, p) ? buffer : "";
+  ASSERT_EQ(pclose(p), 0) << out;
+  double rel = 1, residual = 1;
+  ASSERT_EQ(std::sscanf(out.c_str(), "%lf %lf", &rel, &residual), 2) << out;
+  EXPECT_LT(rel, 1e-9);
+  EXPECT_LT(residual, 1e-9);
+}
+
+}  // namespace
+}  // namespace isoneedle::host

@@ -1,0 +1,201 @@
+"""Tests of the pybind11 module `isoneedle` (python/bindings.cpp).
+
+Run by ctest (python.bindings) as `/usr/bin/python3 -m unittest test_bindings` with PYTHONPATH
+pointing at the built module. The scenario is built here: a small tetrahedral box (MSH 2.2 ASCII
+written with numpy) and a short needle whose tip starts 1 mm above its top face, so that a tip
+contact row appears on the first steps.
+"""
+import json
+import math
+import os
+import tempfile
+import unittest
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+
+import isoneedle
+
+HALF = 0.01    # m: the box spans [-HALF, HALF]^2 x [-DEPTH, 0]
+DEPTH = 0.01   # m
+CELLS = (4, 4, 2)
+
+
+def write_box_msh(path):
+    """A structured box split into 6 positively oriented tetrahedra per cell (MSH 2.2 ASCII, metres)."""
+    nx, ny, nz = CELLS
+    xs = np.linspace(-HALF, HALF, nx + 1)
+    ys = np.linspace(-HALF, HALF, ny + 1)
+    zs = np.linspace(-DEPTH, 0.0, nz + 1)
+    node = lambda i, j, k: (k * (ny + 1) + j) * (nx + 1) + i
+    points = np.array([[x, y, z] for z in zs for y in ys for x in xs])
+    tets = []
+    # Kuhn subdivision of the cube along its main diagonal c0 -> c7.
+    paths = [(1, 3), (1, 5), (2, 3), (2, 6), (4, 5), (4, 6)]
+    for k in range(nz):
+        for j in range(ny):
+            for i in range(nx):
+                c = [node(i + (b & 1), j + ((b >> 1) & 1), k + ((b >> 2) & 1)) for b in range(8)]
+                for a, b in paths:
+                    t = [c[0], c[a], c[b], c[7]]
+                    p = points[t]
+                    if np.linalg.det(np.array([p[1] - p[0], p[2] - p[0], p[3] - p[0]])) < 0:
+                        t[1], t[2] = t[2], t[1]
+                    tets.append(t)
+    with open(path, "w") as f:
+        f.write("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n%d\n" % len(points))
+        for n, p in enumerate(points):
+            f.write("%d %.17g %.17g %.17g\n" % (n + 1, p[0], p[1], p[2]))
+        f.write("$EndNodes\n$Elements\n%d\n" % len(tets))
+        for e, t in enumerate(tets):
+            f.write("%d 4 2 1 1 %d %d %d %d\n" % (e + 1, t[0] + 1, t[1] + 1, t[2] + 1, t[3] + 1))
+        f.write("$EndElements\n")
+    return len(points)
+
+
+def write_scenario(folder):
+    node_count = write_box_msh(os.path.join(folder, "box.msh"))
+    scenario = {
+        "name": "python_box",
+        "duration": 0.4,
+        "time_step": 0.02,
+        "tissues": [{
+            "name": "box",
+            "mesh": {"file": "box.msh", "unit": "m"},
+            "material": {"young_modulus": 20e3, "poisson_ratio": 0.4, "density": 1000},
+            "fixed": {"box": {"min": [-1, -1, -DEPTH - 1e-4], "max": [1, 1, -DEPTH + 1e-4]}},
+        }],
+        # Tip at (1.2, 0.7, 1) mm: above the top face, off the grid lines.
+        "needle": {"length": 0.05, "edges": 5, "base": [0.0012, 0.0007, 0.051], "direction": [0, 0, -1]},
+        "robot": {"insertion_speed": 0.01, "start_time": 0.0, "insertion_depth": 0.004},
+        "interaction": {"puncture_force": 50.0, "contact_distance": 0.002},
+        "trajectory": {"points": [[0.0012, 0.0007, 0.0], [0.0012, 0.0007, -0.004]]},
+    }
+    path = os.path.join(folder, "box.jsonc")
+    with open(path, "w") as f:
+        f.write("// written by tests/python/test_bindings.py\n" + json.dumps(scenario, indent=1))
+    return path, node_count
+
+
+def csc(t):
+    data, indices, indptr, shape = t
+    return scipy.sparse.csc_matrix((data, indices, indptr), shape=shape)
+
+
+class BindingsTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory(prefix="isoneedle_py_")
+        cls.path, cls.node_count = write_scenario(cls.tmp.name)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_load_scenario(self):
+        s = isoneedle.load_scenario(self.path)
+        self.assertEqual(s.name, "python_box")
+        self.assertEqual(s.tissue_names, ["box"])
+        self.assertAlmostEqual(s.time_step, 0.02)
+        self.assertFalse(s.has_skin)
+
+    def test_bad_input_raises_typed_errors(self):
+        with self.assertRaises(isoneedle.InputError) as ctx:
+            isoneedle.load_scenario(os.path.join(self.tmp.name, "missing.jsonc"))
+        self.assertIsInstance(ctx.exception, ValueError)
+        self.assertIsInstance(ctx.exception, isoneedle.Error)
+        with self.assertRaises(isoneedle.InputError) as ctx:
+            isoneedle.parse_scenario('{"tissues": [], "duraton": 1}', "bad", self.tmp.name)
+        s = isoneedle.load_scenario(self.path)
+        with self.assertRaises(isoneedle.InputError):
+            isoneedle.InsertionSimulation(s, backend="no_such_backend")
+
+    def test_positions_and_step_report(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        self.assertTrue(sim.backend_name)
+        needle = sim.needle_positions()
+        self.assertEqual(needle.shape, (6, 3))
+        np.testing.assert_allclose(needle[0], [0.0012, 0.0007, 0.051], atol=1e-12)
+        np.testing.assert_allclose(needle[-1], [0.0012, 0.0007, 0.001], atol=1e-12)
+        self.assertEqual(sim.tissue_count, 1)
+        self.assertEqual(sim.tissue_name(0), "box")
+        self.assertEqual(sim.tissue_positions(0).shape, (self.node_count, 3))
+        with self.assertRaises(IndexError):
+            sim.tissue_positions(1)
+        self.assertIsNone(sim.skin_positions())
+        r = sim.step()
+        for key in ("step", "time", "tip", "target", "tip_target_distance", "constraint_count", "solver_status",
+                    "lambda", "times_ms", "events", "insertion_depth"):
+            self.assertIn(key, r)
+        self.assertEqual(r["step"], 1)
+        self.assertAlmostEqual(r["time"], 0.02)
+        self.assertEqual(r["tip"].shape, (3,))
+        self.assertAlmostEqual(r["tip_target_distance"], np.linalg.norm(r["tip"] - r["target"]), places=12)
+        self.assertEqual(sim.step_count, 1)
+        self.assertEqual(sim.last_report()["step"], 1)
+        # Arrays are copies: stepping again does not change what the caller holds.
+        before = sim.needle_positions()
+        kept = before.copy()
+        sim.step()
+        np.testing.assert_array_equal(before, kept)
+
+    def test_command_end_effector_moves_the_base(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        base0 = sim.needle_positions()[0]
+        sim.command_end_effector([0.0, 0.0, -2e-4], [0.0, 0.0, 0.0])
+        sim.step()
+        np.testing.assert_allclose(sim.needle_positions()[0] - base0, [0, 0, -2e-4], atol=1e-12)
+        # Rate limit of the robot (default 50 mm/s, 1 mm per 20 ms step): scaled, same direction.
+        sim.command_end_effector(np.array([0.0, 0.0, -0.1]), np.zeros(3))
+        sim.step()
+        np.testing.assert_allclose(sim.needle_positions()[0] - base0, [0, 0, -2e-4 - 1e-3], atol=1e-12)
+
+    def test_w_equals_h_a_inverse_h_transpose(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        system = None
+        for _ in range(10):
+            r = sim.step(export=True)
+            if r["constraint_count"] > 0:
+                system = r["system"]
+                break
+        self.assertIsNotNone(system, "no constraint rows appeared in 10 steps")
+        self.assertGreater(r["contact_rows"] + r["tip_rows"], 0)
+        m = r["constraint_count"]
+        W = system["W"]
+        self.assertEqual(W.shape, (m, m))
+        self.assertEqual(system["delta"].shape, (m,))
+        self.assertEqual(system["object_names"][0], "needle")
+        self.assertIn("box", system["object_names"])
+        expected = np.zeros((m, m))
+        for name, a, h in zip(system["object_names"], system["A"], system["H"]):
+            A, H = csc(a), csc(h)
+            self.assertEqual(A.shape[0], A.shape[1], name)
+            self.assertEqual(H.shape, (m, A.shape[0]), name)
+            if H.nnz == 0:
+                continue
+            X = scipy.sparse.linalg.splu(A.tocsc()).solve(H.T.toarray())  # A^-1 H^T
+            expected += H @ X
+        self.assertGreater(np.abs(expected).max(), 0.0)
+        scale = np.linalg.norm(expected)
+        self.assertLess(np.linalg.norm(W - expected), 1e-8 * scale)
+        # The exported λ is the step's solution and the report's λ.
+        np.testing.assert_array_equal(system["lambda"], r["lambda"])
+        self.assertEqual(r["solver_status"], "converged")
+
+    def test_closed_loop_in_a_few_lines(self):
+        s = isoneedle.load_scenario(self.path)
+        sim = isoneedle.InsertionSimulation(s)
+        axis = s.needle_direction
+        base0, tip0 = sim.needle_positions()[0], sim.needle_positions()[-1]
+        for _ in range(10):
+            travelled = (sim.needle_positions()[0] - base0) @ axis
+            speed = min(2.0 * (s.insertion_depth - travelled), 0.02)  # m/s, proportional
+            sim.command_end_effector(speed * s.time_step * axis, np.zeros(3))
+            r = sim.step()
+            self.assertTrue(math.isfinite(r["tip_target_distance"]))
+        self.assertGreater((sim.needle_positions()[-1] - tip0) @ axis, 0.5e-3)  # reached the surface
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -48,12 +48,25 @@ endif()
 # ---- install + package config -------------------------------------------------
 include(CMakePackageConfigHelpers)
 install(EXPORT isoneedleTargets NAMESPACE isoneedle:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/isoneedle)
+# The shipped scenarios and meshes, keeping their relative layout (scenarios refer to ../data/meshes).
+set(ISONEEDLE_INSTALL_DATADIR ${CMAKE_INSTALL_DATADIR}/isoneedle)
+set(ISONEEDLE_INSTALL_SCENARIODIR ${ISONEEDLE_INSTALL_DATADIR}/scenarios)
+install(DIRECTORY scenarios/ DESTINATION ${ISONEEDLE_INSTALL_SCENARIODIR} FILES_MATCHING PATTERN "*.jsonc")
+install(DIRECTORY data/meshes/ DESTINATION ${ISONEEDLE_INSTALL_DATADIR}/data/meshes PATTERN "*.log" EXCLUDE)
+install(FILES LICENSE CHANGELOG.md DESTINATION ${CMAKE_INSTALL_DOCDIR} OPTIONAL)
 configure_package_config_file(cmake/isoneedleConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/isoneedleConfig.cmake
-  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/isoneedle)
+  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/isoneedle
+  PATH_VARS ISONEEDLE_INSTALL_DATADIR ISONEEDLE_INSTALL_SCENARIODIR)
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/isoneedleConfigVersion.cmake
   COMPATIBILITY SameMinorVersion)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/isoneedleConfig.cmake
               ${CMAKE_CURRENT_BINARY_DIR}/isoneedleConfigVersion.cmake
               cmake/FindCHOLMOD.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/isoneedle)
+
+# ---- Python bindings (python/): on when pybind11 and the Python 3 headers are found ----------------
+option(ISONEEDLE_BUILD_PYTHON "Build the pybind11 module `isoneedle` (needs pybind11-dev, python3-dev)" ON)
+if(ISONEEDLE_BUILD_PYTHON)
+  add_subdirectory(python)
+endif()

@@ -10,7 +10,7 @@ packages=(
   libcli11-dev nlohmann-json3-dev libfmt-dev libspdlog-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libvulkan-dev glslang-tools mesa-vulkan-drivers vulkan-validationlayers
-  python3 python3-numpy python3-scipy python3-matplotlib python3-meshio
+  python3 python3-dev pybind11-dev python3-numpy python3-scipy python3-matplotlib python3-meshio
   gmsh
 )
 missing=()

@@ -19,18 +19,19 @@ namespace isoneedle::gpu {
 namespace detail {
 
 /// Mirrors `CompliancePushConstants` in shaders/common/compliance_push_constants.glsl (std430:
-/// eleven 8-byte buffer device addresses, then four uint).
+/// thirteen 8-byte buffer device addresses, then four uint).
 struct CompliancePushConstants {
-  VkDeviceAddress col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, x, result;
+  VkDeviceAddress col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
+      result;
   std::uint32_t n, m, num_columns, is_ldlt;
 };
-static_assert(sizeof(CompliancePushConstants) == 104, "must match the GLSL push-constant block");
+static_assert(sizeof(CompliancePushConstants) == 120, "must match the GLSL push-constant block");
 
 }  // namespace detail
 
 namespace {
 constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
-constexpr std::uint32_t k_query_count = 3;  // start, after solve, after Gram
+constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies, after solve, after Gram
 }  // namespace
 
 struct VulkanComplianceBackend::Impl {
@@ -45,8 +46,17 @@ struct VulkanComplianceBackend::Impl {
   detail::UniqueQueryPool queries;
   bool timestamps = false;
 
-  // Device arrays (grow-only, persistently mapped, addressed by buffer device address).
-  detail::DeviceBuffer col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, x, result;
+  // Device arrays (grow-only, addressed by buffer device address). With `staging` (discrete GPUs)
+  // the factor arrays live in device-only memory and are filled from mapped staging twins by
+  // copies recorded at the start of the next compute(); otherwise they are mapped directly.
+  // x is always device-only (the host never touches it); the rest is mapped.
+  detail::DeviceBuffer col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
+      result;
+  detail::DeviceBuffer col_ptr_stage, row_index_stage, values_stage, diagonal_stage;
+  bool staging = false;
+  bool pattern_dirty = false;  // col_ptr/row_index staged, not yet copied
+  bool values_dirty = false;   // values/diagonal staged, not yet copied
+  std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
 
@@ -55,12 +65,13 @@ struct VulkanComplianceBackend::Impl {
   bool ldlt = false;
   int n = 0;
   std::vector<int> f_col_ptr, f_row_index, f_perm, inv_perm, parent;
+  std::vector<int> panel_end;  // per column j of L: one past the last column of j's panel
 
   // Pattern of [H; H_O] and what was derived from it.
   bool h_valid = false;
   Index hm = -1, hk = -1;
   std::vector<int> h_outer, h_inner, ho_outer, ho_inner;
-  std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, value_slot;
+  std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, host_seg_ptr, host_seg, value_slot;
   std::vector<int> mark;
 
   bool in_flight = false;
@@ -68,13 +79,24 @@ struct VulkanComplianceBackend::Impl {
   InjectedFault fault = InjectedFault::none;
   double last_total_ms = k_nan;
   double last_solve_ms = k_nan;
+  double last_upload_ms = k_nan;
 
-  void ensure(detail::DeviceBuffer& b, std::size_t bytes) {
+  void ensure(detail::DeviceBuffer& b, std::size_t bytes, bool host_visible = true) {
     if (!b.empty() && b.size() >= bytes) return;
     const std::size_t grown = b.empty() ? bytes : std::max<std::size_t>(bytes, b.size() + b.size() / 4);
     b = detail::DeviceBuffer();  // release before allocating the larger one
-    b = detail::DeviceBuffer(ctx->physical, device, grown);
+    b = detail::DeviceBuffer(ctx->physical, device, grown, host_visible);
     ++allocations;
+  }
+  /// A factor array: device-only + mapped staging twin, or mapped directly. Returns where the host writes.
+  void* ensure_factor(detail::DeviceBuffer& b, detail::DeviceBuffer& stage, std::size_t bytes) {
+    if (!staging) {
+      ensure(b, bytes);
+      return b.mapped();
+    }
+    ensure(b, bytes, false);
+    ensure(stage, bytes);
+    return stage.mapped();
   }
 
   std::uint64_t timeout_ns() const {
@@ -118,7 +140,8 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   const auto& limits = s.ctx->limits;
   if (limits.maxPushConstantsSize < sizeof(detail::CompliancePushConstants))
     throw VulkanError("vkGetPhysicalDeviceProperties", VK_ERROR_FEATURE_NOT_PRESENT,
-                      "maxPushConstantsSize " + std::to_string(limits.maxPushConstantsSize) + " < 104");
+                      "maxPushConstantsSize " + std::to_string(limits.maxPushConstantsSize) + " < " +
+                          std::to_string(sizeof(detail::CompliancePushConstants)));
 
   VkPushConstantRange range{VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(detail::CompliancePushConstants)};
   VkPipelineLayoutCreateInfo layout_info{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
@@ -134,6 +157,11 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                                     sizeof(isoneedle_spv_compliance_forward_solve), clamp_wg(options.solve_workgroup_size));
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
+  s.panel_cap = s.solve.workgroup_size();
+  // Discrete GPUs: L in VRAM through staging copies (host-visible memory there is either a small
+  // BAR window or system memory read over PCIe on every use). Others: mapped memory is local.
+  s.staging = options.staging == StagingMode::always ||
+              (options.staging == StagingMode::automatic && m_context->device_info().type == "discrete");
   s.pool = detail::make_command_pool(s.device, s.ctx->queue_family);
   s.cb = detail::make_command_buffer(s.device, s.pool.get());
   s.fence = detail::make_fence(s.device);
@@ -185,6 +213,26 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
         if (parent[j] < 0 || r < parent[j]) parent[j] = r;
       }
     }
+    // Panels (supernodes): column j+1 joins j's panel if parent(j) = j+1 and the pattern of column
+    // j below its diagonal equals the pattern of column j+1 (Ng & Peyton 1993; Davis 2006 §4.8),
+    // up to panel_cap columns; the solve shader relies on exactly this nesting.
+    std::vector<int> panel_end(n, n);
+    {
+      int first = 0;
+      for (int j = 0; j < n; ++j) {
+        bool join = j + 1 < n && static_cast<std::uint32_t>(j + 1 - first) < s.panel_cap;
+        if (join) {
+          const int b = f.col_ptr[j], e = f.col_ptr[j + 1], b1 = f.col_ptr[j + 1], e1 = f.col_ptr[j + 2];
+          join = e - b == e1 - b1 + 1 && e - b >= 2 && f.row_index[b + 1] == j + 1 &&
+                 std::equal(f.row_index.begin() + b + 1, f.row_index.begin() + e, f.row_index.begin() + b1);
+        }
+        if (!join) {
+          for (int t = first; t <= j; ++t) panel_end[t] = j + 1;
+          first = j + 1;
+        }
+      }
+    }
+    s.panel_end = std::move(panel_end);
     s.f_col_ptr = f.col_ptr;
     s.f_row_index = f.row_index;
     s.f_perm = f.perm;
@@ -193,16 +241,16 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
     s.n = n;
     s.mark.assign(n, -1);
     s.h_valid = false;  // reaches depend on the factor pattern
-    s.ensure(s.col_ptr, sizeof(std::uint32_t) * (n + 1));
-    s.ensure(s.row_index, sizeof(std::uint32_t) * nnz);
-    s.ensure(s.values, sizeof(double) * nnz);
-    s.ensure(s.diagonal, sizeof(double) * n);
-    std::memcpy(s.col_ptr.mapped(), f.col_ptr.data(), sizeof(std::uint32_t) * (n + 1));
-    std::memcpy(s.row_index.mapped(), f.row_index.data(), sizeof(std::uint32_t) * nnz);
+    std::memcpy(s.ensure_factor(s.col_ptr, s.col_ptr_stage, sizeof(std::uint32_t) * (n + 1)), f.col_ptr.data(),
+                sizeof(std::uint32_t) * (n + 1));
+    std::memcpy(s.ensure_factor(s.row_index, s.row_index_stage, sizeof(std::uint32_t) * nnz), f.row_index.data(),
+                sizeof(std::uint32_t) * nnz);
+    s.pattern_dirty = s.staging;
   }
-  std::memcpy(s.values.mapped(), f.values.data(), sizeof(double) * nnz);
+  std::memcpy(s.ensure_factor(s.values, s.values_stage, sizeof(double) * nnz), f.values.data(), sizeof(double) * nnz);
   s.ldlt = f.is_ldlt();
-  double* d = s.diagonal.data<double>();
+  double* d = static_cast<double*>(s.ensure_factor(s.diagonal, s.diagonal_stage, sizeof(double) * n));
+  s.values_dirty = s.staging;
   if (s.ldlt)
     std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
   else
@@ -249,6 +297,22 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     std::sort(host_reach.begin() + static_cast<std::ptrdiff_t>(begin), host_reach.end());
     host_reach_ptr[c + 1] = static_cast<std::uint32_t>(host_reach.size());
   }
+  // Panel segments of each reach: a reach node in panel [f, l) has l-1 as an ancestor through
+  // the chain t → t+1 inside the panel, so the reach holds j..l-1 from its first node j there.
+  host_seg_ptr.assign(cols + 1, 0);
+  host_seg.clear();
+  for (std::size_t c = 0; c < cols; ++c) {
+    for (std::uint32_t t = host_reach_ptr[c]; t < host_reach_ptr[c + 1];) {
+      const std::uint32_t j = host_reach[t];
+      const std::uint32_t l = static_cast<std::uint32_t>(panel_end[j]);
+      ISONEEDLE_ASSERT(t + (l - j) <= host_reach_ptr[c + 1] && host_reach[t + (l - j) - 1] == l - 1,
+                       "reach must contain the rest of every panel it enters");
+      host_seg.push_back(j);
+      host_seg.push_back(l);
+      t += l - j;
+    }
+    host_seg_ptr[c + 1] = static_cast<std::uint32_t>(host_seg.size() / 2);
+  }
 
   ensure(h_ptr, sizeof(std::uint32_t) * (cols + 1));
   ensure(h_index, sizeof(std::uint32_t) * host_h_index.size());
@@ -258,6 +322,10 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   std::memcpy(h_index.mapped(), host_h_index.data(), sizeof(std::uint32_t) * host_h_index.size());
   std::memcpy(reach_ptr.mapped(), host_reach_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
   std::memcpy(reach.mapped(), host_reach.data(), sizeof(std::uint32_t) * host_reach.size());
+  ensure(seg_ptr, sizeof(std::uint32_t) * (cols + 1));
+  ensure(seg, sizeof(std::uint32_t) * host_seg.size());
+  std::memcpy(seg_ptr.mapped(), host_seg_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
+  std::memcpy(seg.mapped(), host_seg.data(), sizeof(std::uint32_t) * host_seg.size());
 
   hm = m;
   hk = k;
@@ -280,6 +348,8 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   pc.h_value = h_value.address();
   pc.reach_ptr = reach_ptr.address();
   pc.reach = reach.address();
+  pc.seg_ptr = seg_ptr.address();
+  pc.seg = seg.address();
   pc.x = x.address();
   pc.result = result.address();
   pc.n = static_cast<std::uint32_t>(n);
@@ -287,12 +357,10 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   pc.num_columns = num_columns;
   pc.is_ldlt = ldlt ? 1u : 0u;
 
-  const std::uint64_t gram_invocations = static_cast<std::uint64_t>(num_columns) * m;
-  const std::uint64_t gram_groups = (gram_invocations + gram.workgroup_size() - 1) / gram.workgroup_size();
-  const std::uint32_t max_groups = ctx->limits.maxComputeWorkGroupCount[0];
-  if (num_columns > max_groups || gram_groups > max_groups)
+  const std::uint32_t max_groups = std::min(ctx->limits.maxComputeWorkGroupCount[0], ctx->limits.maxComputeWorkGroupCount[1]);
+  if (num_columns > max_groups)
     throw InputError("VulkanComplianceBackend", "m+k = " + std::to_string(num_columns) +
-                                                    " exceeds maxComputeWorkGroupCount[0] = " + std::to_string(max_groups));
+                                                    " exceeds maxComputeWorkGroupCount = " + std::to_string(max_groups));
 
   VkCommandBuffer c = cb.get();
   detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
@@ -303,10 +371,33 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     vkCmdResetQueryPool(c, queries.get(), 0, k_query_count);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries.get(), 0);
   }
+  if (pattern_dirty || values_dirty) {
+    // Staged factor arrays → device-only buffers, then visible to the solve shader.
+    auto copy = [&](const detail::DeviceBuffer& from, const detail::DeviceBuffer& to, std::size_t bytes) {
+      const VkBufferCopy region{0, 0, bytes};
+      vkCmdCopyBuffer(c, from.buffer(), to.buffer(), 1, &region);
+    };
+    const std::size_t nnz = f_row_index.size();
+    if (pattern_dirty) {
+      copy(col_ptr_stage, col_ptr, sizeof(std::uint32_t) * (f_col_ptr.size()));
+      copy(row_index_stage, row_index, sizeof(std::uint32_t) * nnz);
+    }
+    if (values_dirty) {
+      copy(values_stage, values, sizeof(double) * nnz);
+      copy(diagonal_stage, diagonal, sizeof(double) * static_cast<std::size_t>(n));
+    }
+    VkMemoryBarrier uploaded{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    uploaded.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
+    uploaded.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
+    // Reason: the shaders read L, D and col_ptr that the copies just wrote.
+    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &uploaded, 0,
+                         nullptr, 0, nullptr);
+  }
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TRANSFER_BIT, queries.get(), 1);
   vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(pc), &pc);
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
   vkCmdDispatch(c, num_columns, 1, 1);
-  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 1);
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
 
   VkMemoryBarrier x_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
   x_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
@@ -316,8 +407,8 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
                        nullptr, 0, nullptr);
 
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, gram.get());
-  vkCmdDispatch(c, static_cast<std::uint32_t>(gram_groups), 1, 1);
-  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
+  vkCmdDispatch(c, num_columns, m, 1);
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 3);
 
   VkMemoryBarrier w_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
   w_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
@@ -341,12 +432,13 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   const VkResult wr = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
   if (wr != VK_SUCCESS) fail_wait(wr, "W/W_O assembly");
   in_flight = false;
+  pattern_dirty = values_dirty = false;  // the copies have run
   const InjectedFault injected = fault;
   fault = InjectedFault::none;
   if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
   if (injected == InjectedFault::device_lost) fail_wait(VK_ERROR_DEVICE_LOST, "injected device loss (test hook)");
 
-  last_total_ms = last_solve_ms = k_nan;
+  last_total_ms = last_solve_ms = last_upload_ms = k_nan;
   if (timestamps) {
     std::uint64_t t[k_query_count] = {};
     const VkResult qr = vkGetQueryPoolResults(device, queries.get(), 0, k_query_count, sizeof(t), t, sizeof(std::uint64_t),
@@ -355,8 +447,9 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
       const std::uint32_t bits = ctx->timestamp_valid_bits;
       const std::uint64_t mask = bits >= 64 ? ~0ull : ((1ull << bits) - 1);
       const double tick_ms = static_cast<double>(ctx->limits.timestampPeriod) * 1e-6;
-      last_solve_ms = static_cast<double>((t[1] - t[0]) & mask) * tick_ms;
-      last_total_ms = static_cast<double>((t[2] - t[0]) & mask) * tick_ms;
+      last_upload_ms = static_cast<double>((t[1] - t[0]) & mask) * tick_ms;
+      last_solve_ms = static_cast<double>((t[2] - t[1]) & mask) * tick_ms;
+      last_total_ms = static_cast<double>((t[3] - t[0]) & mask) * tick_ms;
     } else if (qr != VK_NOT_READY) {
       detail::check(qr, "vkGetQueryPoolResults");
     }  // VK_NOT_READY: no time for this step (NaN), the results themselves are complete
@@ -372,7 +465,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   const Index m = H_in.rows(), k = H_O_in.rows();
   W.resize(m, m);
   W_O.resize(k, m);
-  s.last_total_ms = s.last_solve_ms = k_nan;
+  s.last_total_ms = s.last_solve_ms = s.last_upload_ms = k_nan;
   if (m == 0) return;
 
   // Compressed storage is what the pattern cache compares; copy only if the caller's is not.
@@ -409,7 +502,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   double* hv = s.h_value.data<double>();
   for (std::size_t p = 0; p < nnz_h; ++p) hv[s.value_slot[p]] = H.valuePtr()[p];
   for (std::size_t p = 0; p < nnz_o; ++p) hv[s.value_slot[nnz_h + p]] = H_O.valuePtr()[p];
-  s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n));
+  s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n), false);
   s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m));
 
   s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
@@ -423,13 +516,22 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
 
 double VulkanComplianceBackend::last_gpu_time_ms() const { return m_impl->last_total_ms; }
 double VulkanComplianceBackend::last_solve_time_ms() const { return m_impl->last_solve_ms; }
+double VulkanComplianceBackend::last_upload_time_ms() const { return m_impl->last_upload_ms; }
+bool VulkanComplianceBackend::uses_staging() const { return m_impl->staging; }
+std::size_t VulkanComplianceBackend::panel_count() const {
+  const Impl& s = *m_impl;
+  std::size_t count = 0;
+  for (std::size_t j = 0; j < s.panel_end.size(); ++j) count += (j + 1 == static_cast<std::size_t>(s.panel_end[j])) ? 1 : 0;
+  return count;
+}
 std::size_t VulkanComplianceBackend::buffer_allocation_count() const { return m_impl->allocations; }
 std::size_t VulkanComplianceBackend::pattern_analysis_count() const { return m_impl->pattern_analyses; }
 std::size_t VulkanComplianceBackend::device_bytes() const {
   const Impl& s = *m_impl;
   std::size_t total = 0;
   for (const auto* b : {&s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
-                        &s.reach_ptr, &s.reach, &s.x, &s.result})
+                        &s.reach_ptr, &s.reach, &s.seg_ptr, &s.seg, &s.x, &s.result, &s.col_ptr_stage,
+                        &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
     total += b->size();
   return total;
 }

@@ -40,7 +40,7 @@ UniqueQueryPool make_timestamp_query_pool(VkDevice device, std::uint32_t count) 
   return UniqueQueryPool(pool, {device});
 }
 
-DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes) {
+DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, bool host_visible) {
   const VkDeviceSize size = ((bytes < 16 ? 16 : bytes) + 15) / 16 * 16;
   VkBufferCreateInfo info{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
   info.size = size;
@@ -56,21 +56,25 @@ DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceS
   VkPhysicalDeviceMemoryProperties mem{};
   vkGetPhysicalDeviceMemoryProperties(physical, &mem);
   const VkMemoryPropertyFlags host = VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT;
-  const VkMemoryPropertyFlags wanted[] = {host | VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, host};
+  const VkMemoryPropertyFlags wanted_mapped[] = {host | VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, host};
+  // Device-only: device-local first (on discrete GPUs VRAM, not the BAR window), any type last.
+  const VkMemoryPropertyFlags wanted_device[] = {VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, 0};
+  const VkMemoryPropertyFlags* wanted = host_visible ? wanted_mapped : wanted_device;
   // Candidate types, best first. A device-local host-visible heap may be a small BAR window, so
   // an allocation that fails there falls back to plain host-visible memory.
   std::uint32_t candidates[2 * VK_MAX_MEMORY_TYPES];
   std::uint32_t count = 0;
-  for (VkMemoryPropertyFlags flags : wanted)
+  for (int w = 0; w < 2; ++w)
     for (std::uint32_t i = 0; i < mem.memoryTypeCount; ++i) {
       const auto& t = mem.memoryTypes[i];
+      const VkMemoryPropertyFlags flags = wanted[w];
       const bool allowed = (req.memoryTypeBits & (1u << i)) != 0 && (t.propertyFlags & flags) == flags;
       const bool listed = std::find(candidates, candidates + count, i) != candidates + count;
       if (allowed && !listed && mem.memoryHeaps[t.heapIndex].size > req.size) candidates[count++] = i;
     }
   if (count == 0)
     throw VulkanError("vkAllocateMemory", VK_ERROR_OUT_OF_DEVICE_MEMORY,
-                      "no host-visible coherent memory type for " + std::to_string(req.size) + " bytes");
+                      std::string(host_visible ? "no host-visible coherent" : "no") + " memory type for " + std::to_string(req.size) + " bytes");
 
   VkMemoryAllocateFlagsInfo flags{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
   flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
@@ -87,7 +91,7 @@ DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceS
   check(result, "vkAllocateMemory", std::to_string(req.size) + " bytes");
   m_memory = UniqueDeviceMemory(memory, {device});
   check(vkBindBufferMemory(device, buffer, memory, 0), "vkBindBufferMemory");
-  check(vkMapMemory(device, memory, 0, VK_WHOLE_SIZE, 0, &m_mapped), "vkMapMemory");
+  if (host_visible) check(vkMapMemory(device, memory, 0, VK_WHOLE_SIZE, 0, &m_mapped), "vkMapMemory");
 
   VkBufferDeviceAddressInfo address{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
   address.buffer = buffer;

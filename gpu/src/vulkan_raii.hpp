@@ -83,8 +83,10 @@ UniqueQueryPool make_timestamp_query_pool(VkDevice device, std::uint32_t count);
 class DeviceBuffer {
 public:
   DeviceBuffer() = default;
-  /// `bytes` ≥ 1 (rounded up to 16): a size-0 buffer would be invalid usage.
-  DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes);
+  /// `bytes` ≥ 1 (rounded up to 16): a size-0 buffer would be invalid usage. `host_visible`:
+  /// persistently mapped host-coherent memory (device-local preferred); false: device-local
+  /// memory only, not mapped (`mapped()` is null; filled by vkCmdCopyBuffer or by shaders).
+  DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, bool host_visible = true);
   VkBuffer buffer() const { return m_buffer.get(); }
   VkDeviceAddress address() const { return m_address; }
   VkDeviceSize size() const { return m_size; }

@@ -425,7 +425,9 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   // ---- Bookkeeping: puncture, tip anchor, coupling points ----------------------------------------------
   for (const auto& c : s.contacts) {
     const double force = report.solution.lambda.size() > c.row ? report.solution.lambda[c.row] : 0.0;
-    if (force < law.puncture_force) continue;
+    report.contact_force = std::max(report.contact_force, force);
+    const double threshold = c.surface < 0 && m_scenario.skin->puncture_force ? *m_scenario.skin->puncture_force : law.puncture_force;
+    if (force < threshold) continue;
     if (c.surface < 0) {
       s.skin->punctured = true;
       s.skin->entry = c.point;

@@ -359,8 +359,13 @@ TissueSpec read_tissue(const Reader& r, const Json& j, const std::string& path) 
 }
 
 SkinSpec read_skin(const Reader& r, const Json& j, const std::string& path) {
-  const Section s(r, j, path, {"mesh", "material", "fixed"});
+  const Section s(r, j, path, {"mesh", "material", "fixed", "puncture_force"});
   SkinSpec skin;
+  if (s.has("puncture_force")) {
+    double force = 0;
+    s.number("puncture_force", force, Range::greater(0.0), "N");
+    skin.puncture_force = force;
+  }
   skin.mesh = read_mesh(r, s.required("mesh", "an object {file, unit, ...}"), s.path("mesh"));
   if (s.has("material")) {
     const Section m(r, s.at("material"), s.path("material"), {"young_modulus", "poisson_ratio", "thickness", "density"});

@@ -20,7 +20,9 @@ layout(push_constant, std430) uniform CompliancePushConstants {
   UintArray h_index;        // permuted DOF of each entry of those columns
   DoubleArray h_value;      // value of each entry
   UintArray reach_ptr;      // m+k+1: starts of each column's elimination-tree reach
-  UintArray reach;          // ascending (= topological) DOFs of each reach
+  UintArray reach;          // ascending (= topological) DOFs of each reach (Gram pass)
+  UintArray seg_ptr;        // m+k+1: starts of each column's panel segments
+  UintArray seg;            // pairs (j, l): the reach nodes j..l-1 of one panel, ascending (solve)
   WorkDoubleArray x;        // n*(m+k): X = L⁻¹ P [Hᵀ H_Oᵀ], column-major
   OutDoubleArray result;    // (m+k)*m: [W; W_O], column-major
   uint n;                   // DOFs

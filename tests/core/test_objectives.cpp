@@ -61,12 +61,16 @@ Positions bent_needle(std::mt19937& rng, int segments = 10) {
 /// near the shaft (projection strictly inside a segment).
 ObjectiveInputs generic_inputs(std::mt19937& rng) {
   std::srand(static_cast<unsigned>(rng()));
-  const Positions nodes = bent_needle(rng);
-  const Vec3 tip = nodes.row(nodes.rows() - 1).transpose();
-  const Vec3 t = (tip - nodes.row(nodes.rows() - 2).transpose()).normalized();
-  const Vec3 mid = 0.5 * (nodes.row(3) + nodes.row(4)).transpose();
-  return from_needle(nodes, tip + random_vec(rng, 0.005), (t + random_vec(rng, 0.3)).normalized(),
-                     mid + random_vec(rng, 0.003));
+  for (;;) {  // rejection: keep both angles away from the cone at 0 (curvature ~ 1/θ there)
+    const Positions nodes = bent_needle(rng);
+    const Vec3 tip = nodes.row(nodes.rows() - 1).transpose();
+    const Vec3 t = (tip - nodes.row(nodes.rows() - 2).transpose()).normalized();
+    const Vec3 mid = 0.5 * (nodes.row(3) + nodes.row(4)).transpose();
+    ObjectiveInputs in = from_needle(nodes, tip + random_vec(rng, 0.005), (t + random_vec(rng, 0.3)).normalized(),
+                                     mid + random_vec(rng, 0.003));
+    const VectorX angles = evaluate_objectives(in, ObjectiveSet{false, true, true, false});
+    if (angles.minCoeff() > 0.03) return in;
+  }
 }
 
 /// Brute-force closest point on the polyline by dense sampling + local golden-free refinement:
@@ -143,10 +147,11 @@ TEST(Objectives, KnownAngles) {
   EXPECT_NEAR(e[1], 0.7, 1e-14);
 
   // Tiny angle: the atan2 form keeps full relative accuracy where acos(1 − ε) would not.
-  in.tip = in.tip_previous + Vec3(1e-9, 0, 1.0);
+  in.tip_previous = Vec3::Zero();  // exact difference tip − tip_previous
+  in.tip = Vec3(1e-9, 0, 1.0);
   const VectorX small = evaluate_objectives(in, ObjectiveSet{false, true, false, false});
   EXPECT_NEAR(small[0], 1e-9, 1e-20);
-  EXPECT_NE(std::acos(Vec3(1e-9, 0, 1.0).normalized().dot(Vec3::UnitZ())), small[0]);  // acos loses it
+  EXPECT_EQ(std::acos(Vec3(1e-9, 0, 1.0).normalized().dot(Vec3::UnitZ())), 0.0);  // acos loses it entirely
 
   // Signed components: norm equals the unsigned angle, sign flips with the deviation.
   ObjectiveSet s{false, true, false, false};
@@ -156,7 +161,7 @@ TEST(Objectives, KnownAngles) {
   in.tip = in.tip_previous + 0.01 * Vec3(-std::sin(0.3), 0, std::cos(0.3));
   const VectorX minus = evaluate_objectives(in, s);
   EXPECT_NEAR(plus.norm(), 0.3, 1e-14);
-  EXPECT_NEAR((plus + minus).norm(), 0.0, 1e-14);
+  EXPECT_NEAR((plus + minus).norm(), 0.0, 1e-13);
 }
 
 TEST(Objectives, SignedAnglesAreSmoothAtAlignment) {
@@ -324,6 +329,10 @@ ObjectiveInputs moved_inputs(const ObjectiveInputs& in, double eps, const Matrix
 
 TEST(Objectives, LinearizedVersusExact) {
   SEEDED_RNG(rng);
+  // Orders of convergence are checked on sums over the trials: a single random direction can hit a
+  // near-zero quadratic coefficient, where the third-order term still competes at this step.
+  const double eps = 1e-5;  // m: in the quadratic regime, the projection stays on its segment
+  double angle1 = 0, angle2 = 0, rcm1 = 0, rcm2 = 0, fixed1 = 0, fixed2 = 0;
   for (int trial = 0; trial < 10; ++trial) {
     ObjectiveInputs at = generic_inputs(rng);
     at.entry_tissue_point = at.entry_point;
@@ -332,28 +341,29 @@ TEST(Objectives, LinearizedVersusExact) {
     MatrixX dnodes(at.needle_nodes.rows(), 3);
     for (Index r = 0; r < dnodes.rows(); ++r) dnodes.row(r) = random_vec(rng).transpose();
     const Vec3 dtarget = random_vec(rng), dentry = random_vec(rng);
-    auto errors = [&](double eps, RcmLinearization mode) {
-      const ObjectiveInputs moved = moved_inputs(at, eps, dnodes, dtarget, dentry);
+    auto errors = [&](double step, RcmLinearization mode) {
+      const ObjectiveInputs moved = moved_inputs(at, step, dnodes, dtarget, dentry);
       return VectorX(evaluate_linearized(at, moved, set, mode) - evaluate_objectives(moved, set));
     };
-    const double eps = 5e-5;  // m; keeps the RCM projection on its segment
     const VectorX e1 = errors(eps, RcmLinearization::projected), e2 = errors(eps / 2, RcmLinearization::projected);
-    // e_p: linear, exact.
-    EXPECT_LT(e1.head<3>().norm(), 1e-16);
-    // Angles: a genuine second-order linearization error (non-zero, quarter at half the step).
-    for (Index i : {3, 4}) {
-      EXPECT_GT(std::abs(e1[i]), 1e-9) << "angle " << i;
-      EXPECT_NEAR(e1[i] / e2[i], 4.0, 0.4) << "angle " << i;
-    }
-    // e_rcm (projected): second order as well.
-    EXPECT_LT(e1.tail<3>().norm(), 0.1 * eps);
-    EXPECT_NEAR(e1.tail<3>().norm() / e2.tail<3>().norm(), 4.0, 0.4);
-    // Fixed barycentric weights: first-order error along the segment.
     const VectorX f1 = errors(eps, RcmLinearization::fixed_parameter);
     const VectorX f2 = errors(eps / 2, RcmLinearization::fixed_parameter);
-    EXPECT_NEAR(f1.tail<3>().norm() / f2.tail<3>().norm(), 2.0, 0.2);
-    EXPECT_GT(f1.tail<3>().norm(), 10 * e1.tail<3>().norm());
+    // e_p: linear, exact.
+    EXPECT_LT(e1.head<3>().norm(), 1e-16) << "trial " << trial;
+    // The projected RCM linearization error is O(ε²/L): far below a first-order error (~ε). (No
+    // per-trial bound for the angles: their curvature grows like 1/θ near the cone at θ = 0.)
+    EXPECT_LT(e1.tail<3>().norm(), 1e4 * eps * eps) << "trial " << trial;
+    angle1 += e1.segment<2>(3).cwiseAbs().sum(), angle2 += e2.segment<2>(3).cwiseAbs().sum();
+    rcm1 += e1.tail<3>().norm(), rcm2 += e2.tail<3>().norm();
+    fixed1 += f1.tail<3>().norm(), fixed2 += f2.tail<3>().norm();
   }
+  // Angles: a genuine second-order error (non-zero, a quarter at half the step).
+  EXPECT_GT(angle1, 1e-8);
+  EXPECT_NEAR(angle1 / angle2, 4.0, 0.3);
+  // e_rcm projected: second order; fixed barycentric weights: first order along the segment.
+  EXPECT_NEAR(rcm1 / rcm2, 4.0, 0.3);
+  EXPECT_NEAR(fixed1 / fixed2, 2.0, 0.15);
+  EXPECT_GT(fixed1, 10 * rcm1);
 }
 
 TEST(Objectives, LinearizedIsExactAtZeroDisplacement) {

@@ -129,7 +129,7 @@ TEST(Scenario, GelExampleLoadsWithItsValues) {
 TEST(Scenario, LiverExampleLoadsWithItsValues) {
   const Scenario s = load_scenario(k_source / "scenarios" / "liver_straight.jsonc");
   EXPECT_EQ(s.name, "liver_straight");
-  EXPECT_EQ(s.integration.gravity, Vec3(0, -9.81, 0));
+  EXPECT_EQ(s.integration.gravity, Vec3(0, 0, 0));
   ASSERT_EQ(s.tissues.size(), 1u);
   const TissueSpec& liver = s.tissues[0];
   EXPECT_EQ(liver.name, "liver");
@@ -141,6 +141,9 @@ TEST(Scenario, LiverExampleLoadsWithItsValues) {
   EXPECT_DOUBLE_EQ(liver.respiration->period, 4.0);
   ASSERT_TRUE(s.skin.has_value());
   EXPECT_DOUBLE_EQ(s.skin->material.thickness, 2e-3);
+  ASSERT_TRUE(s.skin->puncture_force.has_value());
+  EXPECT_DOUBLE_EQ(*s.skin->puncture_force, 0.004);
+  EXPECT_DOUBLE_EQ(s.skin->material.young_modulus, 20e3);
   ASSERT_EQ(s.skin->fixed.kind, NodeSelector::Kind::nodes);
   EXPECT_EQ(s.skin->fixed.nodes.size(), 122u);
   ASSERT_TRUE(s.trajectory.has_value());

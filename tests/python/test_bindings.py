@@ -3,7 +3,8 @@
 Run by ctest (python.bindings) as `/usr/bin/python3 -m unittest test_bindings` with PYTHONPATH
 pointing at the built module. The scenario is built here: a small tetrahedral box (MSH 2.2 ASCII
 written with numpy) and a short needle whose tip starts 1 mm above its top face, so that a tip
-contact row appears on the first steps.
+contact row appears on the first steps; the tip punctures the surface a few steps later (then
+bilateral tip and shaft rows hold it).
 """
 import json
 import math
@@ -69,7 +70,7 @@ def write_scenario(folder):
         # Tip at (1.2, 0.7, 1) mm: above the top face, off the grid lines.
         "needle": {"length": 0.05, "edges": 5, "base": [0.0012, 0.0007, 0.051], "direction": [0, 0, -1]},
         "robot": {"insertion_speed": 0.01, "start_time": 0.0, "insertion_depth": 0.004},
-        "interaction": {"puncture_force": 50.0, "contact_distance": 0.002},
+        "interaction": {"puncture_force": 0.2, "contact_distance": 0.002},  # N: punctured after a few steps
         "trajectory": {"points": [[0.0012, 0.0007, 0.0], [0.0012, 0.0007, -0.004]]},
     }
     path = os.path.join(folder, "box.jsonc")
@@ -151,20 +152,13 @@ class BindingsTest(unittest.TestCase):
         sim.step()
         np.testing.assert_allclose(sim.needle_positions()[0] - base0, [0, 0, -2e-4 - 1e-3], atol=1e-12)
 
-    def test_w_equals_h_a_inverse_h_transpose(self):
-        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
-        system = None
-        for _ in range(10):
-            r = sim.step(export=True)
-            if r["constraint_count"] > 0:
-                system = r["system"]
-                break
-        self.assertIsNotNone(system, "no constraint rows appeared in 10 steps")
-        self.assertGreater(r["contact_rows"] + r["tip_rows"], 0)
+    def check_system(self, r):
+        """W = sum_n H_n A_n^-1 H_n^T (numpy/scipy), and the exported lambda solves W lambda = delta by its row laws."""
+        system = r["system"]
         m = r["constraint_count"]
-        W = system["W"]
+        W, delta, lam = system["W"], system["delta"], system["lambda"]
         self.assertEqual(W.shape, (m, m))
-        self.assertEqual(system["delta"].shape, (m,))
+        self.assertEqual(delta.shape, (m,))
         self.assertEqual(system["object_names"][0], "needle")
         self.assertIn("box", system["object_names"])
         expected = np.zeros((m, m))
@@ -176,12 +170,32 @@ class BindingsTest(unittest.TestCase):
                 continue
             X = scipy.sparse.linalg.splu(A.tocsc()).solve(H.T.toarray())  # A^-1 H^T
             expected += H @ X
-        self.assertGreater(np.abs(expected).max(), 0.0)
         scale = np.linalg.norm(expected)
+        self.assertGreater(scale, 0.0)
         self.assertLess(np.linalg.norm(W - expected), 1e-8 * scale)
-        # The exported λ is the step's solution and the report's λ.
-        np.testing.assert_array_equal(system["lambda"], r["lambda"])
+        np.testing.assert_array_equal(lam, r["lambda"])
         self.assertEqual(r["solver_status"], "converged")
+        w = W @ lam - delta
+        if r["contact_rows"] == m:  # unilateral contact: lambda >= 0, w >= 0, lambda w = 0
+            tol = 1e-8 * max(np.abs(delta).max(), 1e-12)
+            self.assertTrue(np.all(lam >= 0.0))
+            self.assertTrue(np.all(w >= -tol))
+            self.assertLess(np.abs(lam * w).max(), tol * max(np.abs(lam).max(), 1.0))
+        if r["contact_rows"] == 0:  # all rows bilateral: W lambda = delta
+            self.assertLess(np.linalg.norm(w), 1e-8 * np.linalg.norm(delta))
+
+    def test_w_equals_h_a_inverse_h_transpose(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        checked_contact = checked_bilateral = 0
+        for _ in range(15):
+            r = sim.step(export=True)
+            if r["constraint_count"] == 0:
+                continue
+            self.check_system(r)
+            checked_contact += r["contact_rows"] > 0
+            checked_bilateral += r["tip_rows"] > 0 and r["shaft_rows"] > 0
+        self.assertGreater(checked_contact, 0, "no contact row in 15 steps")
+        self.assertGreater(checked_bilateral, 0, "the tip did not puncture the box in 15 steps")
 
     def test_closed_loop_in_a_few_lines(self):
         s = isoneedle.load_scenario(self.path)
@@ -194,7 +208,7 @@ class BindingsTest(unittest.TestCase):
             sim.command_end_effector(speed * s.time_step * axis, np.zeros(3))
             r = sim.step()
             self.assertTrue(math.isfinite(r["tip_target_distance"]))
-        self.assertGreater((sim.needle_positions()[-1] - tip0) @ axis, 0.5e-3)  # reached the surface
+        self.assertGreater((sim.needle_positions()[-1] - tip0) @ axis, 1e-3)  # through the top face
 
 
 if __name__ == "__main__":

@@ -11,11 +11,20 @@
 
 namespace isoneedle::gpu {
 
+/// Where the factor L lives on the device.
+enum class StagingMode {
+  automatic,  ///< discrete GPUs: device-only memory filled by copies from mapped staging; else mapped
+  always,     ///< device-only memory + staging copies on every device (tests the copy path)
+  never,      ///< mapped host-visible memory (device-local preferred)
+};
+
 /// Tuning of the kernels. Workgroup sizes reach the shaders as specialization constants and are
 /// clamped to the device limits; nothing depends on the subgroup size.
 struct VulkanBackendOptions {
-  std::uint32_t solve_workgroup_size = 64;  ///< invocations per constraint column in the solve
-  std::uint32_t gram_workgroup_size = 64;   ///< invocations per workgroup of the W/W_O pass
+  /// Invocations per constraint column in the solve; also the widest panel (supernode slice) of L.
+  std::uint32_t solve_workgroup_size = 128;
+  std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
+  StagingMode staging = StagingMode::automatic;
 };
 
 /// Deterministic fault injection for tests of the failure paths (the CPU fallback decorator lives
@@ -61,6 +70,12 @@ public:
   double last_gpu_time_ms() const;
   /// GPU time of the solve dispatch alone (ms), NaN as above.
   double last_solve_time_ms() const;
+  /// GPU time of the staging copies of L recorded before the solve (ms; ~0 when L was resident).
+  double last_upload_time_ms() const;
+  /// True if L lives in device-only memory filled through staging copies (StagingMode).
+  bool uses_staging() const;
+  /// Number of panels (supernode slices of at most solve_workgroup_size columns) of the factor.
+  std::size_t panel_count() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

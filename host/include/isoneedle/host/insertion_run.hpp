@@ -20,7 +20,7 @@ struct RunOptions {
 
 /// Runs `simulation` for the duration and writes into `out_dir`:
 /// steps.csv (time_s, tip_x_m, tip_y_m, tip_z_m, distance_mm, angle_rad, mean_von_mises_Pa,
-/// constraints, solver_iterations, solver_status, free_motion_ms, collision_ms, compliance_ms,
+/// constraints, solver_iterations, solver_status, contact_force_N, free_motion_ms, collision_ms, compliance_ms,
 /// solve_ms, correction_ms, total_ms), summary.json, vtu/*.pvd when frames are on.
 /// Returns the summary. Throws InputError if `out_dir` cannot be written.
 nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& options);

@@ -39,6 +39,7 @@ struct StepReport {
   double mean_von_mises = 0;       ///< Pa, mean over all tetrahedra of all tissues
   Index constraint_count = 0;
   int contact_rows = 0, tip_rows = 0, shaft_rows = 0, skin_rows = 0;
+  double contact_force = 0;        ///< N, largest λ of the puncture-contact rows
   ConstraintSolution solution;
   double max_bilateral_violation = 0;  ///< m, |g| of bilateral rows after correction (linearized)
   double insertion_depth = 0;      ///< m travelled by the end effector along the insertion axis

@@ -56,6 +56,8 @@ struct SkinSpec {
   MeshPlacement mesh;
   MembraneMaterial material{20e3, 0.3, 2e-3, 1100.0};
   NodeSelector fixed;  ///< e.g. its border
+  /// N: contact force that punctures the skin; empty: interaction.puncture_force.
+  std::optional<double> puncture_force;
 };
 
 /// The needle, placed with its base at `base` pointing along `direction` (base → tip).

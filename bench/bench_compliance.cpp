@@ -1,0 +1,291 @@
+// W + W_O assembly (DESIGN.md §5, paper eq. (2), Algorithm 1 lines 3–4): Vulkan backend against the
+// CPU reference on the shipped liver meshes, in one run on one machine.
+//
+//   bench_compliance --meshes data/meshes --sizes 500,1000,2000 --rows 20,100,300 --repeats 20 --out FILE
+//
+// Per mesh (backward-Euler system of the corotational liver, lowest 10 % of nodes fixed, CHOLMOD)
+// and per m (needle–tissue coupling rows, 12 nonzeros each, plus k H_O rows selecting DOFs):
+//  1. verification: max relative difference of W and W_O, GPU vs CPU (must be ≤ 1e-10);
+//  2. timings, median (and min) of `repeats` after `warmup` runs:
+//     gpu_ms            GPU timestamps of compute() with L resident (solve + Gram);
+//     gpu_upload_ms     GPU timestamps of set_factor()+compute() (staging copies of L included);
+//     wall_resident_ms  steady_clock around compute() alone (L resident, same pattern);
+//     wall_full_ms      steady_clock around set_factor()+compute() (upload of L + readback);
+//     cpu_ms            steady_clock around CpuComplianceBackend::compute();
+//  3. nnz(L), bytes of L (values + row indices + column pointers) and the floor bytes(L) / bandwidth
+//     (bandwidth: --bandwidth-gbs, else measured by a device-local copy, gpu::measure_copy_bandwidth_gbs).
+// Writes JSON (--out) and prints a table naming the device last.
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "isoneedle/core/checked_compliance_backend.hpp"
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/gpu/vulkan_bandwidth.hpp"
+#include "isoneedle/gpu/vulkan_compliance_backend.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/host/mesh_reader.hpp"
+#include "isoneedle/host/simulated_object.hpp"
+
+namespace {
+
+using namespace isoneedle;
+using Clock = std::chrono::steady_clock;
+
+struct Options {
+  std::string meshes = "data/meshes";
+  std::vector<int> sizes = {500, 1000, 2000, 5000, 10000};
+  std::vector<int> rows = {20, 100, 300};
+  int k = 10;
+  int repeats = 20;
+  int warmup = 3;
+  double bandwidth_gbs = 0.0;  // 0: measure
+  std::string out;
+};
+
+std::vector<int> parse_list(const std::string& s) {
+  std::vector<int> v;
+  std::stringstream in(s);
+  std::string item;
+  while (std::getline(in, item, ','))
+    if (!item.empty()) v.push_back(std::stoi(item));
+  return v;
+}
+
+Options parse(int argc, char** argv) {
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) throw InputError(a, "expects a value");
+      return argv[++i];
+    };
+    if (a == "--meshes") o.meshes = next();
+    else if (a == "--sizes") o.sizes = parse_list(next());
+    else if (a == "--rows") o.rows = parse_list(next());
+    else if (a == "--k") o.k = std::stoi(next());
+    else if (a == "--repeats") o.repeats = std::max(1, std::stoi(next()));
+    else if (a == "--warmup") o.warmup = std::max(0, std::stoi(next()));
+    else if (a == "--bandwidth-gbs") o.bandwidth_gbs = std::stod(next());
+    else if (a == "--out") o.out = next();
+    else if (a == "--help" || a == "-h") {
+      std::puts("bench_compliance [--meshes DIR] [--sizes 500,1000,...] [--rows 20,100,300] [--k 10]\n"
+                "                 [--repeats 20] [--warmup 3] [--bandwidth-gbs GBS] [--out FILE.json]");
+      std::exit(0);
+    } else
+      throw InputError(a, "unknown option (see --help)");
+  }
+  return o;
+}
+
+struct Stat {
+  double median = NAN, min = NAN;
+};
+Stat stat(std::vector<double> v) {
+  v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x); }), v.end());
+  if (v.empty()) return {};
+  std::sort(v.begin(), v.end());
+  const std::size_t h = v.size() / 2;
+  return {v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]), v.front()};
+}
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+std::unique_ptr<host::SimulatedObject> liver(const Mesh& mesh) {
+  ObjectState rest;
+  rest.positions = mesh.vertices * 1e-3;  // mm → m
+  std::vector<std::unique_ptr<ForceField>> fields;
+  fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
+                                                            TetrahedronMaterial{8e3, 0.4, 1000.0}));
+  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{});
+  const double z_min = rest.positions.col(2).minCoeff(), z_max = rest.positions.col(2).maxCoeff();
+  for (Index v = 0; v < rest.positions.rows(); ++v)
+    if (rest.positions(v, 2) < z_min + 0.1 * (z_max - z_min)) object->system().fix_node(v);
+  object->compute_free_motion();
+  return object;
+}
+
+SparseMatrix coupling_rows(const Tetrahedra& tets, Index n, int m, std::mt19937& rng) {
+  std::uniform_int_distribution<Index> tet(0, tets.rows() - 1);
+  std::uniform_real_distribution<double> u(0.05, 1.0);
+  std::normal_distribution<double> g;
+  Triplets trip;
+  for (int r = 0; r < m; ++r) {
+    const Index t = tet(rng);
+    Vec3 dir(g(rng), g(rng), g(rng));
+    dir.normalize();
+    double w[4], sum = 0;
+    for (double& x : w) sum += (x = u(rng));
+    for (int a = 0; a < 4; ++a)
+      for (int d = 0; d < 3; ++d) trip.emplace_back(r, 3 * tets(t, a) + d, w[a] / sum * dir[d]);
+  }
+  SparseMatrix H(m, n);
+  H.setFromTriplets(trip.begin(), trip.end());
+  return H;
+}
+
+SparseMatrix selector(Index n, int k, std::mt19937& rng) {
+  std::uniform_int_distribution<Index> dof(0, n - 1);
+  Triplets trip;
+  std::vector<char> used(static_cast<std::size_t>(n), 0);
+  for (int r = 0; r < k;) {
+    const Index d = dof(rng);
+    if (used[static_cast<std::size_t>(d)]) continue;
+    used[static_cast<std::size_t>(d)] = 1;
+    trip.emplace_back(r++, d, 1.0);
+  }
+  SparseMatrix H(k, n);
+  H.setFromTriplets(trip.begin(), trip.end());
+  return H;
+}
+
+int run(const Options& o) {
+  auto context = std::make_shared<gpu::VulkanContext>();
+  const std::string device = context->device_info().name;
+  double bandwidth = o.bandwidth_gbs;
+  std::string bandwidth_source = "--bandwidth-gbs";
+  if (!(bandwidth > 0.0)) {
+    bandwidth = gpu::measure_copy_bandwidth_gbs(*context);
+    bandwidth_source = "device-local vkCmdCopyBuffer, (read+write bytes)/time";
+  }
+  nlohmann::json out;
+  out["device"] = device;
+  out["device_type"] = context->device_info().type;
+  out["bandwidth_gbs"] = bandwidth;
+  out["bandwidth_source"] = bandwidth_source;
+  out["repeats"] = o.repeats;
+  out["warmup"] = o.warmup;
+  out["k"] = o.k;
+  out["cases"] = nlohmann::json::array();
+  std::vector<std::string> table;
+  bool all_ok = true;
+
+  for (int size : o.sizes) {
+    const std::filesystem::path file = std::filesystem::path(o.meshes) / fmt::format("liver_{}.msh", size);
+    const Mesh mesh = host::read_mesh(file);
+    const auto t_factor = Clock::now();
+    auto object = liver(mesh);
+    const double assemble_factor_ms = ms_since(t_factor);
+    const SparseFactor& f = object->factor_view();
+    const Index n = f.n;
+    const double nnz = static_cast<double>(f.nnz());
+    const double bytes_L = nnz * (sizeof(double) + sizeof(int)) + (n + 1.0) * sizeof(int) +
+                           (f.is_ldlt() ? n * sizeof(double) : 0.0);
+    const double floor_ms = bytes_L / (bandwidth * 1e9) * 1e3;
+
+    gpu::VulkanComplianceBackend gpu_backend(context);
+    host::CpuComplianceBackend cpu;
+    std::mt19937 rng(12345u + static_cast<unsigned>(size));
+    for (int m : o.rows) {
+      const SparseMatrix H = coupling_rows(mesh.tetrahedra, n, m, rng);
+      const SparseMatrix H_O = selector(n, o.k, rng);
+      MatrixX W_g, W_O_g, W_c, W_O_c;
+      gpu_backend.set_factor(f);
+      cpu.set_factor(f);
+      gpu_backend.compute(H, H_O, W_g, W_O_g);
+      cpu.compute(H, H_O, W_c, W_O_c);
+      const double diff_W = compare(W_g, W_c).max_relative;
+      const double diff_W_O = compare(W_O_g, W_O_c).max_relative;
+      const bool ok = diff_W <= 1e-10 && diff_W_O <= 1e-10;
+      all_ok = all_ok && ok;
+
+      for (int w = 0; w < o.warmup; ++w) gpu_backend.compute(H, H_O, W_g, W_O_g);
+      std::vector<double> gpu_ms, solve_ms, wall_resident, gpu_full_ms, upload_ms, wall_full, cpu_ms;
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        gpu_backend.compute(H, H_O, W_g, W_O_g);
+        wall_resident.push_back(ms_since(t0));
+        gpu_ms.push_back(gpu_backend.last_gpu_time_ms());
+        solve_ms.push_back(gpu_backend.last_solve_time_ms());
+      }
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        gpu_backend.set_factor(f);
+        gpu_backend.compute(H, H_O, W_g, W_O_g);
+        wall_full.push_back(ms_since(t0));
+        gpu_full_ms.push_back(gpu_backend.last_gpu_time_ms());
+        upload_ms.push_back(gpu_backend.last_upload_time_ms());
+      }
+      for (int w = 0; w < o.warmup; ++w) cpu.compute(H, H_O, W_c, W_O_c);
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        cpu.compute(H, H_O, W_c, W_O_c);
+        cpu_ms.push_back(ms_since(t0));
+      }
+      const Stat g = stat(gpu_ms), s = stat(solve_ms), wr = stat(wall_resident), gf = stat(gpu_full_ms),
+                 up = stat(upload_ms), wf = stat(wall_full), c = stat(cpu_ms);
+      nlohmann::json j;
+      j["vertices_nominal"] = size;
+      j["vertices"] = mesh.vertices.rows();
+      j["n"] = n;
+      j["m"] = m;
+      j["k"] = o.k;
+      j["factor"] = f.is_ldlt() ? "simplicial LDLt" : "supernodal LLt";
+      j["nnz_L"] = f.nnz();
+      j["bytes_L"] = bytes_L;
+      j["panels"] = gpu_backend.panel_count();
+      j["staging"] = gpu_backend.uses_staging();
+      j["assemble_factor_ms"] = assemble_factor_ms;
+      j["max_rel_diff_W"] = diff_W;
+      j["max_rel_diff_W_O"] = diff_W_O;
+      j["verified"] = ok;
+      auto put = [&](const char* key, const Stat& st) {
+        j[key] = {{"median", st.median}, {"min", st.min}};
+      };
+      put("gpu_ms", g);
+      put("gpu_solve_ms", s);
+      put("wall_resident_ms", wr);
+      put("gpu_with_upload_ms", gf);
+      put("gpu_upload_ms", up);
+      put("wall_full_ms", wf);
+      put("cpu_ms", c);
+      j["floor_ms"] = floor_ms;
+      j["gpu_over_floor"] = g.median / floor_ms;
+      j["speedup_gpu_ts"] = c.median / g.median;
+      j["speedup_wall_resident"] = c.median / wr.median;
+      j["device_bytes"] = gpu_backend.device_bytes();
+      out["cases"].push_back(j);
+      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.4f}",
+                                  mesh.vertices.rows(), n, m, nnz, std::max(diff_W, diff_W_O), g.median, wr.median,
+                                  wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
+                                  g.median / floor_ms));
+      std::fflush(stdout);
+    }
+  }
+  out["all_verified"] = all_ok;
+  if (!o.out.empty()) {
+    std::ofstream file(o.out);
+    if (!file) throw InputError(o.out, "cannot open for writing");
+    file << out.dump(2) << "\n";
+  }
+  std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up\n", device.c_str(),
+              context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats, o.warmup);
+  std::printf("%6s %6s %4s %9s %8s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "reldiff",
+              "gpu_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal", "gpu/flr");
+  for (const auto& line : table) std::printf("%s\n", line.c_str());
+  std::printf("all verified (rel diff <= 1e-10): %s\n", all_ok ? "yes" : "NO");
+  return all_ok ? 0 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(parse(argc, argv));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_compliance: %s\n", e.what());
+    return 2;
+  }
+}

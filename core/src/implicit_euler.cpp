@@ -127,6 +127,21 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
   // Dirichlet DOFs: move known columns to the right-hand side, then decouple rows and columns.
   const int* outer = A.outerIndexPtr();
   const int* inner = A.innerIndexPtr();
+  if (m_fixed_column_start.size() != static_cast<std::size_t>(m_dof_count)) {
+    m_fixed_column_start.assign(static_cast<std::size_t>(m_dof_count), -1);
+    std::size_t total = 0;
+    for (Index j = 0; j < m_dof_count; ++j)
+      if (is_fixed(j)) {
+        m_fixed_column_start[static_cast<std::size_t>(j)] = static_cast<int>(total);
+        total += static_cast<std::size_t>(outer[j + 1] - outer[j]);
+      }
+    m_fixed_column_values.resize(total);
+  }
+  for (Index j = 0; j < m_dof_count; ++j)
+    if (is_fixed(j))
+      std::copy(values + outer[j], values + outer[j + 1],
+                m_fixed_column_values.begin() + m_fixed_column_start[static_cast<std::size_t>(j)]);
+  m_last_A = &A;
   for (Index j = 0; j < m_dof_count; ++j) {
     if (!is_fixed(j)) continue;
     const double u = m_prescribed[j];
@@ -141,6 +156,21 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
   }
   for (Index j = 0; j < m_dof_count; ++j)
     if (is_fixed(j)) b[j] = values[m_diagonal_slot[static_cast<std::size_t>(j)]] * m_prescribed[j];
+}
+
+void ImplicitEulerSystem::prescribed_response(Index dof, Eigen::Ref<VectorX> r) const {
+  ISONEEDLE_ASSERT(m_last_A != nullptr && is_fixed(dof) && r.size() == m_dof_count,
+                   "prescribed_response() needs a fixed DOF and a previous assemble()");
+  ISONEEDLE_ASSERT(m_fixed_column_start.size() == static_cast<std::size_t>(m_dof_count) &&
+                       m_fixed_column_start[static_cast<std::size_t>(dof)] >= 0,
+                   "DOF was fixed after the last assemble()");
+  r.setZero();
+  const int* outer = m_last_A->outerIndexPtr();
+  const int* inner = m_last_A->innerIndexPtr();
+  const double* column = m_fixed_column_values.data() + m_fixed_column_start[static_cast<std::size_t>(dof)];
+  for (int p = outer[dof]; p < outer[dof + 1]; ++p)
+    if (!is_fixed(inner[p])) r[inner[p]] = -column[p - outer[dof]];
+  r[dof] = m_last_A->valuePtr()[m_diagonal_slot[static_cast<std::size_t>(dof)]];
 }
 
 double ImplicitEulerSystem::kinetic_energy(const ObjectState& state) const {

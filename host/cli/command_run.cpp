@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include "commands.hpp"
+#include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
@@ -31,7 +32,7 @@ void progress(const host::StepReport& r, int total) {
 
 void add_run_commands(CLI::App& app) {
   struct RunArgs {
-    std::string scenario, out = "out/run", backend = "cpu";
+    std::string scenario, out = "out/run", backend = "cpu", method;
     double duration = -1;
     bool vtu = false;
   };
@@ -42,8 +43,14 @@ void add_run_commands(CLI::App& app) {
   cmd->add_option("--backend", run->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
   cmd->add_option("--duration", run->duration, "Simulated time in s (default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
+  cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|reprojection (default: the scenario's)");
   cmd->callback([run] {
-    const host::Scenario scenario = host::load_scenario(run->scenario);
+    host::Scenario scenario = host::load_scenario(run->scenario);
+    if (!run->method.empty()) {
+      scenario.control.method = host::control_method_from_string(run->method, "--method");
+      if (scenario.control.method != host::ControlMethod::none && !scenario.trajectory)
+        throw InputError("--method", "the scenario has no trajectory for the controller to follow");
+    }
     host::InsertionSimulation simulation(scenario, backend_factory(run->backend));
     host::RunOptions options;
     options.out_dir = run->out;

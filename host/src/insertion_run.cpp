@@ -58,7 +58,8 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
   std::ofstream csv = open_output(options.out_dir / "steps.csv");
   csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
-         "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms\n";
+         "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
+         "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated\n";
 
   const bool frames = options.write_frames || scenario.output.vtu;
   std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
@@ -78,10 +79,11 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   for (int k = 0; k < steps; ++k) {
     const StepReport& r = simulation.step();
     const PhaseTimes& t = r.times;
-    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f}\n",
+    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d}\n",
                        r.time, r.tip.x(), r.tip.y(), r.tip.z(), 1e3 * r.tip_target_distance, r.tip_angle,
                        r.mean_von_mises, r.constraint_count, r.solution.iterations, to_string(r.solution.status), r.contact_force,
-                       t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total());
+                       t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total(), t.inverse, r.command[0],
+                       r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0);
     for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e}});
     totals.push_back(t.total());
     distance_sum += r.tip_target_distance;

@@ -14,6 +14,8 @@
 #include "isoneedle/core/corotational_membrane.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/error.hpp"
+#include "isoneedle/core/inverse_step.hpp"
+#include "isoneedle/core/objectives.hpp"
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 
@@ -138,7 +140,30 @@ struct InsertionSimulation::Impl {
     PointOnTriangle point;
   };
   std::vector<ContactRow> contacts;
-  std::vector<int> object_of_tissue;
+  // Inverse control (Algorithm 1).
+  SparseMatrix H_needle_full;          // needle rows including the base DOFs (for the base response)
+  MatrixX G;                           // ∂dx_free,needle/∂ΔX (`#needle dofs by 6`)
+  MatrixX HG;                          // H_needle_full · G (`m by 6`)
+  std::vector<SparseMatrix> H_O;       // per object, the isolated objective selector
+  std::vector<MatrixX> W_O;            // per object, H_O A⁻¹ Hᵀ
+  std::optional<PointInTetrahedron> tumour;  // material point carrying the trajectory, if any
+  int tumour_object = -1;
+  Vec3 tumour_rest = Vec3::Zero();
+  VectorX scratch_r;
+
+  /// The target at time `t` on the planned trajectory (moving at target_speed from its first point),
+  /// carried by the tumour's displacement when the trajectory belongs to a tissue; with its tangent.
+  std::pair<Vec3, Vec3> target_at(const TrajectorySpec& tr, double t, const Vec3& tumour_now) const {
+    double length = 0;
+    for (std::size_t k = 0; k + 1 < tr.points.size(); ++k) length += (tr.points[k + 1] - tr.points[k]).norm();
+    const double along = tr.target_speed > 0 ? std::min(length, tr.target_speed * t) : length;
+    auto [target, tangent] = trajectory_point(tr.points, along);
+    if (tumour) target += tumour_now - tumour_rest;
+    return {target, tangent};
+  }
+  Vec3 tumour_position() {
+    return tumour ? tetrahedron_point_position(object(tumour_object).state().positions, *tumour) : Vec3::Zero();
+  }
 
   int skin_object() const { return 1 + static_cast<int>(tissues.size()); }
   int object_count() const { return 1 + static_cast<int>(tissues.size()) + (skin ? 1 : 0); }
@@ -217,8 +242,48 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     s.skin = std::move(k);
   }
 
+  if (scenario.trajectory && !scenario.trajectory->target_tissue.empty()) {
+    for (std::size_t i = 0; i < s.tissues.size(); ++i) {
+      if (s.tissues[i]->name != scenario.trajectory->target_tissue) continue;
+      const Vec3 target = scenario.trajectory->points.back();
+      const auto at = s.tissues[i]->locator->locate_nearest(target);
+      if (!at || at->distance > 1e-3)
+        throw InputError(scenario.source.filename().string() + ":/trajectory/points",
+                         "the last point (the target) is not inside tissue '" + s.tissues[i]->name + "'");
+      PointInTetrahedron p{at->tetrahedron, at->barycentric, {}};
+      for (int c = 0; c < 4; ++c) p.nodes[static_cast<std::size_t>(c)] = s.tissues[i]->mesh.tetrahedra(at->tetrahedron, c);
+      s.tumour = p;
+      s.tumour_object = 1 + static_cast<int>(i);
+      s.tumour_rest = tetrahedron_point_position(s.tissues[i]->mesh.vertices, p);
+    }
+  }
+
   std::vector<Index> dofs;
   for (int o = 0; o < s.object_count(); ++o) dofs.push_back(s.object(o).state().dof_count());
+  // Isolated objective constraints (paper §III-B): H_O selects the translations of every needle node
+  // (tip, base and the shaft for the RCM projection) and the tumour's material point.
+  s.H_O.resize(static_cast<std::size_t>(s.object_count()));
+  s.W_O.resize(static_cast<std::size_t>(s.object_count()));
+  for (int o = 0; o < s.object_count(); ++o) s.H_O[static_cast<std::size_t>(o)].resize(0, dofs[static_cast<std::size_t>(o)]);
+  {
+    const Index nodes = s.needle->state().node_count();
+    Triplets t;
+    for (Index i = 0; i < nodes; ++i)
+      for (int k = 0; k < 3; ++k) t.emplace_back(static_cast<int>(3 * i + k), static_cast<int>(6 * i + k), 1.0);
+    s.H_O[0].resize(3 * nodes, dofs[0]);
+    s.H_O[0].setFromTriplets(t.begin(), t.end());
+  }
+  if (s.tumour) {
+    Triplets t;
+    for (int c = 0; c < 4; ++c)
+      for (int k = 0; k < 3; ++k)
+        t.emplace_back(k, static_cast<int>(3 * s.tumour->nodes[static_cast<std::size_t>(c)] + k), s.tumour->barycentric[c]);
+    SparseMatrix& H = s.H_O[static_cast<std::size_t>(s.tumour_object)];
+    H.resize(3, dofs[static_cast<std::size_t>(s.tumour_object)]);
+    H.setFromTriplets(t.begin(), t.end());
+  }
+  s.G.resize(dofs[0], 6);
+  s.scratch_r.resize(dofs[0]);
   s.rows = ConstraintRows(dofs);
   s.H.resize(static_cast<std::size_t>(s.object_count()));
 }
@@ -244,7 +309,8 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   if (s.command) {
     std::tie(ee_translation, ee_rotation) = *s.command;
     s.command.reset();
-  } else if (m_time + 0.5 * h >= robot.start_time && s.inserted < robot.insertion_depth) {
+  } else if (m_scenario.control.method == ControlMethod::none && m_time + 0.5 * h >= robot.start_time &&
+             s.inserted < robot.insertion_depth) {
     const double advance = std::min(robot.insertion_speed * h, robot.insertion_depth - s.inserted);
     ee_translation = advance * s.insertion_axis;
   }
@@ -360,13 +426,23 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     // A prescribed DOF cannot be moved by a constraint force.
     const ImplicitEulerSystem& sys = s.object(o).system();
     H.prune([&](Index, Index col, double) { return !sys.is_fixed(col); });
+    s.W_O[static_cast<std::size_t>(o)].setZero(s.H_O[static_cast<std::size_t>(o)].rows(), m);
     if (m == 0 || H.nonZeros() == 0) continue;
     ComplianceBackend& backend = s.backend(o);
     backend.set_factor(s.object(o).factor_view());
-    backend.compute(H, SparseMatrix(0, H.cols()), W_n, W_O);
+    const bool isolate = m_scenario.control.method != ControlMethod::none && s.H_O[static_cast<std::size_t>(o)].rows() > 0;
+    // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor.
+    backend.compute(H, isolate ? s.H_O[static_cast<std::size_t>(o)] : SparseMatrix(0, H.cols()), W_n,
+                    s.W_O[static_cast<std::size_t>(o)]);
     W += W_n;
   }
   report.times.compliance = ms_since(t0);
+
+  if (m_scenario.control.method != ControlMethod::none) {
+    t0 = Clock::now();
+    run_inverse_loop(W, report);
+    report.times.inverse = ms_since(t0);
+  }
 
   // ---- 4. Solve W λ = δ (line 16) ---------------------------------------------------------------------
   t0 = Clock::now();
@@ -464,13 +540,9 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   report.tip_direction = (tip - s.needle->state().positions.row(tip_node - 1).transpose()).normalized();
   report.target = tip;
   if (m_scenario.trajectory) {
-    const TrajectorySpec& tr = *m_scenario.trajectory;
-    double length = 0;
-    for (std::size_t k = 0; k + 1 < tr.points.size(); ++k) length += (tr.points[k + 1] - tr.points[k]).norm();
-    const double along = tr.target_speed > 0 ? std::min(length, tr.target_speed * report.time) : length;
-    const auto [target, tangent] = trajectory_point(tr.points, along);
+    const auto [target, tangent] = s.target_at(*m_scenario.trajectory, report.time, s.tumour_position());
     report.target = target;
-    report.tip_angle = std::acos(std::clamp(tangent.dot(report.tip_direction), -1.0, 1.0));
+    report.tip_angle = angle_between(tangent, report.tip_direction);
   }
   report.tip_target_distance = (report.tip - report.target).norm();
   double stress_sum = 0;
@@ -486,6 +558,123 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   m_step = report.step;
   m_report = std::move(report);
   return m_report;
+}
+
+void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report) {
+  Impl& s = *m_impl;
+  const ControlSpec& control = m_scenario.control;
+  const TrajectorySpec& trajectory = *m_scenario.trajectory;
+  const double h = m_scenario.integration.time_step;
+  const Index m = s.rows.size();
+  const Index nodes = s.needle->state().node_count();
+
+  // The needle's free motion is linear in the base increment ΔX within the step:
+  // dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ [∂b/∂u_k] (prescribed DOFs 0..5 of the base node).
+  for (int k = 0; k < 6; ++k) {
+    s.needle->system().prescribed_response(k, s.scratch_r);
+    s.needle->factorization().solve(s.scratch_r, s.G.col(k));
+  }
+  s.rows.jacobian(0, s.H_needle_full);  // with the base columns: coupling rows see the base move
+  s.HG = s.H_needle_full * s.G;
+  const VectorX delta0 = s.rows.violations();
+
+  // Objective inputs: needle nodes, target on the (tumour-carried) trajectory, entry point.
+  const Vec3 tumour_now = s.tumour_position();
+  const auto [planned_target, tangent] = s.target_at(trajectory, m_time + h, tumour_now);
+  const Vec3 entry = trajectory.points.front();
+  const Positions& x = s.needle->state().positions;
+  const VectorX& dx_free = s.needle->free_motion();
+  auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour) {
+    ObjectiveInputs in;
+    in.needle_nodes = needle_nodes;
+    in.tip = needle_nodes.row(nodes - 1).transpose();
+    in.tip_previous = needle_nodes.row(nodes - 2).transpose();
+    in.base = needle_nodes.row(0).transpose();
+    in.base_next = needle_nodes.row(1).transpose();
+    in.target = planned_target + (tumour - tumour_now);  // the tumour's motion within the step
+    in.target_tangent = tangent;
+    in.entry_point = entry;
+    return in;
+  };
+  const ObjectiveInputs at_start = inputs_from(x, tumour_now);
+
+  ConstraintSolverOptions options;
+  options.max_iterations = m_scenario.solver.max_iterations;
+  options.tolerance = m_scenario.solver.tolerance;
+  options.time_limit_ms = m_scenario.solver.time_limit_ms;
+  ConstraintSolution solution;
+  Positions needle_after(nodes, 3);
+  VectorX delta(m), correction;
+  ControlMethod method = control.method;
+  auto objectives_at = [&](const Vec6& dX) -> VectorX {
+    // Algorithm 1 lines 8–11: violation, constraint solve, positions of the isolated DOFs, E.
+    delta = delta0 - s.HG * dX;
+    VectorX lambda = VectorX::Zero(m);
+    if (m > 0) {
+      s.solver.solve(W, delta, s.rows.kinds(), s.rows.normal_rows(), s.rows.friction_coefficients(), options, nullptr, solution);
+      lambda = solution.lambda;
+    }
+    const VectorX dx = dx_free + s.G * dX;
+    Vec3 tumour = tumour_now;
+    if (method == ControlMethod::reprojection) {
+      // [16]: the full correction over all DOFs of every object, then E.
+      VectorX needle_dx = dx;
+      if (m > 0 && s.H[0].nonZeros() > 0) {
+        correction.resize(dx.size());
+        s.needle->factorization().solve(s.H[0].transpose() * lambda, correction);
+        needle_dx += correction;
+      }
+      for (Index i = 0; i < nodes; ++i) needle_after.row(i) = x.row(i) + needle_dx.segment<3>(6 * i).transpose();
+      if (s.tumour) {
+        SimulatedObject& t = s.object(s.tumour_object);
+        VectorX tissue_dx = t.free_motion();
+        const SparseMatrix& H = s.H[static_cast<std::size_t>(s.tumour_object)];
+        if (m > 0 && H.nonZeros() > 0) {
+          correction.resize(tissue_dx.size());
+          t.factorization().solve(H.transpose() * lambda, correction);
+          tissue_dx += correction;
+        }
+        Positions moved = t.state().positions;
+        for (Index i = 0; i < moved.rows(); ++i) moved.row(i) += tissue_dx.segment<3>(3 * i).transpose();
+        tumour = tetrahedron_point_position(moved, *s.tumour);
+      }
+    } else {
+      // The paper (eq. (8)): x_iso = x_free,O + W_O λ on the isolated DOFs only.
+      const VectorX needle_iso = s.W_O[0] * lambda;
+      for (Index i = 0; i < nodes; ++i)
+        needle_after.row(i) = x.row(i) + dx.segment<3>(6 * i).transpose() + needle_iso.segment<3>(3 * i).transpose();
+      if (s.tumour) {
+        const SimulatedObject& t = s.object(s.tumour_object);
+        Positions free = t.state().positions;
+        for (Index i = 0; i < free.rows(); ++i) free.row(i) += t.free_motion().segment<3>(3 * i).transpose();
+        tumour = tetrahedron_point_position(free, *s.tumour) + s.W_O[static_cast<std::size_t>(s.tumour_object)] * lambda;
+      }
+    }
+    const ObjectiveInputs moved = inputs_from(needle_after, tumour);
+    if (method == ControlMethod::virtual_rows)
+      return evaluate_linearized(at_start, moved, control.objectives);  // [15]: first-order objectives
+    return evaluate_objectives(moved, control.objectives);
+  };
+
+  InverseParameters parameters = control.parameters;
+  if (parameters.objective_weights.size() == 0) parameters.objective_weights = default_objective_weights(control.objectives);
+  report.objectives = objectives_at(Vec6::Zero());                                                      // line 5
+  if (control.cross_check != ControlMethod::none) {
+    method = control.cross_check;
+    report.cross_check_jacobian = central_difference_jacobian(objectives_at, parameters.perturbation);
+    method = control.method;
+  }
+  report.objective_jacobian = central_difference_jacobian(objectives_at, parameters.perturbation);      // lines 6–12
+  const Vec6 step = damped_least_squares_step(report.objective_jacobian, report.objectives, parameters);  // line 13
+  const RateLimits limits{m_scenario.robot.max_linear_speed, m_scenario.robot.max_angular_speed};
+  report.command = saturate(step, limits, h, &report.command_saturated);
+
+  // Line 14: send the pose; within the step its effect on the free motion and on δ is linear.
+  s.needle->adjust_free_motion(s.G * report.command);
+  const VectorX new_delta = delta0 - s.HG * report.command;
+  for (Index r = 0; r < m; ++r) s.rows.set_violation(r, new_delta[r]);
+  for (int k = 0; k < 6; ++k) s.needle->system().set_prescribed_increment(k, report.command[k]);
+  s.inserted += report.command.head<3>().dot(s.insertion_axis);
 }
 
 const SimulatedObject& InsertionSimulation::needle() const { return *m_impl->needle; }

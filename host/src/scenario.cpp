@@ -458,6 +458,37 @@ ConstraintSolverSpec read_solver(const Reader& r, const Json& j, const std::stri
   return solver;
 }
 
+ControlSpec read_control(const Reader& r, const Json& j, const std::string& path) {
+  const Section s(r, j, path, {"method", "objectives", "damping", "perturbation", "objective_weights"});
+  ControlSpec control;
+  if (s.has("method")) control.method = control_method_from_string(r.string(s.at("method"), s.path("method")), r.where(s.path("method")));
+  if (s.has("objectives")) {
+    const Section o(r, s.at("objectives"), s.path("objectives"), {"position", "tip_angle", "base_angle", "rcm"});
+    o.boolean("position", control.objectives.position);
+    o.boolean("tip_angle", control.objectives.tip_angle);
+    o.boolean("base_angle", control.objectives.base_angle);
+    o.boolean("rcm", control.objectives.rcm);
+    if (objective_count(control.objectives) == 0) r.fail(s.path("objectives"), "expected at least one active objective");
+  }
+  s.number("damping", control.parameters.damping, Range::at_least(0.0));
+  if (s.has("perturbation")) {
+    const Json& p = s.at("perturbation");
+    if (!p.is_array() || p.size() != 6) r.fail(s.path("perturbation"), "expected 6 numbers: 3 translations (m), 3 rotations (rad)");
+    for (std::size_t k = 0; k < 6; ++k)
+      control.parameters.perturbation[static_cast<Index>(k)] = r.number(p[k], child(s.path("perturbation"), k), Range::greater(0.0));
+  }
+  if (s.has("objective_weights")) {
+    const Json& w = s.at("objective_weights");
+    const Index n = objective_count(control.objectives);
+    if (!w.is_array() || static_cast<Index>(w.size()) != n)
+      r.fail(s.path("objective_weights"), "expected " + std::to_string(n) + " numbers, one per active objective");
+    control.parameters.objective_weights.resize(n);
+    for (Index k = 0; k < n; ++k)
+      control.parameters.objective_weights[k] = r.number(w[static_cast<std::size_t>(k)], child(s.path("objective_weights"), static_cast<std::size_t>(k)), Range::greater(0.0));
+  }
+  return control;
+}
+
 OutputSpec read_output(const Reader& r, const Json& j, const std::string& path) {
   const Section s(r, j, path, {"vtu", "frames_every"});
   OutputSpec output;
@@ -573,7 +604,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Json root = parse_json(r, text, name);
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
-                   "interaction", "trajectory", "solver", "output"});
+                   "interaction", "trajectory", "solver", "control", "output"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -629,6 +660,9 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
     }
   }
   if (s.has("solver")) scenario.solver = read_solver(r, s.at("solver"), s.path("solver"));
+  if (s.has("control")) scenario.control = read_control(r, s.at("control"), s.path("control"));
+  if (scenario.control.method != ControlMethod::none && !scenario.trajectory)
+    r.fail(s.path("control"), "a controller needs a trajectory (its target)");
   if (s.has("output")) scenario.output = read_output(r, s.at("output"), s.path("output"));
   return scenario;
 }
@@ -643,6 +677,22 @@ Scenario load_scenario(const std::filesystem::path& file) {
   Scenario scenario = parse_scenario(buffer.str(), absolute.filename().string(), absolute.parent_path());
   scenario.source = absolute;
   return scenario;
+}
+
+const char* to_string(ControlMethod method) {
+  switch (method) {
+    case ControlMethod::none: return "none";
+    case ControlMethod::iso: return "iso";
+    case ControlMethod::virtual_rows: return "virtual";
+    case ControlMethod::reprojection: return "reprojection";
+  }
+  return "?";
+}
+
+ControlMethod control_method_from_string(const std::string& name, const std::string& where) {
+  for (ControlMethod m : {ControlMethod::none, ControlMethod::iso, ControlMethod::virtual_rows, ControlMethod::reprojection})
+    if (name == to_string(m)) return m;
+  throw InputError(where, "unknown method '" + name + "'; expected one of none, iso, virtual, reprojection");
 }
 
 }  // namespace isoneedle::host

@@ -34,6 +34,11 @@ void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& exter
   m_factor_view_ready = false;
 }
 
+void SimulatedObject::adjust_free_motion(const Eigen::Ref<const VectorX>& delta) {
+  ISONEEDLE_ASSERT(m_free_motion_ready && delta.size() == m_free_motion.size(), "adjust_free_motion() outside a step");
+  m_free_motion += delta;
+}
+
 const SparseFactor& SimulatedObject::factor_view() {
   ISONEEDLE_ASSERT(m_factor.is_factorized(), "factor_view() before compute_free_motion()");
   if (!m_factor_view_ready) {

@@ -197,3 +197,35 @@ TEST(ImplicitEuler, RejectsBadParametersAndMasslessNodes) {
 
 }  // namespace
 }  // namespace isoneedle
+
+namespace isoneedle {
+namespace {
+
+TEST(ImplicitEuler, FreeMotionRespondsLinearlyToPrescribedIncrements) {
+  // dx_free(u) = dx_free(0) + A⁻¹ r u with r = prescribed_response(): what the inverse loop relies on
+  // to perturb the needle base without refactorizing.
+  const int n = 5;
+  ObjectState s = chain_state(n);
+  s.positions(3, 1) += 0.05;
+  LinearSprings springs(s.positions, chain_springs(n), 30.0, 0.2);
+  ImplicitEulerSystem system({&springs}, s.dof_count(), 3, ImplicitEulerParameters{});
+  system.fix_node(0);
+  SparseMatrix A;
+  VectorX b0, b1, r(s.dof_count());
+  system.assemble(s, VectorX(), A, b0);
+  Eigen::SimplicialLDLT<SparseMatrix> ldlt(A);
+  const VectorX dx0 = ldlt.solve(b0);
+  for (int dof = 0; dof < 3; ++dof) {
+    system.set_prescribed_increment(dof, 0.003);
+    system.assemble(s, VectorX(), A, b1);
+    const VectorX dx1 = ldlt.solve(b1);
+    system.prescribed_response(dof, r);
+    const VectorX predicted = dx0 + ldlt.solve(r) * 0.003;
+    EXPECT_LT((dx1 - predicted).norm(), 1e-12 * dx1.norm()) << "dof " << dof;
+    EXPECT_NEAR(dx1[dof], 0.003, 1e-15);
+    system.set_prescribed_increment(dof, 0.0);
+  }
+}
+
+}  // namespace
+}  // namespace isoneedle

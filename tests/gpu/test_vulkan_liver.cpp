@@ -141,14 +141,19 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
   // constraint set (new pattern), as an insertion does.
   for (int step = 0; step < 2; ++step) {
     const SparseFactor& f = object->factor_view();
-    if (c.kind == host::FactorKind::simplicial_ldlt) EXPECT_TRUE(f.is_ldlt());
-    if (c.kind == host::FactorKind::supernodal_llt) EXPECT_FALSE(f.is_ldlt());
+    if (c.kind == host::FactorKind::simplicial_ldlt) {
+      EXPECT_TRUE(f.is_ldlt());
+    }
+    if (c.kind == host::FactorKind::supernodal_llt) {
+      EXPECT_FALSE(f.is_ldlt());
+    }
     const SparseMatrix H = coupling_rows(*object, mesh.tetrahedra, c.rows + 7 * step, rng);
     const SparseMatrix H_O = selector(n, 10, rng);
     gpu.set_factor(f);
     cpu.set_factor(f);
-    if (c.kind == host::FactorKind::supernodal_llt)
+    if (c.kind == host::FactorKind::supernodal_llt) {
       EXPECT_LT(gpu.panel_count(), static_cast<std::size_t>(f.n) / 2) << "supernodes must be detected as panels";
+    }
     gpu.compute(H, H_O, W_gpu, W_O_gpu);
     cpu.compute(H, H_O, W_cpu, W_O_cpu);
     ASSERT_EQ(W_gpu.rows(), c.rows + 7 * step);

@@ -52,6 +52,12 @@ public:
   void assemble(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force, SparseMatrix& A,
                 VectorX& b);
 
+  /// ∂b/∂u_dof of the last assemble(): the right-hand side's response to the prescribed increment
+  /// of fixed DOF `dof` (`#dofs`): −A(:, dof) on free rows, the kept diagonal d on row `dof`. The
+  /// free motion responds to prescribed increments linearly, dx_free(u) = dx_free + A⁻¹ Σ r_dof u_dof
+  /// (how the inverse loop moves the needle base without refactorizing, DESIGN.md §6).
+  void prescribed_response(Index dof, Eigen::Ref<VectorX> r) const;
+
   /// Lumped mass diagonal (`#dofs`).
   const VectorX& lumped_mass() const { return m_mass; }
   const ImplicitEulerParameters& parameters() const { return m_parameters; }
@@ -74,6 +80,9 @@ private:
   Triplets m_triplets;   // scratch: stiffness entries, capacity kept between steps
   std::vector<int> m_slot_of_triplet;  // triplet k -> index into A.valuePtr()
   std::vector<int> m_diagonal_slot;    // dof i -> index of A(i,i)
+  std::vector<double> m_fixed_column_values;  // values of fixed columns before decoupling, in pattern order
+  std::vector<int> m_fixed_column_start;      // dof -> offset into m_fixed_column_values, -1 if free
+  const SparseMatrix* m_last_A = nullptr;
   bool m_pattern_built = false;
 };
 

@@ -24,7 +24,8 @@ struct PhaseTimes {
   double compliance = 0;   ///< W = Σ H A⁻¹ Hᵀ (line 3)
   double solve = 0;        ///< W λ = δ (line 16)
   double correction = 0;   ///< dx = dx_free + A⁻¹ Hᵀ λ and integration (line 17)
-  double total() const { return free_motion + collision + compliance + solve + correction; }
+  double inverse = 0;      ///< the inverse loop: W_O (line 4) and the 12 perturbations (lines 5–13)
+  double total() const { return free_motion + collision + compliance + inverse + solve + correction; }
 };
 
 /// What one step did and measured.
@@ -44,6 +45,14 @@ struct StepReport {
   double max_bilateral_violation = 0;  ///< m, |g| of bilateral rows after correction (linearized)
   double insertion_depth = 0;      ///< m travelled by the end effector along the insertion axis
   PhaseTimes times;
+  /// Inverse control (when the scenario has a controller): objective values ē at the start of the
+  /// step (paper eq. (7), active entries), the objective Jacobian J (`#objectives by 6`, eq. (5)),
+  /// and the end-effector command ΔX applied (m, rad), after saturation.
+  VectorX objectives;
+  MatrixX objective_jacobian;
+  MatrixX cross_check_jacobian;  ///< with ControlSpec::cross_check, the same J by that method
+  Eigen::Matrix<double, 6, 1> command = Eigen::Matrix<double, 6, 1>::Zero();
+  bool command_saturated = false;
   std::vector<std::string> events;  ///< e.g. "puncture skin", "coupling point 3 in liver"
 };
 
@@ -99,6 +108,11 @@ public:
   std::string backend_name() const;
 
 private:
+  /// Algorithm 1 lines 5–14 inside the step, after W and W_O: the objective Jacobian by 12
+  /// perturbations of the end-effector pose, the damped least-squares command, and its effect on
+  /// the needle's free motion and on δ.
+  void run_inverse_loop(const MatrixX& W, StepReport& report);
+
   struct Impl;
   std::unique_ptr<Impl> m_impl;
   Scenario m_scenario;

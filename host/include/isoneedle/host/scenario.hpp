@@ -10,7 +10,9 @@
 #include "isoneedle/core/corotational_membrane.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/implicit_euler.hpp"
+#include "isoneedle/core/inverse_step.hpp"
 #include "isoneedle/core/needle.hpp"
+#include "isoneedle/core/objectives.hpp"
 #include "isoneedle/core/types.hpp"
 
 namespace isoneedle::host {
@@ -101,6 +103,27 @@ struct ConstraintSolverSpec {
   double time_limit_ms = 5.0;
 };
 
+/// The inverse controller (paper §III, Algorithm 1; docs/inverse_control.md).
+enum class ControlMethod {
+  none,          ///< open-loop insertion (robot section)
+  iso,           ///< isolated objective constraints: x_iso = x_free,O + W_O λ, E non-linear (the paper)
+  virtual_rows,  ///< Baksic et al. [15]: objectives linearized, read in constraint space
+  reprojection,  ///< Adagolodjo et al. [16]: full correction over all DOFs per perturbation
+};
+/// "none", "iso", "virtual", "reprojection".
+const char* to_string(ControlMethod method);
+/// Throws InputError (where = `where`) for any other name.
+ControlMethod control_method_from_string(const std::string& name, const std::string& where);
+
+struct ControlSpec {
+  ControlMethod method = ControlMethod::none;
+  ObjectiveSet objectives;       ///< which entries of T (paper eq. (7)) are active
+  InverseParameters parameters;  ///< damping, perturbation sizes, weights (empty: defaults)
+  /// Research diagnostic (not in the file format): also compute the objective Jacobian with this
+  /// method on the same state every step (StepReport::cross_check_jacobian); none: off.
+  ControlMethod cross_check = ControlMethod::none;
+};
+
 struct OutputSpec {
   bool vtu = false;      ///< write VTU/PVD frames
   int frames_every = 5;  ///< steps between frames
@@ -118,6 +141,7 @@ struct Scenario {
   InteractionSpec interaction;
   std::optional<TrajectorySpec> trajectory;
   ConstraintSolverSpec solver;
+  ControlSpec control;
   OutputSpec output;
 };
 

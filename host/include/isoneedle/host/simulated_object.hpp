@@ -31,6 +31,9 @@ public:
   /// Assembles A and b at the current state, factorizes A and solves dx_free = A⁻¹ b.
   /// `external_force`: `#dofs` (N, N·m) or empty. Throws NumericalError if A is not SPD.
   void compute_free_motion(const Eigen::Ref<const VectorX>& external_force = VectorX());
+  /// Adds `delta` (`#dofs`) to dx_free: a change of prescribed increments within the step, whose
+  /// effect on the free motion is linear (ImplicitEulerSystem::prescribed_response), Algorithm 1 line 14.
+  void adjust_free_motion(const Eigen::Ref<const VectorX>& delta);
   /// dx_free of the current step (`#dofs`: m, rad).
   const VectorX& free_motion() const { return m_free_motion; }
   /// A of the current step (`#dofs by #dofs`, N/m).

@@ -291,6 +291,9 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
 InsertionSimulation::~InsertionSimulation() = default;
 
 void InsertionSimulation::command_end_effector(const Vec3& translation, const Vec3& rotation) {
+  // Checked at the boundary: a bad command is refused and the simulation state stays as it was.
+  if (!translation.allFinite()) throw InputError("end-effector command", "translation must be finite (m)");
+  if (!rotation.allFinite()) throw InputError("end-effector command", "rotation vector must be finite (rad)");
   m_impl->command = std::make_pair(translation, rotation);
 }
 

@@ -4,6 +4,8 @@
 
 #include <cmath>
 
+#include "isoneedle/core/error.hpp"
+
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "support/insertion_scenarios.hpp"
 
@@ -92,6 +94,44 @@ TEST(InverseControl, AnUnreachableTargetSaturatesWithoutNaN) {
     saturated += r.command_saturated;
   }
   EXPECT_GT(saturated, 25) << "the command should sit at the rate limit and say so";
+}
+
+TEST(InverseControl, ARigidRotationOfTheSceneRotatesTheCommandsAndKeepsTheErrors) {
+  const Quat R = Quat(Eigen::AngleAxisd(0.9, Vec3(-0.3, 1.0, 0.4).normalized()));
+  auto scene = [&](const std::string& name, const Quat& rotation) {
+    // Off the block's mirror planes, coupling spacing off the step grid: no ties between frames.
+    Scenario s = block_scenario(scratch_dir(name), rotation, Vec3(1.3e-3, 0.7e-3, 0));
+    s.interaction.constraint_spacing = 0.0041;
+    s.control.method = ControlMethod::iso;
+    // The angles are |·|-like at alignment and the RCM projection has a kink where the entry point
+    // leaves the shaft's end: there central differences along the world axes are not
+    // frame-covariant. The position objective is smooth (covariant to the O(ΔX²) of the differences).
+    s.control.objectives.tip_angle = s.control.objectives.base_angle = s.control.objectives.rcm = false;
+    s.trajectory->points = {rotation * Vec3(1.3e-3, 0.7e-3, 0), rotation * Vec3(1.9e-3, 0.7e-3, -0.012)};
+    s.trajectory->target_speed = 0;
+    return s;
+  };
+  InsertionSimulation a(scene("rotation_a", Quat::Identity())), b(scene("rotation_b", R));
+  const Mat3 Rm = R.toRotationMatrix();
+  for (int k = 0; k < 50; ++k) {
+    const StepReport& ra = a.step();
+    const StepReport& rb = b.step();
+    ASSERT_EQ(ra.constraint_count, rb.constraint_count) << "step " << ra.step;
+    EXPECT_LT((Rm * ra.command.head<3>() - rb.command.head<3>()).norm(), 1e-9 + 1e-4 * ra.command.head<3>().norm()) << "step " << ra.step;
+    EXPECT_LT((Rm * ra.command.tail<3>() - rb.command.tail<3>()).norm(), 1e-9 + 1e-4 * ra.command.tail<3>().norm()) << "step " << ra.step;
+    EXPECT_NEAR(ra.tip_target_distance, rb.tip_target_distance, 1e-7);
+    EXPECT_NEAR(ra.objectives.norm(), rb.objectives.norm(), 1e-7) << "step " << ra.step;
+  }
+}
+
+TEST(InverseControl, ANonFiniteCommandIsRefusedAndChangesNothing) {
+  InsertionSimulation sim(controlled("bad_command", ControlMethod::none));
+  sim.step();
+  const Positions before = sim.needle().state().positions;
+  EXPECT_THROW(sim.command_end_effector(Vec3(std::nan(""), 0, 0), Vec3::Zero()), InputError);
+  EXPECT_THROW(sim.command_end_effector(Vec3::Zero(), Vec3(0, INFINITY, 0)), InputError);
+  EXPECT_TRUE((sim.needle().state().positions.array() == before.array()).all());
+  EXPECT_EQ(sim.step_count(), 1);
 }
 
 }  // namespace

@@ -85,7 +85,7 @@ public:
 
   /// The end effector's pose increment for the next step (translation m, rotation vector rad),
   /// saturated to the robot's rate limits. Replaces the open-loop insertion of the scenario
-  /// for that step (the inverse controller calls this).
+  /// for that step. Throws InputError for a non-finite command (nothing is changed then).
   void command_end_effector(const Vec3& translation, const Vec3& rotation);
 
   double time() const { return m_time; }

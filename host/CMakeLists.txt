@@ -6,8 +6,9 @@ set_target_properties(isoneedle_host PROPERTIES EXPORT_NAME host OUTPUT_NAME iso
 target_include_directories(isoneedle_host PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(isoneedle_host
-  PUBLIC isoneedle::core
-  PRIVATE CHOLMOD::CHOLMOD nlohmann_json::nlohmann_json fmt::fmt spdlog::spdlog Threads::Threads $<BUILD_INTERFACE:isoneedle_warnings>)
+  # nlohmann-json is public: run summaries are returned as nlohmann::json (insertion_run.hpp).
+  PUBLIC isoneedle::core nlohmann_json::nlohmann_json
+  PRIVATE CHOLMOD::CHOLMOD fmt::fmt spdlog::spdlog Threads::Threads $<BUILD_INTERFACE:isoneedle_warnings>)
 if(TARGET isoneedle_gpu)
   target_link_libraries(isoneedle_host PUBLIC isoneedle::gpu)
   target_compile_definitions(isoneedle_host PUBLIC ISONEEDLE_HAVE_GPU=1)

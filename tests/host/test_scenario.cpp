@@ -432,3 +432,56 @@ TEST(ScenarioMalformed, SkinMaterialAndSolver) {
 
 }  // namespace
 }  // namespace isoneedle::host
+
+namespace isoneedle::host {
+namespace {
+
+TEST(Scenario, EveryShippedScenarioLoads) {
+  int count = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "scenarios")) {
+    if (entry.path().extension() != ".jsonc") continue;
+    SCOPED_TRACE(entry.path().string());
+    const Scenario s = load_scenario(entry.path());
+    EXPECT_FALSE(s.tissues.empty());
+    ++count;
+  }
+  EXPECT_GE(count, 3);
+  const Scenario curve = load_scenario(std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "gel_curve.jsonc");
+  EXPECT_EQ(curve.control.method, ControlMethod::iso);
+  ASSERT_TRUE(curve.trajectory.has_value());
+  double length = 0;
+  for (std::size_t k = 0; k + 1 < curve.trajectory->points.size(); ++k)
+    length += (curve.trajectory->points[k + 1] - curve.trajectory->points[k]).norm();
+  EXPECT_NEAR(length, 0.075, 1e-4) << "the paper's 7.5 cm curve";
+}
+
+TEST(Scenario, ControlSectionIsValidated) {
+  const std::string base = R"({"tissues": [{"name": "t", "mesh": {"file": "one_tet.msh", "unit": "m"}}], )";
+  const auto dir = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "tests" / "data" / "scenarios";
+  try {
+    parse_scenario(base + R"("trajectory": {"points": [[0,0,0],[0,0,-1]]}, "control": {"method": "magic"}})", "c.jsonc", dir);
+    FAIL() << "unknown method accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), "c.jsonc:/control/method");
+    EXPECT_NE(std::string(e.what()).find("expected one of none, iso, virtual, reprojection"), std::string::npos) << e.what();
+  }
+  try {
+    parse_scenario(base + R"("control": {"method": "iso"}})", "c.jsonc", dir);
+    FAIL() << "controller without trajectory accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), "c.jsonc:/control");
+  }
+  try {
+    parse_scenario(base + R"("trajectory": {"points": [[0,0,0],[0,0,-1]]}, "control": {"objective_weights": [1, 2]}})", "c.jsonc", dir);
+    FAIL() << "wrong weight count accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), "c.jsonc:/control/objective_weights");
+  }
+  const Scenario ok = parse_scenario(base + R"("trajectory": {"points": [[0,0,0],[0,0,-1]]}, "control": {"method": "virtual", "objectives": {"rcm": false}}})", "c.jsonc", dir);
+  EXPECT_EQ(ok.control.method, ControlMethod::virtual_rows);
+  EXPECT_FALSE(ok.control.objectives.rcm);
+  EXPECT_EQ(objective_count(ok.control.objectives), 5);
+}
+
+}  // namespace
+}  // namespace isoneedle::host

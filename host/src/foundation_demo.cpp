@@ -14,15 +14,10 @@
 #include "isoneedle/core/needle.hpp"
 #include "isoneedle/host/simulated_object.hpp"
 #include "isoneedle/host/vtu_series.hpp"
+#include "output_files.hpp"
 
 namespace isoneedle::host {
 namespace {
-
-std::ofstream open_output(const std::filesystem::path& path) {
-  std::ofstream out(path);
-  if (!out) throw InputError(path.string(), "cannot open for writing");
-  return out;
-}
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -33,9 +28,7 @@ double seconds_since(std::chrono::steady_clock::time_point t0) {
 nlohmann::json run_foundation_demo(const std::filesystem::path& out_dir, const FoundationDemoOptions& options) {
   if (!(options.duration > 0.0) || !std::isfinite(options.duration))
     throw InputError("--duration", "expected a positive number of seconds");
-  std::error_code ec;
-  std::filesystem::create_directories(out_dir, ec);
-  if (ec) throw InputError(out_dir.string(), "cannot create output folder: " + ec.message());
+  detail::create_output_folder(out_dir);
 
   ImplicitEulerParameters integration;  // h = 0.02 s, gravity −z
   const int steps = static_cast<int>(std::lround(options.duration / integration.time_step));
@@ -77,8 +70,8 @@ nlohmann::json run_foundation_demo(const std::filesystem::path& out_dir, const F
       q * std::pow(L, 4) / (8.0 * s.young_modulus * inertia) + q * L * L / (2.0 * kappa * shear_modulus * area);
   const double tissue_reference = gel.density * 9.81 * H * H / (2.0 * gel.young_modulus);
 
-  std::ofstream needle_csv = open_output(out_dir / "needle.csv");
-  std::ofstream tissue_csv = open_output(out_dir / "tissue.csv");
+  std::ofstream needle_csv = detail::open_output_file(out_dir / "needle.csv");
+  std::ofstream tissue_csv = detail::open_output_file(out_dir / "tissue.csv");
   needle_csv << "time_s,tip_x_m,tip_y_m,tip_z_m,tip_deflection_mm,kinetic_energy_J,potential_energy_J,step_ms\n";
   tissue_csv << "time_s,top_settlement_mm,max_displacement_mm,mean_von_mises_Pa,kinetic_energy_J,step_ms\n";
 

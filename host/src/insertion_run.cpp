@@ -10,21 +10,10 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/vtu_series.hpp"
+#include "output_files.hpp"
 
 namespace isoneedle::host {
 namespace {
-
-void create_folder(const std::filesystem::path& dir) {
-  std::error_code ec;
-  std::filesystem::create_directories(dir, ec);
-  if (ec) throw InputError(dir.string(), "cannot create output folder: " + ec.message());
-}
-
-std::ofstream open_output(const std::filesystem::path& path) {
-  std::ofstream out(path);
-  if (!out) throw InputError(path.string(), "cannot open for writing");
-  return out;
-}
 
 double percentile(std::vector<double> v, double p) {
   if (v.empty()) return 0.0;
@@ -35,7 +24,7 @@ double percentile(std::vector<double> v, double p) {
 }  // namespace
 
 void write_matrix_market(const std::filesystem::path& file, const SparseMatrix& matrix) {
-  std::ofstream out = open_output(file);
+  std::ofstream out = detail::open_output_file(file);
   out << "%%MatrixMarket matrix coordinate real general\n";
   out << matrix.rows() << ' ' << matrix.cols() << ' ' << matrix.nonZeros() << '\n';
   for (Index j = 0; j < matrix.outerSize(); ++j)
@@ -44,7 +33,7 @@ void write_matrix_market(const std::filesystem::path& file, const SparseMatrix& 
 }
 
 void write_matrix_market(const std::filesystem::path& file, const MatrixX& matrix) {
-  std::ofstream out = open_output(file);
+  std::ofstream out = detail::open_output_file(file);
   out << "%%MatrixMarket matrix array real general\n";
   out << matrix.rows() << ' ' << matrix.cols() << '\n';
   for (Index j = 0; j < matrix.cols(); ++j)
@@ -52,11 +41,11 @@ void write_matrix_market(const std::filesystem::path& file, const MatrixX& matri
 }
 
 nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& options) {
-  create_folder(options.out_dir);
+  detail::create_output_folder(options.out_dir);
   const Scenario& scenario = simulation.scenario();
   const double duration = options.duration > 0 ? options.duration : scenario.duration;
   const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
-  std::ofstream csv = open_output(options.out_dir / "steps.csv");
+  std::ofstream csv = detail::open_output_file(options.out_dir / "steps.csv");
   csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
          "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
          "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated\n";
@@ -134,7 +123,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
 
 nlohmann::json export_system(InsertionSimulation& simulation, int step, const std::filesystem::path& out_dir) {
   if (step < 1) throw InputError("--step", "expected a step number >= 1");
-  create_folder(out_dir);
+  detail::create_output_folder(out_dir);
   StepSystem system;
   while (simulation.step_count() < step - 1) simulation.step();
   simulation.step(&system);

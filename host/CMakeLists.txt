@@ -2,6 +2,10 @@
 file(GLOB_RECURSE ISONEEDLE_HOST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(isoneedle_host ${ISONEEDLE_HOST_SOURCES})
 add_library(isoneedle::host ALIAS isoneedle_host)
+file(READ ${PROJECT_SOURCE_DIR}/scripts/plot_study.py ISONEEDLE_PLOT_SCRIPT)
+configure_file(src/plot_script.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/generated/plot_script.hpp @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/scripts/plot_study.py)
+target_include_directories(isoneedle_host PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 set_target_properties(isoneedle_host PROPERTIES EXPORT_NAME host OUTPUT_NAME isoneedle_host)
 target_include_directories(isoneedle_host PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

@@ -10,6 +10,10 @@
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/study.hpp"
+
+#include <chrono>
+#include <sstream>
 
 namespace isoneedle::cli {
 namespace {
@@ -63,6 +67,51 @@ void add_run_commands(CLI::App& app) {
                s["final"]["distance_mm"].get<double>(), s["max_constraints"].get<int>(),
                s["step_ms"]["p50"].get<double>());
     fmt::print("results written to {}\n", run->out);
+  });
+
+  struct StudyArgs {
+    std::vector<std::string> scenarios;
+    std::string methods = "iso,virtual", out = "out/study", backend = "cpu";
+    int trials = 1, jobs = 0;
+    double duration = -1;
+    bool no_plots = false;
+  };
+  auto study = std::make_shared<StudyArgs>();
+  CLI::App* st = app.add_subcommand("study", "Trials x methods x scenarios, aggregated, with figures (the paper's experiments)");
+  st->add_option("scenarios", study->scenarios, "Scenario files")->required();
+  st->add_option("--methods", study->methods, "Comma-separated: iso,virtual,reprojection,none")->capture_default_str();
+  st->add_option("--trials", study->trials, "Trials per scenario and method (respiration phase 2*pi*k/trials)")->capture_default_str();
+  st->add_option("--duration", study->duration, "Simulated time in s (default: each scenario's)");
+  st->add_option("--jobs", study->jobs, "Parallel runs (default: the number of cores)");
+  st->add_option("--backend", study->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
+  st->add_option("--out", study->out, "Output folder")->capture_default_str();
+  st->add_flag("--no-plots", study->no_plots, "Do not call the plotting script");
+  st->callback([study] {
+    host::StudyOptions options;
+    for (const auto& s : study->scenarios) options.scenarios.emplace_back(s);
+    options.methods.clear();
+    std::stringstream list(study->methods);
+    for (std::string m; std::getline(list, m, ',');) options.methods.push_back(host::control_method_from_string(m, "--methods"));
+    options.trials = study->trials;
+    options.duration = study->duration;
+    options.jobs = study->jobs;
+    options.backend = study->backend;
+    options.out_dir = study->out;
+    options.plots = !study->no_plots;
+    const auto start = std::chrono::steady_clock::now();
+    options.on_progress = [start](int done, int total) {
+      const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+      std::fprintf(stderr, "%s[study] %d/%d runs done, ETA %.0f s%s", isatty(fileno(stderr)) ? "\r" : "", done, total,
+                   elapsed / done * (total - done), isatty(fileno(stderr)) && done < total ? "" : "\n");
+    };
+    const nlohmann::json s = host::run_study(options);
+    for (const auto& sc : s["scenarios"])
+      for (const auto& m : sc["methods"])
+        fmt::print("{:<20} {:<13} final distance {:.3f} mm, mean {:.3f} mm, final angle {:.4f} rad, step MM/Inv/FE {:.2f}/{:.2f}/{:.2f} ms\n",
+                   sc["name"].get<std::string>(), m["method"].get<std::string>(), m["final_distance_mm"]["mean"].get<double>(),
+                   m["mean_distance_mm"].get<double>(), m["final_angle_rad"]["mean"].get<double>(),
+                   m["step_ms_p50"]["MM"].get<double>(), m["step_ms_p50"]["Inv"].get<double>(), m["step_ms_p50"]["FE"].get<double>());
+    fmt::print("results and figures written to {}\n", study->out);
   });
 
   struct ExportArgs {

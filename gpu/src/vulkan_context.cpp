@@ -1,6 +1,7 @@
 #include "isoneedle/gpu/vulkan_context.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cstdio>
 #include <cstdlib>
@@ -103,6 +104,8 @@ DeviceInfo describe(VkPhysicalDevice physical, int index) {
   return info;
 }
 
+std::atomic<std::size_t> g_process_validation_errors{0};  // all contexts of the process
+
 VKAPI_ATTR VkBool32 VKAPI_CALL on_validation_message(VkDebugUtilsMessageSeverityFlagBitsEXT severity,
                                                      VkDebugUtilsMessageTypeFlagsEXT /*types*/,
                                                      const VkDebugUtilsMessengerCallbackDataEXT* data,
@@ -111,6 +114,7 @@ VKAPI_ATTR VkBool32 VKAPI_CALL on_validation_message(VkDebugUtilsMessageSeverity
   const char* message = (data != nullptr && data->pMessage != nullptr) ? data->pMessage : "(no message)";
   if (severity & VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT) {
     counter->errors.fetch_add(1);
+    g_process_validation_errors.fetch_add(1);
     std::lock_guard lock(counter->mutex);
     if (counter->messages.size() < 64) counter->messages.emplace_back(message);
   } else if (severity & VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT) {
@@ -298,6 +302,8 @@ VulkanContext::~VulkanContext() {
 
 const DeviceInfo& VulkanContext::device_info() const { return m_impl->info; }
 bool VulkanContext::validation_enabled() const { return m_impl->validation; }
+std::size_t process_validation_error_count() { return g_process_validation_errors.load(); }
+
 std::size_t VulkanContext::validation_error_count() const { return m_impl->counter->errors.load(); }
 std::vector<std::string> VulkanContext::validation_error_messages() const {
   std::lock_guard lock(m_impl->counter->mutex);

@@ -18,11 +18,6 @@
 namespace isoneedle::cli {
 namespace {
 
-host::ComplianceBackendFactory backend_factory(const std::string& kind) {
-  host::make_compliance_backend(kind);  // fail early, before meshes are loaded, on a bad name or device
-  return [kind](const std::string&) { return host::make_compliance_backend(kind); };
-}
-
 void progress(const host::StepReport& r, int total) {
   if (!isatty(fileno(stderr))) return;
   const int width = 30, done = total ? width * r.step / total : width;
@@ -55,8 +50,10 @@ void add_run_commands(CLI::App& app) {
       if (scenario.control.method != host::ControlMethod::none && !scenario.trajectory)
         throw InputError("--method", "the scenario has no trajectory for the controller to follow");
     }
-    host::InsertionSimulation simulation(scenario, backend_factory(run->backend));
+    host::BackendSet backends(run->backend);  // fails here, before meshes load, on a bad name or device
+    host::InsertionSimulation simulation(scenario, backends.factory());
     host::RunOptions options;
+    options.backends = &backends;
     options.out_dir = run->out;
     options.write_frames = run->vtu;
     options.duration = run->duration;
@@ -66,6 +63,12 @@ void add_run_commands(CLI::App& app) {
                scenario.name, s["steps"].get<int>(), s["backend"].get<std::string>(),
                s["final"]["distance_mm"].get<double>(), s["max_constraints"].get<int>(),
                s["step_ms"]["p50"].get<double>());
+    for (const host::BackendSet::Report& b : backends.reports()) {
+      if (b.W && b.W_O)
+        fmt::print("  {}: {} max |dW| {:.2e} (relative {:.2e}), max |dW_O| {:.2e} (relative {:.2e})\n", b.object,
+                   b.backend, b.W->max_absolute, b.W->max_relative, b.W_O->max_absolute, b.W_O->max_relative);
+      if (!b.fallback.empty()) fmt::print("  {}: fell back to the CPU: {}\n", b.object, b.fallback);
+    }
     fmt::print("results written to {}\n", run->out);
   });
 

@@ -46,4 +46,29 @@ std::unique_ptr<ComplianceBackend> make_compliance_backend(const std::string& ki
 #endif
 }
 
+BackendSet::BackendSet(std::string kind) : m_kind(std::move(kind)) { make_compliance_backend(m_kind); }
+
+std::function<std::unique_ptr<ComplianceBackend>(const std::string&)> BackendSet::factory() {
+  return [this](const std::string& object) {
+    auto backend = make_compliance_backend(m_kind);
+    m_made.emplace_back(object, backend.get());
+    return backend;
+  };
+}
+
+std::vector<BackendSet::Report> BackendSet::reports() const {
+  std::vector<Report> out;
+  for (const auto& [object, backend] : m_made) {
+    Report r{object, backend->name(), {}, {}, {}};
+    if (const auto* checked = dynamic_cast<const CheckedComplianceBackend*>(backend)) {
+      r.W = checked->worst_W();
+      r.W_O = checked->worst_W_O();
+    } else if (const auto* fallback = dynamic_cast<const FallbackComplianceBackend*>(backend)) {
+      r.fallback = fallback->failure();
+    }
+    out.push_back(std::move(r));
+  }
+  return out;
+}
+
 }  // namespace isoneedle::host

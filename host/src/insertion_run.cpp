@@ -117,6 +117,20 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
       {"skin_punctured", simulation.skin_punctured()},
       {"events", events},
   };
+  if (options.backends) {
+    nlohmann::json backends = nlohmann::json::array();
+    const auto precision = [](const PrecisionReport& p) {
+      return nlohmann::json{{"max_absolute", p.max_absolute}, {"max_relative", p.max_relative}};
+    };
+    for (const BackendSet::Report& b : options.backends->reports()) {
+      nlohmann::json entry = {{"object", b.object}, {"backend", b.backend}};
+      if (b.W) entry["W"] = precision(*b.W);
+      if (b.W_O) entry["W_O"] = precision(*b.W_O);
+      if (!b.fallback.empty()) entry["fallback"] = b.fallback;
+      backends.push_back(entry);
+    }
+    summary["backends"] = backends;
+  }
   std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
   return summary;
 }

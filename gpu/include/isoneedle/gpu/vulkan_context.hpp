@@ -81,5 +81,9 @@ public:
 private:
   std::unique_ptr<Impl> m_impl;
 };
+/// Validation-layer errors of all contexts of this process so far (contexts made inside backends
+/// included): the verdict for tests that cannot reach the context itself.
+std::size_t process_validation_error_count();
+
 
 }  // namespace isoneedle::gpu

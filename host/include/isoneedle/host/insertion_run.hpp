@@ -6,6 +6,7 @@
 
 #include <nlohmann/json_fwd.hpp>
 
+#include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 
 namespace isoneedle::host {
@@ -16,6 +17,9 @@ struct RunOptions {
   double duration = -1;       ///< s; < 0: the scenario's duration
   /// Called after every step (e.g. a progress bar); may be empty.
   std::function<void(const StepReport&, int total_steps)> on_step;
+  /// The backends the simulation was made with, reported in summary.json ("backends": per object,
+  /// the worst Vulkan-vs-CPU differences of `checked`, the reason of a fallback); may be null.
+  const BackendSet* backends = nullptr;
 };
 
 /// Runs `simulation` for the duration and writes into `out_dir`:

@@ -1,0 +1,76 @@
+// An insertion run on the Vulkan backend matches the CPU backend (issue #5 "Done when"): the
+// small gel-block scenario of the host tests, closed loop (iso), stepped through run_insertion with
+// `--backend checked` (Vulkan W, W_O compared with the CPU reference every step, reported per object
+// in summary.json) and with `--backend vulkan` against a CPU-only run of the same scenario.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <cstring>
+
+#include <nlohmann/json.hpp>
+
+#include "isoneedle/gpu/vulkan_context.hpp"
+#include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/insertion_run.hpp"
+#include "support/insertion_scenarios.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+bool cpu_only() {
+  const char* v = std::getenv("ISONEEDLE_CPU_ONLY");
+  return v != nullptr && std::strcmp(v, "1") == 0;
+}
+
+Scenario closed_loop_block(const std::filesystem::path& dir) {
+  Scenario s = test::block_scenario(dir);
+  s.duration = 0.8;  // 40 steps: skin contact, puncture, a few coupling points
+  s.control.method = ControlMethod::iso;
+  return s;
+}
+
+TEST(VulkanInsertion, CheckedRunReportsVulkanWithinTolerancePerObject) {
+  if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
+  setenv("ISONEEDLE_VK_VALIDATION", "1", 1);
+  const auto dir = test::scratch_dir("vulkan_checked");
+  BackendSet backends("checked");
+  InsertionSimulation simulation(closed_loop_block(dir), backends.factory());
+  RunOptions options;
+  options.out_dir = dir / "out";
+  options.backends = &backends;
+  const nlohmann::json summary = run_insertion(simulation, options);
+  ASSERT_TRUE(summary.contains("backends")) << summary.dump(2);
+  ASSERT_EQ(summary["backends"].size(), 2u) << "needle and gel";
+  for (const auto& b : summary["backends"]) {
+    ASSERT_TRUE(b.contains("W") && b.contains("W_O")) << b.dump();
+    EXPECT_LE(b["W"]["max_relative"].get<double>(), 1e-10) << b.dump();
+    EXPECT_LE(b["W_O"]["max_relative"].get<double>(), 1e-10) << b.dump();
+  }
+  EXPECT_GT(summary["max_constraints"].get<int>(), 4) << "the needle must have entered the block";
+  EXPECT_EQ(gpu::process_validation_error_count(), 0u);
+}
+
+TEST(VulkanInsertion, VulkanRunFollowsTheCpuRun) {
+  if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
+  setenv("ISONEEDLE_VK_VALIDATION", "1", 1);
+  const auto dir = test::scratch_dir("vulkan_vs_cpu");
+  const Scenario scenario = closed_loop_block(dir);
+  BackendSet vulkan("vulkan"), cpu("cpu");
+  InsertionSimulation on_gpu(scenario, vulkan.factory()), on_cpu(scenario, cpu.factory());
+  double worst = 0;
+  int max_rows = 0;
+  while (on_cpu.time() < scenario.duration - 1e-9) {
+    const StepReport& g = on_gpu.step();
+    const StepReport& c = on_cpu.step();
+    worst = std::max(worst, (g.tip - c.tip).norm());
+    max_rows = std::max(max_rows, static_cast<int>(c.constraint_count));
+    ASSERT_EQ(g.constraint_count, c.constraint_count) << "step " << c.step;
+  }
+  EXPECT_LE(worst, 1e-9) << "m, tip position Vulkan vs CPU";
+  EXPECT_GT(max_rows, 4);
+  for (const BackendSet::Report& r : vulkan.reports()) EXPECT_TRUE(r.fallback.empty()) << r.object << ": " << r.fallback;
+  EXPECT_EQ(gpu::process_validation_error_count(), 0u);
+}
+
+}  // namespace
+}  // namespace isoneedle::host

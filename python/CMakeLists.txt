@@ -28,4 +28,10 @@ if(ISONEEDLE_BUILD_TESTS)
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
   set_tests_properties(python.bindings PROPERTIES LABELS python TIMEOUT 300
     ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python")
+  # The embedding facade (ControlLoop): a closed loop, W and W_O against numpy/scipy, validation.
+  add_test(NAME python.control_loop
+           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_control_loop
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+  set_tests_properties(python.control_loop PROPERTIES LABELS python TIMEOUT 300
+    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
 endif()

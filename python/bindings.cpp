@@ -12,12 +12,14 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/control_loop.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "isoneedle/host/version.hpp"
 
 namespace py = pybind11;
 using namespace isoneedle;
+using host::ControlLoop;
 using host::InsertionSimulation;
 using host::Scenario;
 
@@ -36,6 +38,8 @@ py::tuple csc_tuple(const SparseMatrix& matrix) {
   std::copy(m.outerIndexPtr(), m.outerIndexPtr() + m.outerSize() + 1, indptr.mutable_data());
   return py::make_tuple(data, indices, indptr, py::make_tuple(m.rows(), m.cols()));
 }
+
+py::dict times_dict(const host::PhaseTimes& t);
 
 py::dict report_dict(const host::StepReport& r) {
   py::dict d;
@@ -60,15 +64,12 @@ py::dict report_dict(const host::StepReport& r) {
   d["lambda"] = r.solution.lambda;
   d["max_bilateral_violation"] = r.max_bilateral_violation;
   d["insertion_depth"] = r.insertion_depth;
-  py::dict times;
-  times["free_motion"] = r.times.free_motion;
-  times["collision"] = r.times.collision;
-  times["compliance"] = r.times.compliance;
-  times["solve"] = r.times.solve;
-  times["correction"] = r.times.correction;
-  times["total"] = r.times.total();
-  d["times_ms"] = times;
+  d["times_ms"] = times_dict(r.times);
   d["events"] = r.events;
+  d["objectives"] = r.objectives;
+  d["objective_jacobian"] = r.objective_jacobian;
+  d["command"] = VectorX(r.command);
+  d["command_saturated"] = r.command_saturated;
   return d;
 }
 
@@ -83,7 +84,99 @@ py::dict system_dict(const host::StepSystem& s) {
   d["W"] = s.W;
   d["delta"] = s.delta;
   d["lambda"] = s.lambda;
+  py::list H_O, W_O;
+  for (const auto& h : s.H_O) H_O.append(csc_tuple(h));
+  for (const auto& w : s.W_O) W_O.append(py::cast(w));
+  d["H_O"] = H_O;
+  d["W_O"] = W_O;
   return d;
+}
+
+py::dict times_dict(const host::PhaseTimes& t) {
+  py::dict times;
+  times["free_motion"] = t.free_motion;
+  times["collision"] = t.collision;
+  times["compliance"] = t.compliance;
+  times["inverse"] = t.inverse;
+  times["solve"] = t.solve;
+  times["correction"] = t.correction;
+  times["total"] = t.total();
+  return times;
+}
+
+/// A pose as {"position": (3,) m, "orientation_wxyz": (4,) unit quaternion w, x, y, z}.
+py::dict pose_dict(const host::EndEffectorPose& p) {
+  py::dict d;
+  d["position"] = VectorX(p.position);
+  Eigen::Vector4d q(p.orientation.w(), p.orientation.x(), p.orientation.y(), p.orientation.z());
+  d["orientation_wxyz"] = VectorX(q);
+  return d;
+}
+
+py::dict output_dict(const host::ControlOutput& o) {
+  py::dict d;
+  d["step"] = o.step;
+  d["time"] = o.time;
+  d["measurement_time"] = o.measurement_time;
+  d["command"] = pose_dict(o.command);
+  d["increment"] = VectorX(o.increment);
+  d["tip"] = VectorX(o.tip);
+  d["target"] = VectorX(o.target);
+  d["tip_target_distance"] = o.tip_target_distance;
+  d["tip_angle"] = o.tip_angle;
+  d["solver_status"] = std::string(to_string(o.solver_status));
+  d["solver_iterations"] = o.solver_iterations;
+  d["solver_residual"] = o.solver_residual;
+  d["constraint_count"] = static_cast<long>(o.constraint_count);
+  py::dict degraded;
+  degraded["solver"] = o.degraded.solver;
+  degraded["regularized"] = o.degraded.regularized;
+  degraded["command_saturated"] = o.degraded.command_saturated;
+  degraded["deadline_overrun"] = o.degraded.deadline_overrun;
+  degraded["any"] = o.degraded.any();
+  d["degraded"] = degraded;
+  d["times_ms"] = times_dict(o.times);
+  d["update_ms"] = o.update_ms;
+  return d;
+}
+
+py::dict timing_dict(const host::TimingStatistics& t) {
+  py::dict d;
+  d["steps"] = t.steps;
+  d["window"] = t.window;
+  d["p50_ms"] = t.p50_ms;
+  d["p99_ms"] = t.p99_ms;
+  d["max_ms"] = t.max_ms;
+  d["mean_ms"] = t.mean_ms;
+  d["overruns"] = t.overruns;
+  d["deadline_ms"] = t.deadline_ms;
+  return d;
+}
+
+Vec3 vec3_from(const py::object& o, const char* what) {
+  const auto v = o.cast<VectorX>();
+  if (v.size() != 3) throw InputError(what, "expected 3 values, got " + std::to_string(v.size()));
+  return v;
+}
+
+std::unique_ptr<ControlLoop> make_control_loop(const py::object& scenario, const std::string& backend,
+                                               const std::string& method, double deadline_ms,
+                                               double workspace_radius, const py::object& workspace_box,
+                                               std::size_t timing_window, bool record_system) {
+  host::ControlLoopOptions o;
+  o.backend = backend;
+  o.method = host::control_method_from_string(method, "method");
+  o.deadline_ms = deadline_ms;
+  o.workspace.max_distance = workspace_radius;
+  if (!workspace_box.is_none()) {
+    const auto box = workspace_box.cast<std::pair<py::object, py::object>>();
+    o.workspace.box_min = vec3_from(box.first, "workspace_box[0]");
+    o.workspace.box_max = vec3_from(box.second, "workspace_box[1]");
+  }
+  o.timing_window = timing_window;
+  o.record_system = record_system;
+  if (py::isinstance<Scenario>(scenario)) return std::make_unique<ControlLoop>(scenario.cast<const Scenario&>(), o);
+  return std::make_unique<ControlLoop>(std::filesystem::path(py::str(scenario).cast<std::string>()), o);
 }
 
 std::unique_ptr<InsertionSimulation> make_simulation(const Scenario& scenario, const std::string& backend) {
@@ -212,4 +305,60 @@ PYBIND11_MODULE(isoneedle, m) {
       .def("tissue_punctured", &InsertionSimulation::tissue_punctured, py::arg("i"))
       .def("coupling_points", [](const InsertionSimulation& sim) { return sim.coupling_points(); },
            "Coupling points of all tissues and the skin, (K, 3), m.");
+
+  py::class_<ControlLoop>(m, "ControlLoop",
+                          "The embedding facade: one update() per control period (docs/api.md, 'Control loop')")
+      .def(py::init(&make_control_loop), py::arg("scenario"), py::arg("backend") = "cpu", py::arg("method") = "iso",
+           py::arg("deadline_ms") = 20.0, py::arg("workspace_radius") = 0.25, py::arg("workspace_box") = py::none(),
+           py::arg("timing_window") = 3000, py::arg("record_system") = false,
+           "scenario: a Scenario or a path. method: iso, virtual, reprojection or none. workspace_radius (m) "
+           "around the initial EE position; workspace_box: (min, max) world corners, m. record_system: keep the "
+           "step's matrices for system() (allocates every update).")
+      .def(
+          "update",
+          [](ControlLoop& loop, double time, const py::object& ee_position, const py::object& ee_orientation_wxyz,
+             const py::object& target) {
+            host::Measurement m;
+            m.time = time;
+            if (!ee_position.is_none() || !ee_orientation_wxyz.is_none()) {
+              host::EndEffectorPose p = loop.last_output().command;
+              if (!ee_position.is_none()) p.position = vec3_from(ee_position, "measurement.end_effector.position");
+              if (!ee_orientation_wxyz.is_none()) {
+                const auto q = ee_orientation_wxyz.cast<VectorX>();
+                if (q.size() != 4) throw InputError("measurement.end_effector.orientation", "expected 4 values w, x, y, z");
+                p.orientation = Quat(q[0], q[1], q[2], q[3]);
+              }
+              m.end_effector = p;
+            }
+            if (!target.is_none()) m.target = vec3_from(target, "measurement.target");
+            {
+              py::gil_scoped_release release;
+              loop.update(m);
+            }
+            return output_dict(loop.last_output());
+          },
+          py::arg("time"), py::arg("ee_position") = py::none(), py::arg("ee_orientation_wxyz") = py::none(),
+          py::arg("target") = py::none(),
+          "One control period. time: s, strictly increasing. ee_position (m) / ee_orientation_wxyz: the measured "
+          "EE pose (a missing part is taken from the last command). target: a measured target position (m). "
+          "Returns the output dict: command {position, orientation_wxyz}, increment, tip, target, "
+          "tip_target_distance, tip_angle, solver_status, degraded {...}, times_ms, update_ms. "
+          "Raises InputError, with nothing changed, for an invalid measurement.")
+      .def("timing", [](const ControlLoop& loop) { return timing_dict(loop.timing()); },
+           "{steps, window, p50_ms, p99_ms, max_ms, mean_ms, overruns, deadline_ms}")
+      .def("last_output", [](const ControlLoop& loop) { return output_dict(loop.last_output()); })
+      .def("last_report", [](const ControlLoop& loop) { return report_dict(loop.last_report()); },
+           "The StepReport dict, with objectives and objective_jacobian (#objectives, 6).")
+      .def("system", [](const ControlLoop& loop) { return system_dict(loop.last_system()); },
+           "The last step's matrices (record_system=True): A, H, H_O (CSC tuples), W, W_O, delta, lambda.")
+      .def_property_readonly("initial_end_effector_position",
+                             [](const ControlLoop& loop) { return VectorX(loop.initial_end_effector_position()); })
+      .def_property_readonly("time_step", [](const ControlLoop& loop) { return loop.simulation().scenario().integration.time_step; })
+      .def("needle_positions", [](const ControlLoop& loop) { return Positions(loop.simulation().needle().state().positions); })
+      .def("tissue_positions",
+           [](const ControlLoop& loop, std::size_t i) {
+             if (i >= loop.simulation().tissue_count()) throw py::index_error("tissue index out of range");
+             return Positions(loop.simulation().tissue(i).state().positions);
+           },
+           py::arg("i"));
 }

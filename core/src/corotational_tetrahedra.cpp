@@ -248,8 +248,13 @@ Mat3 CorotationalTetrahedra::element_stress(const ObjectState& state, Index e) c
 
 VectorX CorotationalTetrahedra::element_von_mises(const ObjectState& state) const {
   VectorX out(m_tets.rows());
-  for (Index e = 0; e < m_tets.rows(); ++e) out(e) = von_mises_stress(element_stress(state, e));
+  element_von_mises(state, out);
   return out;
+}
+
+void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out) const {
+  out.resize(m_tets.rows());
+  for (Index e = 0; e < m_tets.rows(); ++e) out(e) = von_mises_stress(element_stress(state, e));
 }
 
 }  // namespace isoneedle

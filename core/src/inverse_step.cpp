@@ -48,10 +48,14 @@ void validate(const InverseParameters& p, Index objective_count) {
     throw InputError("InverseParameters.objective_weights", "every entry must be finite and ≥ 0");
 }
 
-ObjectiveJacobian central_difference_jacobian(const std::function<VectorX(const Vec6& dX)>& objectives_at,
-                                              const Vec6& perturbation) {
+void check_perturbation(const Vec6& perturbation) {
   if (!(perturbation.allFinite() && (perturbation.array() > 0.0).all()))
     throw InputError("perturbation", "every ΔX_j must be finite and > 0");
+}
+
+ObjectiveJacobian central_difference_jacobian(const std::function<VectorX(const Vec6& dX)>& objectives_at,
+                                              const Vec6& perturbation) {
+  check_perturbation(perturbation);
   ObjectiveJacobian J;
   for (int j = 0; j < 6; ++j) {
     const Vec6 dX = perturbation[j] * Vec6::Unit(j);
@@ -83,6 +87,56 @@ Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const Inverse
   rhs.head(m) = -(we.asDiagonal() * e);
   const Eigen::CompleteOrthogonalDecomposition<MatrixX> cod(A);
   const Vec6 z = cod.solve(rhs);
+  const Vec6 dX = z.cwiseQuotient(wx);
+  if (!dX.allFinite()) throw NumericalError("damped_least_squares_step: non-finite command");
+  return dX;
+}
+
+Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters,
+                               InverseStepWorkspace& ws) {
+  ISONEEDLE_ASSERT(J.cols() == 6, "J must have 6 columns (EE pose DOFs)");
+  ISONEEDLE_ASSERT(J.rows() == e.size(), "J and e must have the same number of rows");
+  validate(parameters, e.size());
+  if (!J.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective Jacobian");
+  if (!e.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective error");
+  const Index m = e.size();
+  if (m == 0) return Vec6::Zero();
+  if (parameters.objective_weights.size() == 0) ws.weights.setOnes(m); else ws.weights = parameters.objective_weights;
+  const VectorX& we = ws.weights;
+  const Vec6& wx = parameters.command_weights;
+  // The same stacked system and decomposition as the overload above.
+  MatrixX& A = ws.stacked;
+  A.setZero(m + 6, 6);
+  A.topRows(m) = we.asDiagonal() * J * wx.cwiseInverse().asDiagonal();
+  A.bottomRows(6).diagonal().setConstant(std::sqrt(parameters.damping));
+  ws.rhs.setZero(m + 6);
+  ws.rhs.head(m) = -(we.asDiagonal() * e);
+  auto& cod = ws.decomposition;
+  cod.compute(A);
+  // Eigen's CompleteOrthogonalDecomposition::solve, step by step, with c kept in the workspace
+  // (Eigen copies the right-hand side into a new vector) and the final permutation written out.
+  // The result equals the other overload's up to rounding.
+  Vec6 y = Vec6::Zero();
+  const Index rank = cod.rank();
+  if (rank > 0) {
+    // c = Q* rhs = H_{rank−1} ⋯ H_0 rhs, one reflector at a time on a one-column block: Eigen's
+    // HouseholderSequence applies them through dynamic-width blocks, whose products allocate.
+    ws.c = ws.rhs;
+    const Index rows = ws.c.size();
+    const auto& qr = cod.matrixT();  // the reflectors' essential parts lie below the diagonal
+    const auto& tau = cod.hCoeffs();
+    double scratch = 0;
+    for (Index k = 0; k < rank; ++k)
+      ws.c.tail(rows - k).applyHouseholderOnTheLeft(qr.col(k).tail(rows - k - 1), tau.coeff(k), &scratch);
+    y.topRows(rank) = cod.matrixT().topLeftCorner(rank, rank).triangularView<Eigen::Upper>().solve(ws.c.topRows(rank));
+    if (rank < 6) {
+      y.bottomRows(6 - rank).setZero();
+      cod.applyZAdjointOnTheLeftInPlace(y);
+    }
+  }
+  Vec6 z;
+  const auto& perm = cod.colsPermutation().indices();
+  for (int i = 0; i < 6; ++i) z[perm[i]] = y[i];  // z = P y
   const Vec6 dX = z.cwiseQuotient(wx);
   if (!dX.allFinite()) throw NumericalError("damped_least_squares_step: non-finite command");
   return dX;

@@ -138,8 +138,14 @@ std::pair<Vec3, Vec3> angle_axes(const Vec3& reference, const Vec3& tangent) {
 }
 
 VectorX evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set) {
+  VectorX e;
+  evaluate_objectives(in, set, e);
+  return e;
+}
+
+void evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set, VectorX& e) {
   validate(in, set);
-  VectorX e(objective_count(set));
+  e.resize(objective_count(set));
   Index row = 0;
   if (set.position) {
     e.segment<3>(row) = in.target - in.tip;
@@ -172,7 +178,6 @@ VectorX evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set) 
     row += 3;
   }
   ISONEEDLE_ASSERT(row == e.size(), "objective row count");
-  return e;
 }
 
 VectorX objective_positions(const ObjectiveInputs& in, const ObjectiveSet& set, Index segment) {

@@ -1,16 +1,59 @@
-// A 50 Hz control loop embedding the isoneedle direct simulation (docs/api.md).
-// Usage: embed [scenario.jsonc] [periods]
-// Each 20 ms period: read the needle state, command the end effector with a proportional
-// controller that pushes the needle along its axis until the scenario's insertion depth, step.
+// A 50 Hz robot control loop embedding isoneedle's inverse controller (docs/api.md, "Control loop").
+// Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|reprojection]
+//
+// Each 20 ms period: the simulated robot reports its measured end-effector (EE) pose, the solver
+// computes the pose to command (isolated objective constraints, paper Algorithm 1), and the command
+// goes to the robot, which reaches it only through its own rate limits and a transport latency —
+// so the next measurement differs from the command, and the loop is closed on the measurement.
 #include <algorithm>
-#include <chrono>
+#include <cmath>
 #include <cstdio>
+#include <deque>
 #include <exception>
 #include <string>
 
 #include "isoneedle/core/error.hpp"
-#include "isoneedle/host/insertion_simulation.hpp"
-#include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/control_loop.hpp"
+
+namespace {
+
+using isoneedle::Quat;
+using isoneedle::Vec3;
+using isoneedle::host::EndEffectorPose;
+
+/// A robot arm as the controller sees it: commands arrive `latency` periods late, and the arm moves
+/// towards the latest one at most `max_speed` (m/s) and `max_angular_speed` (rad/s).
+class SimulatedRobot {
+public:
+  SimulatedRobot(const EndEffectorPose& start, int latency, double max_speed, double max_angular_speed)
+      : m_pose(start), m_goal(start), m_latency(latency), m_speed(max_speed), m_angular_speed(max_angular_speed) {}
+
+  void send(const EndEffectorPose& command) { m_in_flight.push_back(command); }
+
+  /// Advances the arm by one period of `dt` seconds.
+  void advance(double dt) {
+    while (static_cast<int>(m_in_flight.size()) > m_latency) {
+      m_goal = m_in_flight.front();
+      m_in_flight.pop_front();
+    }
+    const Vec3 d = m_goal.position - m_pose.position;
+    const double step = std::min(d.norm(), m_speed * dt);
+    if (step > 0) m_pose.position += step * d.normalized();
+    const double angle = m_pose.orientation.angularDistance(m_goal.orientation);
+    const double turn = std::min(angle, m_angular_speed * dt);
+    if (angle > 0) m_pose.orientation = m_pose.orientation.slerp(turn / angle, m_goal.orientation).normalized();
+  }
+
+  const EndEffectorPose& measured() const { return m_pose; }
+
+private:
+  EndEffectorPose m_pose, m_goal;
+  std::deque<EndEffectorPose> m_in_flight;
+  int m_latency;
+  double m_speed, m_angular_speed;
+};
+
+}  // namespace
 
 int main(int argc, char** argv) {
   using namespace isoneedle;
@@ -18,33 +61,44 @@ int main(int argc, char** argv) {
     const host::Scenario scenario = host::load_scenario(argc > 1 ? argv[1] : EMBED_DEFAULT_SCENARIO);
     const double period = scenario.integration.time_step;  // s (0.02: 50 Hz)
     const int periods = argc > 2 ? std::stoi(argv[2]) : static_cast<int>(scenario.duration / period);
-    host::InsertionSimulation sim(scenario);  // CPU compliance backend
 
-    const Vec3 axis = scenario.needle.direction.normalized();  // insertion axis, base -> tip
-    const double depth = scenario.robot.insertion_depth;       // m of end-effector travel
-    const double gain = 2.0;                                   // 1/s, proportional gain
-    const double max_speed = 2.0 * scenario.robot.insertion_speed;  // m/s
-    auto tip_of = [&] { const auto& x = sim.needle().state().positions; return Vec3(x.row(x.rows() - 1)); };
-    const Vec3 base0 = sim.needle().state().positions.row(0), tip0 = tip_of();
+    host::ControlLoopOptions options;
+    options.backend = "cpu";
+    options.method = host::control_method_from_string(argc > 3 ? argv[3] : "iso", "method");
+    options.deadline_ms = 1e3 * period;  // the control period
+    options.workspace.max_distance = 0.15;  // m around the initial EE position
+    host::ControlLoop loop(scenario, options);
 
+    // The arm: one period of latency, 80 % of the speed the solver plans with.
+    SimulatedRobot robot(loop.last_output().command, 1, 0.8 * scenario.robot.max_linear_speed,
+                         0.8 * scenario.robot.max_angular_speed);
+    const Vec3 axis = scenario.needle.direction.normalized();
+    const Vec3 tip0 = loop.last_output().tip;
+    double first_error = -1;
+    int degraded = 0;
     for (int k = 0; k < periods; ++k) {
-      // 1. Measure: the end effector holds the needle base (node 0); the tip is the last node.
-      const Vec3 base = sim.needle().state().positions.row(0);
-      const double travelled = (base - base0).dot(axis);
-      // 2. Control: v = gain * (depth - travelled), saturated; command this period's increment.
-      const double speed = std::clamp(gain * (depth - travelled), 0.0, max_speed);
-      sim.command_end_effector(speed * period * axis, Vec3::Zero());
-      // 3. Step the simulation (a real program would then wait for the next 20 ms tick).
-      const auto t0 = std::chrono::steady_clock::now();
-      const host::StepReport& r = sim.step();
-      const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-      std::printf("t=%6.2f s  depth=%6.2f mm  tip-target=%7.2f mm  rows=%3d  solver=%s  step=%6.2f ms\n", r.time,
-                  1e3 * travelled, 1e3 * r.tip_target_distance, static_cast<int>(r.constraint_count),
-                  std::string(to_string(r.solution.status)).c_str(), ms);
+      host::Measurement m;  // 1. measure
+      m.time = (k + 1) * period;
+      m.end_effector = robot.measured();
+      const host::ControlOutput& out = loop.update(m);  // 2. solve: the pose to command
+      robot.send(out.command);                          // 3. command the robot
+      robot.advance(period);                            // (a real program waits for the next tick)
+      if (first_error < 0) first_error = out.tip_target_distance;
+      degraded += out.degraded.any();
+      if (k % 10 == 0 || k + 1 == periods)
+        std::printf("t=%6.2f s  tip-target=%7.2f mm  angle=%6.3f rad  rows=%3d  solver=%s%s  update=%6.2f ms\n",
+                    out.time, 1e3 * out.tip_target_distance, out.tip_angle, static_cast<int>(out.constraint_count),
+                    std::string(to_string(out.solver_status)).c_str(), out.degraded.any() ? " (degraded)" : "",
+                    out.update_ms);
     }
-    const double advance = (tip_of() - tip0).dot(axis);
+    const host::ControlOutput& last = loop.last_output();
+    const host::TimingStatistics t = loop.timing();
+    std::printf("update time p50 %.2f ms, p99 %.2f ms, max %.2f ms; %zu of %zu over the %.0f ms deadline; %d degraded\n",
+                t.p50_ms, t.p99_ms, t.max_ms, t.overruns, t.steps, t.deadline_ms, degraded);
+    std::printf("tip-target error %.2f mm -> %.2f mm\n", 1e3 * first_error, 1e3 * last.tip_target_distance);
+    const double advance = (last.tip - tip0).dot(axis);
     std::printf("tip advanced %.2f mm in %d periods\n", 1e3 * advance, periods);
-    return advance > 1e-3 ? 0 : 1;
+    return advance > 1e-3 && std::isfinite(last.tip_target_distance) ? 0 : 1;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "embed: %s\n", e.what());
     return 2;

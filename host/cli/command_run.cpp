@@ -8,6 +8,7 @@
 #include "commands.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "isoneedle/host/study.hpp"
@@ -31,9 +32,9 @@ void progress(const host::StepReport& r, int total) {
 
 void add_run_commands(CLI::App& app) {
   struct RunArgs {
-    std::string scenario, out = "out/run", backend = "cpu", method;
+    std::string scenario, out = "out/run", backend = "cpu", method, inverse_backend;
     double duration = -1;
-    bool vtu = false;
+    bool vtu = false, replica = false;
   };
   auto run = std::make_shared<RunArgs>();
   CLI::App* cmd = app.add_subcommand("run", "Run a scenario (open-loop insertion) and write per-step results");
@@ -43,6 +44,10 @@ void add_run_commands(CLI::App& app) {
   cmd->add_option("--duration", run->duration, "Simulated time in s (default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
   cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|reprojection (default: the scenario's)");
+  cmd->add_flag("--replica", run->replica,
+                "Run the controller in a replica of the world (direct/inverse simulation, paper §III) instead of inside its step");
+  cmd->add_option("--inverse-backend", run->inverse_backend,
+                  "With --replica: compliance backend of the inverse simulation (default: --backend)");
   cmd->callback([run] {
     host::Scenario scenario = host::load_scenario(run->scenario);
     if (!run->method.empty()) {
@@ -51,8 +56,17 @@ void add_run_commands(CLI::App& app) {
         throw InputError("--method", "the scenario has no trajectory for the controller to follow");
     }
     host::BackendSet backends(run->backend);  // fails here, before meshes load, on a bad name or device
-    host::InsertionSimulation simulation(scenario, backends.factory());
+    if (!run->inverse_backend.empty() && !run->replica) throw InputError("--inverse-backend", "needs --replica");
+    host::BackendSet inverse_backends(run->inverse_backend.empty() ? run->backend : run->inverse_backend);
+    std::unique_ptr<host::DirectInverseSimulation> replica;
+    std::unique_ptr<host::InsertionSimulation> in_step;
+    if (run->replica)
+      replica = std::make_unique<host::DirectInverseSimulation>(scenario, backends.factory(), inverse_backends.factory());
+    else
+      in_step = std::make_unique<host::InsertionSimulation>(scenario, backends.factory());
+    host::InsertionSimulation& simulation = replica ? replica->direct() : *in_step;
     host::RunOptions options;
+    if (replica) options.step = [&replica]() -> const host::StepReport& { return replica->step(); };
     options.backends = &backends;
     options.out_dir = run->out;
     options.write_frames = run->vtu;
@@ -69,14 +83,21 @@ void add_run_commands(CLI::App& app) {
                    b.backend, b.W->max_absolute, b.W->max_relative, b.W_O->max_absolute, b.W_O->max_relative);
       if (!b.fallback.empty()) fmt::print("  {}: fell back to the CPU: {}\n", b.object, b.fallback);
     }
+    if (replica)
+      for (const host::BackendSet::Report& b : inverse_backends.reports()) {
+        if (b.W && b.W_O)
+          fmt::print("  inverse {}: {} max |dW| {:.2e} (relative {:.2e}), max |dW_O| {:.2e} (relative {:.2e})\n", b.object,
+                     b.backend, b.W->max_absolute, b.W->max_relative, b.W_O->max_absolute, b.W_O->max_relative);
+        if (!b.fallback.empty()) fmt::print("  inverse {}: fell back to the CPU: {}\n", b.object, b.fallback);
+      }
     fmt::print("results written to {}\n", run->out);
   });
 
   struct StudyArgs {
     std::vector<std::string> scenarios;
     std::string methods = "iso,virtual", out = "out/study", backend = "cpu";
-    int trials = 1, jobs = 0;
-    double duration = -1;
+    int trials = 1, jobs = 0, end_steps = 25;
+    double duration = -1, alignment_mm = 1.0;
     bool no_plots = false;
   };
   auto study = std::make_shared<StudyArgs>();
@@ -89,6 +110,10 @@ void add_run_commands(CLI::App& app) {
   st->add_option("--backend", study->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
   st->add_option("--out", study->out, "Output folder")->capture_default_str();
   st->add_flag("--no-plots", study->no_plots, "Do not call the plotting script");
+  st->add_option("--end-steps", study->end_steps, "Steps at the end of each run for the end-of-insertion timing (Table I)")
+      ->capture_default_str();
+  st->add_option("--alignment-mm", study->alignment_mm, "Data collection starts when the tip is this close to the target (mm)")
+      ->capture_default_str();
   st->callback([study] {
     host::StudyOptions options;
     for (const auto& s : study->scenarios) options.scenarios.emplace_back(s);
@@ -101,6 +126,8 @@ void add_run_commands(CLI::App& app) {
     options.backend = study->backend;
     options.out_dir = study->out;
     options.plots = !study->no_plots;
+    options.end_steps = study->end_steps;
+    options.alignment_mm = study->alignment_mm;
     const auto start = std::chrono::steady_clock::now();
     options.on_progress = [start](int done, int total) {
       const double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -110,10 +137,12 @@ void add_run_commands(CLI::App& app) {
     const nlohmann::json s = host::run_study(options);
     for (const auto& sc : s["scenarios"])
       for (const auto& m : sc["methods"])
-        fmt::print("{:<20} {:<13} final distance {:.3f} mm, mean {:.3f} mm, final angle {:.4f} rad, step MM/Inv/FE {:.2f}/{:.2f}/{:.2f} ms\n",
+        fmt::print("{:<20} {:<13} final distance {:.3f} mm, mean in window {:.3f} mm, final angle {:.4f} rad, "
+                   "final stress {:.1f} Pa, end step MM/Inv/FE {:.2f}/{:.3f}/{:.3f} ms\n",
                    sc["name"].get<std::string>(), m["method"].get<std::string>(), m["final_distance_mm"]["mean"].get<double>(),
-                   m["mean_distance_mm"].get<double>(), m["final_angle_rad"]["mean"].get<double>(),
-                   m["step_ms_p50"]["MM"].get<double>(), m["step_ms_p50"]["Inv"].get<double>(), m["step_ms_p50"]["FE"].get<double>());
+                   m["window_mean_distance_mm"]["mean"].get<double>(), m["final_angle_rad"]["mean"].get<double>(),
+                   m["final_mean_von_mises_Pa"]["mean"].get<double>(), m["step_ms_end_p50"]["MM"].get<double>(),
+                   m["step_ms_end_p50"]["Inv"].get<double>(), m["step_ms_end_p50"]["FE"].get<double>());
     fmt::print("results and figures written to {}\n", study->out);
   });
 

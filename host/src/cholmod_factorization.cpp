@@ -16,6 +16,7 @@
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
+#include "isoneedle/host/suitesparse_memory_pool.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -121,6 +122,9 @@ struct CholmodFactorization::Impl {
   cholmod_dense* E = nullptr;
 
   explicit Impl(const CholmodOptions& o) {
+    // Before CHOLMOD allocates anything: its per-call temporaries come from the pool's cache once
+    // warm (no heap allocation per step, docs/factorization.md "Allocation-free steps").
+    install_suitesparse_memory_pool();
     cholmod_start(&common);
     common.print = 0;  // we report errors ourselves, as typed exceptions
     common.error_handler = nullptr;
@@ -357,12 +361,20 @@ void CholmodFactorization::factor_view(SparseFactor& f) const {
     supernodal_view(*s.factor, f);
     return;
   }
-  FactorGuard copy{cholmod_copy_factor(s.factor, &s.common), &s.common};
-  if (!copy.f) throw_cholmod("cholmod_copy_factor", s.common);
-  // Simplicial, packed, monotonic, same LLᵀ/LDLᵀ kind (supernodal is always LLᵀ).
-  if (!cholmod_change_factor(CHOLMOD_REAL, copy.f->is_ll, 0, 1, 1, copy.f, &s.common))
-    throw_cholmod("cholmod_change_factor", s.common);
-  const cholmod_factor& L = *copy.f;
+  // Column j is read as Lnz[j] entries from Lp[j], which is right for a packed or unpacked factor,
+  // so a monotonic simplicial factor (what cholmod_factorize leaves after cholmod_analyze) is read
+  // in place: no copy and no allocation per step (real-time hygiene, tests/host/test_realtime.cpp).
+  // Otherwise: a simplicial, packed, monotonic copy of the same LLᵀ/LDLᵀ kind.
+  FactorGuard copy{nullptr, &s.common};
+  const cholmod_factor* source = s.factor;
+  if (!s.factor->is_monotonic) {
+    copy.f = cholmod_copy_factor(s.factor, &s.common);
+    if (!copy.f) throw_cholmod("cholmod_copy_factor", s.common);
+    if (!cholmod_change_factor(CHOLMOD_REAL, copy.f->is_ll, 0, 1, 1, copy.f, &s.common))
+      throw_cholmod("cholmod_change_factor", s.common);
+    source = copy.f;
+  }
+  const cholmod_factor& L = *source;
   const int n = static_cast<int>(L.n);
   const auto* Lp = static_cast<const int*>(L.p);
   const auto* Li = static_cast<const int*>(L.i);

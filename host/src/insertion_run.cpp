@@ -66,7 +66,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   double distance_sum = 0;
   int degraded = 0, max_constraints = 0;
   for (int k = 0; k < steps; ++k) {
-    const StepReport& r = simulation.step();
+    const StepReport& r = options.step ? options.step() : simulation.step();
     const PhaseTimes& t = r.times;
     csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d}\n",
                        r.time, r.tip.x(), r.tip.y(), r.tip.z(), 1e3 * r.tip_target_distance, r.tip_angle,

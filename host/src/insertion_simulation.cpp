@@ -32,6 +32,22 @@ void free_positions(const SimulatedObject& object, Positions& out) {
   for (Index i = 0; i < out.rows(); ++i) out.row(i) += object.free_motion().segment<3>(i * d).transpose();
 }
 
+/// Resets `r` to a default StepReport for a new step, except for the members that own heap storage:
+/// solution.λ, objectives, objective_jacobian and cross_check_jacobian keep their storage and last
+/// values (every step that uses them overwrites them: the solve always, the inverse loop on every
+/// step of a controlled scenario), events is emptied keeping its capacity. So a steady-state step
+/// allocates nothing for its report.
+void begin_report(StepReport& r) {
+  StepReport fresh;  // no allocation: empty Eigen objects and vectors
+  fresh.solution.lambda.swap(r.solution.lambda);
+  fresh.objectives.swap(r.objectives);
+  fresh.objective_jacobian.swap(r.objective_jacobian);
+  fresh.cross_check_jacobian.swap(r.cross_check_jacobian);
+  r.events.clear();
+  fresh.events.swap(r.events);
+  r = std::move(fresh);
+}
+
 /// A point of the trajectory polyline at arc length `s` from its start (clamped), with its tangent.
 std::pair<Vec3, Vec3> trajectory_point(const std::vector<Vec3>& points, double s) {
   for (std::size_t k = 0; k + 1 < points.size(); ++k) {
@@ -108,6 +124,7 @@ struct TissueRuntime {
   std::optional<PointInTetrahedron> tip_anchor;  // material point at the tip, start of step
   double travel_since_coupling = 0;
   Positions free;  // scratch
+  VectorX von_mises;  // scratch, `#T` (Pa), for the step's mean stress
 };
 
 struct SkinRuntime {
@@ -130,6 +147,8 @@ struct InsertionSimulation::Impl {
   Vec3 insertion_axis;
   double inserted = 0;  // m of open-loop insertion so far
   std::optional<std::pair<Vec3, Vec3>> command;  // next step's EE increment (translation, rotation)
+  std::optional<Vec6> in_step_command;           // next step's EE increment, applied as Algorithm 1 line 14
+  std::optional<std::pair<Vec3, Vec3>> measured;  // next step's measured EE increment (not rate-limited)
   Positions needle_free;
   std::vector<SparseMatrix> H;
   VectorX lambda_warm;
@@ -150,6 +169,23 @@ struct InsertionSimulation::Impl {
   int tumour_object = -1;
   Vec3 tumour_rest = Vec3::Zero();
   VectorX scratch_r;
+  // Per-step workspaces, sized on first use and reused (real-time hygiene, docs/factorization.md
+  // "Allocation-free steps"): W and one object's H A⁻¹ Hᵀ (`m by m`), g after the correction
+  // (`m`), and per object an empty objective selector (`0 by #dofs`), Hᵀλ and A⁻¹Hᵀλ (`#dofs`).
+  MatrixX W, W_n;
+  VectorX g_after;
+  std::vector<SparseMatrix> no_objectives;
+  std::vector<VectorX> constraint_force, correction;
+  // The inverse loop's (run_inverse_loop): sized on first use, reused by its 13 evaluations.
+  struct InverseWorkspace {
+    VectorX delta0, delta, lambda, dx, needle_iso, tumour_iso;
+    VectorX needle_dx, needle_force, needle_correction, tissue_dx, tissue_force, tissue_correction;
+    Positions needle_after, tissue_positions;
+    ObjectiveInputs at_start, moved;
+    ConstraintSolution solution;
+    InverseStepWorkspace step;
+  } inverse;
+  InverseParameters inverse_parameters;  // the scenario's, with default objective weights filled in
 
   /// The target at time `t` on the planned trajectory (moving at target_speed from its first point),
   /// carried by the tumour's displacement when the trajectory belongs to a tissue; with its tangent.
@@ -172,6 +208,7 @@ struct InsertionSimulation::Impl {
     if (o <= static_cast<int>(tissues.size())) return *tissues[static_cast<std::size_t>(o - 1)]->object;
     return *skin->object;
   }
+  const SimulatedObject& object(int o) const { return const_cast<Impl&>(*this).object(o); }
   ComplianceBackend& backend(int o) {
     if (o == 0) return *needle_backend;
     if (o <= static_cast<int>(tissues.size())) return *tissues[static_cast<std::size_t>(o - 1)]->backend;
@@ -191,7 +228,8 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
   s.insertion_axis = ns.direction.normalized();
   std::vector<std::unique_ptr<ForceField>> needle_fields;
   needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, ns.parameters)));
-  s.needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration);
+  const CholmodOptions factor_options{.kind = scenario.factorization};
+  s.needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration, factor_options);
   s.needle->system().fix_node(0);
   s.needle_backend = backends("needle");
 
@@ -210,7 +248,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     t->tetrahedra = tets.get();
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::move(tets));
-    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration);
+    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration, factor_options);
     for (Index n : select_nodes(ts.fixed, t->mesh.vertices, t->mesh, where + "/fixed")) t->object->system().fix_node(n);
     if (ts.respiration) {
       t->respiration = ts.respiration;
@@ -234,7 +272,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     rest.positions = k->mesh.vertices;
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::make_unique<CorotationalMembrane>(k->mesh.vertices, k->mesh.triangles, ks.material));
-    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration);
+    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options);
     for (Index n : select_nodes(ks.fixed, k->mesh.vertices, k->mesh, scenario.source.filename().string() + ":/skin/fixed"))
       k->object->system().fix_node(n);
     k->proximity = std::make_unique<SurfaceProximity>(k->mesh.vertices, k->mesh.triangles);
@@ -286,9 +324,83 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
   s.scratch_r.resize(dofs[0]);
   s.rows = ConstraintRows(dofs);
   s.H.resize(static_cast<std::size_t>(s.object_count()));
+  for (int o = 0; o < s.object_count(); ++o) {
+    s.no_objectives.emplace_back(0, dofs[static_cast<std::size_t>(o)]);
+    s.constraint_force.emplace_back(dofs[static_cast<std::size_t>(o)]);
+    s.correction.emplace_back(dofs[static_cast<std::size_t>(o)]);
+  }
+  for (auto& t : s.tissues) t->von_mises.resize(t->mesh.tetrahedra.rows());
+  s.inverse_parameters = scenario.control.parameters;
+  if (s.inverse_parameters.objective_weights.size() == 0)
+    s.inverse_parameters.objective_weights = default_objective_weights(scenario.control.objectives);
 }
 
 InsertionSimulation::~InsertionSimulation() = default;
+
+void InsertionSimulation::command_end_effector_in_step(const Vec3& translation, const Vec3& rotation) {
+  if (!translation.allFinite()) throw InputError("end-effector command", "translation must be finite (m)");
+  if (!rotation.allFinite()) throw InputError("end-effector command", "rotation vector must be finite (rad)");
+  Vec6 command;
+  command << translation, rotation;
+  m_impl->in_step_command = command;
+}
+
+EndEffectorPose InsertionSimulation::end_effector_pose() const {
+  const ObjectState& state = m_impl->needle->state();
+  return EndEffectorPose{state.positions.row(0).transpose(), state.orientations.front()};
+}
+
+void InsertionSimulation::set_end_effector_pose(const EndEffectorPose& measured) {
+  if (!measured.position.allFinite()) throw InputError("end-effector pose", "position must be finite (m)");
+  if (!measured.orientation.coeffs().allFinite()) throw InputError("end-effector pose", "orientation must be finite");
+  const double norm = measured.orientation.norm();
+  if (std::abs(norm - 1.0) > 1e-6)
+    throw InputError("end-effector pose", "orientation must be a unit quaternion (|q| = " + std::to_string(norm) + ")");
+  const EndEffectorPose now = end_effector_pose();
+  // World-frame increment: q_m = exp(dθ) q (the state's convention, core/state.hpp).
+  const Vec3 rotation = quaternion_to_rotation_vector(measured.orientation.normalized() * now.orientation.conjugate());
+  m_impl->measured = std::make_pair(Vec3(measured.position - now.position), rotation);
+}
+
+void InsertionSimulation::copy_state_from(const InsertionSimulation& direct) {
+  if (&direct == this) return;
+  Impl& s = *m_impl;
+  const Impl& d = *direct.m_impl;
+  // Check the structure first: nothing is changed if the two are not replicas of one scene.
+  auto mismatch = [](const std::string& what) {
+    throw InputError("copy_state_from", "the simulations are not built from the same scene: " + what);
+  };
+  if (s.object_count() != d.object_count() || s.tissues.size() != d.tissues.size() || !s.skin != !d.skin)
+    mismatch("different objects");
+  for (int o = 0; o < s.object_count(); ++o) {
+    const ObjectState& a = s.object(o).state();
+    const ObjectState& b = d.object(o).state();
+    if (a.node_count() != b.node_count() || a.dofs_per_node() != b.dofs_per_node())
+      mismatch("object '" + s.object(o).name() + "' has " + std::to_string(a.node_count()) + " nodes here and " +
+               std::to_string(b.node_count()) + " in the source");
+  }
+  for (int o = 0; o < s.object_count(); ++o) s.object(o).state() = d.object(o).state();
+  for (std::size_t i = 0; i < s.tissues.size(); ++i) {
+    TissueRuntime& t = *s.tissues[i];
+    const TissueRuntime& u = *d.tissues[i];
+    t.punctured = u.punctured;
+    t.couplings = u.couplings;
+    t.tip_anchor = u.tip_anchor;
+    t.travel_since_coupling = u.travel_since_coupling;
+  }
+  if (s.skin) {
+    s.skin->punctured = d.skin->punctured;
+    s.skin->entry = d.skin->entry;
+  }
+  s.inserted = d.inserted;
+  s.command = d.command;
+  s.in_step_command = d.in_step_command;
+  s.measured = d.measured;
+  s.lambda_warm = d.lambda_warm;
+  m_time = direct.m_time;
+  m_step = direct.m_step;
+  m_report = direct.m_report;
+}
 
 void InsertionSimulation::command_end_effector(const Vec3& translation, const Vec3& rotation) {
   // Checked at the boundary: a bad command is refused and the simulation state stays as it was.
@@ -302,7 +414,10 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   const double h = m_scenario.integration.time_step;
   const RobotSpec& robot = m_scenario.robot;
   const InteractionSpec& law = m_scenario.interaction;
-  StepReport report;
+  // The report is rebuilt in place: its storage (λ, ē, J, events) is kept from the last step, so a
+  // step allocates nothing for it (real-time hygiene). If the step throws, it is left partial.
+  StepReport& report = m_report;
+  begin_report(report);
   report.step = m_step + 1;
   report.time = m_time + h;
 
@@ -312,7 +427,7 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   if (s.command) {
     std::tie(ee_translation, ee_rotation) = *s.command;
     s.command.reset();
-  } else if (m_scenario.control.method == ControlMethod::none && m_time + 0.5 * h >= robot.start_time &&
+  } else if (m_scenario.control.method == ControlMethod::none && !s.in_step_command && m_time + 0.5 * h >= robot.start_time &&
              s.inserted < robot.insertion_depth) {
     const double advance = std::min(robot.insertion_speed * h, robot.insertion_depth - s.inserted);
     ee_translation = advance * s.insertion_axis;
@@ -320,6 +435,13 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   // Rate limits of the robot (paper: 50 mm/s, 0.2 rad/s): scale, never change direction.
   if (ee_translation.norm() > robot.max_linear_speed * h) ee_translation *= robot.max_linear_speed * h / ee_translation.norm();
   if (ee_rotation.norm() > robot.max_angular_speed * h) ee_rotation *= robot.max_angular_speed * h / ee_rotation.norm();
+  if (s.measured) {
+    // A measured pose is where the robot is: applied as is (no rate limit), composed with the command.
+    ee_translation += s.measured->first;
+    ee_rotation = quaternion_to_rotation_vector(rotation_vector_to_quaternion(ee_rotation) *
+                                                rotation_vector_to_quaternion(s.measured->second));
+    s.measured.reset();
+  }
   s.inserted += ee_translation.dot(s.insertion_axis);
   for (int k = 0; k < 3; ++k) {
     s.needle->system().set_prescribed_increment(k, ee_translation[k]);
@@ -421,8 +543,8 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   // ---- 3. Compliance W = Σ H_n A_n⁻¹ H_nᵀ (line 3) --------------------------------------------------
   t0 = Clock::now();
   const Index m = s.rows.size();
-  MatrixX W = MatrixX::Zero(m, m), W_n, W_O;
-  const SparseMatrix no_objectives;
+  MatrixX& W = s.W;
+  W.setZero(m, m);  // reallocates only when m differs from the last step's
   for (int o = 0; o < s.object_count(); ++o) {
     SparseMatrix& H = s.H[static_cast<std::size_t>(o)];
     s.rows.jacobian(o, H);
@@ -433,11 +555,12 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     if (m == 0 || H.nonZeros() == 0) continue;
     ComplianceBackend& backend = s.backend(o);
     backend.set_factor(s.object(o).factor_view());
-    const bool isolate = m_scenario.control.method != ControlMethod::none && s.H_O[static_cast<std::size_t>(o)].rows() > 0;
+    const bool isolate = (m_scenario.control.method != ControlMethod::none || system != nullptr) &&
+                         s.H_O[static_cast<std::size_t>(o)].rows() > 0;
     // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor.
-    backend.compute(H, isolate ? s.H_O[static_cast<std::size_t>(o)] : SparseMatrix(0, H.cols()), W_n,
+    backend.compute(H, isolate ? s.H_O[static_cast<std::size_t>(o)] : s.no_objectives[static_cast<std::size_t>(o)], s.W_n,
                     s.W_O[static_cast<std::size_t>(o)]);
-    W += W_n;
+    W += s.W_n;
   }
   report.times.compliance = ms_since(t0);
 
@@ -445,6 +568,17 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     t0 = Clock::now();
     run_inverse_loop(W, report);
     report.times.inverse = ms_since(t0);
+  }
+  if (s.in_step_command) {
+    // A command received for this step (the direct simulation of DirectInverseSimulation): applied
+    // exactly as Algorithm 1 line 14 applies the controller's command, see the header.
+    Vec6 command = *s.in_step_command;
+    s.in_step_command.reset();
+    const double lin = robot.max_linear_speed * h, ang = robot.max_angular_speed * h;
+    if (command.head<3>().norm() > lin * (1 + 1e-12)) command.head<3>() *= lin / command.head<3>().norm();
+    if (command.tail<3>().norm() > ang * (1 + 1e-12)) command.tail<3>() *= ang / command.tail<3>().norm();
+    apply_command_in_step(command);
+    report.command = command;
   }
 
   // ---- 4. Solve W λ = δ (line 16) ---------------------------------------------------------------------
@@ -466,7 +600,9 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   report.times.solve = ms_since(t0);
   report.constraint_count = m;
   if (m > 0) {
-    const VectorX g_after = W * report.solution.lambda - s.rows.violations();  // linearized g after correction
+    VectorX& g_after = s.g_after;  // linearized g after correction
+    g_after.noalias() = W * report.solution.lambda;
+    g_after -= s.rows.violations();
     for (Index r = 0; r < m; ++r)
       if (s.rows.kinds()[static_cast<std::size_t>(r)] == RowKind::bilateral)
         report.max_bilateral_violation = std::max(report.max_bilateral_violation, std::abs(g_after[r]));
@@ -483,6 +619,8 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     system->delta = s.rows.violations();
     system->W = W;
     system->lambda = report.solution.lambda;
+    system->H_O = s.H_O;
+    system->W_O = s.W_O;
   }
 
   // ---- 5. Correction dx = dx_free + A⁻¹ Hᵀ λ (line 17) and integration -------------------------------
@@ -494,8 +632,9 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
       object.finish_step();
       continue;
     }
-    const VectorX force = H.transpose() * report.solution.lambda;
-    VectorX correction(object.state().dof_count());
+    VectorX& force = s.constraint_force[static_cast<std::size_t>(o)];
+    force.noalias() = H.transpose() * report.solution.lambda;
+    VectorX& correction = s.correction[static_cast<std::size_t>(o)];
     object.factorization().solve(force, correction);
     object.finish_step(correction);
   }
@@ -550,21 +689,22 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   report.tip_target_distance = (report.tip - report.target).norm();
   double stress_sum = 0;
   Index tets = 0;
-  for (std::size_t i = 0; i < s.tissues.size(); ++i) {
-    stress_sum += tissue_von_mises(i).sum();
-    tets += s.tissues[i]->mesh.tetrahedra.rows();
+  for (const auto& t : s.tissues) {
+    t->tetrahedra->element_von_mises(t->object->state(), t->von_mises);  // = tissue_von_mises(i), in place
+    stress_sum += t->von_mises.sum();
+    tets += t->mesh.tetrahedra.rows();
   }
   report.mean_von_mises = tets ? stress_sum / static_cast<double>(tets) : 0.0;
   report.insertion_depth = s.inserted;
 
   m_time = report.time;
   m_step = report.step;
-  m_report = std::move(report);
   return m_report;
 }
 
 void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report) {
   Impl& s = *m_impl;
+  Impl::InverseWorkspace& ws = s.inverse;  // every vector below is reused from step to step
   const ControlSpec& control = m_scenario.control;
   const TrajectorySpec& trajectory = *m_scenario.trajectory;
   const double h = m_scenario.integration.time_step;
@@ -578,8 +718,9 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
     s.needle->factorization().solve(s.scratch_r, s.G.col(k));
   }
   s.rows.jacobian(0, s.H_needle_full);  // with the base columns: coupling rows see the base move
-  s.HG = s.H_needle_full * s.G;
-  const VectorX delta0 = s.rows.violations();
+  s.HG.noalias() = s.H_needle_full * s.G;
+  ws.delta0 = s.rows.violations();
+  const VectorX& delta0 = ws.delta0;
 
   // Objective inputs: needle nodes, target on the (tumour-carried) trajectory, entry point.
   const Vec3 tumour_now = s.tumour_position();
@@ -587,8 +728,8 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   const Vec3 entry = trajectory.points.front();
   const Positions& x = s.needle->state().positions;
   const VectorX& dx_free = s.needle->free_motion();
-  auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour) {
-    ObjectiveInputs in;
+  auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour, ObjectiveInputs& in) {
+    in = ObjectiveInputs{.needle_nodes = std::move(in.needle_nodes)};  // keeps the node storage
     in.needle_nodes = needle_nodes;
     in.tip = needle_nodes.row(nodes - 1).transpose();
     in.tip_previous = needle_nodes.row(nodes - 2).transpose();
@@ -597,87 +738,116 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
     in.target = planned_target + (tumour - tumour_now);  // the tumour's motion within the step
     in.target_tangent = tangent;
     in.entry_point = entry;
-    return in;
   };
-  const ObjectiveInputs at_start = inputs_from(x, tumour_now);
+  inputs_from(x, tumour_now, ws.at_start);
+  const ObjectiveInputs& at_start = ws.at_start;
 
   ConstraintSolverOptions options;
   options.max_iterations = m_scenario.solver.max_iterations;
   options.tolerance = m_scenario.solver.tolerance;
   options.time_limit_ms = m_scenario.solver.time_limit_ms;
-  ConstraintSolution solution;
-  Positions needle_after(nodes, 3);
-  VectorX delta(m), correction;
+  ConstraintSolution& solution = ws.solution;
+  Positions& needle_after = ws.needle_after;
+  needle_after.resize(nodes, 3);
+  VectorX& delta = ws.delta;
   ControlMethod method = control.method;
-  auto objectives_at = [&](const Vec6& dX) -> VectorX {
+  auto objectives_into = [&](const Vec6& dX, VectorX& out) {
     // Algorithm 1 lines 8–11: violation, constraint solve, positions of the isolated DOFs, E.
-    delta = delta0 - s.HG * dX;
-    VectorX lambda = VectorX::Zero(m);
+    delta.noalias() = delta0 - s.HG * dX;  // noalias: no temporary for the product
+    VectorX& lambda = ws.lambda;
+    lambda.setZero(m);
     if (m > 0) {
       s.solver.solve(W, delta, s.rows.kinds(), s.rows.normal_rows(), s.rows.friction_coefficients(), options, nullptr, solution);
       lambda = solution.lambda;
     }
-    const VectorX dx = dx_free + s.G * dX;
+    VectorX& dx = ws.dx;
+    dx.noalias() = dx_free + s.G * dX;
     Vec3 tumour = tumour_now;
     if (method == ControlMethod::reprojection) {
       // [16]: the full correction over all DOFs of every object, then E.
-      VectorX needle_dx = dx;
+      VectorX& needle_dx = ws.needle_dx;
+      needle_dx = dx;
       if (m > 0 && s.H[0].nonZeros() > 0) {
-        correction.resize(dx.size());
-        s.needle->factorization().solve(s.H[0].transpose() * lambda, correction);
-        needle_dx += correction;
+        ws.needle_force.noalias() = s.H[0].transpose() * lambda;
+        ws.needle_correction.resize(dx.size());
+        s.needle->factorization().solve(ws.needle_force, ws.needle_correction);
+        needle_dx += ws.needle_correction;
       }
       for (Index i = 0; i < nodes; ++i) needle_after.row(i) = x.row(i) + needle_dx.segment<3>(6 * i).transpose();
       if (s.tumour) {
         SimulatedObject& t = s.object(s.tumour_object);
-        VectorX tissue_dx = t.free_motion();
+        VectorX& tissue_dx = ws.tissue_dx;
+        tissue_dx = t.free_motion();
         const SparseMatrix& H = s.H[static_cast<std::size_t>(s.tumour_object)];
         if (m > 0 && H.nonZeros() > 0) {
-          correction.resize(tissue_dx.size());
-          t.factorization().solve(H.transpose() * lambda, correction);
-          tissue_dx += correction;
+          ws.tissue_force.noalias() = H.transpose() * lambda;
+          ws.tissue_correction.resize(tissue_dx.size());
+          t.factorization().solve(ws.tissue_force, ws.tissue_correction);
+          tissue_dx += ws.tissue_correction;
         }
-        Positions moved = t.state().positions;
+        Positions& moved = ws.tissue_positions;
+        moved = t.state().positions;
         for (Index i = 0; i < moved.rows(); ++i) moved.row(i) += tissue_dx.segment<3>(3 * i).transpose();
         tumour = tetrahedron_point_position(moved, *s.tumour);
       }
     } else {
       // The paper (eq. (8)): x_iso = x_free,O + W_O λ on the isolated DOFs only.
-      const VectorX needle_iso = s.W_O[0] * lambda;
+      VectorX& needle_iso = ws.needle_iso;
+      needle_iso.noalias() = s.W_O[0] * lambda;
       for (Index i = 0; i < nodes; ++i)
         needle_after.row(i) = x.row(i) + dx.segment<3>(6 * i).transpose() + needle_iso.segment<3>(3 * i).transpose();
       if (s.tumour) {
         const SimulatedObject& t = s.object(s.tumour_object);
-        Positions free = t.state().positions;
+        Positions& free = ws.tissue_positions;
+        free = t.state().positions;
         for (Index i = 0; i < free.rows(); ++i) free.row(i) += t.free_motion().segment<3>(3 * i).transpose();
-        tumour = tetrahedron_point_position(free, *s.tumour) + s.W_O[static_cast<std::size_t>(s.tumour_object)] * lambda;
+        ws.tumour_iso.noalias() = s.W_O[static_cast<std::size_t>(s.tumour_object)] * lambda;
+        tumour = tetrahedron_point_position(free, *s.tumour) + ws.tumour_iso;
       }
     }
-    const ObjectiveInputs moved = inputs_from(needle_after, tumour);
+    inputs_from(needle_after, tumour, ws.moved);
     if (method == ControlMethod::virtual_rows)
-      return evaluate_linearized(at_start, moved, control.objectives);  // [15]: first-order objectives
-    return evaluate_objectives(moved, control.objectives);
+      out = evaluate_linearized(at_start, ws.moved, control.objectives);  // [15]: first-order objectives (allocates)
+    else
+      evaluate_objectives(ws.moved, control.objectives, out);
   };
 
-  InverseParameters parameters = control.parameters;
-  if (parameters.objective_weights.size() == 0) parameters.objective_weights = default_objective_weights(control.objectives);
-  report.objectives = objectives_at(Vec6::Zero());                                                      // line 5
+  const InverseParameters& parameters = s.inverse_parameters;
+  objectives_into(Vec6::Zero(), report.objectives);                                                          // line 5
   if (control.cross_check != ControlMethod::none) {
     method = control.cross_check;
-    report.cross_check_jacobian = central_difference_jacobian(objectives_at, parameters.perturbation);
+    central_difference_jacobian(objectives_into, parameters.perturbation, report.cross_check_jacobian, ws.step);
     method = control.method;
   }
-  report.objective_jacobian = central_difference_jacobian(objectives_at, parameters.perturbation);      // lines 6–12
-  const Vec6 step = damped_least_squares_step(report.objective_jacobian, report.objectives, parameters);  // line 13
+  central_difference_jacobian(objectives_into, parameters.perturbation, report.objective_jacobian, ws.step);  // lines 6–12
+  const Vec6 step = damped_least_squares_step(report.objective_jacobian, report.objectives, parameters, ws.step);  // line 13
   const RateLimits limits{m_scenario.robot.max_linear_speed, m_scenario.robot.max_angular_speed};
   report.command = saturate(step, limits, h, &report.command_saturated);
 
   // Line 14: send the pose; within the step its effect on the free motion and on δ is linear.
-  s.needle->adjust_free_motion(s.G * report.command);
-  const VectorX new_delta = delta0 - s.HG * report.command;
-  for (Index r = 0; r < m; ++r) s.rows.set_violation(r, new_delta[r]);
+  ws.dx.noalias() = s.G * report.command;
+  s.needle->adjust_free_motion(ws.dx);
+  delta.noalias() = delta0 - s.HG * report.command;
+  for (Index r = 0; r < m; ++r) s.rows.set_violation(r, delta[r]);
   for (int k = 0; k < 6; ++k) s.needle->system().set_prescribed_increment(k, report.command[k]);
   s.inserted += report.command.head<3>().dot(s.insertion_axis);
+}
+
+void InsertionSimulation::apply_command_in_step(const Vec6& command) {
+  Impl& s = *m_impl;
+  // dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ ∂b/∂u (the base's prescribed DOFs 0..5), exactly linear
+  // within the step since A does not depend on u.
+  for (int k = 0; k < 6; ++k) {
+    s.needle->system().prescribed_response(k, s.scratch_r);
+    s.needle->factorization().solve(s.scratch_r, s.G.col(k));
+  }
+  s.rows.jacobian(0, s.H_needle_full);  // with the base columns: coupling rows see the base move
+  s.HG = s.H_needle_full * s.G;
+  s.needle->adjust_free_motion(s.G * command);
+  const VectorX delta = s.rows.violations() - s.HG * command;
+  for (Index r = 0; r < s.rows.size(); ++r) s.rows.set_violation(r, delta[r]);
+  for (int k = 0; k < 6; ++k) s.needle->system().set_prescribed_increment(k, command[k]);
+  s.inserted += command.head<3>().dot(s.insertion_axis);
 }
 
 const SimulatedObject& InsertionSimulation::needle() const { return *m_impl->needle; }

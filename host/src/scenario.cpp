@@ -463,11 +463,12 @@ ControlSpec read_control(const Reader& r, const Json& j, const std::string& path
   ControlSpec control;
   if (s.has("method")) control.method = control_method_from_string(r.string(s.at("method"), s.path("method")), r.where(s.path("method")));
   if (s.has("objectives")) {
-    const Section o(r, s.at("objectives"), s.path("objectives"), {"position", "tip_angle", "base_angle", "rcm"});
+    const Section o(r, s.at("objectives"), s.path("objectives"), {"position", "tip_angle", "base_angle", "rcm", "signed_angles"});
     o.boolean("position", control.objectives.position);
     o.boolean("tip_angle", control.objectives.tip_angle);
     o.boolean("base_angle", control.objectives.base_angle);
     o.boolean("rcm", control.objectives.rcm);
+    o.boolean("signed_angles", control.objectives.signed_angles);  // smooth angle rows (docs/inverse_control.md §1)
     if (objective_count(control.objectives) == 0) r.fail(s.path("objectives"), "expected at least one active objective");
   }
   s.number("damping", control.parameters.damping, Range::at_least(0.0));
@@ -604,7 +605,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Json root = parse_json(r, text, name);
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
-                   "interaction", "trajectory", "solver", "control", "output"});
+                   "interaction", "trajectory", "solver", "control", "output", "factorization"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -664,6 +665,13 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   if (scenario.control.method != ControlMethod::none && !scenario.trajectory)
     r.fail(s.path("control"), "a controller needs a trajectory (its target)");
   if (s.has("output")) scenario.output = read_output(r, s.at("output"), s.path("output"));
+  if (s.has("factorization")) {
+    const std::string kind = r.string(s.at("factorization"), s.path("factorization"));
+    if (kind == "auto") scenario.factorization = FactorKind::automatic;
+    else if (kind == "simplicial") scenario.factorization = FactorKind::simplicial_ldlt;
+    else if (kind == "supernodal") scenario.factorization = FactorKind::supernodal_llt;
+    else r.fail(s.path("factorization"), "unknown factorization '" + kind + "'; expected one of auto, simplicial, supernodal");
+  }
   return scenario;
 }
 

@@ -7,10 +7,12 @@
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
+#include <limits>
 #include <mutex>
 #include <numbers>
 #include <thread>
 
+#include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_run.hpp"
@@ -23,7 +25,7 @@ namespace {
 
 /// Per-step series of one run.
 struct Series {
-  std::vector<double> time, distance_mm, angle, stress, mm, inv, fe;
+  std::vector<double> time, distance_mm, angle, stress, mm, inv, fe, constraints;
 };
 
 /// Algorithm 1's split (paper Table I): MM = lines 1–4 (free motion, rows, W and W_O),
@@ -40,12 +42,53 @@ double median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+/// Mean and sample standard deviation (0 for one value).
+nlohmann::json mean_std(const std::vector<double>& v) {
+  double mean = 0, sq = 0;
+  for (double x : v) mean += x;
+  mean /= static_cast<double>(std::max<std::size_t>(v.size(), 1));
+  for (double x : v) sq += (x - mean) * (x - mean);
+  return {{"mean", mean}, {"std", v.size() > 1 ? std::sqrt(sq / static_cast<double>(v.size() - 1)) : 0.0}};
+}
+
+double mean_of(const std::vector<double>& v, std::size_t first, std::size_t last) {
+  double sum = 0;
+  for (std::size_t k = first; k <= last; ++k) sum += v[k];
+  return sum / static_cast<double>(last - first + 1);
+}
+
+/// Time at which the target reaches the end of the trajectory (s); +∞ when it does not move.
+double arrival_time(const Scenario& s) {
+  if (!s.trajectory || !(s.trajectory->target_speed > 0)) return std::numeric_limits<double>::infinity();
+  double length = 0;
+  for (std::size_t k = 0; k + 1 < s.trajectory->points.size(); ++k) length += (s.trajectory->points[k + 1] - s.trajectory->points[k]).norm();
+  return length / s.trajectory->target_speed;
+}
+
 }  // namespace
+
+std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>& time, const std::vector<double>& distance_mm,
+                                                      double alignment_mm, double arrival_s, std::ptrdiff_t organ_entry) {
+  ISONEEDLE_ASSERT(!time.empty() && time.size() == distance_mm.size(), "collection_window: one distance per step, ≥ 1 step");
+  std::size_t first = 0;
+  if (organ_entry >= 0) {
+    first = std::min(static_cast<std::size_t>(organ_entry), time.size() - 1);
+  } else {
+    while (first < distance_mm.size() && distance_mm[first] > alignment_mm) ++first;
+    if (first == distance_mm.size()) first = 0;  // never aligned: the whole run
+  }
+  std::size_t last = time.size() - 1;
+  while (last > first && time[last] > arrival_s + 1e-9) --last;
+  return {first, last};
+}
 
 nlohmann::json run_study(const StudyOptions& options) {
   if (options.scenarios.empty()) throw InputError("study", "expected at least one scenario");
   if (options.methods.empty()) throw InputError("--methods", "expected at least one method");
   if (options.trials < 1) throw InputError("--trials", "expected at least one trial");
+  if (options.end_steps < 1) throw InputError("StudyOptions.end_steps", "expected at least one step");
+  if (!(options.alignment_mm > 0) || !std::isfinite(options.alignment_mm))
+    throw InputError("StudyOptions.alignment_mm", "expected a finite distance > 0 (mm)");
   std::vector<Scenario> scenarios;
   for (const auto& file : options.scenarios) {
     Scenario s = load_scenario(file);
@@ -64,11 +107,13 @@ nlohmann::json run_study(const StudyOptions& options) {
     Series series;
     nlohmann::json summary;
     std::string error;
+    Index vertices = 0;  ///< of the tissue carrying the target (else the first tissue)
+    std::ptrdiff_t organ_entry = -1;  ///< series index of the step that punctured the target tissue
   };
   std::vector<Job> jobs;
   for (std::size_t s = 0; s < scenarios.size(); ++s)
     for (ControlMethod m : options.methods)
-      for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}});
+      for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}, 0, -1});
 
   std::atomic<std::size_t> next{0};
   std::atomic<int> done{0};
@@ -83,10 +128,18 @@ nlohmann::json run_study(const StudyOptions& options) {
           if (t.respiration) t.respiration->phase += 2.0 * std::numbers::pi * job.trial / options.trials;
         const std::string backend = options.backend;
         InsertionSimulation simulation(scenario, [backend](const std::string&) { return make_compliance_backend(backend); });
+        for (std::size_t i = 0; i < scenario.tissues.size(); ++i)
+          if (i == 0 || (scenario.trajectory && scenario.tissues[i].name == scenario.trajectory->target_tissue))
+            job.vertices = simulation.tissue_mesh(i).vertices.rows();
         RunOptions run;
         run.out_dir = options.out_dir / "runs" / scenario.name / to_string(job.method) / fmt::format("trial_{}", job.trial);
         run.duration = options.duration;
-        run.on_step = [&job](const StepReport& r, int) {
+        const std::string entry_event =
+            scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
+        run.on_step = [&job, entry_event](const StepReport& r, int) {
+          if (job.organ_entry < 0 && !entry_event.empty())
+            for (const std::string& e : r.events)
+              if (e == entry_event) job.organ_entry = static_cast<std::ptrdiff_t>(job.series.time.size());
           double mm, inv, fe;
           split(r.times, mm, inv, fe);
           job.series.time.push_back(r.time);
@@ -96,8 +149,10 @@ nlohmann::json run_study(const StudyOptions& options) {
           job.series.mm.push_back(mm);
           job.series.inv.push_back(inv);
           job.series.fe.push_back(fe);
+          job.series.constraints.push_back(static_cast<double>(r.constraint_count));
         };
         job.summary = run_insertion(simulation, run);
+        if (job.series.time.empty()) throw Error("the run made no step (duration too short?)");
       } catch (const std::exception& e) {
         job.error = e.what();
       }
@@ -118,18 +173,27 @@ nlohmann::json run_study(const StudyOptions& options) {
       throw Error(fmt::format("study run {} / {} / trial {} failed: {}", scenarios[job.scenario].name, to_string(job.method),
                               job.trial, job.error));
 
-  nlohmann::json summary = {{"trials", options.trials}, {"backend", options.backend}, {"scenarios", nlohmann::json::array()}};
+  nlohmann::json summary = {{"trials", options.trials},
+                            {"backend", options.backend},
+                            {"end_steps", options.end_steps},
+                            {"alignment_mm", options.alignment_mm},
+                            {"scenarios", nlohmann::json::array()}};
   for (std::size_t s = 0; s < scenarios.size(); ++s) {
     nlohmann::json methods = nlohmann::json::array();
+    const double arrival = arrival_time(scenarios[s]);
+    Index vertices = 0;
     for (ControlMethod m : options.methods) {
       std::vector<const Job*> trials;
       for (const Job& job : jobs)
         if (job.scenario == s && job.method == m) trials.push_back(&job);
-      const std::size_t steps = trials.front()->series.time.size();
+      vertices = trials.front()->vertices;
+      // Every trial of a scenario runs the same number of steps (same duration and time step).
+      std::size_t steps = trials.front()->series.time.size();
+      for (const Job* t : trials) steps = std::min(steps, t->series.time.size());
       const std::string csv_name = fmt::format("{}_{}.csv", scenarios[s].name, to_string(m));
       std::ofstream csv = detail::open_output_file(options.out_dir / csv_name);
       csv << "time_s,distance_mm_mean,distance_mm_std,angle_rad_mean,angle_rad_std,mean_von_mises_Pa_mean,"
-             "mean_von_mises_Pa_std,MM_ms_mean,Inv_ms_mean,FE_ms_mean\n";
+             "mean_von_mises_Pa_std,MM_ms_mean,Inv_ms_mean,FE_ms_mean,constraints_mean\n";
       auto stats = [&](std::vector<double> Series::*member, std::size_t k) {
         double mean = 0, sq = 0;
         for (const Job* t : trials) mean += (t->series.*member)[k];
@@ -138,32 +202,73 @@ nlohmann::json run_study(const StudyOptions& options) {
         return std::pair<double, double>{mean, trials.size() > 1 ? std::sqrt(sq / static_cast<double>(trials.size() - 1)) : 0.0};
       };
       double distance_sum = 0;
-      std::vector<double> all_mm, all_inv, all_fe, finals;
       for (std::size_t k = 0; k < steps; ++k) {
         const auto d = stats(&Series::distance_mm, k), a = stats(&Series::angle, k), v = stats(&Series::stress, k);
         const auto mm = stats(&Series::mm, k), inv = stats(&Series::inv, k), fe = stats(&Series::fe, k);
-        csv << fmt::format("{:.4f},{:.6f},{:.6f},{:.6f},{:.6f},{:.6e},{:.6e},{:.3f},{:.3f},{:.3f}\n", trials.front()->series.time[k],
-                           d.first, d.second, a.first, a.second, v.first, v.second, mm.first, inv.first, fe.first);
+        const auto c = stats(&Series::constraints, k);
+        csv << fmt::format("{:.4f},{:.6f},{:.6f},{:.6f},{:.6f},{:.6e},{:.6e},{:.3f},{:.3f},{:.3f},{:.2f}\n", trials.front()->series.time[k],
+                           d.first, d.second, a.first, a.second, v.first, v.second, mm.first, inv.first, fe.first, c.first);
         distance_sum += d.first;
       }
+      std::vector<double> all_mm, all_inv, all_fe, end_mm, end_inv, end_fe, end_total, end_constraints;
+      std::vector<double> finals, final_angles, final_stresses, window_distance, window_angle, window_start, window_end;
+      nlohmann::json per_trial = nlohmann::json::array();
       for (const Job* t : trials) {
-        all_mm.insert(all_mm.end(), t->series.mm.begin(), t->series.mm.end());
-        all_inv.insert(all_inv.end(), t->series.inv.begin(), t->series.inv.end());
-        all_fe.insert(all_fe.end(), t->series.fe.begin(), t->series.fe.end());
-        finals.push_back(t->series.distance_mm.back());
+        const Series& x = t->series;
+        all_mm.insert(all_mm.end(), x.mm.begin(), x.mm.begin() + static_cast<std::ptrdiff_t>(steps));
+        all_inv.insert(all_inv.end(), x.inv.begin(), x.inv.begin() + static_cast<std::ptrdiff_t>(steps));
+        all_fe.insert(all_fe.end(), x.fe.begin(), x.fe.begin() + static_cast<std::ptrdiff_t>(steps));
+        const std::size_t end_first = steps > static_cast<std::size_t>(options.end_steps) ? steps - static_cast<std::size_t>(options.end_steps) : 0;
+        for (std::size_t k = end_first; k < steps; ++k) {
+          end_mm.push_back(x.mm[k]), end_inv.push_back(x.inv[k]), end_fe.push_back(x.fe[k]);
+          end_total.push_back(x.mm[k] + x.inv[k] + x.fe[k]);
+          end_constraints.push_back(x.constraints[k]);
+        }
+        const std::vector<double> time(x.time.begin(), x.time.begin() + static_cast<std::ptrdiff_t>(steps));
+        const std::vector<double> distance(x.distance_mm.begin(), x.distance_mm.begin() + static_cast<std::ptrdiff_t>(steps));
+        const auto [first, last] = collection_window(time, distance, options.alignment_mm, arrival, t->organ_entry);
+        finals.push_back(x.distance_mm[steps - 1]);
+        final_angles.push_back(x.angle[steps - 1]);
+        final_stresses.push_back(x.stress[steps - 1]);
+        window_distance.push_back(mean_of(x.distance_mm, first, last));
+        window_angle.push_back(mean_of(x.angle, first, last));
+        window_start.push_back(x.time[first]);
+        window_end.push_back(x.time[last]);
+        per_trial.push_back({{"trial", t->trial},
+                             {"final_distance_mm", finals.back()},
+                             {"final_angle_rad", final_angles.back()},
+                             {"final_mean_von_mises_Pa", final_stresses.back()},
+                             {"window_s", {x.time[first], x.time[last]}},
+                             {"window_mean_distance_mm", window_distance.back()},
+                             {"window_mean_angle_rad", window_angle.back()},
+                             {"max_distance_mm_in_window", *std::max_element(x.distance_mm.begin() + static_cast<std::ptrdiff_t>(first),
+                                                                              x.distance_mm.begin() + static_cast<std::ptrdiff_t>(last) + 1)}});
       }
-      const auto final_angle = stats(&Series::angle, steps - 1), final_stress = stats(&Series::stress, steps - 1);
-      const auto final_distance = stats(&Series::distance_mm, steps - 1);
       methods.push_back({{"method", to_string(m)},
                          {"aggregate_csv", csv_name},
                          {"steps", steps},
-                         {"final_distance_mm", {{"mean", final_distance.first}, {"std", final_distance.second}}},
+                         {"final_distance_mm", mean_std(finals)},
                          {"mean_distance_mm", steps ? distance_sum / static_cast<double>(steps) : 0.0},
-                         {"final_angle_rad", {{"mean", final_angle.first}, {"std", final_angle.second}}},
-                         {"final_mean_von_mises_Pa", {{"mean", final_stress.first}, {"std", final_stress.second}}},
-                         {"step_ms_p50", {{"MM", median(all_mm)}, {"Inv", median(all_inv)}, {"FE", median(all_fe)}}}});
+                         {"window_mean_distance_mm", mean_std(window_distance)},
+                         {"window_mean_angle_rad", mean_std(window_angle)},
+                         {"window_start_s", mean_std(window_start)},
+                         {"window_end_s", mean_std(window_end)},
+                         {"final_angle_rad", mean_std(final_angles)},
+                         {"final_mean_von_mises_Pa", mean_std(final_stresses)},
+                         {"step_ms_p50", {{"MM", median(all_mm)}, {"Inv", median(all_inv)}, {"FE", median(all_fe)}}},
+                         {"step_ms_end_p50",
+                          {{"MM", median(end_mm)},
+                           {"Inv", median(end_inv)},
+                           {"FE", median(end_fe)},
+                           {"total", median(end_total)},
+                           {"constraints", median(end_constraints)}}},
+                         {"per_trial", per_trial}});
     }
-    summary["scenarios"].push_back({{"name", scenarios[s].name}, {"file", options.scenarios[s].string()}, {"methods", methods}});
+    summary["scenarios"].push_back({{"name", scenarios[s].name},
+                                    {"file", options.scenarios[s].string()},
+                                    {"vertices", vertices},
+                                    {"arrival_s", std::isfinite(arrival) ? nlohmann::json(arrival) : nlohmann::json(nullptr)},
+                                    {"methods", methods}});
   }
   std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
 
@@ -174,7 +279,7 @@ nlohmann::json run_study(const StudyOptions& options) {
                                             (options.out_dir / "plot_study.log").string());
     if (std::system(command.c_str()) != 0)
       throw Error("plotting failed (needs /usr/bin/python3 with matplotlib): see " + (options.out_dir / "plot_study.log").string());
-    summary["figures"] = {"timing.png"};
+    summary["figures"] = {"timing.png", "end_errors.png"};
     for (const Scenario& s : scenarios) summary["figures"].push_back(s.name + "_errors.png");
     std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
   }

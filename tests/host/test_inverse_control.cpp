@@ -4,6 +4,8 @@
 
 #include <cmath>
 
+#include <Eigen/SparseCholesky>
+
 #include "isoneedle/core/error.hpp"
 
 #include "isoneedle/host/insertion_simulation.hpp"
@@ -15,15 +17,10 @@ namespace {
 using test::block_scenario;
 using test::scratch_dir;
 
-/// The block scenario with a controller: the target is 12 mm deep on the axis, off-centre so the
-/// angles are not at their non-differentiable zero, carried by the gel.
+/// The block scenario with a controller (test::controlled_block_scenario): the target is 12 mm
+/// deep, off-centre so the angles are not at their non-differentiable zero, carried by the gel.
 Scenario controlled(const std::string& name, ControlMethod method, double lateral = 0.6e-3) {
-  Scenario s = block_scenario(scratch_dir(name));
-  s.control.method = method;
-  s.trajectory->points = {Vec3(0, 0, 0), Vec3(lateral, 0, -0.012)};
-  s.trajectory->target_speed = 0;
-  s.trajectory->target_tissue = "gel";
-  return s;
+  return test::controlled_block_scenario(scratch_dir(name), method, lateral);
 }
 
 TEST(InverseControl, IsolatedObjectivesGiveTheReprojectionJacobian) {
@@ -132,6 +129,33 @@ TEST(InverseControl, ANonFiniteCommandIsRefusedAndChangesNothing) {
   EXPECT_THROW(sim.command_end_effector(Vec3::Zero(), Vec3(0, INFINITY, 0)), InputError);
   EXPECT_TRUE((sim.needle().state().positions.array() == before.array()).all());
   EXPECT_EQ(sim.step_count(), 1);
+}
+
+TEST(InverseControl, TheStepSystemCarriesTheIsolatedObjectiveCompliance) {
+  // W_O = H_O A⁻¹ Hᵀ per object (paper eq. (8)), with the controller on and off.
+  for (ControlMethod method : {ControlMethod::iso, ControlMethod::none}) {
+    InsertionSimulation sim(controlled(std::string("system_") + to_string(method), method));
+    for (int k = 0; k < 30; ++k) sim.step();
+    StepSystem system;
+    const StepReport& r = sim.step(&system);
+    ASSERT_GT(r.tip_rows, 0);
+    ASSERT_EQ(system.H_O.size(), system.A.size());
+    ASSERT_EQ(system.W_O.size(), system.A.size());
+    int checked = 0;
+    for (std::size_t o = 0; o < system.A.size(); ++o) {
+      ASSERT_EQ(system.W_O[o].rows(), system.H_O[o].rows());
+      ASSERT_EQ(system.W_O[o].cols(), r.constraint_count);
+      if (system.H_O[o].rows() == 0 || system.H[o].nonZeros() == 0) continue;
+      Eigen::SimplicialLDLT<SparseMatrix> ldlt(system.A[o]);
+      ASSERT_EQ(ldlt.info(), Eigen::Success);
+      const MatrixX Ht = MatrixX(system.H[o]).transpose();
+      const MatrixX reference = MatrixX(system.H_O[o]) * MatrixX(ldlt.solve(Ht));
+      ASSERT_GT(reference.norm(), 0);
+      EXPECT_LT((system.W_O[o] - reference).norm(), 1e-9 * reference.norm()) << system.object_names[o];
+      ++checked;
+    }
+    EXPECT_EQ(checked, 2) << "needle and the gel (tumour point) carry objective DOFs";
+  }
 }
 
 }  // namespace

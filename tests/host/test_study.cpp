@@ -3,6 +3,9 @@
 
 #include <filesystem>
 #include <fstream>
+#include <limits>
+#include <utility>
+#include <vector>
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/study.hpp"
@@ -45,10 +48,38 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
     for (std::string line; std::getline(csv, line);) ++lines;
     EXPECT_EQ(lines, 11);
   }
-  for (const char* f : {"summary.json", "timing.png", "gel_curve_errors.png", "runs/gel_curve/iso/trial_1/steps.csv",
-                        "runs/gel_curve/virtual/trial_0/summary.json"})
+  // The gel block's vertex count (Fig. 7's x axis) and the end-of-insertion timing (Table I).
+  EXPECT_EQ(s["scenarios"][0]["vertices"].get<int>(), 2048);
+  EXPECT_NEAR(s["scenarios"][0]["arrival_s"].get<double>(), 30.0, 0.05) << "75 mm at 2.5 mm/s";
+  for (const auto& m : methods) {
+    const auto& end = m["step_ms_end_p50"];
+    EXPECT_GT(end["MM"].get<double>(), 0.0);
+    EXPECT_NEAR(end["total"].get<double>(), end["MM"].get<double>() + end["Inv"].get<double>() + end["FE"].get<double>(),
+                0.5 * end["total"].get<double>());
+    ASSERT_EQ(m["per_trial"].size(), 2u);
+    EXPECT_EQ(m["per_trial"][0]["final_distance_mm"].get<double>(), m["per_trial"][1]["final_distance_mm"].get<double>());
+    EXPECT_EQ(m["window_mean_distance_mm"]["std"].get<double>(), 0.0);
+    EXPECT_LE(m["window_start_s"]["mean"].get<double>(), m["window_end_s"]["mean"].get<double>());
+  }
+  for (const char* f : {"summary.json", "timing.png", "timing.csv", "end_errors.png", "gel_curve_errors.png",
+                        "runs/gel_curve/iso/trial_1/steps.csv", "runs/gel_curve/virtual/trial_0/summary.json"})
     EXPECT_TRUE(fs::exists(out / f)) << f;
   EXPECT_GT(fs::file_size(out / "timing.png"), 1000u);
+}
+
+TEST(Study, CollectionWindowRunsFromAlignmentToArrival) {
+  const std::vector<double> time{0.02, 0.04, 0.06, 0.08, 0.10, 0.12};
+  const std::vector<double> distance{4.0, 2.0, 0.9, 0.5, 1.5, 0.7};
+  // Aligned at the first step within 1 mm (index 2), even if it drifts out again later.
+  EXPECT_EQ(collection_window(time, distance, 1.0, 0.09), (std::pair<std::size_t, std::size_t>{2, 3}));
+  EXPECT_EQ(collection_window(time, distance, 1.0, std::numeric_limits<double>::infinity()),
+            (std::pair<std::size_t, std::size_t>{2, 5}));
+  // Never aligned: the whole run; arrival before alignment: the window is the aligned step alone.
+  EXPECT_EQ(collection_window(time, distance, 0.1, 1.0), (std::pair<std::size_t, std::size_t>{0, 5}));
+  EXPECT_EQ(collection_window(time, distance, 1.0, 0.01), (std::pair<std::size_t, std::size_t>{2, 2}));
+  // With the step at which the tip entered the organ, the window starts there, aligned or not.
+  EXPECT_EQ(collection_window(time, distance, 1.0, 0.11, 1), (std::pair<std::size_t, std::size_t>{1, 4}));
+  EXPECT_EQ(collection_window(time, distance, 1.0, 1.0, 0), (std::pair<std::size_t, std::size_t>{0, 5}));
 }
 
 TEST(Study, RejectsBadOptionsBeforeRunning) {
@@ -59,6 +90,12 @@ TEST(Study, RejectsBadOptionsBeforeRunning) {
   options.trials = 0;
   EXPECT_THROW(run_study(options), InputError);
   options.trials = 1;
+  options.end_steps = 0;
+  EXPECT_THROW(run_study(options), InputError);
+  options.end_steps = 25;
+  options.alignment_mm = 0.0;
+  EXPECT_THROW(run_study(options), InputError);
+  options.alignment_mm = 1.0;
   options.backend = "quantum";
   EXPECT_THROW(run_study(options), InputError);
   EXPECT_FALSE(fs::exists(options.out_dir / "summary.json"));

@@ -1,5 +1,6 @@
 # package.find_package_embed: installs the current build into a fresh prefix, then configures,
-# builds and runs examples/embed against it as an outside project would (find_package CONFIG).
+# builds and runs examples/embed against it as an outside project would (find_package CONFIG):
+# a closed-loop insertion (ControlLoop, inverse controller) driving a simulated robot at 50 Hz.
 # Run with: cmake -DSOURCE_DIR=<repo> -DBINARY_DIR=<build> -DWORK_DIR=<scratch> [-DGENERATOR=..]
 #   [-DCXX_COMPILER=..] [-DBUILD_TYPE=..] [-DPERIODS=50] -P run_embed_test.cmake
 foreach(var SOURCE_DIR BINARY_DIR WORK_DIR)
@@ -33,7 +34,7 @@ file(GLOB_RECURSE config_file ${prefix}/*/isoneedleConfig.cmake)
 if(NOT config_file)
   message(FATAL_ERROR "no isoneedleConfig.cmake under ${prefix}")
 endif()
-set(scenario ${prefix}/share/isoneedle/scenarios/gel_straight.jsonc)
+set(scenario ${prefix}/share/isoneedle/scenarios/gel_curve.jsonc)
 if(NOT EXISTS ${scenario})
   message(FATAL_ERROR "the install has no shipped scenario ${scenario}")
 endif()
@@ -61,4 +62,12 @@ run_step("run embed" ${embed_exe} ${scenario} ${PERIODS})
 if(NOT step_output MATCHES "tip advanced ([0-9.]+) mm in ${PERIODS} periods")
   message(FATAL_ERROR "unexpected output of embed:\n${step_output}")
 endif()
-message(STATUS "embed: tip advanced ${CMAKE_MATCH_1} mm in ${PERIODS} periods")
+set(advanced ${CMAKE_MATCH_1})
+# The timing statistics of the facade are printed, with every update counted.
+if(NOT step_output MATCHES "update time p50 [0-9.]+ ms, p99 [0-9.]+ ms, max [0-9.]+ ms; [0-9]+ of ${PERIODS} over")
+  message(FATAL_ERROR "embed printed no timing statistics over ${PERIODS} updates:\n${step_output}")
+endif()
+if(NOT step_output MATCHES "tip-target error ([0-9.]+) mm -> ([0-9.]+) mm")
+  message(FATAL_ERROR "embed printed no tip-target error:\n${step_output}")
+endif()
+message(STATUS "embed: tip advanced ${advanced} mm in ${PERIODS} periods, tip-target ${CMAKE_MATCH_1} -> ${CMAKE_MATCH_2} mm")

@@ -90,4 +90,15 @@ inline Scenario block_scenario(const fs::path& dir, const Quat& rotation = Quat:
   return s;
 }
 
+/// The block scenario with a controller: the target is 12 mm deep, `lateral` m off the axis so the
+/// angles are not at their non-differentiable zero, carried by the gel (a material point).
+inline Scenario controlled_block_scenario(const fs::path& dir, ControlMethod method, double lateral = 0.6e-3) {
+  Scenario s = block_scenario(dir);
+  s.control.method = method;
+  s.trajectory->points = {Vec3(0, 0, 0), Vec3(lateral, 0, -0.012)};
+  s.trajectory->target_speed = 0;
+  s.trajectory->target_tissue = "gel";
+  return s;
+}
+
 }  // namespace isoneedle::host::test

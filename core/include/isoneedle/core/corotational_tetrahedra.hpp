@@ -76,6 +76,8 @@ public:
   Mat3 element_stress(const ObjectState& state, Index e) const;
   /// von Mises stress (Pa) of `element_stress` for every element, `#T` entries.
   VectorX element_von_mises(const ObjectState& state) const;
+  /// Same, into `out` (resized to `#T` only if its size differs: no allocation per step).
+  void element_von_mises(const ObjectState& state, VectorX& out) const;
 
   TetrahedronTangent tangent() const { return m_tangent; }
   void set_tangent(TetrahedronTangent tangent) { m_tangent = tangent; }

@@ -6,8 +6,10 @@
 ///
 /// EE pose increments ΔX are 6-vectors (translation m, rotation vector rad), DESIGN.md §2.
 #include <Eigen/Core>
+#include <Eigen/QR>
 #include <functional>
 
+#include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/core/types.hpp"
 
@@ -73,6 +75,34 @@ ObjectiveJacobian central_difference_jacobian(const std::function<VectorX(const 
 /// ContractViolation.
 Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters);
 
+/// Storage reused by the allocation-free overloads of central_difference_jacobian and
+/// damped_least_squares_step (real-time hygiene: sized on the first call, then no heap allocation
+/// while the objective count stays the same). One workspace per thread; its contents are scratch.
+struct InverseStepWorkspace {
+  VectorX minus, plus;  ///< E(X − ΔX_j), E(X + ΔX_j)
+  MatrixX stacked;      ///< [W_e J W_x⁻¹; √α I], `(m + 6) by 6`
+  VectorX rhs, c;       ///< [−W_e e; 0] and Qᵀ rhs, `m + 6`
+  VectorX weights;      ///< W_e diagonal, `m`
+  /// The decomposition of `stacked`; derived only to reach Z* (used for a rank-deficient J, α = 0).
+  struct Decomposition : Eigen::CompleteOrthogonalDecomposition<MatrixX> {
+    using Eigen::CompleteOrthogonalDecomposition<MatrixX>::applyZAdjointOnTheLeftInPlace;
+  } decomposition;
+};
+
+/// As central_difference_jacobian above, allocation-free: `objectives_into(dX, out)` writes E at
+/// X ⊕ dX into `out` (a VectorX reused from call to call), `J` (`m by 6`) is written in place. Same
+/// calls in the same order and the same arithmetic, so J is bit-for-bit the other overload's.
+template <class ObjectivesInto>
+void central_difference_jacobian(ObjectivesInto&& objectives_into, const Vec6& perturbation, MatrixX& J,
+                                 InverseStepWorkspace& workspace);
+
+/// As damped_least_squares_step above (the same stacked system and complete orthogonal
+/// decomposition; Qᵀ is applied reflector by reflector, so ΔX equals the other overload's up to
+/// rounding), with its matrices in `workspace`: no heap allocation once the objective count has
+/// been seen.
+Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters,
+                               InverseStepWorkspace& workspace);
+
 /// EE rate limits (paper §IV: 50 mm/s and 0.2 rad/s).
 struct RateLimits {
   double linear = 0.05;  ///< m/s, > 0 (+∞: none)
@@ -85,5 +115,25 @@ struct RateLimits {
 /// the weighted linearized error, which scaling the two parts separately would not guarantee).
 /// *saturated (if not null) is set to c < 1. InputError for bad limits, h or a non-finite ΔX.
 Vec6 saturate(const Vec6& dX, const RateLimits& limits, double h, bool* saturated = nullptr);
+
+// ---- template definitions ------------------------------------------------------------------
+
+/// Throws InputError "perturbation" unless every entry is finite and > 0.
+void check_perturbation(const Vec6& perturbation);
+
+template <class ObjectivesInto>
+void central_difference_jacobian(ObjectivesInto&& objectives_into, const Vec6& perturbation, MatrixX& J,
+                                 InverseStepWorkspace& workspace) {
+  check_perturbation(perturbation);
+  for (int j = 0; j < 6; ++j) {
+    const Vec6 dX = perturbation[j] * Vec6::Unit(j);
+    objectives_into(Vec6(-dX), workspace.minus);
+    objectives_into(dX, workspace.plus);
+    ISONEEDLE_ASSERT(workspace.minus.size() == workspace.plus.size(), "objectives_into returned different sizes");
+    if (j == 0) J.resize(workspace.plus.size(), 6);
+    ISONEEDLE_ASSERT(workspace.plus.size() == J.rows(), "objectives_into returned different sizes");
+    J.col(j) = (workspace.plus - workspace.minus) / (2.0 * perturbation[j]);
+  }
+}
 
 }  // namespace isoneedle

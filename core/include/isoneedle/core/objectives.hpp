@@ -93,6 +93,8 @@ std::pair<Vec3, Vec3> angle_axes(const Vec3& reference, const Vec3& tangent);
 /// (tip = tip_previous, base = base_next, p_entry = base, o = 0) or fewer than 2 needle nodes when
 /// the RCM is active.
 VectorX evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set);
+/// Same, into `e` (resized only when its size differs: no allocation per step).
+void evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set, VectorX& e);
 
 /// Layout of the position vector y of linearized_objective_jacobian: 8 blocks of 3 (x, y, z), 24 in all.
 ///   [tip | tip_previous | base | base_next | rcm_a | rcm_b | target | rcm_point]

@@ -20,6 +20,9 @@ struct RunOptions {
   /// The backends the simulation was made with, reported in summary.json ("backends": per object,
   /// the worst Vulkan-vs-CPU differences of `checked`, the reason of a fallback); may be null.
   const BackendSet* backends = nullptr;
+  /// If set, called instead of simulation.step() (e.g. DirectInverseSimulation::step, whose direct
+  /// simulation is the `simulation` passed to run_insertion); may be empty.
+  std::function<const StepReport&()> step;
 };
 
 /// Runs `simulation` for the duration and writes into `out_dir`:

@@ -64,6 +64,19 @@ struct StepSystem {
   VectorX delta;                ///< `m`
   MatrixX W;                    ///< `m by m`
   VectorX lambda;               ///< `m`, N
+  /// Isolated objective constraints (paper §III-B, eq. (8)): per object, the selector H_O
+  /// (`#objective DOFs by #dofs`, 0 rows for an object no objective reads) and W_O = H_O A⁻¹ Hᵀ
+  /// (`#objective DOFs by m`, m/N). Filled whenever a system is requested, controller on or off.
+  std::vector<SparseMatrix> H_O;
+  std::vector<MatrixX> W_O;  ///< per object, H_O A⁻¹ Hᵀ
+};
+
+/// The pose of the end effector, which rigidly holds the needle base node (DESIGN.md §4): the base
+/// node's position (m, world) and its frame's orientation (unit quaternion, world ← node frame;
+/// the node frame's x axis is the needle axis at the base, core/needle.hpp).
+struct EndEffectorPose {
+  Vec3 position = Vec3::Zero();
+  Quat orientation = Quat::Identity();
 };
 
 /// Creates a compliance backend for one object (the CPU reference by default).
@@ -87,6 +100,35 @@ public:
   /// saturated to the robot's rate limits. Replaces the open-loop insertion of the scenario
   /// for that step. Throws InputError for a non-finite command (nothing is changed then).
   void command_end_effector(const Vec3& translation, const Vec3& rotation);
+
+  /// The end effector's increment for the next step, applied the way Algorithm 1 line 14 applies
+  /// the controller's own command: collision and constraint rows are built with the base where it
+  /// is at the start of the step, then the free motion and δ are updated linearly,
+  /// dx_free += G ΔX, δ −= H G ΔX with G = A⁻¹ ∂b/∂u (DESIGN.md §6). This is how the direct
+  /// simulation receives the inverse simulation's command (DirectInverseSimulation) and reproduces
+  /// the in-step controller exactly. Translation m, rotation vector rad (world), rate-limited like
+  /// command_end_effector. Throws InputError for a non-finite command (nothing is changed then).
+  void command_end_effector_in_step(const Vec3& translation, const Vec3& rotation);
+
+  /// The current end-effector pose (= the needle base node's pose), at the end of the last step.
+  EndEffectorPose end_effector_pose() const;
+
+  /// A measured robot pose that replaces the simulated base pose: the increment from the current
+  /// pose to `measured` (translation p_m − p, rotation vector log(q_m q⁻¹), world frame) is applied
+  /// as the base's prescribed motion of the next step, in addition to any command, and is NOT
+  /// rate-limited (it is a measurement, not a request). A later call before the step replaces it.
+  /// Throws InputError (state unchanged) for non-finite values or |‖q‖ − 1| > 1e-6.
+  void set_end_effector_pose(const EndEffectorPose& measured);
+
+  /// Makes this simulation the replica of `direct` (paper §III: the inverse simulation is a copy
+  /// of the direct one): copies everything that defines the state at the start of a step —
+  /// positions, orientations and velocities of every object, puncture flags, coupling points,
+  /// tip anchors and travel since the last coupling point, the skin entry point, pending commands
+  /// and measured EE increment, open-loop insertion progress, time, step count, the last report and
+  /// the warm-start λ. Both must be built from the same scenario geometry (same objects and node
+  /// counts; the control section and compliance backends may differ). Throws InputError otherwise
+  /// (nothing is changed then).
+  void copy_state_from(const InsertionSimulation& direct);
 
   double time() const { return m_time; }
   int step_count() const { return m_step; }
@@ -112,6 +154,8 @@ private:
   /// perturbations of the end-effector pose, the damped least-squares command, and its effect on
   /// the needle's free motion and on δ.
   void run_inverse_loop(const MatrixX& W, StepReport& report);
+  /// Algorithm 1 line 14 for a received command (command_end_effector_in_step).
+  void apply_command_in_step(const Vec6& command);
 
   struct Impl;
   std::unique_ptr<Impl> m_impl;

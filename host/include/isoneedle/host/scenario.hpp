@@ -14,6 +14,7 @@
 #include "isoneedle/core/needle.hpp"
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/core/types.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
 
 namespace isoneedle::host {
 
@@ -143,6 +144,10 @@ struct Scenario {
   ConstraintSolverSpec solver;
   ControlSpec control;
   OutputSpec output;
+  /// CHOLMOD factor of every object (top-level "factorization": "auto" | "simplicial" |
+  /// "supernodal"; docs/scenario.md, docs/factorization.md). simplicial_ldlt makes a step
+  /// allocation-free after warm-up; the supernodal path allocates an OpenMP team per step.
+  FactorKind factorization = FactorKind::automatic;
 };
 
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths

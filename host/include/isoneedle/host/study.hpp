@@ -1,9 +1,11 @@
 #pragma once
 /// Simulated insertion studies: scenarios × methods × trials (trials differ by respiration phase),
-/// run in parallel, aggregated per time step, plotted (the paper's experiments, §IV–V).
+/// run in parallel, aggregated per time step, plotted (the paper's experiments, §IV–V; docs/RESULTS.md).
 #include <filesystem>
 #include <functional>
+#include <cstddef>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -21,6 +23,13 @@ struct StudyOptions {
   std::string backend = "cpu"; ///< compliance backend of every run
   std::filesystem::path out_dir;
   bool plots = true;           ///< call scripts/plot_study.py (Debian python3-matplotlib)
+  /// Steps at the end of each run over which the "end of insertion" step time is taken (paper
+  /// Table I: timing at the maximum constraint count), ≥ 1.
+  int end_steps = 25;
+  /// mm, > 0: without a target tissue, the data-collection window starts at "alignment", the first
+  /// step whose tip–target distance is at most this (the paper collects data from alignment to
+  /// arrival, §IV); with one, at the puncture of that tissue (collection_window).
+  double alignment_mm = 1.0;
   /// Called (from worker threads, serialized) after each finished run: done, total.
   std::function<void(int done, int total)> on_progress;
 };
@@ -29,11 +38,26 @@ struct StudyOptions {
 ///   runs/<scenario>/<method>/trial_<k>/{steps.csv, summary.json}   one run each
 ///   <scenario>_<method>.csv     mean and standard deviation over trials, per step:
 ///                               time_s, distance_mm (mean, std), angle_rad, mean_von_mises_Pa,
-///                               and the phase times MM / Inv / FE (Algorithm 1 lines 1–4 / 6–12 / 15–17)
-///   summary.json                per scenario and method: final and mean errors, stress, step times
-///                               and their MM / Inv / FE split (p50 over steps and trials)
-///   *.png                       distance / angle / stress vs time per method, timing split (when plots)
+///                               the phase times MM / Inv / FE (Algorithm 1 lines 1–4 / 6–12 / 15–17)
+///                               and the constraint count
+///   summary.json                per scenario (name, file, liver/tissue vertex count) and method:
+///                               final and mean errors (whole run and the window from alignment to
+///                               arrival of the target at the end of its trajectory), per-trial values,
+///                               stress, step times and their MM / Inv / FE split (p50 over all steps,
+///                               and p50 over the last `end_steps` steps: "end of insertion")
+///   *.png                       distance / angle / stress vs time per method (Fig. 6, 8), end-of-
+///                               insertion errors per mesh size (Fig. 7), timing split (Table I)
 /// Returns the summary. Throws InputError for bad options or scenarios (before any run starts).
 nlohmann::json run_study(const StudyOptions& options);
+
+/// The data-collection window of one run (paper §IV: "from alignment to arrival"), in step indices
+/// [first, last] of `distance_mm` (per-step tip–target distance, mm; `time` s, same size, > 0 steps):
+/// first = `organ_entry` when ≥ 0 (the step at which the tip punctured the tissue carrying the target:
+/// before it, in the liver scenarios, the tip sits in the skin and cannot follow a target that
+/// respiration moves sideways), else the first step with distance ≤ alignment_mm (0 if none);
+/// last = the last step with time ≤ arrival_s (the target reaches the end of its trajectory; +∞: the
+/// last step), never < first.
+std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>& time, const std::vector<double>& distance_mm,
+                                                      double alignment_mm, double arrival_s, std::ptrdiff_t organ_entry = -1);
 
 }  // namespace isoneedle::host

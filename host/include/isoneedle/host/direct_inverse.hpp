@@ -1,0 +1,54 @@
+#pragma once
+/// Direct and inverse simulation (paper §III; DESIGN.md §7): the direct simulation is the world
+/// (organs, skin, respiration, needle), the inverse simulation is its replica that computes the
+/// commands. Each step the state is copied direct → inverse, the inverse runs Algorithm 1 and its
+/// command goes back to the direct simulation, which steps with its controller off.
+/// docs/inverse_control.md ("Direct and inverse simulation").
+#include <memory>
+
+#include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/scenario.hpp"
+
+namespace isoneedle::host {
+
+class DirectInverseSimulation {
+public:
+  /// Builds both simulations from `scenario`: the direct one with its controller off
+  /// (control.method = none) and `direct_backends`, the inverse one with the scenario's controller
+  /// and `inverse_backends` (each empty: the CPU reference). The two may use different compliance
+  /// backends (e.g. Vulkan for the inverse, the CPU for the world). Throws InputError if the
+  /// scenario has no controller (control.method = none) or no trajectory, or for bad meshes.
+  explicit DirectInverseSimulation(const Scenario& scenario, ComplianceBackendFactory direct_backends = {},
+                                   ComplianceBackendFactory inverse_backends = {});
+
+  /// One control step: inverse.copy_state_from(direct); the inverse steps with its controller
+  /// (Algorithm 1 lines 1–14) and its report's command ΔX (m, rad, saturated) is the command;
+  /// direct.command_end_effector_in_step(ΔX); the direct steps. Returns the direct's report with
+  /// the inverse's objectives, objective Jacobian (`#objectives by 6`), cross-check Jacobian,
+  /// command and saturation flag, and the inverse's whole step time in times.inverse (ms).
+  /// With identical backends the trajectory equals the in-step controller's (InsertionSimulation
+  /// with the same controller) to rounding. If `system` is given, the direct step's matrices.
+  const StepReport& step(StepSystem* system = nullptr);
+
+  /// A measured robot pose for the next step, given to the world (InsertionSimulation::
+  /// set_end_effector_pose); the inverse receives it with the state copy. Throws as that does.
+  void set_end_effector_pose(const EndEffectorPose& measured) { m_direct->set_end_effector_pose(measured); }
+
+  InsertionSimulation& direct() { return *m_direct; }
+  const InsertionSimulation& direct() const { return *m_direct; }
+  InsertionSimulation& inverse() { return *m_inverse; }
+  const InsertionSimulation& inverse() const { return *m_inverse; }
+  /// The combined report of the last step (as returned by step()).
+  const StepReport& last_report() const { return m_report; }
+
+private:
+  std::unique_ptr<InsertionSimulation> m_direct;
+  std::unique_ptr<InsertionSimulation> m_inverse;
+  StepReport m_report;
+};
+
+/// The scenario of the direct simulation of a replica pair: `scenario` with its controller off
+/// (control.method and control.cross_check = none); all else unchanged.
+Scenario direct_scenario(const Scenario& scenario);
+
+}  // namespace isoneedle::host

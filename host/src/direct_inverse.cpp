@@ -1,0 +1,47 @@
+#include "isoneedle/host/direct_inverse.hpp"
+
+#include "isoneedle/core/error.hpp"
+
+namespace isoneedle::host {
+
+Scenario direct_scenario(const Scenario& scenario) {
+  Scenario direct = scenario;
+  direct.control.method = ControlMethod::none;
+  direct.control.cross_check = ControlMethod::none;
+  return direct;
+}
+
+namespace {
+const Scenario& checked(const Scenario& scenario) {
+  const std::string where = scenario.source.filename().string() + ":/control";
+  if (scenario.control.method == ControlMethod::none)
+    throw InputError(where, "the direct/inverse replica needs a controller (method iso, virtual or reprojection)");
+  if (!scenario.trajectory) throw InputError(where, "the scenario has no trajectory for the controller to follow");
+  return scenario;
+}
+}  // namespace
+
+DirectInverseSimulation::DirectInverseSimulation(const Scenario& scenario, ComplianceBackendFactory direct_backends,
+                                                 ComplianceBackendFactory inverse_backends)
+    : m_direct(std::make_unique<InsertionSimulation>(direct_scenario(checked(scenario)), std::move(direct_backends))),
+      m_inverse(std::make_unique<InsertionSimulation>(scenario, std::move(inverse_backends))) {}
+
+const StepReport& DirectInverseSimulation::step(StepSystem* system) {
+  // The replica starts the step where the world is (paper §III: the tissue state is copied from
+  // the direct to the inverse simulation every step), then computes the command.
+  m_inverse->copy_state_from(*m_direct);
+  const StepReport& inverse = m_inverse->step();
+  const Vec6 command = inverse.command;
+  m_direct->command_end_effector_in_step(command.head<3>(), command.tail<3>());
+  StepReport report = m_direct->step(system);
+  report.objectives = inverse.objectives;
+  report.objective_jacobian = inverse.objective_jacobian;
+  report.cross_check_jacobian = inverse.cross_check_jacobian;
+  report.command = command;
+  report.command_saturated = inverse.command_saturated;
+  report.times.inverse = inverse.times.total();
+  m_report = std::move(report);
+  return m_report;
+}
+
+}  // namespace isoneedle::host

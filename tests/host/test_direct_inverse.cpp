@@ -1,0 +1,260 @@
+// Direct and inverse simulation (paper §III): the replica, copy_state_from, the end-effector pose,
+// and each objective's derivative against finite differences of the full simulation step.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+
+#include "isoneedle/core/checked_compliance_backend.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/core/objectives.hpp"
+#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/host/direct_inverse.hpp"
+#include "isoneedle/host/insertion_simulation.hpp"
+#include "support/insertion_scenarios.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+using test::block_scenario;
+using test::controlled_block_scenario;
+using test::scratch_dir;
+
+/// A CPU backend that counts its compute() calls (which simulation used which backend).
+class CountingBackend final : public ComplianceBackend {
+public:
+  explicit CountingBackend(std::shared_ptr<std::atomic<int>> calls) : m_calls(std::move(calls)) {}
+  std::string name() const override { return "counting-cpu"; }
+  void set_factor(const SparseFactor& factor) override { m_cpu.set_factor(factor); }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
+    ++*m_calls;
+    m_cpu.compute(H, H_O, W, W_O);
+  }
+
+private:
+  CpuComplianceBackend m_cpu;
+  std::shared_ptr<std::atomic<int>> m_calls;
+};
+
+TEST(DirectInverse, TheReplicaGivesTheInStepControllersTrajectory) {
+  // Same backends: copying the state, computing the command in the replica and applying it to the
+  // world within its step is the in-step controller, to rounding (through puncture and coupling).
+  const Scenario s = controlled_block_scenario(scratch_dir("replica_same"), ControlMethod::iso);
+  InsertionSimulation in_step(s);
+  DirectInverseSimulation replica(s);
+  double worst = 0;
+  int constrained = 0;
+  for (int k = 0; k < 40; ++k) {
+    const StepReport& a = in_step.step();
+    const StepReport& b = replica.step();
+    ASSERT_EQ(a.constraint_count, b.constraint_count) << "step " << a.step;
+    worst = std::max(worst, (a.tip - b.tip).norm());
+    EXPECT_LT((a.tip - b.tip).norm(), 1e-9) << "step " << a.step;
+    EXPECT_LT((a.command - b.command).norm(), 1e-9) << "step " << a.step;
+    EXPECT_LT((a.objective_jacobian - b.objective_jacobian).norm(), 1e-9 * (1 + a.objective_jacobian.norm())) << "step " << a.step;
+    EXPECT_EQ(b.step, a.step);
+    EXPECT_NEAR(b.time, a.time, 1e-15);
+    constrained += a.tip_rows > 0;
+  }
+  EXPECT_GT(constrained, 10) << "the comparison must include steps with the tip in the gel";
+  EXPECT_TRUE(replica.direct().tissue_punctured(0));
+  EXPECT_LT((in_step.needle().state().positions - replica.direct().needle().state().positions).norm(), 1e-9);
+  EXPECT_LT((in_step.tissue(0).state().positions - replica.direct().tissue(0).state().positions).norm(), 1e-9);
+  std::printf("replica vs in-step: max tip difference %.3e m over 40 steps\n", worst);
+}
+
+TEST(DirectInverse, TheInverseMayRunOnAnotherBackend) {
+  const Scenario s = controlled_block_scenario(scratch_dir("replica_backend"), ControlMethod::iso);
+  auto direct_calls = std::make_shared<std::atomic<int>>(0);
+  auto inverse_calls = std::make_shared<std::atomic<int>>(0);
+  CheckedComplianceBackend* checked = nullptr;
+  DirectInverseSimulation replica(
+      s, [&](const std::string&) { return std::make_unique<CountingBackend>(direct_calls); },
+      [&](const std::string& object) -> std::unique_ptr<ComplianceBackend> {
+        // A cross-checking decorator over two CPU instances and the counting one for the rest.
+        if (object == "needle") {
+          auto b = std::make_unique<CheckedComplianceBackend>(std::make_unique<CountingBackend>(inverse_calls),
+                                                              std::make_unique<CpuComplianceBackend>());
+          checked = b.get();
+          return b;
+        }
+        return std::make_unique<CountingBackend>(inverse_calls);
+      });
+  InsertionSimulation in_step(s);
+  ASSERT_NE(checked, nullptr);
+  EXPECT_NE(replica.inverse().backend_name(), replica.direct().backend_name());
+  for (int k = 0; k < 30; ++k) {
+    const StepReport& a = in_step.step();
+    const StepReport& b = replica.step();
+    EXPECT_LT((a.tip - b.tip).norm(), 1e-9) << "step " << a.step;
+  }
+  EXPECT_GT(direct_calls->load(), 20);
+  EXPECT_GT(inverse_calls->load(), 20);
+  EXPECT_LT(checked->worst_W().max_relative, 1e-12);
+  EXPECT_LT(checked->worst_W_O().max_relative, 1e-12);
+}
+
+TEST(DirectInverse, AReplicaNeedsAController) {
+  Scenario s = controlled_block_scenario(scratch_dir("replica_none"), ControlMethod::none);
+  EXPECT_THROW(DirectInverseSimulation{s}, InputError);
+}
+
+TEST(DirectInverse, CopyStateFromMakesAnExactReplica) {
+  const Scenario s = controlled_block_scenario(scratch_dir("copy_state"), ControlMethod::iso);
+  InsertionSimulation a(s), b(s);
+  for (int k = 0; k < 30; ++k) a.step();
+  b.copy_state_from(a);
+  EXPECT_EQ(b.step_count(), a.step_count());
+  EXPECT_EQ(b.time(), a.time());
+  EXPECT_EQ(b.tissue_punctured(0), a.tissue_punctured(0));
+  EXPECT_EQ(b.coupling_points().rows(), a.coupling_points().rows());
+  for (int k = 0; k < 10; ++k) {
+    const StepReport& ra = a.step();
+    const StepReport& rb = b.step();
+    // The same operations on the same data: bitwise equal.
+    EXPECT_EQ(ra.tip, rb.tip) << "step " << ra.step;
+    EXPECT_EQ(ra.command, rb.command) << "step " << ra.step;
+    EXPECT_EQ(ra.events, rb.events);
+  }
+  EXPECT_TRUE((a.tissue(0).state().velocity.array() == b.tissue(0).state().velocity.array()).all());
+}
+
+TEST(DirectInverse, CopyStateFromRefusesAnotherScene) {
+  const Scenario s = controlled_block_scenario(scratch_dir("copy_other_a"), ControlMethod::iso);
+  Scenario other = s;
+  other.needle.parameters.edges += 1;  // a needle with another node count
+  InsertionSimulation a(s), b(other);
+  a.step();
+  const Positions before = b.needle().state().positions;
+  EXPECT_THROW(b.copy_state_from(a), InputError);
+  EXPECT_EQ(b.step_count(), 0);
+  EXPECT_TRUE((b.needle().state().positions.array() == before.array()).all());
+}
+
+TEST(DirectInverse, AMeasuredPoseReplacesTheSimulatedOneWithoutRateLimit) {
+  Scenario s = block_scenario(scratch_dir("measured_pose"));
+  s.robot.start_time = 100.0;  // no open-loop insertion: only the measurement moves the base
+  InsertionSimulation sim(s);
+  sim.step();
+  const EndEffectorPose start = sim.end_effector_pose();
+  EXPECT_LT((start.position - s.needle.base).norm(), 1e-12);
+  EndEffectorPose measured;
+  // 3 mm and 0.05 rad in one step: 3 and 12 times the rate limits (1 mm, 4 mrad per step).
+  measured.position = start.position + Vec3(0.002, -0.001, -0.002);
+  measured.orientation = Quat(Eigen::AngleAxisd(0.05, Vec3(0.3, 1, 0).normalized())) * start.orientation;
+  sim.set_end_effector_pose(measured);
+  sim.step();
+  const EndEffectorPose now = sim.end_effector_pose();
+  EXPECT_LT((now.position - measured.position).norm(), 1e-12);
+  EXPECT_LT(now.orientation.angularDistance(measured.orientation), 1e-10);
+
+  // Bad measurements are refused and change nothing.
+  EndEffectorPose bad = measured;
+  bad.position.x() = std::nan("");
+  EXPECT_THROW(sim.set_end_effector_pose(bad), InputError);
+  bad = measured;
+  bad.orientation.coeffs() *= 1.0 + 1e-5;
+  EXPECT_THROW(sim.set_end_effector_pose(bad), InputError);
+  bad = measured;
+  bad.orientation.w() = INFINITY;
+  EXPECT_THROW(sim.set_end_effector_pose(bad), InputError);
+  sim.step();  // no pending measurement: the base stays
+  EXPECT_LT((sim.end_effector_pose().position - measured.position).norm(), 1e-12);
+  EXPECT_LT(sim.end_effector_pose().orientation.angularDistance(measured.orientation), 1e-10);
+}
+
+/// The objectives (paper eq. (7)) of a simulation's state at the end of its last step, as the
+/// controller evaluates them on x_iso (InsertionSimulation::run_inverse_loop).
+VectorX objectives_of(const InsertionSimulation& sim) {
+  const Scenario& s = sim.scenario();
+  const Positions& x = sim.needle().state().positions;
+  ObjectiveInputs in;
+  in.needle_nodes = x;
+  in.tip = x.row(x.rows() - 1).transpose();
+  in.tip_previous = x.row(x.rows() - 2).transpose();
+  in.base = x.row(0).transpose();
+  in.base_next = x.row(1).transpose();
+  in.target = sim.last_report().target;  // on the trajectory, carried by the gel's material point
+  in.target_tangent = (s.trajectory->points[1] - s.trajectory->points[0]).normalized();
+  in.entry_point = s.trajectory->points.front();
+  return evaluate_objectives(in, s.control.objectives);
+}
+
+/// For each objective block (rows), ‖FD − J‖_F / ‖J‖_F over the 6 columns.
+struct BlockErrors {
+  double position = 0, tip_angle = 0, base_angle = 0, rcm = 0;
+};
+
+BlockErrors compare(const MatrixX& fd, const MatrixX& J) {
+  auto rel = [&](Index row, Index rows) {
+    return (fd.middleRows(row, rows) - J.middleRows(row, rows)).norm() / J.middleRows(row, rows).norm();
+  };
+  return {rel(0, 3), rel(3, 1), rel(4, 1), rel(5, 3)};
+}
+
+TEST(DirectInverse, EachObjectiveDerivativeMatchesFiniteDifferencesOfTheFullStep) {
+  // The controller's Jacobian (iso) is ∂E/∂ΔX of the objectives at the end of the step, with the
+  // base increment ΔX applied within the step (linear free motion and δ, rows built before it).
+  // Here: the same state copied into replicas, each stepped fully with ±h e_j as the base motion
+  // of the step, objectives evaluated on the stepped state.
+  //  (a) command_end_effector: the base moves before the free motion and the rows are rebuilt at
+  //      the moved geometry — the non-linear step; differs from J by the within-step linearization.
+  //  (b) command_end_effector_in_step: the step as the controller models it; equal to rounding.
+  const Scenario s = controlled_block_scenario(scratch_dir("fd_full_step"), ControlMethod::iso);
+  const Scenario off = direct_scenario(s);
+  const Vec6 h = default_perturbation();
+  InsertionSimulation sim(s), start(off), replica(off);
+  BlockErrors worst_a, worst_b;
+  int checked = 0;
+  for (int target_step : {8, 35}) {
+    while (sim.step_count() < target_step - 1) sim.step();
+    start.copy_state_from(sim);
+    const StepReport& r = sim.step();
+    ASSERT_EQ(r.objective_jacobian.rows(), 8);
+    const MatrixX J = r.objective_jacobian;
+    for (int mode = 0; mode < 2; ++mode) {
+      MatrixX fd(8, 6);
+      for (int j = 0; j < 6; ++j) {
+        VectorX e[2];
+        for (int side = 0; side < 2; ++side) {
+          Vec6 dX = Vec6::Zero();
+          dX[j] = side == 0 ? h[j] : -h[j];
+          replica.copy_state_from(start);
+          if (mode == 0)
+            replica.command_end_effector(dX.head<3>(), dX.tail<3>());
+          else
+            replica.command_end_effector_in_step(dX.head<3>(), dX.tail<3>());
+          replica.step();
+          e[side] = objectives_of(replica);
+        }
+        fd.col(j) = (e[0] - e[1]) / (2 * h[j]);
+      }
+      const BlockErrors err = compare(fd, J);
+      BlockErrors& worst = mode == 0 ? worst_a : worst_b;
+      worst.position = std::max(worst.position, err.position);
+      worst.tip_angle = std::max(worst.tip_angle, err.tip_angle);
+      worst.base_angle = std::max(worst.base_angle, err.base_angle);
+      worst.rcm = std::max(worst.rcm, err.rcm);
+      std::printf("step %d (%lld rows) %s: relative |FD - J| position %.2e, theta1 %.2e, theta2 %.2e, rcm %.2e\n",
+                  r.step, static_cast<long long>(r.constraint_count), mode == 0 ? "non-linear step" : "in-step command",
+                  err.position, err.tip_angle, err.base_angle, err.rcm);
+    }
+    ++checked;
+  }
+  EXPECT_EQ(checked, 2);
+  // (a) The linearization within one step (rows, axes and closest points at the start pose).
+  EXPECT_LT(worst_a.position, 1e-2);
+  EXPECT_LT(worst_a.tip_angle, 1e-2);
+  EXPECT_LT(worst_a.base_angle, 1e-2);
+  EXPECT_LT(worst_a.rcm, 1e-2);
+  // (b) The same function as the controller's: only the solver tolerance and rounding remain.
+  EXPECT_LT(worst_b.position, 1e-6);
+  EXPECT_LT(worst_b.tip_angle, 1e-6);
+  EXPECT_LT(worst_b.base_angle, 1e-6);
+  EXPECT_LT(worst_b.rcm, 1e-6);
+}
+
+}  // namespace
+}  // namespace isoneedle::host

@@ -112,6 +112,7 @@ const ControlOutput& ControlLoop::update(const Measurement& m) {
     measured.orientation.normalize();  // within tolerance: make it exactly unit for the simulation
     m_simulation->set_end_effector_pose(measured);
   }
+  if (m.target) m_simulation->set_measured_target(*m.target);
   const StepReport& r = m_simulation->step(m_options.record_system ? &m_system : nullptr);
   m_has_time = true;
   m_last_time = m.time;
@@ -123,7 +124,7 @@ const ControlOutput& ControlLoop::update(const Measurement& m) {
   out.command = m_simulation->end_effector_pose();
   out.increment = r.command;
   out.tip = r.tip;
-  out.target = m.target ? *m.target : r.target;
+  out.target = r.target;
   out.tip_target_distance = (out.target - out.tip).norm();
   out.tip_angle = r.tip_angle;
   out.solver_status = r.solution.status;

@@ -149,6 +149,7 @@ struct InsertionSimulation::Impl {
   std::optional<std::pair<Vec3, Vec3>> command;  // next step's EE increment (translation, rotation)
   std::optional<Vec6> in_step_command;           // next step's EE increment, applied as Algorithm 1 line 14
   std::optional<std::pair<Vec3, Vec3>> measured;  // next step's measured EE increment (not rate-limited)
+  std::optional<Vec3> measured_target;            // next step's measured target (replaces the planned one)
   Positions needle_free;
   std::vector<SparseMatrix> H;
   VectorX lambda_warm;
@@ -188,13 +189,16 @@ struct InsertionSimulation::Impl {
   InverseParameters inverse_parameters;  // the scenario's, with default objective weights filled in
 
   /// The target at time `t` on the planned trajectory (moving at target_speed from its first point),
-  /// carried by the tumour's displacement when the trajectory belongs to a tissue; with its tangent.
+  /// with its tangent. The path is carried rigidly by the displacement of its end point: the measured
+  /// target when one was given for this step (set_measured_target), else the tumour's material point
+  /// when the trajectory belongs to a tissue (`tumour_now`), else it stays where it was planned.
   std::pair<Vec3, Vec3> target_at(const TrajectorySpec& tr, double t, const Vec3& tumour_now) const {
     double length = 0;
     for (std::size_t k = 0; k + 1 < tr.points.size(); ++k) length += (tr.points[k + 1] - tr.points[k]).norm();
     const double along = tr.target_speed > 0 ? std::min(length, tr.target_speed * t) : length;
     auto [target, tangent] = trajectory_point(tr.points, along);
-    if (tumour) target += tumour_now - tumour_rest;
+    if (measured_target) target += *measured_target - (tumour ? tumour_rest : tr.points.back());
+    else if (tumour) target += tumour_now - tumour_rest;
     return {target, tangent};
   }
   Vec3 tumour_position() {
@@ -350,6 +354,11 @@ EndEffectorPose InsertionSimulation::end_effector_pose() const {
   return EndEffectorPose{state.positions.row(0).transpose(), state.orientations.front()};
 }
 
+void InsertionSimulation::set_measured_target(const Vec3& target) {
+  if (!target.allFinite()) throw InputError("measured target", "position must be finite (m)");
+  m_impl->measured_target = target;
+}
+
 void InsertionSimulation::set_end_effector_pose(const EndEffectorPose& measured) {
   if (!measured.position.allFinite()) throw InputError("end-effector pose", "position must be finite (m)");
   if (!measured.orientation.coeffs().allFinite()) throw InputError("end-effector pose", "orientation must be finite");
@@ -396,6 +405,7 @@ void InsertionSimulation::copy_state_from(const InsertionSimulation& direct) {
   s.command = d.command;
   s.in_step_command = d.in_step_command;
   s.measured = d.measured;
+  s.measured_target = d.measured_target;
   s.lambda_warm = d.lambda_warm;
   m_time = direct.m_time;
   m_step = direct.m_step;
@@ -687,6 +697,7 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     report.tip_angle = angle_between(tangent, report.tip_direction);
   }
   report.tip_target_distance = (report.tip - report.target).norm();
+  s.measured_target.reset();  // a measurement holds for its step only
   double stress_sum = 0;
   Index tets = 0;
   for (const auto& t : s.tissues) {

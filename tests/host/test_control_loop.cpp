@@ -242,8 +242,26 @@ TEST(ControlLoop, MeasuredTargetIsTheErrorReference) {
   Measurement m = tracked(loop, 0);
   m.target = Vec3(0.001, 0.002, -0.01);
   const ControlOutput& out = loop.update(m);
-  EXPECT_EQ(out.target, *m.target);
-  EXPECT_NEAR(out.tip_target_distance, (*m.target - out.tip).norm(), 1e-15);
+  EXPECT_LT((out.target - *m.target).norm(), 1e-12);
+  EXPECT_NEAR(out.tip_target_distance, (*m.target - out.tip).norm(), 1e-12);
+}
+
+TEST(ControlLoop, MeasuredTargetIsWhereTheControllerSteers) {
+  // The fiducial is tracked 2 mm to +y of the planned (gel-carried) target: the measured loop's tip
+  // must end up on the +y side and nearer the measured point than the unmeasured loop's tip.
+  const Vec3 planned_end(0.6e-3, 0, -0.012);
+  const Vec3 shift(0, 2e-3, 0);
+  ControlLoop measured(steered("target_measured")), planned(steered("target_planned"));
+  for (int k = 0; k < 60; ++k) {
+    Measurement a = tracked(measured, k);
+    a.target = planned_end + shift;
+    const ControlOutput& out = measured.update(a);
+    ASSERT_LT((out.target - *a.target).norm(), 1e-12) << "a static path ends at the measured target";
+    planned.update(tracked(planned, k));
+  }
+  const Vec3 tip_measured = measured.last_output().tip, tip_planned = planned.last_output().tip;
+  EXPECT_GT(tip_measured.y() - tip_planned.y(), 1.5e-4) << "m: steered towards the shifted target (0.3 mm measured)";
+  EXPECT_LT((tip_measured - (planned_end + shift)).norm(), (tip_planned - (planned_end + shift)).norm());
 }
 
 TEST(ControlLoop, ResearchAccessToTheStepMatrices) {

@@ -61,9 +61,10 @@ struct Measurement {
   /// for this step (InsertionSimulation::set_end_effector_pose); it must lie in the workspace and
   /// its quaternion must be unit within ControlLoopOptions::quaternion_tolerance.
   std::optional<EndEffectorPose> end_effector;
-  /// A measured target / fiducial position, m. Validated (finite) and used for the reported
-  /// tip–target error; the controller still steers to the scenario's planned (tissue-carried)
-  /// target, see docs/api.md ("Measured target").
+  /// A measured position of the target (the planned path's end point: tumour or fiducial), m.
+  /// Validated (finite); for this period the planned path is carried so that its end is there
+  /// (InsertionSimulation::set_measured_target): the controller steers to it and the reported
+  /// error is measured against it. Empty: the modelled, tissue-carried target. docs/api.md.
   std::optional<Vec3> target;
 };
 

@@ -120,6 +120,13 @@ public:
   /// Throws InputError (state unchanged) for non-finite values or |‖q‖ − 1| > 1e-6.
   void set_end_effector_pose(const EndEffectorPose& measured);
 
+  /// A measured position of the target (the trajectory's last point: tumour or fiducial, m, world)
+  /// for the next step: the planned path is carried rigidly so that its end is there, instead of by
+  /// the modelled tumour's motion; the controller steers to it and the report measures against it.
+  /// Holds for one step (give it every period while it is tracked). Throws InputError for a
+  /// non-finite position (nothing is changed then).
+  void set_measured_target(const Vec3& target);
+
   /// Makes this simulation the replica of `direct` (paper §III: the inverse simulation is a copy
   /// of the direct one): copies everything that defines the state at the start of a step —
   /// positions, orientations and velocities of every object, puncture flags, coupling points,

@@ -55,41 +55,15 @@ void check_perturbation(const Vec6& perturbation) {
 
 ObjectiveJacobian central_difference_jacobian(const std::function<VectorX(const Vec6& dX)>& objectives_at,
                                               const Vec6& perturbation) {
-  check_perturbation(perturbation);
-  ObjectiveJacobian J;
-  for (int j = 0; j < 6; ++j) {
-    const Vec6 dX = perturbation[j] * Vec6::Unit(j);
-    const VectorX minus = objectives_at(-dX);
-    const VectorX plus = objectives_at(dX);
-    ISONEEDLE_ASSERT(minus.size() == plus.size(), "objectives_at returned different sizes");
-    if (j == 0) J.resize(plus.size(), 6);
-    ISONEEDLE_ASSERT(plus.size() == J.rows(), "objectives_at returned different sizes");
-    J.col(j) = (plus - minus) / (2.0 * perturbation[j]);
-  }
+  InverseStepWorkspace ws;
+  MatrixX J;
+  central_difference_jacobian([&](const Vec6& dX, VectorX& out) { out = objectives_at(dX); }, perturbation, J, ws);
   return J;
 }
 
 Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters) {
-  ISONEEDLE_ASSERT(J.cols() == 6, "J must have 6 columns (EE pose DOFs)");
-  ISONEEDLE_ASSERT(J.rows() == e.size(), "J and e must have the same number of rows");
-  validate(parameters, e.size());
-  if (!J.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective Jacobian");
-  if (!e.allFinite()) throw NumericalError("damped_least_squares_step: non-finite objective error");
-  const Index m = e.size();
-  if (m == 0) return Vec6::Zero();
-  const VectorX we = parameters.objective_weights.size() == 0 ? VectorX::Ones(m) : parameters.objective_weights;
-  const Vec6& wx = parameters.command_weights;
-  // z = W_x ΔX: [W_e J W_x⁻¹; √α I] z = [−W_e e; 0].
-  MatrixX A = MatrixX::Zero(m + 6, 6);
-  A.topRows(m) = we.asDiagonal() * J * wx.cwiseInverse().asDiagonal();
-  A.bottomRows(6).diagonal().setConstant(std::sqrt(parameters.damping));
-  VectorX rhs = VectorX::Zero(m + 6);
-  rhs.head(m) = -(we.asDiagonal() * e);
-  const Eigen::CompleteOrthogonalDecomposition<MatrixX> cod(A);
-  const Vec6 z = cod.solve(rhs);
-  const Vec6 dX = z.cwiseQuotient(wx);
-  if (!dX.allFinite()) throw NumericalError("damped_least_squares_step: non-finite command");
-  return dX;
+  InverseStepWorkspace ws;
+  return damped_least_squares_step(J, e, parameters, ws);
 }
 
 Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters,

@@ -17,8 +17,11 @@
 #include <SuiteSparse_config.h>
 #include <execinfo.h>
 
+#include <Eigen/QR>
+
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <new>
@@ -275,7 +278,7 @@ std::vector<StepCount> steady_step_counts(Step&& step, Rows&& rows, int warm_up,
   return counts;
 }
 
-TEST(Realtime, WorkspaceDampedStepMatchesTheAllocatingOne) {
+TEST(Realtime, WorkspaceDampedStepMatchesEigensSolve) {
   // The allocation-free overload applies Qᵀ reflector by reflector: the same ΔX up to rounding,
   // for full-rank J (α > 0) and for a rank-deficient J with α = 0 (the Z* branch).
   SEEDED_RNG(rng);
@@ -292,7 +295,14 @@ TEST(Realtime, WorkspaceDampedStepMatchesTheAllocatingOne) {
     InverseParameters p;
     p.damping = trial % 2 ? 1e-3 : 0.0;
     if (trial % 3 == 0) p.objective_weights = VectorX::Constant(m, 2.0);
-    const Vec6 reference = damped_least_squares_step(J, e, p);
+    // Reference: Eigen's complete orthogonal decomposition solve of the stacked system, directly.
+    const VectorX we = p.objective_weights.size() ? p.objective_weights : VectorX::Ones(m);
+    MatrixX A = MatrixX::Zero(m + 6, 6);
+    A.topRows(m) = we.asDiagonal() * J * p.command_weights.cwiseInverse().asDiagonal();
+    A.bottomRows(6).diagonal().setConstant(std::sqrt(p.damping));
+    VectorX rhs = VectorX::Zero(m + 6);
+    rhs.head(m) = -(we.asDiagonal() * e);
+    const Vec6 reference = Vec6(Eigen::CompleteOrthogonalDecomposition<MatrixX>(A).solve(rhs)).cwiseQuotient(p.command_weights);
     const Vec6 pooled = damped_least_squares_step(J, e, p, ws);
     EXPECT_LE((pooled - reference).norm(), 1e-12 * (1.0 + reference.norm())) << "trial " << trial << ", m = " << m;
   }

@@ -90,16 +90,15 @@ struct InverseStepWorkspace {
 };
 
 /// As central_difference_jacobian above, allocation-free: `objectives_into(dX, out)` writes E at
-/// X ⊕ dX into `out` (a VectorX reused from call to call), `J` (`m by 6`) is written in place. Same
-/// calls in the same order and the same arithmetic, so J is bit-for-bit the other overload's.
+/// X ⊕ dX into `out` (a VectorX reused from call to call), `J` (`m by 6`) is written in place. (The
+/// overload above calls this one.)
 template <class ObjectivesInto>
 void central_difference_jacobian(ObjectivesInto&& objectives_into, const Vec6& perturbation, MatrixX& J,
                                  InverseStepWorkspace& workspace);
 
-/// As damped_least_squares_step above (the same stacked system and complete orthogonal
-/// decomposition; Qᵀ is applied reflector by reflector, so ΔX equals the other overload's up to
-/// rounding), with its matrices in `workspace`: no heap allocation once the objective count has
-/// been seen.
+/// As damped_least_squares_step above (which calls this one with a fresh workspace), with its
+/// matrices in `workspace`: no heap allocation once the objective count has been seen (Qᵀ of the
+/// complete orthogonal decomposition is applied reflector by reflector).
 Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters,
                                InverseStepWorkspace& workspace);
 

@@ -20,7 +20,7 @@ DEV=build-device
 BUILD=${ISONEEDLE_DEVICE_BUILD_DIR:-$DEV/_build}
 SIZES=${BENCH_SIZES:-500,1000,2000,5000,10000}
 ROWS=${BENCH_ROWS:-20,100,300}
-REPEATS=${BENCH_REPEATS:-20}
+REPEATS=${BENCH_REPEATS:-10}
 LOCAL=0
 [[ "${1:-}" == "--local" ]] && LOCAL=1
 
@@ -67,9 +67,12 @@ packed=$(du -sb "$DEV" | cut -f1)
 echo "build-device/: $(numfmt --to=iec "$packed") carried ($(numfmt --to=iec "$raw") unpacked)"
 if ((packed > 64 * 1024 * 1024)); then echo "device_bench.sh: build-device/ exceeds 64 MiB" >&2; exit 1; fi
 
-# (b) the command for `run` (carry: [".gl", "build-device"]).
-TESTS_LOOP='for t in $B/bin/test_gpu_*; do n=$(basename $t); ISONEEDLE_VK_VALIDATION=1 $X $t --gtest_brief=1 >$OUT/$n.txt 2>&1; r=$?; echo "$n rc=$r $(grep -E "PASSED|FAILED" $OUT/$n.txt | tr "\n" " ")"; [ $r = 0 ] || tail -n 30 $OUT/$n.txt; done;'
-CMD='for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig; export LD_LIBRARY_PATH=$PWD/build-device/lib; B=$PWD/build-device; tar -xzf $B/payload.tar.gz -C $B; export VK_LAYER_PATH=$B/layer; X=; $B/bin/isoneedle --help >/dev/null 2>&1 || X="$B/libc/ld-linux-x86-64.so.2 --library-path $B/lib:$B/libc"; $X $B/bin/isoneedle info >$OUT/info.txt 2>&1; N=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json; [ -f $N ] && ! grep -qi nvidia $OUT/info.txt && { export VK_DRIVER_FILES=$N; $X $B/bin/isoneedle info >$OUT/info.txt 2>&1; }; cat $OUT/info.txt; nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv 2>/dev/null; '"$TESTS_LOOP"' $X $B/bin/bench_compliance --meshes data/meshes --sizes '"$SIZES"' --rows '"$ROWS"' --repeats '"$REPEATS"' --out $OUT/bench_compliance.json >$OUT/bench_table.txt 2>&1; echo "bench rc=$?"; cat $OUT/bench_table.txt'
+# (b) the command for `run` (carry: [".gl", "build-device"]): device info + probe (if
+# build-device/vkprobe exists: ../shared/tools/vkprobe/build.sh, minus its lib/), the GPU tests with
+# validation, bench_compliance, `isoneedle run` of the liver scenario with checked/cpu/vulkan
+# backends, and the end-of-insertion timing study (experiment 3) with cpu and vulkan. Only the
+# few files under $OUT come back: results.tar.gz holds the study folders and run summaries.
+CMD='for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig; export LD_LIBRARY_PATH=$PWD/build-device/lib OPENBLAS_NUM_THREADS=4; B=$PWD/build-device; T=/tmp/r; mkdir -p $T; tar -xzf $B/payload.tar.gz -C $B; export VK_LAYER_PATH=$B/layer; X=; $B/bin/isoneedle --help >/dev/null 2>&1 || X="$B/libc/ld-linux-x86-64.so.2 --library-path $B/lib:$B/libc"; I=$B/bin/isoneedle; $X $I info >$T/info.txt 2>&1; N=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json; [ -f $N ] && ! grep -qi nvidia $T/info.txt && { export VK_DRIVER_FILES=$N; $X $I info >$T/info.txt 2>&1; }; (cat $T/info.txt; cd $B/vkprobe && LD_LIBRARY_PATH=$B/lib $X ./probe; nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv) >$OUT/device.txt 2>&1; tail -n 25 $OUT/device.txt; for t in $B/bin/test_gpu_*; do n=$(basename $t); ISONEEDLE_VK_VALIDATION=1 $X $t --gtest_brief=1 >$T/$n.txt 2>&1; r=$?; echo "$n rc=$r $(grep -E "PASSED|FAILED" $T/$n.txt | tr "\n" " ")" | tee -a $OUT/tests.txt; [ $r = 0 ] || tail -n 30 $T/$n.txt | tee -a $OUT/tests.txt; done; $X $B/bin/bench_compliance --meshes data/meshes --sizes '"$SIZES"' --rows '"$ROWS"' --repeats '"$REPEATS"' --out $OUT/bench_compliance.json >$OUT/bench_table.txt 2>&1; echo "bench rc=$?"; for b in checked cpu vulkan; do $X $I run scenarios/liver_straight.jsonc --method iso --backend $b --duration 5 --out $T/liver_$b >$T/run_$b.txt 2>&1; echo "run $b rc=$?"; tail -n 4 $T/run_$b.txt; cp $T/liver_$b/summary.json $T/summary_$b.json; done 2>&1 | tee $OUT/runs.txt; for b in cpu vulkan; do $X $I study scenarios/liver_timing_500.jsonc scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc --methods iso,virtual --jobs 1 --backend $b --no-plots --out $T/timing_$b >$T/study_$b.txt 2>&1; echo "study $b rc=$?"; tail -n 6 $T/study_$b.txt; done 2>&1 | tee -a $OUT/runs.txt; tar -czf $OUT/results.tar.gz -C $T timing_cpu timing_vulkan summary_checked.json summary_cpu.json summary_vulkan.json; cat $OUT/bench_table.txt'
 echo
 echo "run with carry [\".gl\", \"build-device\"] (${#CMD} characters):"
 echo "$CMD"

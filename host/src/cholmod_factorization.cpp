@@ -17,6 +17,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/suitesparse_memory_pool.hpp"
+#include "cholmod_openmp.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -113,6 +114,7 @@ struct CholmodFactorization::Impl {
   cholmod_factor* factor = nullptr;
   bool factorized = false;
   int analyses = 0;
+  int inlined_regions = 0;
   int n = 0;
   std::vector<int> pattern_outer;  ///< analysed pattern, to detect changes in factorize()
   std::vector<int> pattern_inner;
@@ -217,7 +219,15 @@ FactorStatus CholmodFactorization::try_factorize(const SparseMatrix& A) {
   s.factorized = false;
   const int stype = m_options.triangle == StoredTriangle::lower ? -1 : 1;
   cholmod_sparse a = view_of(A, stype);
-  const int ok = cholmod_factorize(&a, s.factor, &s.common);
+  int ok = 0;
+  if (m_options.openmp) {
+    ok = cholmod_factorize(&a, s.factor, &s.common);
+    s.inlined_regions = 0;
+  } else {
+    const detail::InlineOpenMPScope inline_openmp;
+    ok = cholmod_factorize(&a, s.factor, &s.common);
+    s.inlined_regions = inline_openmp.inlined_regions();
+  }
   if (!ok || s.common.status < CHOLMOD_OK) throw_cholmod("cholmod_factorize", s.common);
 
   FactorStatus status;
@@ -459,6 +469,7 @@ bool CholmodFactorization::is_llt() const {
 
 bool CholmodFactorization::is_analyzed() const { return m_impl && m_impl->factor; }
 bool CholmodFactorization::is_factorized() const { return m_impl && m_impl->factorized; }
+int CholmodFactorization::inlined_parallel_regions() const { return m_impl ? m_impl->inlined_regions : 0; }
 int CholmodFactorization::analysis_count() const { return m_impl ? m_impl->analyses : 0; }
 
 FillOrdering CholmodFactorization::ordering_used() const {

@@ -232,7 +232,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
   s.insertion_axis = ns.direction.normalized();
   std::vector<std::unique_ptr<ForceField>> needle_fields;
   needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, ns.parameters)));
-  const CholmodOptions factor_options{.kind = scenario.factorization};
+  const CholmodOptions factor_options{.kind = scenario.factorization, .openmp = scenario.factorization_openmp};
   s.needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration, factor_options);
   s.needle->system().fix_node(0);
   s.needle_backend = backends("needle");

@@ -605,7 +605,8 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Json root = parse_json(r, text, name);
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
-                   "interaction", "trajectory", "solver", "control", "output", "factorization"});
+                   "interaction", "trajectory", "solver", "control", "output", "factorization",
+                   "factorization_openmp"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -672,6 +673,8 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
     else if (kind == "supernodal") scenario.factorization = FactorKind::supernodal_llt;
     else r.fail(s.path("factorization"), "unknown factorization '" + kind + "'; expected one of auto, simplicial, supernodal");
   }
+  if (s.has("factorization_openmp"))
+    scenario.factorization_openmp = r.boolean(s.at("factorization_openmp"), s.path("factorization_openmp"));
   return scenario;
 }
 

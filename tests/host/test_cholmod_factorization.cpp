@@ -367,6 +367,31 @@ TEST(CholmodFactorization, MovedObjectKeepsItsFactor) {
   EXPECT_THROW(b.solve(VectorX::Ones(50), x), ContractViolation);  // NOLINT(bugprone-use-after-move)
 }
 
+// CHOLMOD's OpenMP parallel regions run inline by default (CholmodOptions::openmp = false): the
+// inline supernodal factor must equal the one computed by libgomp's teams, and the regions must
+// really have been intercepted (if the symbol binding went straight to libgomp, the count is 0).
+TEST(CholmodFactorization, InlineOpenMPRegionsGiveTheTeamsFactor) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(3000, rng, 8, 60);
+  const VectorX b = VectorX::LinSpaced(A.rows(), -1.0, 2.0);
+  CholmodFactorization inline_regions({.kind = FactorKind::supernodal_llt});
+  CholmodFactorization teams({.kind = FactorKind::supernodal_llt, .openmp = true});
+  CholmodFactorization simplicial({.kind = FactorKind::simplicial_ldlt});
+  for (int round = 0; round < 2; ++round) {  // the second factorization reuses the analysis
+    inline_regions.factorize(A);
+    teams.factorize(A);
+    simplicial.factorize(A);
+    EXPECT_GT(inline_regions.inlined_parallel_regions(), 0) << "GOMP_parallel was not intercepted";
+    EXPECT_EQ(teams.inlined_parallel_regions(), 0);
+    EXPECT_EQ(simplicial.inlined_parallel_regions(), 0);
+    VectorX x_inline(A.rows()), x_teams(A.rows());
+    inline_regions.solve(b, x_inline);
+    teams.solve(b, x_teams);
+    EXPECT_LE((x_inline - x_teams).cwiseAbs().maxCoeff(), 1e-14 * x_teams.cwiseAbs().maxCoeff());
+    EXPECT_LE((A * x_inline - b).norm(), 1e-10 * b.norm());
+  }
+}
+
 TEST(CholmodFactorization, CallOrderIsChecked) {
   CholmodFactorization chol;
   VectorX x(3);

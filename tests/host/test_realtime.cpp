@@ -12,6 +12,7 @@
 //    i.e. CHOLMOD's real heap allocations.
 // A step's count in each class is reported. ISONEEDLE_ALLOC_TRACE=1 prints a backtrace of every
 // allocation made in a counted step (resolve the "exe(+0x…)" frames with `addr2line -f -C -e exe`).
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 
 #include <SuiteSparse_config.h>
@@ -363,15 +364,35 @@ TEST(Realtime, ControlLoopUpdateMakesNoAllocationAfterWarmUp) {
   EXPECT_EQ(stats.heap, 0);
 }
 
-// Reported, not asserted: with supernodal factors (CHOLMOD's choice for the tissue with "auto"),
-// libgomp allocates a thread team for every parallel region of cholmod_super_numeric, even with
-// OMP_NUM_THREADS=1 (~1000 allocations per step); the rest of the step stays allocation-free.
-TEST(Realtime, SupernodalStepAllocationsAreReported) {
+// Supernodal factors (CHOLMOD's choice for the tissue with "auto"): with CHOLMOD's OpenMP regions
+// inline (the default, CholmodOptions::openmp = false) the step is allocation-free as well, with a
+// single-threaded BLAS: OpenBLAS's threaded dgemm allocates per call (ctest sets
+// OPENBLAS_NUM_THREADS=1; set here too for a direct run of this binary).
+TEST(Realtime, SupernodalStepMakesNoAllocationAfterWarmUp) {
+  using SetThreads = void (*)(int);
+  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(1);
   InsertionSimulation sim(closed_loop_scenario("realtime_supernodal", FactorKind::supernodal_llt));
   const auto counts = steady_step_counts([&] { sim.step(); }, [&] { return sim.last_report().constraint_count; }, 40, 6);
   ASSERT_FALSE(counts.empty());
   ASSERT_TRUE(sim.tissue(0).factorization().is_supernodal());
+  EXPECT_GT(sim.tissue(0).factorization().inlined_parallel_regions(), 0);
   print_counts("InsertionSimulation::step (supernodal)", counts);
+  for (const auto& c : counts) {
+    EXPECT_EQ(c.heap, 0) << "run with ISONEEDLE_ALLOC_TRACE=1 for a backtrace of each allocation";
+    EXPECT_EQ(c.suitesparse, 0);
+  }
+}
+
+// Reported, not asserted: with "factorization_openmp": true, libgomp allocates a thread team for
+// every parallel region of cholmod_super_numeric (~1000 allocations per step on this block).
+TEST(Realtime, OpenMPTeamsStepAllocationsAreReported) {
+  Scenario scenario = closed_loop_scenario("realtime_openmp", FactorKind::supernodal_llt);
+  scenario.factorization_openmp = true;
+  InsertionSimulation sim(scenario);
+  const auto counts = steady_step_counts([&] { sim.step(); }, [&] { return sim.last_report().constraint_count; }, 40, 6);
+  ASSERT_FALSE(counts.empty());
+  EXPECT_EQ(sim.tissue(0).factorization().inlined_parallel_regions(), 0);
+  print_counts("InsertionSimulation::step (supernodal, OpenMP teams)", counts);
   for (const auto& c : counts) EXPECT_EQ(c.suitesparse, 0) << "the pool serves CHOLMOD's own temporaries either way";
 }
 

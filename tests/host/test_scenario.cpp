@@ -229,6 +229,8 @@ TEST(Scenario, MinimalScenarioGetsAllDefaults) {
   EXPECT_DOUBLE_EQ(s.solver.time_limit_ms, d.solver.time_limit_ms);
   EXPECT_EQ(s.output.vtu, d.output.vtu);
   EXPECT_EQ(s.output.frames_every, d.output.frames_every);
+  EXPECT_EQ(s.factorization, FactorKind::automatic);
+  EXPECT_FALSE(s.factorization_openmp);
 }
 
 TEST(Scenario, TransformUnitsAndRotationOrder) {
@@ -298,6 +300,10 @@ TEST(ScenarioMalformed, WrongType) {
   expect_document_error([](Json& d) { d["output"] = {{"vtu", "yes"}}; }, "/output/vtu",
                         "expected true or false, got a string");
   expect_text_error("[1, 2]", "case.jsonc:/", "expected an object, got an array");
+  expect_document_error([](Json& d) { d["factorization_openmp"] = 1; }, "/factorization_openmp",
+                        "expected true or false, got a number");
+  expect_document_error([](Json& d) { d["factorization"] = "dense"; }, "/factorization",
+                        "unknown factorization 'dense'");
 }
 
 TEST(ScenarioMalformed, PoissonRatioOutOfRange) {

@@ -40,6 +40,12 @@ struct CholmodOptions {
   FactorKind kind = FactorKind::automatic;
   FillOrdering ordering = FillOrdering::automatic;
   StoredTriangle triangle = StoredTriangle::lower;
+  /// Let Debian CHOLMOD's OpenMP teams run the supernodal numeric factorization. Off (the
+  /// default), its parallel regions run inline on the calling thread: measured 2–6× faster per
+  /// factorization on every mesh of docs/BENCHMARKS.md (a region's team start and barrier cost
+  /// more than a small supernode's arithmetic) and free of libgomp's heap allocations. BLAS
+  /// threads (OPENBLAS_NUM_THREADS) are not affected. docs/factorization.md "CHOLMOD's OpenMP teams".
+  bool openmp = false;
 };
 
 /// Outcome of a numeric factorization, as a value (STYLE.md "numerical outcomes are values").
@@ -133,6 +139,10 @@ public:
   bool is_llt() const;
   bool is_analyzed() const;
   bool is_factorized() const;
+  /// How many of CHOLMOD's OpenMP parallel regions ran inline in the last factorization (0 with
+  /// CholmodOptions::openmp, for a simplicial factor, or if the process bound CHOLMOD's
+  /// GOMP_parallel to libgomp before this library: docs/factorization.md).
+  int inlined_parallel_regions() const;
   /// How many symbolic analyses were made (analyze() plus the automatic ones in factorize()).
   int analysis_count() const;
   /// The ordering CHOLMOD actually used (resolves FillOrdering::automatic). Requires analyze().

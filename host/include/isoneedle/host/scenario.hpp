@@ -146,8 +146,10 @@ struct Scenario {
   OutputSpec output;
   /// CHOLMOD factor of every object (top-level "factorization": "auto" | "simplicial" |
   /// "supernodal"; docs/scenario.md, docs/factorization.md). simplicial_ldlt makes a step
-  /// allocation-free after warm-up; the supernodal path allocates an OpenMP team per step.
+  /// allocation-free after warm-up, and so does the supernodal one unless factorization_openmp.
   FactorKind factorization = FactorKind::automatic;
+  /// Top-level "factorization_openmp" (default false): CholmodOptions::openmp of every object.
+  bool factorization_openmp = false;
 };
 
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths

@@ -7,7 +7,8 @@
 # Environment:
 #   ISONEEDLE_DEVICE_BUILD_DIR  object build tree (default build-device/_build, deleted afterwards;
 #                               point it at an existing Release tree, e.g. build-gpubench, to reuse it)
-#   BENCH_SIZES / BENCH_ROWS / BENCH_REPEATS   benchmark arguments of the printed command
+# The command it prints is `bash scripts/device_run.sh [stages]` (that script runs there; BENCH_SIZES,
+# BENCH_ROWS, BENCH_REPEATS set bench_compliance's arguments).
 #
 # build-device/ then holds only payload.tar.gz (binaries: isoneedle, test_gpu_*, bench_compliance,
 # stripped; the shared libraries a bare machine lacks; the Khronos validation layer, which the GPU
@@ -18,9 +19,6 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 DEV=build-device
 BUILD=${ISONEEDLE_DEVICE_BUILD_DIR:-$DEV/_build}
-SIZES=${BENCH_SIZES:-500,1000,2000,5000,10000}
-ROWS=${BENCH_ROWS:-20,100,300}
-REPEATS=${BENCH_REPEATS:-10}
 LOCAL=0
 [[ "${1:-}" == "--local" ]] && LOCAL=1
 
@@ -33,13 +31,13 @@ done
 # (a) configure + build Release with the GPU tests and the benchmark.
 cmake -S . -B "$BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release -DISONEEDLE_BUILD_TESTS=ON -DISONEEDLE_BUILD_BENCH=ON \
   -DISONEEDLE_BUILD_GPU=ON -DISONEEDLE_BUILD_PYTHON=OFF >/dev/null
-cmake --build "$BUILD" --target isoneedle bench_compliance "${tests[@]}" -j"${JOBS:-2}"
+cmake --build "$BUILD" --target isoneedle bench_compliance bench_factorization "${tests[@]}" -j"${JOBS:-2}"
 
 # Pack: binaries, libraries, validation layer, runtime.
 STAGE=$(mktemp -d)
 trap 'rm -rf "$STAGE"' EXIT
 mkdir -p "$STAGE/bin" "$STAGE/lib" "$STAGE/layer" "$STAGE/libc"
-bins=("$BUILD/host/cli/isoneedle" "$BUILD/bench/bench_compliance")
+bins=("$BUILD/host/cli/isoneedle" "$BUILD/bench/bench_compliance" "$BUILD/bench/bench_factorization")
 [[ -x "${bins[0]}" ]] || bins[0]=$(find "$BUILD" -maxdepth 3 -type f -name isoneedle -perm -u+x | head -n1)
 for t in "${tests[@]}"; do bins+=("$BUILD/tests/$t"); done
 for b in "${bins[@]}"; do
@@ -67,21 +65,9 @@ packed=$(du -sb "$DEV" | cut -f1)
 echo "build-device/: $(numfmt --to=iec "$packed") carried ($(numfmt --to=iec "$raw") unpacked)"
 if ((packed > 64 * 1024 * 1024)); then echo "device_bench.sh: build-device/ exceeds 64 MiB" >&2; exit 1; fi
 
-# (b) the command for `run` (carry: [".gl", "build-device"]): device info + probe (if
-# build-device/vkprobe exists: ../shared/tools/vkprobe/build.sh, minus its lib/), the GPU tests with
-# validation, bench_compliance, `isoneedle run` of the liver scenario with checked/cpu/vulkan
-# backends, and the end-of-insertion timing study (experiment 3) with cpu and vulkan. Only the
-# few files under $OUT come back: results.tar.gz holds the study folders and run summaries.
-CMD='for f in .gl/*.deb; do dpkg -x $f /; done; ldconfig; export LD_LIBRARY_PATH=$PWD/build-device/lib OPENBLAS_NUM_THREADS=4; B=$PWD/build-device; T=/tmp/r; mkdir -p $T; tar -xzf $B/payload.tar.gz -C $B; export VK_LAYER_PATH=$B/layer; X=; $B/bin/isoneedle --help >/dev/null 2>&1 || X="$B/libc/ld-linux-x86-64.so.2 --library-path $B/lib:$B/libc"; I=$B/bin/isoneedle; $X $I info >$T/info.txt 2>&1; N=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json; [ -f $N ] && ! grep -qi nvidia $T/info.txt && { export VK_DRIVER_FILES=$N; $X $I info >$T/info.txt 2>&1; }; (cat $T/info.txt; cd $B/vkprobe && LD_LIBRARY_PATH=$B/lib $X ./probe; nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv) >$OUT/device.txt 2>&1; tail -n 25 $OUT/device.txt; for t in $B/bin/test_gpu_*; do n=$(basename $t); ISONEEDLE_VK_VALIDATION=1 $X $t --gtest_brief=1 >$T/$n.txt 2>&1; r=$?; echo "$n rc=$r $(grep -E "PASSED|FAILED" $T/$n.txt | tr "\n" " ")" | tee -a $OUT/tests.txt; [ $r = 0 ] || tail -n 30 $T/$n.txt | tee -a $OUT/tests.txt; done; $X $B/bin/bench_compliance --meshes data/meshes --sizes '"$SIZES"' --rows '"$ROWS"' --repeats '"$REPEATS"' --out $OUT/bench_compliance.json >$OUT/bench_table.txt 2>&1; echo "bench rc=$?"; for b in checked cpu vulkan; do $X $I run scenarios/liver_straight.jsonc --method iso --backend $b --duration 5 --out $T/liver_$b >$T/run_$b.txt 2>&1; echo "run $b rc=$?"; tail -n 4 $T/run_$b.txt; cp $T/liver_$b/summary.json $T/summary_$b.json; done 2>&1 | tee $OUT/runs.txt; for b in cpu vulkan; do $X $I study scenarios/liver_timing_500.jsonc scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc --methods iso,virtual --jobs 1 --backend $b --no-plots --out $T/timing_$b >$T/study_$b.txt 2>&1; echo "study $b rc=$?"; tail -n 6 $T/study_$b.txt; done 2>&1 | tee -a $OUT/runs.txt; tar -czf $OUT/results.tar.gz -C $T timing_cpu timing_vulkan summary_checked.json summary_cpu.json summary_vulkan.json; cat $OUT/bench_table.txt'
+# (b) the command for `run` (carry: [".gl", "build-device"]): scripts/device_run.sh, with its stages.
+CMD='bash scripts/device_run.sh'
 echo
-echo "run with carry [\".gl\", \"build-device\"] (${#CMD} characters):"
-echo "$CMD"
+echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [factor] [runs] [study]"
 printf '%s\n' "$CMD" >"$DEV/command.txt"
-
-if ((LOCAL)); then
-  # The same command here: no dpkg/ldconfig (the loader is installed), lavapipe, $OUT a temp folder.
-  LOCAL_CMD=${CMD#*ldconfig; }
-  OUT=$(mktemp -d) ISONEEDLE_VK_DEVICE=${ISONEEDLE_VK_DEVICE:-llvmpipe} bash -c "$LOCAL_CMD"
-  # Leave build-device/ packed as it is carried (the command unpacks into it).
-  rm -rf "$DEV"/bin "$DEV"/lib "$DEV"/layer "$DEV"/libc
-fi
+if ((LOCAL)); then OUT=${OUT:-/tmp/device_local} $CMD; fi

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Runs on the GPU machine (../shared/DEVICE.md), in the repository root of the carried working tree,
+# with build-device/ (scripts/device_bench.sh) and .gl/ carried:
+#
+#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [runs] [study]   (default: all)
+#
+# Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
+# bench_factorization.json, runs.txt, results.tar.gz) and print a short table last. Only a few
+# files come back, so the run folders go into results.tar.gz.
+set -uo pipefail
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+B=$PWD/build-device
+T=/tmp/r
+mkdir -p "$T"
+stages=("$@")
+((${#stages[@]})) || stages=(probe tests bench factor runs study)
+
+# The bare device lacks the Vulkan loader: unpack the carried packages (not where it is installed).
+if ! ldconfig -p | grep -q libvulkan.so.1; then
+  for f in .gl/*.deb; do dpkg -x "$f" /; done
+  ldconfig
+fi
+export LD_LIBRARY_PATH=$B/lib OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-4} VK_LAYER_PATH=$B/layer
+[[ -x $B/bin/isoneedle ]] || tar -xzf "$B/payload.tar.gz" -C "$B"
+X=()
+"$B/bin/isoneedle" --help >/dev/null 2>&1 || X=("$B/libc/ld-linux-x86-64.so.2" --library-path "$B/lib:$B/libc")
+I=$B/bin/isoneedle
+"${X[@]}" "$I" info >"$T/info.txt" 2>&1
+N=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+if [[ -f $N ]] && ! grep -qi nvidia "$T/info.txt"; then
+  export VK_DRIVER_FILES=$N
+  "${X[@]}" "$I" info >"$T/info.txt" 2>&1
+fi
+
+for stage in "${stages[@]}"; do
+  case $stage in
+    probe)
+      { cat "$T/info.txt"; if [[ -d $B/vkprobe ]]; then (cd "$B/vkprobe" && "${X[@]}" ./probe); fi
+        nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv; nproc; } >"$OUT/device.txt" 2>&1
+      tail -n 25 "$OUT/device.txt" ;;
+    tests)
+      for t in "$B"/bin/test_gpu_*; do
+        n=$(basename "$t")
+        ISONEEDLE_VK_VALIDATION=1 "${X[@]}" "$t" --gtest_brief=1 >"$T/$n.txt" 2>&1
+        r=$?
+        echo "$n rc=$r $(grep -E "PASSED|FAILED" "$T/$n.txt" | tr "\n" " ")" | tee -a "$OUT/tests.txt"
+        [[ $r == 0 ]] || tail -n 30 "$T/$n.txt" | tee -a "$OUT/tests.txt"
+      done ;;
+    bench)
+      "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_compliance.json" \
+        >"$OUT/bench_table.txt" 2>&1
+      echo "bench rc=$?"
+      cat "$OUT/bench_table.txt" ;;
+    factor)
+      OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
+        scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \
+        --repeats 20 --out "$OUT/bench_factorization.json" 2>&1 | tee "$OUT/factor_table.txt" ;;
+    runs)
+      for b in checked cpu vulkan; do
+        "${X[@]}" "$I" run scenarios/liver_straight.jsonc --method iso --backend $b --duration 5 --out "$T/liver_$b" \
+          >"$T/run_$b.txt" 2>&1
+        echo "run $b rc=$?"
+        tail -n 4 "$T/run_$b.txt"
+        cp "$T/liver_$b/summary.json" "$T/summary_$b.json"
+      done 2>&1 | tee -a "$OUT/runs.txt" ;;
+    study)
+      for b in cpu vulkan; do
+        "${X[@]}" "$I" study scenarios/liver_timing_500.jsonc scenarios/liver_timing_1000.jsonc \
+          scenarios/liver_timing_2000.jsonc --methods iso,virtual --jobs 1 --backend $b --no-plots \
+          --out "$T/timing_$b" >"$T/study_$b.txt" 2>&1
+        echo "study $b rc=$?"
+        tail -n 6 "$T/study_$b.txt"
+      done 2>&1 | tee -a "$OUT/runs.txt" ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor runs study)" >&2; exit 2 ;;
+  esac
+done
+(cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)
+exit 0

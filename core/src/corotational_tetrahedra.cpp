@@ -65,14 +65,51 @@ double von_mises_stress(const Mat3& s) {
   return std::sqrt(0.5 * (dxy * dxy + dyz * dyz + dzx * dzx) + 3.0 * shear);
 }
 
-Mat3 polar_rotation(const Mat3& F, Mat3* S) {
+namespace {
+
+/// R = U Vᵀ from the SVD F = U Σ Vᵀ, made proper when det F < 0.
+Mat3 svd_polar_rotation(const Mat3& F) {
   const Eigen::JacobiSVD<Mat3> svd(F, Eigen::ComputeFullU | Eigen::ComputeFullV);
   Mat3 U = svd.matrixU();
   const Mat3& V = svd.matrixV();
   // Singular values are sorted decreasingly: flipping the last column of U turns an improper
   // U Vᵀ into the closest proper rotation (the smallest stretch becomes the negative one).
   if ((U * V.transpose()).determinant() < 0.0) U.col(2) = -U.col(2);
-  const Mat3 R = U * V.transpose();
+  return U * V.transpose();
+}
+
+/// The polar rotation of F with det F > 0 by Newton's iteration X ← ½(γX + γ⁻¹X⁻ᵀ), X₀ = F, with
+/// Frobenius-norm scaling γ = (‖X⁻¹‖/‖X‖)^½ (Higham 1986, "Computing the polar decomposition —
+/// with applications"); X⁻ᵀ from the cofactors. Converges quadratically to U Vᵀ; stops when a step
+/// changes X by ≤ 1e-9 (the next error is then ~1e-18). False (R untouched) when det F ≤ 0 or
+/// without convergence in 20 steps: the caller then uses the SVD.
+bool newton_polar_rotation(const Mat3& F, Mat3& R) {
+  Mat3 X = F;
+  for (int it = 0; it < 20; ++it) {
+    Mat3 cofactor;
+    cofactor.col(0) = X.col(1).cross(X.col(2));
+    cofactor.col(1) = X.col(2).cross(X.col(0));
+    cofactor.col(2) = X.col(0).cross(X.col(1));
+    const double det = X.col(0).dot(cofactor.col(0));
+    if (!(det > 0.0)) return false;
+    const Mat3 inverse_transpose = cofactor / det;
+    const double gamma = std::sqrt(std::sqrt(inverse_transpose.squaredNorm() / X.squaredNorm()));
+    const Mat3 next = 0.5 * (gamma * X + inverse_transpose / gamma);
+    const double change = (next - X).squaredNorm();
+    X = next;
+    if (change <= 1e-18) {
+      R = X;
+      return true;
+    }
+  }
+  return false;
+}
+
+}  // namespace
+
+Mat3 polar_rotation(const Mat3& F, Mat3* S) {
+  Mat3 R;
+  if (!newton_polar_rotation(F, R)) R = svd_polar_rotation(F);
   if (S != nullptr) *S = R.transpose() * F;
   return R;
 }
@@ -173,48 +210,66 @@ void CorotationalTetrahedra::add_force(const ObjectState& state, Eigen::Ref<Vect
 void CorotationalTetrahedra::add_stiffness(const ObjectState& state, double scale, Triplets& K) const {
   ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
   ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
-  const bool exact = m_tangent == TetrahedronTangent::exact;
   Mat3 R;
   Vec12 u;
-  Mat12 Kw;
   for (Index e = 0; e < m_tets.rows(); ++e) {
-    const auto k = static_cast<std::size_t>(e);
-    const Mat12& K0 = m_stiffness[k];
     element_kinematics(state, e, R, u);
-    // Kw = R K₀ Rᵀ (node blocks), the corotational tangent.
-    for (int a = 0; a < 4; ++a)
-      for (int b = 0; b < 4; ++b) Kw.block<3, 3>(3 * a, 3 * b) = R * K0.block<3, 3>(3 * a, 3 * b) * R.transpose();
-    if (exact) {
-      // ∂R/∂x term (docs/mechanics/tetrahedra.md §5): dR = R ω̂ with
-      // ω = (tr(S) I − S)⁻¹ (g_a × Rᵀe_i) for a unit displacement of node a along axis i.
-      const Vec12 ku = K0 * u;
-      // Corotated current edge vectors z_b = Rᵀ(x_b − x₀) = ū_b + (X_b − X₀).
-      Vec12 z = u;
-      for (int b = 1; b < 4; ++b) z.segment<3>(3 * b) += (m_rest.row(m_tets(e, b)) - m_rest.row(m_tets(e, 0))).transpose();
-      // S = Rᵀ F = Z D_m⁻¹ with Z = [z₁ z₂ z₃].
-      Mat3 Z;
-      for (int b = 1; b < 4; ++b) Z.col(b - 1) = z.segment<3>(3 * b);
-      const Mat3 Sym = Z * m_rest_shape_inverse[k];
-      const Mat3 M_inv = (Sym.trace() * Mat3::Identity() - 0.5 * (Sym + Sym.transpose())).inverse();
-      for (int a = 0; a < 4; ++a) {
-        const Vec3 g = shape_gradient(m_rest_shape_inverse[k], a);
-        for (int i = 0; i < 3; ++i) {
-          const Vec3 omega = M_inv * g.cross(R.row(i).transpose());
-          Vec12 w;
-          for (int b = 0; b < 4; ++b) w.segment<3>(3 * b) = omega.cross(z.segment<3>(3 * b));
-          const Vec12 kw = K0 * w;
-          for (int b = 0; b < 4; ++b)
-            Kw.block<3, 1>(3 * b, 3 * a + i) += R * (omega.cross(ku.segment<3>(3 * b)) - kw.segment<3>(3 * b));
-        }
+    append_element_stiffness(e, R, u, m_stiffness[static_cast<std::size_t>(e)] * u, scale, K);
+  }
+}
+
+void CorotationalTetrahedra::add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> f,
+                                                     Triplets& K) const {
+  ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  Mat3 R;
+  Vec12 u;
+  for (Index e = 0; e < m_tets.rows(); ++e) {
+    element_kinematics(state, e, R, u);  // one polar decomposition for both
+    const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
+    for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
+    append_element_stiffness(e, R, u, ku, scale, K);
+  }
+}
+
+void CorotationalTetrahedra::append_element_stiffness(Index e, const Mat3& R, const Vec12& u, const Vec12& ku,
+                                                      double scale, Triplets& K) const {
+  const auto k = static_cast<std::size_t>(e);
+  const Mat12& K0 = m_stiffness[k];
+  Mat12 Kw;
+  // Kw = R K₀ Rᵀ (node blocks), the corotational tangent.
+  for (int a = 0; a < 4; ++a)
+    for (int b = 0; b < 4; ++b) Kw.block<3, 3>(3 * a, 3 * b) = R * K0.block<3, 3>(3 * a, 3 * b) * R.transpose();
+  if (m_tangent == TetrahedronTangent::exact) {
+    // ∂R/∂x term (docs/mechanics/tetrahedra.md §5): dR = R ω̂ with
+    // ω = (tr(S) I − S)⁻¹ (g_a × Rᵀe_i) for a unit displacement of node a along axis i.
+    // Corotated current edge vectors z_b = Rᵀ(x_b − x₀) = ū_b + (X_b − X₀).
+    Vec12 z = u;
+    for (int b = 1; b < 4; ++b) z.segment<3>(3 * b) += (m_rest.row(m_tets(e, b)) - m_rest.row(m_tets(e, 0))).transpose();
+    // S = Rᵀ F = Z D_m⁻¹ with Z = [z₁ z₂ z₃].
+    Mat3 Z;
+    for (int b = 1; b < 4; ++b) Z.col(b - 1) = z.segment<3>(3 * b);
+    const Mat3 Sym = Z * m_rest_shape_inverse[k];
+    const Mat3 M_inv = (Sym.trace() * Mat3::Identity() - 0.5 * (Sym + Sym.transpose())).inverse();
+    for (int a = 0; a < 4; ++a) {
+      const Vec3 g = shape_gradient(m_rest_shape_inverse[k], a);
+      for (int i = 0; i < 3; ++i) {
+        const Vec3 omega = M_inv * g.cross(R.row(i).transpose());
+        Vec12 w;
+        for (int b = 0; b < 4; ++b) w.segment<3>(3 * b) = omega.cross(z.segment<3>(3 * b));
+        const Vec12 kw = K0 * w;
+        for (int b = 0; b < 4; ++b)
+          Kw.block<3, 1>(3 * b, 3 * a + i) += R * (omega.cross(ku.segment<3>(3 * b)) - kw.segment<3>(3 * b));
       }
     }
-    for (int a = 0; a < 4; ++a) {
-      const int ra = 3 * m_tets(e, a);
-      for (int b = 0; b < 4; ++b) {
-        const int cb = 3 * m_tets(e, b);
-        for (int i = 0; i < 3; ++i)
-          for (int j = 0; j < 3; ++j) K.emplace_back(ra + i, cb + j, scale * Kw(3 * a + i, 3 * b + j));
-      }
+  }
+  for (int a = 0; a < 4; ++a) {
+    const int ra = 3 * m_tets(e, a);
+    for (int b = 0; b < 4; ++b) {
+      const int cb = 3 * m_tets(e, b);
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) K.emplace_back(ra + i, cb + j, scale * Kw(3 * a + i, 3 * b + j));
     }
   }
 }

@@ -105,7 +105,8 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
   const double stiffness_scale = 1.0 + m_parameters.rayleigh_stiffness / h;
 
   m_triplets.clear();  // keeps its capacity: no allocation after the first step
-  for (const ForceField* f : m_force_fields) f->add_stiffness(state, stiffness_scale, m_triplets);
+  m_force.setZero();
+  for (const ForceField* f : m_force_fields) f->add_force_and_stiffness(state, stiffness_scale, m_force, m_triplets);
   if (!m_pattern_built || A.rows() != m_dof_count || A.nonZeros() == 0) build_pattern(A);
   ISONEEDLE_ASSERT(m_slot_of_triplet.size() == m_triplets.size(),
                    "force fields changed their stiffness topology between steps");
@@ -116,8 +117,6 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
   for (Index i = 0; i < m_dof_count; ++i) values[m_diagonal_slot[static_cast<std::size_t>(i)]] += mass_scale * m_mass[i];
 
   // Right-hand side b = f(x) + f_ext + f_gravity + M v / h.
-  m_force.setZero();
-  for (const ForceField* f : m_force_fields) f->add_force(state, m_force);
   b = m_force;
   if (external_force.size() != 0) b += external_force;
   const int d = m_dofs_per_node;

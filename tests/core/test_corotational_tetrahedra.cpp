@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/SVD>
+
 #include <Eigen/Eigenvalues>
 #include <Eigen/SparseCholesky>
 #include <array>
@@ -287,6 +289,64 @@ TEST(CorotationalTetrahedra, BothTangentsAreSymmetric) {
       const ObjectState s = deformed(m, rng, 0.3, 0.03, random_rotation(rng));
       const MatrixX K = dense_stiffness(ff, s);
       EXPECT_LE((K - K.transpose()).norm(), 1e-12 * K.norm());
+    }
+  }
+}
+
+// polar_rotation (Newton fast path for det F > 0, SVD otherwise) against an SVD reference, over
+// rotations, stretches up to 1e4 : 1, near-singular and inverted F.
+TEST(PolarRotation, MatchesTheSvdPolarFactorForAllDeformations) {
+  SEEDED_RNG(rng);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  std::uniform_real_distribution<double> log_stretch(-2.0, 2.0);
+  int inverted = 0;
+  for (int trial = 0; trial < 2000; ++trial) {
+    const Mat3 Q = random_rotation(rng), P = random_rotation(rng);
+    Vec3 sigma(std::pow(10.0, log_stretch(rng)), std::pow(10.0, log_stretch(rng)), std::pow(10.0, log_stretch(rng)));
+    if (trial % 10 == 0) sigma[2] *= 1e-6;  // nearly flat element
+    if (trial % 7 == 0) sigma[1] = -sigma[1];  // inverted element (det F < 0)
+    Mat3 F = Q * sigma.asDiagonal() * P.transpose();
+    if (trial % 3 == 0)
+      for (int i = 0; i < 9; ++i) F(i) += 1e-3 * u(rng);  // not an exact product
+    inverted += F.determinant() < 0.0;
+    Mat3 S;
+    const Mat3 R = polar_rotation(F, &S);
+    SCOPED_TRACE(trial);
+    EXPECT_LE((R.transpose() * R - Mat3::Identity()).norm(), 1e-13);
+    EXPECT_NEAR(R.determinant(), 1.0, 1e-13);
+    EXPECT_LE((R * S - F).norm(), 1e-13 * F.norm());
+    EXPECT_LE((S - S.transpose()).norm(), 1e-10 * F.norm());
+    const Eigen::JacobiSVD<Mat3> svd(F, Eigen::ComputeFullU | Eigen::ComputeFullV);
+    Mat3 U = svd.matrixU();
+    if ((U * svd.matrixV().transpose()).determinant() < 0.0) U.col(2) = -U.col(2);
+    const Vec3 s_values = svd.singularValues();
+    // The polar factor is unique when the two smallest singular values (det F > 0: all) are distinct from 0.
+    if (s_values[2] > 1e-9 * s_values[0]) EXPECT_LE((R - U * svd.matrixV().transpose()).norm(), 1e-9);
+  }
+  EXPECT_GT(inverted, 100);
+}
+
+// The one-pass assembly (one polar decomposition per element) must be the two calls, bit for bit.
+TEST(CorotationalTetrahedra, ForceAndStiffnessInOnePassEqualTheTwoCallsExactly) {
+  SEEDED_RNG(rng);
+  for (const TetMesh& m : test_meshes(rng)) {
+    for (const auto mode : {TetrahedronTangent::corotational, TetrahedronTangent::exact}) {
+      const CorotationalTetrahedra ff(m.X, m.T, kMaterial, mode);
+      const ObjectState s = deformed(m, rng, 0.3, 0.03, random_rotation(rng));
+      VectorX f_both = VectorX::Constant(s.dof_count(), 0.25);  // accumulates into what is there
+      Triplets K_both;
+      ff.add_force_and_stiffness(s, 1.7, f_both, K_both);
+      VectorX f = VectorX::Constant(s.dof_count(), 0.25);
+      ff.add_force(s, f);
+      Triplets K;
+      ff.add_stiffness(s, 1.7, K);
+      EXPECT_EQ(f_both, f);
+      ASSERT_EQ(K_both.size(), K.size());
+      for (std::size_t k = 0; k < K.size(); ++k) {
+        ASSERT_EQ(K_both[k].row(), K[k].row());
+        ASSERT_EQ(K_both[k].col(), K[k].col());
+        ASSERT_EQ(K_both[k].value(), K[k].value()) << "triplet " << k;
+      }
     }
   }
 }

@@ -66,6 +66,9 @@ public:
   /// node b, then row component i, column component j). K is R K₀ Rᵀ or the exact Hessian per
   /// `tangent()`. Never allocates once `K` has the capacity (#T·144 more entries).
   void add_stiffness(const ObjectState& state, double scale, Triplets& K) const override;
+  /// Both, with one polar decomposition per element (bit-identical to the two calls).
+  void add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> f,
+                               Triplets& K) const override;
   /// m += ρV_e/4 on each of the 3 translation DOFs of each node of every element, kg.
   void add_lumped_mass(Eigen::Ref<VectorX> m) const override;
 
@@ -94,6 +97,9 @@ public:
 private:
   /// Current F, R and corotated displacement ū of element e.
   void element_kinematics(const ObjectState& state, Index e, Mat3& R, Eigen::Matrix<double, 12, 1>& u) const;
+  /// Appends scale·K_e of element e given its rotation R, corotated displacement u and K₀u.
+  void append_element_stiffness(Index e, const Mat3& R, const Eigen::Matrix<double, 12, 1>& u,
+                                const Eigen::Matrix<double, 12, 1>& ku, double scale, Triplets& K) const;
 
   Positions m_rest;
   Tetrahedra m_tets;
@@ -105,9 +111,11 @@ private:
   std::vector<Eigen::Matrix<double, 6, 12>> m_strain_displacement;  ///< B per element, 1/m
 };
 
-/// Polar rotation of a 3×3 deformation gradient: R ∈ SO(3) with F = R S, S symmetric, computed
-/// by SVD F = U Σ Vᵀ, R = U Vᵀ; when det F < 0 the column of U of the smallest singular value is
-/// negated (so S has one negative eigenvalue and R stays a proper rotation). Returns R; writes S.
+/// Polar rotation of a 3×3 deformation gradient: R ∈ SO(3) with F = R S, S symmetric. For
+/// det F > 0 by scaled Newton iteration (Higham 1986; 3–6 cofactor steps, several times cheaper
+/// than an SVD), else — or if it does not converge — by SVD F = U Σ Vᵀ, R = U Vᵀ, with the column
+/// of U of the smallest singular value negated when det F < 0 (so S has one negative eigenvalue
+/// and R stays a proper rotation). Both give the same R to rounding. Returns R; writes S.
 Mat3 polar_rotation(const Mat3& F, Mat3* S = nullptr);
 
 }  // namespace isoneedle

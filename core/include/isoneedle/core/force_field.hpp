@@ -23,6 +23,14 @@ public:
   virtual void add_force(const ObjectState& state, Eigen::Ref<VectorX> f) const = 0;
   /// Appends scale·K at `state` (N/m, N, N·m/rad) to `K`.
   virtual void add_stiffness(const ObjectState& state, double scale, Triplets& K) const = 0;
+  /// add_force(state, f) and add_stiffness(state, scale, K) in one pass, for models whose force
+  /// and tangent share per-element work (e.g. the polar decomposition of corotational elements).
+  /// Must give exactly what the two calls give; the default makes them.
+  virtual void add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> f,
+                                       Triplets& K) const {
+    add_stiffness(state, scale, K);
+    add_force(state, f);
+  }
   /// m += lumped (diagonal) mass: kg for translations, kg·m² for rotations.
   virtual void add_lumped_mass(Eigen::Ref<VectorX> m) const = 0;
 };

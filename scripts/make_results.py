@@ -201,11 +201,47 @@ def timing_section(summary, command, figures):
                 scenario["name"], scenario.get("vertices", 0), name, t["constraints"], t["MM"], t["Inv"], t["FE"],
                 t["total"], ratio, paper_total))
     out += ["", "The paper's times are on a Ryzen 9 5900X + RTX 3070 Ti with its GPU compliance; ours above are "
-            "CPU-only on the machine stated at the top. Absolute times with the GPU (Vulkan) backend on the H100 "
-            "machine come from the lead's run.", ""]
+            "CPU-only on the machine stated at the top.", ""]
     for f in figures:
         out += ["![%s](results/%s)" % (f, f), ""]
     return out
+
+
+def device_timing_section(folders, device):
+    """Experiment 3 on the GPU machine: the same study run once per backend (cpu, vulkan) there."""
+    runs = []
+    for folder in folders:
+        summary, command = load(folder)
+        runs.append((summary.get("backend", "?"), summary, command))
+    out = ["## Experiment 3 on the GPU machine: CPU and Vulkan backends (paper Table I)", "",
+           "Machine: %s. Commands (one per backend, same machine, one after the other):" % device, "", "```"]
+    out += [c for _, _, c in runs] + ["```", "",
+                                      "p50 over the last steps of each run, ms; MM includes W and W_O (the part the "
+                                      "GPU computes), so backend/cpu compares MM and the total.", "",
+                                      "| scenario | vertices | method | backend | rows | MM (ms) | Inv (ms) | FE (ms) | "
+                                      "total (ms) | total / cpu total | paper total (ms) |",
+                                      "|---|---|---|---|---|---|---|---|---|---|---|"]
+    cpu_total = {}
+    for backend, summary, _ in runs:
+        if backend == "cpu":
+            for sc in summary["scenarios"]:
+                for name, m in methods_of(sc).items():
+                    cpu_total[(sc["name"], name)] = m["step_ms_end_p50"]["total"]
+    for backend, summary, _ in sorted(runs, key=lambda r: r[0] != "cpu"):
+        for sc in sorted(summary["scenarios"], key=lambda s: s.get("vertices", 0)):
+            paper = None
+            for n, p in PAPER_TIMING.items():
+                if abs(sc.get("vertices", 0) - n) <= 0.1 * n:
+                    paper = p
+            for name, m in methods_of(sc).items():
+                t = m["step_ms_end_p50"]
+                ref = cpu_total.get((sc["name"], name))
+                ratio = "%.2f" % (t["total"] / ref) if ref else "-"
+                paper_total = "%.2f" % (paper[0] if name == "iso" else paper[1]) if paper and name in ("iso", "virtual") else "-"
+                out.append("| %s | %d | %s | %s | %.0f | %.2f | %.3f | %.3f | %.2f | %s | %s |" % (
+                    sc["name"], sc.get("vertices", 0), name, backend, t["constraints"], t["MM"], t["Inv"], t["FE"],
+                    t["total"], ratio, paper_total))
+    return out + [""]
 
 
 def main():
@@ -213,6 +249,9 @@ def main():
     ap.add_argument("--curve")
     ap.add_argument("--liver")
     ap.add_argument("--timing", action="append", default=[])
+    ap.add_argument("--device-timing", action="append", default=[],
+                    help="a timing study folder run on the GPU machine (one per backend)")
+    ap.add_argument("--device", default="the GPU machine", help="its name and card, for the device section")
     ap.add_argument("--notes")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "RESULTS.md"))
     args = ap.parse_args()
@@ -225,7 +264,9 @@ def main():
              "do not edit by hand, re-run the commands instead." % (
                  datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), git_revision(root)), "",
              "- Machine: %s." % machine(),
-             "- Backend: CPU reference (CHOLMOD, fp64). No GPU numbers here: those come from the H100 machine.",
+             "- Backend: CPU reference (CHOLMOD, fp64) on this machine; %s" % (
+                 "the GPU machine's CPU and Vulkan runs are in the last table." if args.device_timing else
+                 "no GPU numbers here (they come from the GPU machine: `--device-timing`)."),
              "- Paper's numbers: DESIGN.md section 8 (the paper's Fig. 6-8, Table I).",
              "- All three experiments and this page in one command: `scripts/run_experiments.sh BINARY OUT TRIALS` "
              "(the runs below were launched one by one with the commands shown, in parallel with other work).", ""]
@@ -248,6 +289,8 @@ def main():
             if folder in args.timing:
                 figures += copy_figures({"figures": ["timing.png"]}, folder, "timing%d" % k, figures_dir)
         lines += timing_section(merged, "\n".join(commands), figures)
+    if args.device_timing:
+        lines += device_timing_section(args.device_timing, args.device)
     if args.notes:
         lines += [open(args.notes).read().rstrip(), ""]
     with open(out_path, "w") as f:

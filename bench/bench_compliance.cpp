@@ -39,11 +39,15 @@
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/simulated_object.hpp"
+#include "bench_support.hpp"
 
 namespace {
 
 using namespace isoneedle;
-using Clock = std::chrono::steady_clock;
+using bench::Clock;
+using bench::ms_since;
+using bench::stat;
+using bench::Stat;
 
 struct Options {
   std::string meshes = "data/meshes";
@@ -90,18 +94,6 @@ Options parse(int argc, char** argv) {
   }
   return o;
 }
-
-struct Stat {
-  double median = NAN, min = NAN;
-};
-Stat stat(std::vector<double> v) {
-  v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x); }), v.end());
-  if (v.empty()) return {};
-  std::sort(v.begin(), v.end());
-  const std::size_t h = v.size() / 2;
-  return {v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]), v.front()};
-}
-double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
 std::unique_ptr<host::SimulatedObject> liver(const Mesh& mesh) {
   ObjectState rest;

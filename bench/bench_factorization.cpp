@@ -26,6 +26,7 @@
 #include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "bench_support.hpp"
 
 namespace {
 
@@ -33,7 +34,8 @@ using namespace isoneedle;
 using host::CholmodFactorization;
 using host::CholmodOptions;
 using host::FactorKind;
-using Clock = std::chrono::steady_clock;
+using bench::Clock;
+using bench::ms_since;
 
 struct Options {
   std::vector<std::string> scenarios;
@@ -72,7 +74,7 @@ struct Config {
 };
 
 struct Timing {
-  double median = NAN, min = NAN;
+  double median = NAN, min = NAN;  // ms
   double nnz_L = 0;
   int inlined_regions = 0;
   double diff = 0;  ///< max |x − x_ref| / max |x_ref|
@@ -87,12 +89,12 @@ Timing time_factorization(const SparseMatrix& A, const CholmodOptions& options, 
   for (int r = 0; r < repeats; ++r) {
     const auto t0 = Clock::now();
     chol.factorize(A);
-    ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    ms.push_back(ms_since(t0));
   }
-  std::sort(ms.begin(), ms.end());
+  const bench::Stat st = bench::stat(ms);
   Timing t;
-  t.median = ms.size() % 2 ? ms[ms.size() / 2] : 0.5 * (ms[ms.size() / 2 - 1] + ms[ms.size() / 2]);
-  t.min = ms.front();
+  t.median = st.median;
+  t.min = st.min;
   t.nnz_L = static_cast<double>(chol.factor_nonzeros());
   t.inlined_regions = chol.inlined_parallel_regions();
   if (x_ref) {

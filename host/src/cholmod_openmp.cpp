@@ -26,11 +26,13 @@ extern "C" __attribute__((visibility("default"))) void GOMP_parallel(void (*fn)(
   using Entry = void (*)(void (*)(void*), void*, unsigned, unsigned);
   using isoneedle::host::detail::t_inline;
   using isoneedle::host::detail::t_inlined;
-  static const Entry libgomp = reinterpret_cast<Entry>(dlsym(RTLD_NEXT, "GOMP_parallel"));
-  if (t_inline || libgomp == nullptr) {
-    ++t_inlined;
-    fn(data);
-    return;
+  if (!t_inline) {
+    static const Entry libgomp = reinterpret_cast<Entry>(dlsym(RTLD_NEXT, "GOMP_parallel"));
+    if (libgomp != nullptr) {
+      libgomp(fn, data, num_threads, flags);
+      return;
+    }
   }
-  libgomp(fn, data, num_threads, flags);
+  ++t_inlined;  // a team of one on this thread (also the only possibility without libgomp)
+  fn(data);
 }

@@ -193,19 +193,37 @@ double CorotationalMembrane::potential_energy(const ObjectState& state) const {
 void CorotationalMembrane::add_force(const ObjectState& state, Eigen::Ref<VectorX> force) const {
   check_state(state);
   ISONEEDLE_ASSERT(force.size() == 3 * m_rest.rows(), "CorotationalMembrane::add_force: wrong force size");
-  const double t = m_material.thickness;
   Mat32 R;
   Mat2 S;
   Eigen::Vector3d eps;
   for (Index f = 0; f < m_triangles.rows(); ++f) {
     element_kinematics(state, f, R, S, eps);
-    const auto& G = m_shape_gradients[static_cast<std::size_t>(f)];
-    // First Piola stress (per unit rest area and thickness): P = R σ; f_a = −t A P ∇N_a.
-    const Mat32 P = R * voigt_to_tensor(m_elasticity * eps);
-    const double tA = t * m_area[static_cast<std::size_t>(f)];
-    for (int a = 0; a < 3; ++a) {
-      force.segment<3>(3 * m_triangles(f, a)).noalias() -= tA * P * G.row(a).transpose();
-    }
+    add_element_force(f, R, eps, force);
+  }
+}
+
+void CorotationalMembrane::add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> force,
+                                                   Triplets& K) const {
+  check_state(state);
+  ISONEEDLE_ASSERT(force.size() == 3 * m_rest.rows(), "CorotationalMembrane::add_force: wrong force size");
+  Mat32 R;
+  Mat2 S;
+  Eigen::Vector3d eps;
+  for (Index f = 0; f < m_triangles.rows(); ++f) {
+    element_kinematics(state, f, R, S, eps);  // one polar decomposition for both
+    add_element_force(f, R, eps, force);
+    append_element_tangent(f, element_tangent(f, R, S, eps, m_tangent), scale, K);
+  }
+}
+
+void CorotationalMembrane::add_element_force(Index f, const Mat32& R, const Eigen::Vector3d& eps,
+                                             Eigen::Ref<VectorX> force) const {
+  const auto& G = m_shape_gradients[static_cast<std::size_t>(f)];
+  // First Piola stress (per unit rest area and thickness): P = R σ; f_a = −t A P ∇N_a.
+  const Mat32 P = R * voigt_to_tensor(m_elasticity * eps);
+  const double tA = m_material.thickness * m_area[static_cast<std::size_t>(f)];
+  for (int a = 0; a < 3; ++a) {
+    force.segment<3>(3 * m_triangles(f, a)).noalias() -= tA * P * G.row(a).transpose();
   }
 }
 
@@ -217,6 +235,12 @@ CorotationalMembrane::Mat9 CorotationalMembrane::element_tangent(const ObjectSta
   Mat2 S;
   Eigen::Vector3d eps;
   element_kinematics(state, f, R, S, eps);
+  return element_tangent(f, R, S, eps, tangent);
+}
+
+CorotationalMembrane::Mat9 CorotationalMembrane::element_tangent(Index f, const Mat32& R, const Mat2& S,
+                                                                 const Eigen::Vector3d& eps,
+                                                                 MembraneTangent tangent) const {
   const auto fi = static_cast<std::size_t>(f);
   Mat9 K;
   if (tangent == MembraneTangent::corotational) {
@@ -266,15 +290,16 @@ CorotationalMembrane::Mat9 CorotationalMembrane::element_tangent(const ObjectSta
 
 void CorotationalMembrane::add_stiffness(const ObjectState& state, double scale, Triplets& K) const {
   check_state(state);
-  for (Index f = 0; f < m_triangles.rows(); ++f) {
-    const Mat9 Ke = element_tangent(state, f, m_tangent);
-    for (int a = 0; a < 3; ++a) {
-      for (int b = 0; b < 3; ++b) {
-        const int row0 = 3 * m_triangles(f, a);
-        const int col0 = 3 * m_triangles(f, b);
-        for (int i = 0; i < 3; ++i) {
-          for (int j = 0; j < 3; ++j) K.emplace_back(row0 + i, col0 + j, scale * Ke(3 * a + i, 3 * b + j));
-        }
+  for (Index f = 0; f < m_triangles.rows(); ++f) append_element_tangent(f, element_tangent(state, f, m_tangent), scale, K);
+}
+
+void CorotationalMembrane::append_element_tangent(Index f, const Mat9& Ke, double scale, Triplets& K) const {
+  for (int a = 0; a < 3; ++a) {
+    for (int b = 0; b < 3; ++b) {
+      const int row0 = 3 * m_triangles(f, a);
+      const int col0 = 3 * m_triangles(f, b);
+      for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j) K.emplace_back(row0 + i, col0 + j, scale * Ke(3 * a + i, 3 * b + j));
       }
     }
   }

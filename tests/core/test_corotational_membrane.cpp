@@ -337,6 +337,30 @@ TEST(CorotationalMembrane, ForceIsMinusEnergyGradient) {
   }
 }
 
+// The one-pass assembly (one polar decomposition per triangle) must be the two calls, bit for bit.
+TEST(CorotationalMembrane, ForceAndStiffnessInOnePassEqualTheTwoCallsExactly) {
+  SEEDED_RNG(rng);
+  Positions X;
+  Triangles F;
+  curved_patch(X, F);
+  for (const auto tangent : {MembraneTangent::corotational, MembraneTangent::exact}) {
+    CorotationalMembrane m(X, F, skin(0.3), tangent);
+    const ObjectState state = make_state(rigid(perturbed(X, rng, 0.0015), random_rotation(rng, 2.0), Vec3::Zero()));
+    VectorX f_both = VectorX::Constant(state.dof_count(), 0.5), f = f_both;
+    Triplets K_both, K;
+    m.add_force_and_stiffness(state, 2.5, f_both, K_both);
+    m.add_force(state, f);
+    m.add_stiffness(state, 2.5, K);
+    EXPECT_EQ(f_both, f);
+    ASSERT_EQ(K_both.size(), K.size());
+    for (std::size_t k = 0; k < K.size(); ++k) {
+      ASSERT_EQ(K_both[k].row(), K[k].row());
+      ASSERT_EQ(K_both[k].col(), K[k].col());
+      ASSERT_EQ(K_both[k].value(), K[k].value()) << "triplet " << k;
+    }
+  }
+}
+
 TEST(CorotationalMembrane, ExactTangentMatchesForceDifferences) {
   SEEDED_RNG(rng);
   const double h = 1e-7;

@@ -80,6 +80,9 @@ public:
   /// node b, then row component i, column component j). K is R K₀ Rᵀ or the exact Hessian per
   /// `tangent()`. Allocates nothing once `K` has the capacity (#F·81 more entries).
   void add_stiffness(const ObjectState& state, double scale, Triplets& K) const override;
+  /// Both, with one polar decomposition per triangle (bit-identical to the two calls).
+  void add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> f,
+                               Triplets& K) const override;
   /// m += ρ t A_f / 3 on each of the 3 translation DOFs of each node of every triangle, kg.
   void add_lumped_mass(Eigen::Ref<VectorX> m) const override;
 
@@ -113,6 +116,13 @@ private:
   /// Current polar factors R, S of F and the small strain ε (Voigt, engineering shear) of triangle f.
   void element_kinematics(const ObjectState& state, Index f, Mat32& R, Eigen::Matrix2d& S,
                           Eigen::Vector3d& strain) const;
+  /// element_tangent of triangle f from its kinematics.
+  Mat9 element_tangent(Index f, const Mat32& R, const Eigen::Matrix2d& S, const Eigen::Vector3d& strain,
+                       MembraneTangent tangent) const;
+  /// force += the internal force of triangle f from its kinematics.
+  void add_element_force(Index f, const Mat32& R, const Eigen::Vector3d& strain, Eigen::Ref<VectorX> force) const;
+  /// Appends scale·Ke of triangle f (81 triplets, topology-only order).
+  void append_element_tangent(Index f, const Mat9& Ke, double scale, Triplets& K) const;
   void check_state(const ObjectState& state) const;
 
   Positions m_rest;

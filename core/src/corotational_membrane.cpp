@@ -205,7 +205,7 @@ void CorotationalMembrane::add_force(const ObjectState& state, Eigen::Ref<Vector
 void CorotationalMembrane::add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> force,
                                                    Triplets& K) const {
   check_state(state);
-  ISONEEDLE_ASSERT(force.size() == 3 * m_rest.rows(), "CorotationalMembrane::add_force: wrong force size");
+  ISONEEDLE_ASSERT(force.size() == 3 * m_rest.rows(), "CorotationalMembrane::add_force_and_stiffness: wrong force size");
   Mat32 R;
   Mat2 S;
   Eigen::Vector3d eps;

@@ -12,4 +12,6 @@ foreach(src IN LISTS ISONEEDLE_BENCH_SOURCES)
     target_link_libraries(${name} PRIVATE isoneedle::gpu)
   endif()
   target_compile_definitions(${name} PRIVATE ISONEEDLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  # The compliance workload (tests/support/liver_workload.hpp) is the one the GPU tests check.
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
 endforeach()

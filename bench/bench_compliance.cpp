@@ -32,7 +32,6 @@
 #include <vector>
 
 #include "isoneedle/core/checked_compliance_backend.hpp"
-#include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_bandwidth.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
@@ -40,6 +39,7 @@
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/simulated_object.hpp"
 #include "bench_support.hpp"
+#include "support/liver_workload.hpp"
 
 namespace {
 
@@ -48,6 +48,8 @@ using bench::Clock;
 using bench::ms_since;
 using bench::stat;
 using bench::Stat;
+using test::coupling_rows;
+using test::selector;
 
 struct Options {
   std::string meshes = "data/meshes";
@@ -95,54 +97,6 @@ Options parse(int argc, char** argv) {
   return o;
 }
 
-std::unique_ptr<host::SimulatedObject> liver(const Mesh& mesh) {
-  ObjectState rest;
-  rest.positions = mesh.vertices * 1e-3;  // mm → m
-  std::vector<std::unique_ptr<ForceField>> fields;
-  fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
-                                                            TetrahedronMaterial{8e3, 0.4, 1000.0}));
-  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{});
-  const double z_min = rest.positions.col(2).minCoeff(), z_max = rest.positions.col(2).maxCoeff();
-  for (Index v = 0; v < rest.positions.rows(); ++v)
-    if (rest.positions(v, 2) < z_min + 0.1 * (z_max - z_min)) object->system().fix_node(v);
-  object->compute_free_motion();
-  return object;
-}
-
-SparseMatrix coupling_rows(const Tetrahedra& tets, Index n, int m, std::mt19937& rng) {
-  std::uniform_int_distribution<Index> tet(0, tets.rows() - 1);
-  std::uniform_real_distribution<double> u(0.05, 1.0);
-  std::normal_distribution<double> g;
-  Triplets trip;
-  for (int r = 0; r < m; ++r) {
-    const Index t = tet(rng);
-    Vec3 dir(g(rng), g(rng), g(rng));
-    dir.normalize();
-    double w[4], sum = 0;
-    for (double& x : w) sum += (x = u(rng));
-    for (int a = 0; a < 4; ++a)
-      for (int d = 0; d < 3; ++d) trip.emplace_back(r, 3 * tets(t, a) + d, w[a] / sum * dir[d]);
-  }
-  SparseMatrix H(m, n);
-  H.setFromTriplets(trip.begin(), trip.end());
-  return H;
-}
-
-SparseMatrix selector(Index n, int k, std::mt19937& rng) {
-  std::uniform_int_distribution<Index> dof(0, n - 1);
-  Triplets trip;
-  std::vector<char> used(static_cast<std::size_t>(n), 0);
-  for (int r = 0; r < k;) {
-    const Index d = dof(rng);
-    if (used[static_cast<std::size_t>(d)]) continue;
-    used[static_cast<std::size_t>(d)] = 1;
-    trip.emplace_back(r++, d, 1.0);
-  }
-  SparseMatrix H(k, n);
-  H.setFromTriplets(trip.begin(), trip.end());
-  return H;
-}
-
 int run(const Options& o) {
   auto context = std::make_shared<gpu::VulkanContext>();
   const std::string device = context->device_info().name;
@@ -168,7 +122,8 @@ int run(const Options& o) {
     const std::filesystem::path file = std::filesystem::path(o.meshes) / fmt::format("liver_{}.msh", size);
     const Mesh mesh = host::read_mesh(file);
     const auto t_factor = Clock::now();
-    auto object = liver(mesh);
+    auto object = test::liver_object(mesh);
+    object->compute_free_motion();
     const double assemble_factor_ms = ms_since(t_factor);
     const SparseFactor& f = object->factor_view();
     const Index n = f.n;

@@ -16,56 +16,24 @@
 #include <Eigen/Dense>
 
 #include "isoneedle/core/checked_compliance_backend.hpp"
-#include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/simulated_object.hpp"
+#include "support/liver_workload.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle::gpu {
 namespace {
 
+using test::coupling_rows;
+using test::liver_object;
+
 bool cpu_only() {
   const char* v = std::getenv("ISONEEDLE_CPU_ONLY");
   return v != nullptr && std::strcmp(v, "1") == 0;
-}
-
-/// liver_500 (mm → m, E = 8 kPa, ν = 0.4), lowest 10 % of the nodes fixed.
-std::unique_ptr<host::SimulatedObject> liver(const Mesh& mesh) {
-  ObjectState rest;
-  rest.positions = mesh.vertices * 1e-3;
-  std::vector<std::unique_ptr<ForceField>> fields;
-  fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
-                                                            TetrahedronMaterial{8e3, 0.4, 1000.0}));
-  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{});
-  const double z_min = rest.positions.col(2).minCoeff();
-  const double z_max = rest.positions.col(2).maxCoeff();
-  for (Index v = 0; v < rest.positions.rows(); ++v)
-    if (rest.positions(v, 2) < z_min + 0.1 * (z_max - z_min)) object->system().fix_node(v);
-  return object;
-}
-
-/// `m` needle–tissue coupling rows over random tetrahedra (barycentric weights × unit direction).
-SparseMatrix coupling_rows(const Tetrahedra& tets, Index n, int m, std::mt19937& rng) {
-  std::uniform_int_distribution<Index> tet(0, tets.rows() - 1);
-  std::uniform_real_distribution<double> u(0.05, 1.0);
-  std::normal_distribution<double> g;
-  Triplets trip;
-  for (int r = 0; r < m; ++r) {
-    const Index t = tet(rng);
-    Vec3 dir(g(rng), g(rng), g(rng));
-    dir.normalize();
-    double w[4], sum = 0;
-    for (double& x : w) sum += (x = u(rng));
-    for (int a = 0; a < 4; ++a)
-      for (int d = 0; d < 3; ++d) trip.emplace_back(r, 3 * tets(t, a) + d, w[a] / sum * dir[d]);
-  }
-  SparseMatrix H(m, n);
-  H.setFromTriplets(trip.begin(), trip.end());
-  return H;
 }
 
 TEST(BackendFallback, DeviceLossMidSimulationContinuesOnCpu) {
@@ -80,8 +48,8 @@ TEST(BackendFallback, DeviceLossMidSimulationContinuesOnCpu) {
   host::CpuComplianceBackend reference;
 
   const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_500.msh");
-  auto tested_object = liver(mesh);     // driven by the fallback backend's W
-  auto reference_object = liver(mesh);  // driven by the CPU reference's W
+  auto tested_object = liver_object(mesh);     // driven by the fallback backend's W
+  auto reference_object = liver_object(mesh);  // driven by the CPU reference's W
   const Index n = tested_object->state().dof_count();
   const SparseMatrix H_O = coupling_rows(mesh.tetrahedra, n, 3, rng);  // any k rows
   const int steps = 6, fault_step = 3;
@@ -140,7 +108,7 @@ TEST(BackendFallback, FenceTimeoutFallsBackToo) {
   FallbackComplianceBackend backend(std::move(vulkan), std::make_unique<host::CpuComplianceBackend>());
   host::CpuComplianceBackend reference;
   const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_500.msh");
-  auto object = liver(mesh);
+  auto object = liver_object(mesh);
   object->compute_free_motion();
   const Index n = object->state().dof_count();
   const SparseMatrix H = coupling_rows(mesh.tetrahedra, n, 20, rng);

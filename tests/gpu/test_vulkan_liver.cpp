@@ -14,83 +14,22 @@
 #include <string>
 
 #include "isoneedle/core/checked_compliance_backend.hpp"
-#include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/simulated_object.hpp"
+#include "support/liver_workload.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle::gpu {
 namespace {
 
+using test::coupling_rows;
+using test::selector;
+
 bool cpu_only() {
   const char* v = std::getenv("ISONEEDLE_CPU_ONLY");
   return v != nullptr && std::strcmp(v, "1") == 0;
-}
-
-/// The liver of `vertices` vertices as a simulated object (mm → m; E = 8 kPa, ν = 0.4, ρ = 1000
-/// kg/m³, DESIGN.md §5), the nodes in the lowest 10 % of its height fixed, one free-motion step
-/// done so that A is assembled and factorized.
-std::unique_ptr<host::SimulatedObject> liver(int vertices, host::FactorKind kind) {
-  const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_" + std::to_string(vertices) + ".msh");
-  ObjectState rest;
-  rest.positions = mesh.vertices * 1e-3;
-  std::vector<std::unique_ptr<ForceField>> fields;
-  fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
-                                                            TetrahedronMaterial{8e3, 0.4, 1000.0}));
-  host::CholmodOptions options;
-  options.kind = kind;
-  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{}, options);
-  const double z_min = rest.positions.col(2).minCoeff();
-  const double z_max = rest.positions.col(2).maxCoeff();
-  for (Index v = 0; v < rest.positions.rows(); ++v)
-    if (rest.positions(v, 2) < z_min + 0.1 * (z_max - z_min)) object->system().fix_node(v);
-  object->compute_free_motion();
-  return object;
-}
-
-/// `m` needle–tissue rows: tetrahedron `t` (random), barycentric weights (random, sum 1) times a
-/// random unit direction; every fifth row sits on a tetrahedron with a fixed node if any exists.
-SparseMatrix coupling_rows(const host::SimulatedObject& object, const Tetrahedra& tets, int m, std::mt19937& rng) {
-  const Index n = object.state().dof_count();
-  std::uniform_int_distribution<Index> tet(0, tets.rows() - 1);
-  std::uniform_real_distribution<double> u(0.05, 1.0);
-  std::normal_distribution<double> g;
-  std::vector<Index> fixed_tets;
-  for (Index t = 0; t < tets.rows(); ++t)
-    for (int a = 0; a < 4; ++a)
-      if (object.system().is_fixed(3 * tets(t, a))) {
-        fixed_tets.push_back(t);
-        break;
-      }
-  Triplets trip;
-  for (int r = 0; r < m; ++r) {
-    Index t = tet(rng);
-    if (r % 5 == 0 && !fixed_tets.empty())
-      t = fixed_tets[std::uniform_int_distribution<std::size_t>(0, fixed_tets.size() - 1)(rng)];
-    Vec3 dir(g(rng), g(rng), g(rng));
-    dir.normalize();
-    double w[4], sum = 0;
-    for (double& x : w) sum += (x = u(rng));
-    for (int a = 0; a < 4; ++a)
-      for (int d = 0; d < 3; ++d) trip.emplace_back(r, 3 * tets(t, a) + d, w[a] / sum * dir[d]);
-  }
-  SparseMatrix H(m, n);
-  H.setFromTriplets(trip.begin(), trip.end());
-  return H;
-}
-
-/// `k` rows selecting distinct random DOFs (H_O = Ī_O, paper §III-C).
-SparseMatrix selector(Index n, int k, std::mt19937& rng) {
-  std::vector<Index> dofs(static_cast<std::size_t>(n));
-  for (Index i = 0; i < n; ++i) dofs[static_cast<std::size_t>(i)] = i;
-  std::shuffle(dofs.begin(), dofs.end(), rng);
-  Triplets trip;
-  for (int r = 0; r < k; ++r) trip.emplace_back(r, dofs[static_cast<std::size_t>(r)], 1.0);
-  SparseMatrix H(k, n);
-  H.setFromTriplets(trip.begin(), trip.end());
-  return H;
 }
 
 struct LiverCase {
@@ -123,7 +62,10 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
   const LiverCase c = GetParam();
   SEEDED_RNG(rng);
   const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_" + std::to_string(c.vertices) + ".msh");
-  auto object = liver(c.vertices, c.kind);
+  host::CholmodOptions factor_options;
+  factor_options.kind = c.kind;
+  auto object = test::liver_object(mesh, factor_options);
+  object->compute_free_motion();
   const Index n = object->state().dof_count();
   ASSERT_GT(n, 3 * c.vertices / 2);
   int fixed = 0;
@@ -147,7 +89,8 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
     if (c.kind == host::FactorKind::supernodal_llt) {
       EXPECT_FALSE(f.is_ldlt());
     }
-    const SparseMatrix H = coupling_rows(*object, mesh.tetrahedra, c.rows + 7 * step, rng);
+    const SparseMatrix H = coupling_rows(mesh.tetrahedra, n, c.rows + 7 * step, rng,
+                                         test::tetrahedra_with_fixed_node(*object, mesh.tetrahedra));
     const SparseMatrix H_O = selector(n, 10, rng);
     gpu.set_factor(f);
     cpu.set_factor(f);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <numbers>
 #include <optional>
+#include <thread>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/collision/boundary_faces.hpp"
@@ -18,9 +19,16 @@
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
+#include "worker_pool.hpp"
 
 namespace isoneedle::host {
 namespace {
+
+/// The scenario's "free_motion_threads": 0 means one per hardware thread.
+int free_motion_thread_count(int requested) {
+  if (requested > 0) return requested;
+  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+}
 
 using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
@@ -187,6 +195,11 @@ struct InsertionSimulation::Impl {
     InverseStepWorkspace step;
   } inverse;
   InverseParameters inverse_parameters;  // the scenario's, with default objective weights filled in
+  // The free motion of the objects, largest first, on `free_motion_workers` (null: in order on
+  // the caller's thread). The objects share nothing until the constraint rows, so the result does
+  // not depend on the thread count.
+  std::vector<int> free_motion_order;
+  std::unique_ptr<WorkerPool> free_motion_workers;
 
   /// The target at time `t` on the planned trajectory (moving at target_speed from its first point),
   /// with its tangent. The path is carried rigidly by the displacement of its end point: the measured
@@ -324,6 +337,11 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     H.resize(3, dofs[static_cast<std::size_t>(s.tumour_object)]);
     H.setFromTriplets(t.begin(), t.end());
   }
+  for (int o = 0; o < s.object_count(); ++o) s.free_motion_order.push_back(o);
+  std::stable_sort(s.free_motion_order.begin(), s.free_motion_order.end(),
+                   [&](int a, int b) { return dofs[static_cast<std::size_t>(a)] > dofs[static_cast<std::size_t>(b)]; });
+  const int threads = std::min(s.object_count(), free_motion_thread_count(scenario.free_motion_threads));
+  if (threads > 1) s.free_motion_workers = std::make_unique<WorkerPool>(threads);
   s.G.resize(dofs[0], 6);
   s.scratch_r.resize(dofs[0]);
   s.rows = ConstraintRows(dofs);
@@ -465,7 +483,10 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     for (Index n : t->respiration_nodes)
       for (int k = 0; k < 3; ++k) t->object->system().set_prescribed_increment(3 * n + k, du[k]);
   }
-  for (int o = 0; o < s.object_count(); ++o) s.object(o).compute_free_motion();
+  auto free_motion = [&s](int k) { s.object(s.free_motion_order[static_cast<std::size_t>(k)]).compute_free_motion(); };
+  if (s.free_motion_workers) s.free_motion_workers->run(s.object_count(), free_motion);
+  else
+    for (int k = 0; k < s.object_count(); ++k) free_motion(k);
   report.times.free_motion = ms_since(t0);
 
   // ---- 2. Collision, proximity and constraint rows (line 2) -----------------------------------------

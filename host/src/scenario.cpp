@@ -606,7 +606,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
                    "interaction", "trajectory", "solver", "control", "output", "factorization",
-                   "factorization_openmp"});
+                   "factorization_openmp", "free_motion_threads"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -675,6 +675,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   }
   if (s.has("factorization_openmp"))
     scenario.factorization_openmp = r.boolean(s.at("factorization_openmp"), s.path("factorization_openmp"));
+  s.integer("free_motion_threads", scenario.free_motion_threads, 0, 1024);
   return scenario;
 }
 

@@ -115,6 +115,13 @@ nlohmann::json run_study(const StudyOptions& options) {
     for (ControlMethod m : options.methods)
       for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}, 0, -1});
 
+  const int hardware = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  const int threads = std::clamp(options.jobs > 0 ? options.jobs : hardware, 1, static_cast<int>(jobs.size()));
+  // Parallel runs share the cores: a run's automatic free-motion thread count gets its share.
+  if (threads > 1)
+    for (Scenario& s : scenarios)
+      if (s.free_motion_threads == 0) s.free_motion_threads = std::max(1, hardware / threads);
+
   std::atomic<std::size_t> next{0};
   std::atomic<int> done{0};
   std::mutex progress_mutex;
@@ -163,8 +170,6 @@ nlohmann::json run_study(const StudyOptions& options) {
       }
     }
   };
-  const int threads = std::clamp(options.jobs > 0 ? options.jobs : static_cast<int>(std::thread::hardware_concurrency()), 1,
-                                 static_cast<int>(jobs.size()));
   std::vector<std::thread> pool;
   for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();

@@ -166,6 +166,28 @@ TEST(InsertionSimulation, RunsAreBitIdentical) {
   EXPECT_TRUE((a.tissue(0).state().positions.array() == b.tissue(0).state().positions.array()).all());
 }
 
+// "free_motion_threads": the objects' free motions run on several threads (largest first) or in
+// order on the caller's; they share nothing, so the trajectory is bit-identical either way.
+TEST(InsertionSimulation, FreeMotionThreadsDoNotChangeTheResult) {
+  Scenario s = block_scenario(scratch_dir("free_motion_threads"));
+  s.control.method = ControlMethod::iso;
+  s.free_motion_threads = 1;
+  Scenario threaded = s;
+  threaded.free_motion_threads = 4;  // at most one per object: 2 here
+  InsertionSimulation a(s), b(threaded);
+  int punctured_at = -1;
+  for (int k = 0; k < steps_of(s); ++k) {
+    a.step();
+    b.step();
+    ASSERT_TRUE((a.needle().state().positions.array() == b.needle().state().positions.array()).all()) << "step " << k;
+    ASSERT_TRUE((a.tissue(0).state().positions.array() == b.tissue(0).state().positions.array()).all()) << "step " << k;
+    ASSERT_EQ(a.last_report().constraint_count, b.last_report().constraint_count) << "step " << k;
+    if (punctured_at < 0 && a.tissue_punctured(0)) punctured_at = k;
+  }
+  EXPECT_GE(punctured_at, 0) << "the needle never entered the gel: the coupled steps were not compared";
+  EXPECT_TRUE((a.last_report().command.array() == b.last_report().command.array()).all());
+}
+
 TEST(InsertionSimulation, ExportedSystemReproducesTheComplianceMatrix) {
   const fs::path dir = scratch_dir("export");
   const Scenario s = block_scenario(dir);

@@ -189,7 +189,8 @@ StepCount count_allocations(F&& f) {
 
 /// The block scenario under inverse control (iso) with a static target carried by the gel: small
 /// (729 tissue nodes, 14 needle nodes), punctured after a few steps. `factorization`: the CHOLMOD
-/// factor of every object (simplicial: the allocation-free configuration).
+/// factor of every object (simplicial: the allocation-free configuration). The free motion runs on
+/// two threads (WorkerPool), whose allocations the global counters see as well.
 Scenario closed_loop_scenario(const std::string& name, FactorKind factorization = FactorKind::simplicial_ldlt) {
   Scenario s = test::block_scenario(test::scratch_dir(name));
   s.control.method = ControlMethod::iso;
@@ -197,6 +198,7 @@ Scenario closed_loop_scenario(const std::string& name, FactorKind factorization 
   s.trajectory->target_speed = 0;
   s.trajectory->target_tissue = "gel";
   s.factorization = factorization;
+  s.free_motion_threads = 2;  // the needle's and the gel's free motion on two threads: the pool's dispatch is counted too
   return s;
 }
 

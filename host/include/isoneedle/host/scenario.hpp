@@ -150,6 +150,10 @@ struct Scenario {
   FactorKind factorization = FactorKind::automatic;
   /// Top-level "factorization_openmp" (default false): CholmodOptions::openmp of every object.
   bool factorization_openmp = false;
+  /// Top-level "free_motion_threads" (default 0): threads computing the free motion of the objects
+  /// (needle, tissues, skin) in parallel, at most one per object; 0 = one per hardware thread,
+  /// 1 = in order on the stepping thread. The results do not depend on it (bit-identical).
+  int free_motion_threads = 0;
 };
 
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths

@@ -19,7 +19,7 @@ struct StudyOptions {
   std::vector<ControlMethod> methods{ControlMethod::iso, ControlMethod::virtual_rows};
   int trials = 1;              ///< per scenario and method; trial k shifts every respiration phase by 2πk/trials
   double duration = -1;        ///< s; < 0: each scenario's own
-  int jobs = 0;                ///< parallel runs; 0: the number of cores
+  int jobs = 0;                ///< parallel runs; 0: the number of cores (each run's free_motion_threads 0 then means cores / runs)
   std::string backend = "cpu"; ///< compliance backend of every run
   std::filesystem::path out_dir;
   bool plots = true;           ///< call scripts/plot_study.py (Debian python3-matplotlib)

@@ -231,6 +231,7 @@ TEST(Scenario, MinimalScenarioGetsAllDefaults) {
   EXPECT_EQ(s.output.frames_every, d.output.frames_every);
   EXPECT_EQ(s.factorization, FactorKind::automatic);
   EXPECT_FALSE(s.factorization_openmp);
+  EXPECT_EQ(s.free_motion_threads, 0);
 }
 
 TEST(Scenario, TransformUnitsAndRotationOrder) {
@@ -302,6 +303,10 @@ TEST(ScenarioMalformed, WrongType) {
   expect_text_error("[1, 2]", "case.jsonc:/", "expected an object, got an array");
   expect_document_error([](Json& d) { d["factorization_openmp"] = 1; }, "/factorization_openmp",
                         "expected true or false, got a number");
+  expect_document_error([](Json& d) { d["free_motion_threads"] = -1; }, "/free_motion_threads",
+                        "expected an integer in [0, 1024], got -1");
+  expect_document_error([](Json& d) { d["free_motion_threads"] = 1.5; }, "/free_motion_threads",
+                        "expected an integer, got 1.5");
   expect_document_error([](Json& d) { d["factorization"] = "dense"; }, "/factorization",
                         "unknown factorization 'dense'");
 }

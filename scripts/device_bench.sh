@@ -70,4 +70,6 @@ CMD='bash scripts/device_run.sh'
 echo
 echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [factor] [runs] [study]"
 printf '%s\n' "$CMD" >"$DEV/command.txt"
+# The tests open data files through the source path compiled into them (ISONEEDLE_SOURCE_DIR).
+printf '%s\n' "$ROOT" >"$DEV/source_dir.txt"
 if ((LOCAL)); then OUT=${OUT:-/tmp/device_local} $CMD; fi

@@ -22,6 +22,14 @@ if ! ldconfig -p | grep -q libvulkan.so.1; then
   ldconfig
 fi
 export LD_LIBRARY_PATH=$B/lib OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-4} VK_LAYER_PATH=$B/layer
+# NVIDIA's libnvidia-tls needs static TLS that the carried libraries (OpenBLAS, libgomp) leave too
+# small once loaded: "cannot allocate memory in static TLS block" at vkCreateInstance otherwise.
+export GLIBC_TUNABLES=${GLIBC_TUNABLES:-glibc.rtld.optional_static_tls=16384}
+# The tests find data/ through the source path they were built in: point it here.
+if [[ -f $B/source_dir.txt ]]; then
+  src=$(cat "$B/source_dir.txt")
+  [[ -e $src || $src == "$PWD" ]] || { mkdir -p "$(dirname "$src")" && ln -s "$PWD" "$src"; }
+fi
 [[ -x $B/bin/isoneedle ]] || tar -xzf "$B/payload.tar.gz" -C "$B"
 X=()
 "$B/bin/isoneedle" --help >/dev/null 2>&1 || X=("$B/libc/ld-linux-x86-64.so.2" --library-path "$B/lib:$B/libc")

@@ -15,8 +15,8 @@ double measure_copy_bandwidth_gbs(VulkanContext& context, std::size_t bytes, int
     throw VulkanError("measure_copy_bandwidth_gbs", VK_ERROR_FEATURE_NOT_PRESENT, "the queue has no timestamps");
   const VkDevice device = ctx.device.get();
   bytes = std::max<std::size_t>(bytes, 1u << 20) / 16 * 16;
-  const detail::DeviceBuffer a(ctx.physical, device, bytes, false);
-  const detail::DeviceBuffer b(ctx.physical, device, bytes, false);
+  const detail::DeviceBuffer a(ctx.physical, device, bytes, detail::BufferMemory::device);
+  const detail::DeviceBuffer b(ctx.physical, device, bytes, detail::BufferMemory::device);
   const auto pool = detail::make_command_pool(device, ctx.queue_family);
   const auto cb = detail::make_command_buffer(device, pool.get());
   const auto fence = detail::make_fence(device);

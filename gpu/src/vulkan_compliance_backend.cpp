@@ -81,11 +81,11 @@ struct VulkanComplianceBackend::Impl {
   double last_solve_ms = k_nan;
   double last_upload_ms = k_nan;
 
-  void ensure(detail::DeviceBuffer& b, std::size_t bytes, bool host_visible = true) {
+  void ensure(detail::DeviceBuffer& b, std::size_t bytes, detail::BufferMemory use = detail::BufferMemory::upload) {
     if (!b.empty() && b.size() >= bytes) return;
     const std::size_t grown = b.empty() ? bytes : std::max<std::size_t>(bytes, b.size() + b.size() / 4);
     b = detail::DeviceBuffer();  // release before allocating the larger one
-    b = detail::DeviceBuffer(ctx->physical, device, grown, host_visible);
+    b = detail::DeviceBuffer(ctx->physical, device, grown, use);
     ++allocations;
   }
   /// A factor array: device-only + mapped staging twin, or mapped directly. Returns where the host writes.
@@ -94,7 +94,7 @@ struct VulkanComplianceBackend::Impl {
       ensure(b, bytes);
       return b.mapped();
     }
-    ensure(b, bytes, false);
+    ensure(b, bytes, detail::BufferMemory::device);
     ensure(stage, bytes);
     return stage.mapped();
   }
@@ -502,8 +502,8 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   double* hv = s.h_value.data<double>();
   for (std::size_t p = 0; p < nnz_h; ++p) hv[s.value_slot[p]] = H.valuePtr()[p];
   for (std::size_t p = 0; p < nnz_o; ++p) hv[s.value_slot[nnz_h + p]] = H_O.valuePtr()[p];
-  s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n), false);
-  s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m));
+  s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n), detail::BufferMemory::device);
+  s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m), detail::BufferMemory::readback);
 
   s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
 

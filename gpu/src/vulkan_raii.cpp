@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <string>
+#include <vector>
 
 namespace isoneedle::gpu::detail {
 
@@ -40,7 +41,37 @@ UniqueQueryPool make_timestamp_query_pool(VkDevice device, std::uint32_t count) 
   return UniqueQueryPool(pool, {device});
 }
 
-DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, bool host_visible) {
+std::vector<std::uint32_t> memory_type_candidates(const VkPhysicalDeviceMemoryProperties& mem,
+                                                  std::uint32_t type_bits, VkDeviceSize size, BufferMemory use) {
+  const VkMemoryPropertyFlags host = VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT;
+  // Wanted property flags, best first (a type must have all of them). A device-local host-visible
+  // heap may be a small BAR window, so an upload buffer that fails there falls back to plain
+  // host-visible memory. Device-only: device-local first (VRAM, not the BAR window), any type last.
+  const VkMemoryPropertyFlags wanted_upload[] = {host | VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, host};
+  const VkMemoryPropertyFlags wanted_readback[] = {host | VK_MEMORY_PROPERTY_HOST_CACHED_BIT, host};
+  const VkMemoryPropertyFlags wanted_device[] = {VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, 0};
+  const VkMemoryPropertyFlags* wanted = use == BufferMemory::upload     ? wanted_upload
+                                        : use == BufferMemory::readback ? wanted_readback
+                                                                        : wanted_device;
+  std::vector<std::uint32_t> candidates;
+  for (int w = 0; w < 2; ++w)
+    for (std::uint32_t i = 0; i < mem.memoryTypeCount; ++i) {
+      const VkMemoryType& t = mem.memoryTypes[i];
+      const VkMemoryPropertyFlags flags = wanted[w];
+      const bool allowed = (type_bits & (1u << i)) != 0 && (t.propertyFlags & flags) == flags;
+      const bool listed = std::find(candidates.begin(), candidates.end(), i) != candidates.end();
+      if (allowed && !listed && mem.memoryHeaps[t.heapIndex].size > size) candidates.push_back(i);
+    }
+  // Readback: of the equally wanted types, the host-local ones (not the BAR window) first.
+  if (use == BufferMemory::readback)
+    std::stable_partition(candidates.begin(), candidates.end(), [&](std::uint32_t i) {
+      const VkMemoryPropertyFlags f = mem.memoryTypes[i].propertyFlags;
+      return (f & VK_MEMORY_PROPERTY_HOST_CACHED_BIT) != 0 || (f & VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT) == 0;
+    });
+  return candidates;
+}
+
+DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, BufferMemory use) {
   const VkDeviceSize size = ((bytes < 16 ? 16 : bytes) + 15) / 16 * 16;
   VkBufferCreateInfo info{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
   info.size = size;
@@ -55,26 +86,12 @@ DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceS
   vkGetBufferMemoryRequirements(device, buffer, &req);
   VkPhysicalDeviceMemoryProperties mem{};
   vkGetPhysicalDeviceMemoryProperties(physical, &mem);
-  const VkMemoryPropertyFlags host = VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT;
-  const VkMemoryPropertyFlags wanted_mapped[] = {host | VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, host};
-  // Device-only: device-local first (on discrete GPUs VRAM, not the BAR window), any type last.
-  const VkMemoryPropertyFlags wanted_device[] = {VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, 0};
-  const VkMemoryPropertyFlags* wanted = host_visible ? wanted_mapped : wanted_device;
-  // Candidate types, best first. A device-local host-visible heap may be a small BAR window, so
-  // an allocation that fails there falls back to plain host-visible memory.
-  std::uint32_t candidates[2 * VK_MAX_MEMORY_TYPES];
-  std::uint32_t count = 0;
-  for (int w = 0; w < 2; ++w)
-    for (std::uint32_t i = 0; i < mem.memoryTypeCount; ++i) {
-      const auto& t = mem.memoryTypes[i];
-      const VkMemoryPropertyFlags flags = wanted[w];
-      const bool allowed = (req.memoryTypeBits & (1u << i)) != 0 && (t.propertyFlags & flags) == flags;
-      const bool listed = std::find(candidates, candidates + count, i) != candidates + count;
-      if (allowed && !listed && mem.memoryHeaps[t.heapIndex].size > req.size) candidates[count++] = i;
-    }
+  const bool mapped = use != BufferMemory::device;
+  const std::vector<std::uint32_t> candidates = memory_type_candidates(mem, req.memoryTypeBits, req.size, use);
+  const auto count = static_cast<std::uint32_t>(candidates.size());
   if (count == 0)
     throw VulkanError("vkAllocateMemory", VK_ERROR_OUT_OF_DEVICE_MEMORY,
-                      std::string(host_visible ? "no host-visible coherent" : "no") + " memory type for " + std::to_string(req.size) + " bytes");
+                      std::string(mapped ? "no host-visible coherent" : "no") + " memory type for " + std::to_string(req.size) + " bytes");
 
   VkMemoryAllocateFlagsInfo flags{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
   flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
@@ -91,7 +108,7 @@ DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceS
   check(result, "vkAllocateMemory", std::to_string(req.size) + " bytes");
   m_memory = UniqueDeviceMemory(memory, {device});
   check(vkBindBufferMemory(device, buffer, memory, 0), "vkBindBufferMemory");
-  if (host_visible) check(vkMapMemory(device, memory, 0, VK_WHOLE_SIZE, 0, &m_mapped), "vkMapMemory");
+  if (mapped) check(vkMapMemory(device, memory, 0, VK_WHOLE_SIZE, 0, &m_mapped), "vkMapMemory");
 
   VkBufferDeviceAddressInfo address{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
   address.buffer = buffer;

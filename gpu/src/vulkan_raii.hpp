@@ -7,6 +7,7 @@
 #include <memory>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "isoneedle/gpu/vulkan_error.hpp"
 
@@ -78,15 +79,31 @@ UniqueCommandPool make_command_pool(VkDevice device, std::uint32_t queue_family)
 UniqueCommandBuffer make_command_buffer(VkDevice device, VkCommandPool pool);
 UniqueQueryPool make_timestamp_query_pool(VkDevice device, std::uint32_t count);
 
-/// A host-visible, persistently mapped storage buffer with its own memory and device address
-/// (DEVICE_LOCAL|HOST_VISIBLE|HOST_COHERENT preferred, else HOST_VISIBLE|HOST_COHERENT).
+/// What a buffer's memory is for; it picks the memory type.
+enum class BufferMemory {
+  /// Device-local only, not mapped (`mapped()` is null; filled by vkCmdCopyBuffer or by shaders).
+  device,
+  /// Mapped, host-coherent, written by the host and read by the device: DEVICE_LOCAL|HOST_VISIBLE
+  /// preferred (on a discrete GPU the BAR window: write-combined, fast to write, very slow to read).
+  upload,
+  /// Mapped, host-coherent, written by the device and read by the host: HOST_CACHED preferred
+  /// (a host read of uncached BAR memory runs at ~15 MB/s on an H100: 50 ms for a 300 × 310 W).
+  readback,
+};
+
+/// Memory type indices of `mem` allowed by `type_bits` whose heap is larger than `size`, in the
+/// order of preference for `use` (each appears once).
+std::vector<std::uint32_t> memory_type_candidates(const VkPhysicalDeviceMemoryProperties& mem,
+                                                  std::uint32_t type_bits, VkDeviceSize size, BufferMemory use);
+
+/// A storage buffer with its own memory and device address, persistently mapped unless
+/// BufferMemory::device.
 class DeviceBuffer {
 public:
   DeviceBuffer() = default;
-  /// `bytes` ≥ 1 (rounded up to 16): a size-0 buffer would be invalid usage. `host_visible`:
-  /// persistently mapped host-coherent memory (device-local preferred); false: device-local
-  /// memory only, not mapped (`mapped()` is null; filled by vkCmdCopyBuffer or by shaders).
-  DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, bool host_visible = true);
+  /// `bytes` ≥ 1 (rounded up to 16): a size-0 buffer would be invalid usage. Memory types in order
+  /// of preference per `use`; an allocation that fails with out-of-memory tries the next.
+  DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceSize bytes, BufferMemory use);
   VkBuffer buffer() const { return m_buffer.get(); }
   VkDeviceAddress address() const { return m_address; }
   VkDeviceSize size() const { return m_size; }

@@ -11,18 +11,13 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/constraint_rows.hpp"
 #include "isoneedle/core/constraint_solver.hpp"
+#include "support/random_dense.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle {
 namespace {
 
-MatrixX random_matrix(Index r, Index c, std::mt19937& rng) {
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
-  MatrixX m(r, c);
-  for (Index i = 0; i < r; ++i)
-    for (Index j = 0; j < c; ++j) m(i, j) = u(rng);
-  return m;
-}
+using test::random_matrix;
 
 Vec3 random_unit(std::mt19937& rng) {
   std::normal_distribution<double> n;

@@ -9,6 +9,7 @@
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/constraint_solver.hpp"
+#include "support/random_dense.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle {
@@ -17,23 +18,8 @@ namespace {
 constexpr double inf = std::numeric_limits<double>::infinity();
 constexpr double nan = std::numeric_limits<double>::quiet_NaN();
 
-MatrixX random_matrix(Index r, Index c, std::mt19937& rng) {
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
-  MatrixX m(r, c);
-  for (Index i = 0; i < r; ++i)
-    for (Index j = 0; j < c; ++j) m(i, j) = u(rng);
-  return m;
-}
-
-/// Random SPD matrix with eigenvalues in [lo, hi] (log-uniform), random orthogonal eigenvectors.
-MatrixX random_spd(Index m, std::mt19937& rng, double lo = 0.1, double hi = 1.0) {
-  const MatrixX Q = random_matrix(m, m, rng).householderQr().householderQ();
-  std::uniform_real_distribution<double> u(std::log(lo), std::log(hi));
-  VectorX e(m);
-  for (Index i = 0; i < m; ++i) e[i] = std::exp(u(rng));
-  MatrixX W = Q * e.asDiagonal() * Q.transpose();
-  return 0.5 * (W + W.transpose());
-}
+using test::random_matrix;
+using test::random_spd;
 
 ConstraintSolverOptions untimed(int max_iterations = 100000, double tolerance = 1e-12) {
   ConstraintSolverOptions o;

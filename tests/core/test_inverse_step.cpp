@@ -12,6 +12,7 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/core/inverse_step.hpp"
 #include "isoneedle/core/objectives.hpp"
+#include "support/random_dense.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle {
@@ -20,13 +21,7 @@ namespace {
 constexpr double nan = std::numeric_limits<double>::quiet_NaN();
 constexpr double inf = std::numeric_limits<double>::infinity();
 
-MatrixX random_matrix(Index r, Index c, std::mt19937& rng) {
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
-  MatrixX m(r, c);
-  for (Index i = 0; i < r; ++i)
-    for (Index j = 0; j < c; ++j) m(i, j) = u(rng);
-  return m;
-}
+using test::random_matrix;
 
 VectorX random_positive(Index n, std::mt19937& rng, double lo, double hi) {
   std::uniform_real_distribution<double> u(std::log(lo), std::log(hi));

@@ -6,7 +6,10 @@
 // Per mesh (backward-Euler system of the corotational liver, lowest 10 % of nodes fixed, CHOLMOD)
 // and per m (needle–tissue coupling rows, 12 nonzeros each, plus k H_O rows selecting DOFs):
 //  1. verification: max relative difference of W and W_O, GPU vs CPU (must be ≤ 1e-10);
-//  2. timings, median (and min) of `repeats` after `warmup` runs:
+//  2. timings, median (and min) of `repeats` after `warmup` runs and, for the GPU, after calls for
+//     `warmup_ms` more (the GPU lowers its clocks while the CPU reference runs: a few calls do not
+//     bring them back; gpu_first_ms is the first resident call after such an idle time, right
+//     after the verification call):
 //     gpu_ms            GPU timestamps of compute() with L resident (solve + Gram);
 //     gpu_upload_ms     GPU timestamps of set_factor()+compute() (staging copies of L included);
 //     wall_resident_ms  steady_clock around compute() alone (L resident, same pattern);
@@ -58,6 +61,7 @@ struct Options {
   int k = 10;
   int repeats = 20;
   int warmup = 3;
+  double warmup_ms = 500;
   double bandwidth_gbs = 0.0;  // 0: measure
   std::string out;
 };
@@ -85,11 +89,12 @@ Options parse(int argc, char** argv) {
     else if (a == "--k") o.k = std::stoi(next());
     else if (a == "--repeats") o.repeats = std::max(1, std::stoi(next()));
     else if (a == "--warmup") o.warmup = std::max(0, std::stoi(next()));
+    else if (a == "--warmup-ms") o.warmup_ms = std::max(0.0, std::stod(next()));
     else if (a == "--bandwidth-gbs") o.bandwidth_gbs = std::stod(next());
     else if (a == "--out") o.out = next();
     else if (a == "--help" || a == "-h") {
       std::puts("bench_compliance [--meshes DIR] [--sizes 500,1000,...] [--rows 20,100,300] [--k 10]\n"
-                "                 [--repeats 20] [--warmup 3] [--bandwidth-gbs GBS] [--out FILE.json]");
+                "                 [--repeats 20] [--warmup 3] [--warmup-ms 500] [--bandwidth-gbs GBS] [--out FILE.json]");
       std::exit(0);
     } else
       throw InputError(a, "unknown option (see --help)");
@@ -113,6 +118,7 @@ int run(const Options& o) {
   out["bandwidth_source"] = bandwidth_source;
   out["repeats"] = o.repeats;
   out["warmup"] = o.warmup;
+  out["warmup_ms"] = o.warmup_ms;
   out["k"] = o.k;
   out["cases"] = nlohmann::json::array();
   std::vector<std::string> table;
@@ -148,7 +154,10 @@ int run(const Options& o) {
       const bool ok = diff_W <= 1e-10 && diff_W_O <= 1e-10;
       all_ok = all_ok && ok;
 
-      for (int w = 0; w < o.warmup; ++w) gpu_backend.compute(H, H_O, W_g, W_O_g);
+      const auto warm_start = Clock::now();
+      gpu_backend.compute(H, H_O, W_g, W_O_g);
+      const double gpu_first_ms = gpu_backend.last_gpu_time_ms();
+      for (int w = 1; w < o.warmup || ms_since(warm_start) < o.warmup_ms; ++w) gpu_backend.compute(H, H_O, W_g, W_O_g);
       std::vector<double> gpu_ms, solve_ms, wall_resident, gpu_full_ms, upload_ms, wall_full, cpu_ms;
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
@@ -191,6 +200,7 @@ int run(const Options& o) {
       auto put = [&](const char* key, const Stat& st) {
         j[key] = {{"median", st.median}, {"min", st.min}};
       };
+      j["gpu_first_ms"] = gpu_first_ms;
       put("gpu_ms", g);
       put("gpu_solve_ms", s);
       put("wall_resident_ms", wr);
@@ -204,8 +214,8 @@ int run(const Options& o) {
       j["speedup_wall_resident"] = c.median / wr.median;
       j["device_bytes"] = gpu_backend.device_bytes();
       out["cases"].push_back(j);
-      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.4f}",
-                                  mesh.vertices.rows(), n, m, nnz, std::max(diff_W, diff_W_O), g.median, wr.median,
+      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f}",
+                                  mesh.vertices.rows(), n, m, nnz, std::max(diff_W, diff_W_O), gpu_first_ms, g.median, wr.median,
                                   wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
                                   g.median / floor_ms));
       std::fflush(stdout);
@@ -217,10 +227,11 @@ int run(const Options& o) {
     if (!file) throw InputError(o.out, "cannot open for writing");
     file << out.dump(2) << "\n";
   }
-  std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up\n", device.c_str(),
-              context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats, o.warmup);
-  std::printf("%6s %6s %4s %9s %8s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "reldiff",
-              "gpu_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal", "gpu/flr");
+  std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up calls and %.0f ms\n",
+              device.c_str(), context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats,
+              o.warmup, o.warmup_ms);
+  std::printf("%6s %6s %4s %9s %8s %9s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "reldiff",
+              "gpu_1st", "gpu_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal", "gpu/flr");
   for (const auto& line : table) std::printf("%s\n", line.c_str());
   std::printf("all verified (rel diff <= 1e-10): %s\n", all_ok ? "yes" : "NO");
   return all_ok ? 0 : 1;

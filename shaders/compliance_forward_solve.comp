@@ -2,19 +2,23 @@
 // X_c = L⁻¹ P h_c for every constraint column c (rows of H, then of H_O): DESIGN.md §5.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), first dispatch.
 //
-// v2: panel (supernodal) column solve. One workgroup per column c. The host splits L into panels:
-// runs of consecutive columns f..l-1 with parent(t) = t+1 and nested patterns, i.e. column t holds
-// the rows t..l-1 followed by the same "below" rows B (a supernode, Ng & Peyton 1993; Davis 2006
-// "Direct Methods for Sparse Linear Systems" §4.8), at most gl_WorkGroupSize.x columns wide. The
-// column's elimination-tree reach (Gilbert & Peierls 1988) then is a list of segments (j, l), the
-// nodes j..l-1 of one panel, ascending (a topological order because parent(t) > t). Per segment:
+// v3: panel (supernodal) column solve with inverted diagonal blocks. One workgroup per column c.
+// The host splits L into panels: runs of consecutive columns f..l-1 with parent(t) = t+1 and nested
+// patterns, i.e. column t holds the rows t..l-1 followed by the same "below" rows B (a supernode,
+// Ng & Peyton 1993; Davis 2006 "Direct Methods for Sparse Linear Systems" §4.8), at most
+// gl_WorkGroupSize.x columns wide, and each panel into diagonal blocks of 32 columns from f, whose
+// inverses compliance_block_inverse.comp writes once per factor. The column's elimination-tree
+// reach (Gilbert & Peierls 1988) is a list of segments (j, l, f, o): the nodes j..l-1 of the panel
+// f..l-1 whose block inverses start at inv[o], ascending (a topological order: parent(t) > t).
+// Per segment:
 //   1. x_S (S = j..l-1) is loaded into shared memory, one invocation per row;
-//   2. dense lower-triangular solve of L_SS x_S = x_S in shared memory: one workgroup barrier per
-//      column of the block, the next column's L entry prefetched before the barrier;
+//   2. L_SS x_S = x_S block by block: x_blk = Inv_blk x_blk (one dot product per row, then a
+//      barrier), then the block's columns update the segment's rows below the block (another);
 //   3. x_B -= L_BS x_S: one dot product per below row (independent, coalesced over rows, no
 //      atomics), then a buffer barrier before the next segment reads x.
-// v1 needed one barrier with global-memory round trips per reach node; v2 needs ~3 per segment
-// plus a shared-memory barrier per in-panel column.
+// v1 needed one barrier with global-memory round trips per reach node; v2 one barrier per column of
+// a panel (measured on an H100: the solve was latency-bound, ~1.6 µs per panel); v3 needs ~3 per
+// block of 32 columns.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_push_constants.glsl"
 
@@ -29,7 +33,6 @@ void main() {
   const uint lid = gl_LocalInvocationID.x;
   const uint wg = gl_WorkGroupSize.x;
   const uint base = c * pc.n;
-  const bool llt = pc.is_ldlt == 0u;
 
   // Dense column of X: zero outside the reach, so the Gram pass may read any DOF.
   for (uint i = lid; i < pc.n; i += wg) pc.x.v[base + i] = 0.0;
@@ -45,8 +48,8 @@ void main() {
   const uint gb = pc.seg_ptr.v[c];
   const uint ge = pc.seg_ptr.v[c + 1];
   for (uint g = gb; g < ge; ++g) {
-    const uint j = pc.seg.v[2u * g];
-    const uint l = pc.seg.v[2u * g + 1u];
+    const uint j = pc.seg.v[4u * g];
+    const uint l = pc.seg.v[4u * g + 1u];
     const uint s = l - j;  // 1 ≤ s ≤ wg (host-checked)
     const bool own = lid < s;
     xs[lid] = own ? pc.x.v[base + j + lid] : 0.0;
@@ -54,31 +57,38 @@ void main() {
     memoryBarrierShared();
     barrier();
 
-    // 2. L_SS x_S = x_S, column by column: step q eliminates column t = j+q from rows t+1..l-1.
-    //    L(j+lid, j+q) lies at cp[q] + (lid - q). Invocation q never writes in step q.
-    double lv = (own && lid > 0u) ? pc.values.v[cp[0] + lid] : 0.0;
-    double dg = llt ? pc.values.v[cp[0]] : 1.0;
-    for (uint q = 0u; q + 1u < s; ++q) {
-      const double xt = xs[q] / dg;
-      double lv_next = 0.0;
-      double dg_next = 1.0;
-      if (q + 2u < s) {  // prefetch the next step's entries: their latency overlaps the barrier
-        if (own && lid > q + 1u) lv_next = pc.values.v[cp[q + 1u] + lid - q - 1u];
-        if (llt) dg_next = pc.values.v[cp[q + 1u]];
-      }
-      if (own && lid > q) xs[lid] -= lv * xt;
+    // 2. L_SS x_S = x_S by blocks [b0, b1) of the panel, from the one holding j. Block t of the
+    //    panel starts at f + 32 t, its inverse at ib = o + 1024 t (every earlier block is full),
+    //    Inv(r, q) at ib + (q - b0) * bs + (r - b0); the reach covers it from a = max(j, b0).
+    const uint f = pc.seg.v[4u * g + 2u];
+    const uint o = pc.seg.v[4u * g + 3u];
+    const uint r = j + lid;
+    for (uint t = (j - f) / 32u; f + 32u * t < l; ++t) {
+      const uint b0 = f + 32u * t;
+      const uint b1 = min(b0 + 32u, l);
+      const uint bs = b1 - b0;
+      const uint a = max(j, b0);
+      const uint ib = o + 1024u * t;
+      const bool in_block = own && r >= a && r < b1;
+      double y = 0.0;
+      if (in_block)
+        for (uint q = a; q <= r; ++q) y += pc.inv.v[ib + (q - b0) * bs + (r - b0)] * xs[q - j];
       memoryBarrierShared();
       barrier();
-      lv = lv_next;
-      dg = dg_next;
+      if (in_block) xs[lid] = y;
+      memoryBarrierShared();
+      barrier();
+      if (b1 < l) {  // uniform: the rows b1..l-1 of the segment take the block's columns
+        if (own && r >= b1) {
+          double acc = 0.0;
+          for (uint q = a; q < b1; ++q) acc += pc.values.v[cp[q - j] + (r - q)] * xs[q - j];
+          xs[lid] -= acc;
+        }
+        memoryBarrierShared();
+        barrier();
+      }
     }
-    // LLᵀ: the diagonal division of every row at once (each row's value is final here).
-    if (own) {
-      double xv = xs[lid];
-      if (llt) xv /= pc.values.v[cp[lid]];
-      xs[lid] = xv;
-      pc.x.v[base + j + lid] = xv;
-    }
+    if (own) pc.x.v[base + r] = xs[lid];
     memoryBarrierShared();
     barrier();
 
@@ -86,10 +96,10 @@ void main() {
     const uint pe = cp[s - 1u];
     const uint nb = pc.col_ptr.v[l] - pe - 1u;
     for (uint q = lid; q < nb; q += wg) {
-      const uint r = pc.row_index.v[pe + 1u + q];
+      const uint row = pc.row_index.v[pe + 1u + q];
       double acc = 0.0;
       for (uint k = 0u; k < s; ++k) acc += pc.values.v[cp[k] + (s - k) + q] * xs[k];
-      pc.x.v[base + r] -= acc;
+      pc.x.v[base + row] -= acc;
     }
     // The next segment reads rows written here, and overwrites xs/cp read here.
     memoryBarrierBuffer();

@@ -12,6 +12,7 @@
 #include "vulkan_context_impl.hpp"
 #include "vulkan_raii.hpp"
 
+#include "isoneedle/shaders/compliance_block_inverse.spv.h"
 #include "isoneedle/shaders/compliance_forward_solve.spv.h"
 #include "isoneedle/shaders/compliance_gram.spv.h"
 
@@ -19,13 +20,17 @@ namespace isoneedle::gpu {
 namespace detail {
 
 /// Mirrors `CompliancePushConstants` in shaders/common/compliance_push_constants.glsl (std430:
-/// thirteen 8-byte buffer device addresses, then four uint).
+/// fourteen 8-byte buffer device addresses, then four uint: 128 bytes, the minimum every device
+/// supports).
 struct CompliancePushConstants {
   VkDeviceAddress col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
-      result;
+      result, inv;
   std::uint32_t n, m, num_columns, is_ldlt;
 };
-static_assert(sizeof(CompliancePushConstants) == 120, "must match the GLSL push-constant block");
+static_assert(sizeof(CompliancePushConstants) == 128, "must match the GLSL push-constant block");
+
+/// Columns per diagonal block of a panel (compliance_block_inverse.comp's workgroup size).
+constexpr std::uint32_t k_block = 32;
 
 }  // namespace detail
 
@@ -38,6 +43,7 @@ struct VulkanComplianceBackend::Impl {
   VulkanContext::Impl* ctx = nullptr;
   VkDevice device = VK_NULL_HANDLE;
   detail::UniquePipelineLayout layout;
+  detail::ComputePipeline block_inverse;
   detail::ComputePipeline solve;
   detail::ComputePipeline gram;
   detail::UniqueCommandPool pool;
@@ -51,11 +57,12 @@ struct VulkanComplianceBackend::Impl {
   // copies recorded at the start of the next compute(); otherwise they are mapped directly.
   // x is always device-only (the host never touches it); the rest is mapped.
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
-      result;
+      result, inv, blocks;
   detail::DeviceBuffer col_ptr_stage, row_index_stage, values_stage, diagonal_stage;
   bool staging = false;
   bool pattern_dirty = false;  // col_ptr/row_index staged, not yet copied
   bool values_dirty = false;   // values/diagonal staged, not yet copied
+  bool inverses_stale = false; // new factor values: the block-inverse pass runs before the next solve
   std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
@@ -66,6 +73,10 @@ struct VulkanComplianceBackend::Impl {
   int n = 0;
   std::vector<int> f_col_ptr, f_row_index, f_perm, inv_perm, parent;
   std::vector<int> panel_end;  // per column j of L: one past the last column of j's panel
+  std::vector<int> panel_begin;                // per column j of L: the first column of j's panel
+  std::vector<std::uint32_t> panel_inv;        // per first column f of a panel: offset of its inverses in `inv`
+  std::uint32_t block_count = 0;               // diagonal blocks of all panels
+  std::size_t inv_size = 0;                    // doubles of all their inverses
 
   // Pattern of [H; H_O] and what was derived from it.
   bool h_valid = false;
@@ -153,6 +164,8 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
 
   const std::uint32_t max_wg = std::min(limits.maxComputeWorkGroupSize[0], limits.maxComputeWorkGroupInvocations);
   auto clamp_wg = [&](std::uint32_t w) { return std::clamp<std::uint32_t>(w, 1u, max_wg); };
+  s.block_inverse = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_block_inverse,
+                                            sizeof(isoneedle_spv_compliance_block_inverse), detail::k_block);
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), clamp_wg(options.solve_workgroup_size));
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
@@ -233,6 +246,29 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
       }
     }
     s.panel_end = std::move(panel_end);
+    // Diagonal blocks of k_block columns from each panel's first column, their inverses packed
+    // panel by panel (every block but a panel's last is full, so block t of the panel starting at
+    // f sits at panel_inv[f] + t·k_block²: compliance_forward_solve.comp relies on it).
+    s.panel_begin.assign(n, 0);
+    s.panel_inv.assign(n, 0);
+    std::vector<std::uint32_t> table;
+    std::size_t offset = 0;
+    for (int f0 = 0; f0 < n; f0 = s.panel_end[f0]) {
+      const int l = s.panel_end[f0];
+      for (int t = f0; t < l; ++t) s.panel_begin[t] = f0;
+      s.panel_inv[f0] = static_cast<std::uint32_t>(offset);
+      for (int b0 = f0; b0 < l; b0 += static_cast<int>(detail::k_block)) {
+        const auto bs = static_cast<std::uint32_t>(std::min(l - b0, static_cast<int>(detail::k_block)));
+        table.insert(table.end(), {static_cast<std::uint32_t>(b0), bs, static_cast<std::uint32_t>(offset)});
+        offset += std::size_t{bs} * bs;
+      }
+    }
+    if (offset > std::numeric_limits<std::uint32_t>::max()) bad("the factor's diagonal blocks exceed 2^32 entries");
+    s.block_count = static_cast<std::uint32_t>(table.size() / 3);
+    s.inv_size = offset;
+    s.ensure(s.blocks, sizeof(std::uint32_t) * table.size());
+    std::memcpy(s.blocks.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
+    s.ensure(s.inv, sizeof(double) * offset, detail::BufferMemory::device);
     s.f_col_ptr = f.col_ptr;
     s.f_row_index = f.row_index;
     s.f_perm = f.perm;
@@ -251,6 +287,7 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   s.ldlt = f.is_ldlt();
   double* d = static_cast<double*>(s.ensure_factor(s.diagonal, s.diagonal_stage, sizeof(double) * n));
   s.values_dirty = s.staging;
+  s.inverses_stale = true;
   if (s.ldlt)
     std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
   else
@@ -307,11 +344,11 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
       const std::uint32_t l = static_cast<std::uint32_t>(panel_end[j]);
       ISONEEDLE_ASSERT(t + (l - j) <= host_reach_ptr[c + 1] && host_reach[t + (l - j) - 1] == l - 1,
                        "reach must contain the rest of every panel it enters");
-      host_seg.push_back(j);
-      host_seg.push_back(l);
+      const int f0 = panel_begin[j];
+      host_seg.insert(host_seg.end(), {j, l, static_cast<std::uint32_t>(f0), panel_inv[static_cast<std::size_t>(f0)]});
       t += l - j;
     }
-    host_seg_ptr[c + 1] = static_cast<std::uint32_t>(host_seg.size() / 2);
+    host_seg_ptr[c + 1] = static_cast<std::uint32_t>(host_seg.size() / 4);
   }
 
   ensure(h_ptr, sizeof(std::uint32_t) * (cols + 1));
@@ -352,6 +389,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   pc.seg = seg.address();
   pc.x = x.address();
   pc.result = result.address();
+  pc.inv = inv.address();
   pc.n = static_cast<std::uint32_t>(n);
   pc.m = m;
   pc.num_columns = num_columns;
@@ -393,7 +431,23 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &uploaded, 0,
                          nullptr, 0, nullptr);
   }
-  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TRANSFER_BIT, queries.get(), 1);
+  if (inverses_stale) {
+    // Diagonal-block inverses of the new factor (compliance_block_inverse.comp: `seg` = the block
+    // table, `num_columns` = the block count), then visible to the solve.
+    detail::CompliancePushConstants bpc = pc;
+    bpc.seg = blocks.address();
+    bpc.num_columns = block_count;
+    vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(bpc), &bpc);
+    vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, block_inverse.get());
+    vkCmdDispatch(c, std::min(block_count, ctx->limits.maxComputeWorkGroupCount[0]), 1, 1);
+    VkMemoryBarrier inverted{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    inverted.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+    inverted.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
+    // Reason: the solve reads the block inverses this pass wrote.
+    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &inverted, 0,
+                         nullptr, 0, nullptr);
+  }
+  if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 1);
   vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(pc), &pc);
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
   vkCmdDispatch(c, num_columns, 1, 1);
@@ -432,7 +486,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   const VkResult wr = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
   if (wr != VK_SUCCESS) fail_wait(wr, "W/W_O assembly");
   in_flight = false;
-  pattern_dirty = values_dirty = false;  // the copies have run
+  pattern_dirty = values_dirty = inverses_stale = false;  // the copies and the block inverses have run
   const InjectedFault injected = fault;
   fault = InjectedFault::none;
   if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
@@ -524,6 +578,7 @@ std::size_t VulkanComplianceBackend::panel_count() const {
   for (std::size_t j = 0; j < s.panel_end.size(); ++j) count += (j + 1 == static_cast<std::size_t>(s.panel_end[j])) ? 1 : 0;
   return count;
 }
+std::size_t VulkanComplianceBackend::diagonal_block_count() const { return m_impl->block_count; }
 std::size_t VulkanComplianceBackend::buffer_allocation_count() const { return m_impl->allocations; }
 std::size_t VulkanComplianceBackend::pattern_analysis_count() const { return m_impl->pattern_analyses; }
 std::size_t VulkanComplianceBackend::device_bytes() const {
@@ -531,7 +586,7 @@ std::size_t VulkanComplianceBackend::device_bytes() const {
   std::size_t total = 0;
   for (const auto* b : {&s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
                         &s.reach_ptr, &s.reach, &s.seg_ptr, &s.seg, &s.x, &s.result, &s.col_ptr_stage,
-                        &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
+                        &s.row_index_stage, &s.values_stage, &s.diagonal_stage, &s.inv, &s.blocks})
     total += b->size();
   return total;
 }

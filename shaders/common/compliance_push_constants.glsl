@@ -1,4 +1,5 @@
-// Shared declarations of the compliance shaders (compliance_forward_solve.comp, compliance_gram.comp).
+// Shared declarations of the compliance shaders (compliance_block_inverse.comp,
+// compliance_forward_solve.comp, compliance_gram.comp).
 // Mirrors isoneedle::gpu::detail::CompliancePushConstants in gpu/src/vulkan_compliance_backend.cpp:
 // every array is reached through its buffer device address (GL_EXT_buffer_reference), so no buffer
 // is bound through a descriptor and maxStorageBufferRange (128 MiB on lavapipe) does not limit L.
@@ -22,11 +23,14 @@ layout(push_constant, std430) uniform CompliancePushConstants {
   UintArray reach_ptr;      // m+k+1: starts of each column's elimination-tree reach
   UintArray reach;          // ascending (= topological) DOFs of each reach (Gram pass)
   UintArray seg_ptr;        // m+k+1: starts of each column's panel segments
-  UintArray seg;            // pairs (j, l): the reach nodes j..l-1 of one panel, ascending (solve)
+  UintArray seg;            // (j, l, f, o) per segment: the reach nodes j..l-1 of the panel f..l-1
+                            // whose diagonal-block inverses start at inv[o], ascending (solve);
+                            // the block table (first, size, offset) in the block-inverse pass
   WorkDoubleArray x;        // n*(m+k): X = L⁻¹ P [Hᵀ H_Oᵀ], column-major
   OutDoubleArray result;    // (m+k)*m: [W; W_O], column-major
+  WorkDoubleArray inv;      // inverses of the panels' diagonal blocks (compliance_block_inverse.comp)
   uint n;                   // DOFs
   uint m;                   // constraint rows of H
-  uint num_columns;         // m + k
+  uint num_columns;         // m + k (block-inverse pass: the block count)
   uint is_ldlt;             // 1: L has a unit diagonal and D is used; 0: LLᵀ, divide by L_jj
 } pc;

@@ -96,6 +96,8 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
     cpu.set_factor(f);
     if (c.kind == host::FactorKind::supernodal_llt) {
       EXPECT_LT(gpu.panel_count(), static_cast<std::size_t>(f.n) / 2) << "supernodes must be detected as panels";
+      // Panels wider than 32 columns are solved in several inverted diagonal blocks: covered here.
+      EXPECT_GT(gpu.diagonal_block_count(), gpu.panel_count()) << "no panel spans two diagonal blocks";
     }
     gpu.compute(H, H_O, W_gpu, W_O_gpu);
     cpu.compute(H, H_O, W_cpu, W_O_cpu);

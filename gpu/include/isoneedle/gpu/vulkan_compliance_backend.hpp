@@ -70,12 +70,16 @@ public:
   double last_gpu_time_ms() const;
   /// GPU time of the solve dispatch alone (ms), NaN as above.
   double last_solve_time_ms() const;
-  /// GPU time of the staging copies of L recorded before the solve (ms; ~0 when L was resident).
+  /// GPU time of the staging copies of L and of the diagonal-block inverses of a new factor,
+  /// recorded before the solve (ms; ~0 when L was resident).
   double last_upload_time_ms() const;
   /// True if L lives in device-only memory filled through staging copies (StagingMode).
   bool uses_staging() const;
   /// Number of panels (supernode slices of at most solve_workgroup_size columns) of the factor.
   std::size_t panel_count() const;
+  /// Number of diagonal blocks (≤ 32 columns, from each panel's first column) whose inverses the
+  /// solve uses; more than panel_count() when a panel is wider than 32 columns.
+  std::size_t diagonal_block_count() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

@@ -76,7 +76,6 @@ struct VulkanComplianceBackend::Impl {
   std::vector<int> panel_begin;                // per column j of L: the first column of j's panel
   std::vector<std::uint32_t> panel_inv;        // per first column f of a panel: offset of its inverses in `inv`
   std::uint32_t block_count = 0;               // diagonal blocks of all panels
-  std::size_t inv_size = 0;                    // doubles of all their inverses
 
   // Pattern of [H; H_O] and what was derived from it.
   bool h_valid = false;
@@ -245,18 +244,16 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
         }
       }
     }
-    s.panel_end = std::move(panel_end);
     // Diagonal blocks of k_block columns from each panel's first column, their inverses packed
     // panel by panel (every block but a panel's last is full, so block t of the panel starting at
     // f sits at panel_inv[f] + t·k_block²: compliance_forward_solve.comp relies on it).
-    s.panel_begin.assign(n, 0);
-    s.panel_inv.assign(n, 0);
-    std::vector<std::uint32_t> table;
+    std::vector<int> panel_begin(n, 0);
+    std::vector<std::uint32_t> panel_inv(n, 0), table;
     std::size_t offset = 0;
-    for (int f0 = 0; f0 < n; f0 = s.panel_end[f0]) {
-      const int l = s.panel_end[f0];
-      for (int t = f0; t < l; ++t) s.panel_begin[t] = f0;
-      s.panel_inv[f0] = static_cast<std::uint32_t>(offset);
+    for (int f0 = 0; f0 < n; f0 = panel_end[f0]) {
+      const int l = panel_end[f0];
+      for (int t = f0; t < l; ++t) panel_begin[t] = f0;
+      panel_inv[f0] = static_cast<std::uint32_t>(offset);
       for (int b0 = f0; b0 < l; b0 += static_cast<int>(detail::k_block)) {
         const auto bs = static_cast<std::uint32_t>(std::min(l - b0, static_cast<int>(detail::k_block)));
         table.insert(table.end(), {static_cast<std::uint32_t>(b0), bs, static_cast<std::uint32_t>(offset)});
@@ -264,11 +261,13 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
       }
     }
     if (offset > std::numeric_limits<std::uint32_t>::max()) bad("the factor's diagonal blocks exceed 2^32 entries");
-    s.block_count = static_cast<std::uint32_t>(table.size() / 3);
-    s.inv_size = offset;
     s.ensure(s.blocks, sizeof(std::uint32_t) * table.size());
     std::memcpy(s.blocks.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
     s.ensure(s.inv, sizeof(double) * offset, detail::BufferMemory::device);
+    s.block_count = static_cast<std::uint32_t>(table.size() / 3);
+    s.panel_end = std::move(panel_end);
+    s.panel_begin = std::move(panel_begin);
+    s.panel_inv = std::move(panel_inv);
     s.f_col_ptr = f.col_ptr;
     s.f_row_index = f.row_index;
     s.f_perm = f.perm;

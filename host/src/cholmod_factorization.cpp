@@ -567,6 +567,38 @@ std::string blas_vendor() {
   return "unknown";
 }
 
+namespace {
+/// An OpenBLAS entry point by name: in the global scope, else in the library serving dgemm_
+/// (Debian's alternatives load OpenBLAS as libblas.so.3).
+void* openblas_symbol(const char* name) {
+  if (void* sym = dlsym(RTLD_DEFAULT, name)) return sym;
+  void* dgemm = dlsym(RTLD_DEFAULT, "dgemm_");
+  Dl_info info{};
+  if (!dgemm || !dladdr(dgemm, &info) || !info.dli_fname) return nullptr;
+  void* handle = dlopen(info.dli_fname, RTLD_LAZY | RTLD_NOLOAD);
+  if (!handle) return nullptr;
+  void* sym = dlsym(handle, name);
+  dlclose(handle);  // NOLOAD: the library stays mapped, the symbol valid
+  return sym;
+}
+}  // namespace
+
+int blas_threads() {
+  using Get = int (*)();
+  const auto get = reinterpret_cast<Get>(openblas_symbol("openblas_get_num_threads"));
+  return get ? get() : -1;
+}
+
+int set_blas_threads(int threads) {
+  ISONEEDLE_ASSERT(threads >= 1, "set_blas_threads: at least one thread");
+  using Set = void (*)(int);
+  const auto set = reinterpret_cast<Set>(openblas_symbol("openblas_set_num_threads"));
+  if (!set) return -1;
+  const int previous = blas_threads();
+  set(threads);
+  return previous;
+}
+
 bool blas_is_optimized() {
   const std::string v = blas_vendor();
   return v == "OpenBLAS" || v == "Intel MKL" || v == "BLIS" || v == "ATLAS";

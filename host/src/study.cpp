@@ -15,6 +15,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "output_files.hpp"
@@ -170,6 +171,13 @@ nlohmann::json run_study(const StudyOptions& options) {
       }
     }
   };
+  // Several simulations at once: OpenBLAS single-threaded while they run (threaded OpenBLAS
+  // called from several threads contends for its team: the 2-run gel study ran 3.7× slower).
+  struct BlasThreads {
+    int previous = -1;
+    explicit BlasThreads(bool single) { if (single) previous = set_blas_threads(1); }
+    ~BlasThreads() { if (previous >= 1) set_blas_threads(previous); }
+  } blas_threads_scope(threads > 1);
   std::vector<std::thread> pool;
   for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();

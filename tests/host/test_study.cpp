@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "isoneedle/core/error.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/study.hpp"
 
 namespace isoneedle::host {
@@ -25,14 +26,25 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
   options.duration = 0.2;
   options.jobs = 2;
   options.out_dir = out;
+  // Two runs at once: OpenBLAS runs single-threaded during the study (set_blas_threads), and
+  // gets its thread count back afterwards.
+  const int blas_before = set_blas_threads(2);
+  const bool openblas = blas_before >= 1;
   int progress_calls = 0;
   options.on_progress = [&](int done, int total) {
     ++progress_calls;
     EXPECT_EQ(total, 4);
     EXPECT_LE(done, total);
+    if (openblas) EXPECT_EQ(blas_threads(), 1) << "OpenBLAS must be single-threaded while runs share the cores";
   };
   const nlohmann::json s = run_study(options);
   EXPECT_EQ(progress_calls, 4);
+  if (openblas) {
+    EXPECT_EQ(blas_threads(), 2) << "the study must restore OpenBLAS's thread count";
+    set_blas_threads(blas_before);
+  } else {
+    EXPECT_NE(blas_vendor(), "OpenBLAS") << "OpenBLAS is loaded but its thread control was not found";
+  }
   ASSERT_EQ(s["scenarios"].size(), 1u);
   const auto& methods = s["scenarios"][0]["methods"];
   ASSERT_EQ(methods.size(), 2u);

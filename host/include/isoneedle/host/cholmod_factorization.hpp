@@ -165,6 +165,15 @@ std::string blas_vendor();
 /// True if blas_vendor() names an optimized implementation (OpenBLAS, MKL, BLIS, ATLAS).
 bool blas_is_optimized();
 
+/// Threads of OpenBLAS's own team (openblas_get_num_threads), or −1 when the BLAS in this
+/// process is not OpenBLAS (no such control).
+int blas_threads();
+/// Sets OpenBLAS's team to `threads` (≥ 1, process-wide: openblas_set_num_threads) and returns
+/// the previous count; −1 and nothing changed when the BLAS is not OpenBLAS. `isoneedle study`
+/// sets 1 while it runs several simulations at once: threaded OpenBLAS called from several
+/// threads at once contends for its thread team (docs/BENCHMARKS.md "Studies").
+int set_blas_threads(int threads);
+
 /// Human-readable name of an ordering ("amd", "metis", ...), for logs and JSON.
 const char* to_string(FillOrdering ordering);
 /// Human-readable name of a factor kind.

@@ -1,4 +1,4 @@
-// W + W_O assembly (DESIGN.md §5, paper eq. (2), Algorithm 1 lines 3–4): Vulkan backend against the
+// W + W_O assembly (docs/design.md §5, paper eq. (2), Algorithm 1 lines 3–4): Vulkan backend against the
 // CPU reference on the shipped liver meshes, in one run on one machine.
 //
 //   bench_compliance --meshes data/meshes --sizes 500,1000,2000 --rows 20,100,300 --repeats 20 --out FILE

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Prepares build-device/ for the GPU machine (../shared/DEVICE.md) and prints the `run` command.
+# Prepares build-device/ for the GPU machine (docs/gpu.md "Benchmark and the GPU machine") and prints the `run` command.
 #
 #   scripts/device_bench.sh            # configure + build Release, pack build-device/, print the command
 #   scripts/device_bench.sh --local    # the same, then run the printed command here (lavapipe, minus dpkg)
@@ -31,13 +31,13 @@ done
 # (a) configure + build Release with the GPU tests and the benchmark.
 cmake -S . -B "$BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release -DISONEEDLE_BUILD_TESTS=ON -DISONEEDLE_BUILD_BENCH=ON \
   -DISONEEDLE_BUILD_GPU=ON -DISONEEDLE_BUILD_PYTHON=OFF >/dev/null
-cmake --build "$BUILD" --target isoneedle bench_compliance bench_factorization "${tests[@]}" -j"${JOBS:-2}"
+cmake --build "$BUILD" --target isoneedle bench_compliance bench_factorization bench_step "${tests[@]}" -j"${JOBS:-2}"
 
 # Pack: binaries, libraries, validation layer, runtime.
 STAGE=$(mktemp -d)
 trap 'rm -rf "$STAGE"' EXIT
 mkdir -p "$STAGE/bin" "$STAGE/lib" "$STAGE/layer" "$STAGE/libc"
-bins=("$BUILD/host/cli/isoneedle" "$BUILD/bench/bench_compliance" "$BUILD/bench/bench_factorization")
+bins=("$BUILD/host/cli/isoneedle" "$BUILD/bench/bench_compliance" "$BUILD/bench/bench_factorization" "$BUILD/bench/bench_step")
 [[ -x "${bins[0]}" ]] || bins[0]=$(find "$BUILD" -maxdepth 3 -type f -name isoneedle -perm -u+x | head -n1)
 for t in "${tests[@]}"; do bins+=("$BUILD/tests/$t"); done
 for b in "${bins[@]}"; do
@@ -68,7 +68,7 @@ if ((packed > 64 * 1024 * 1024)); then echo "device_bench.sh: build-device/ exce
 # (b) the command for `run` (carry: [".gl", "build-device"]): scripts/device_run.sh, with its stages.
 CMD='bash scripts/device_run.sh'
 echo
-echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [factor] [runs] [study]"
+echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [factor] [step] [runs] [study]"
 printf '%s\n' "$CMD" >"$DEV/command.txt"
 # The tests open data files through the source path compiled into them (ISONEEDLE_SOURCE_DIR).
 printf '%s\n' "$ROOT" >"$DEV/source_dir.txt"

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Runs on the GPU machine (../shared/DEVICE.md), in the repository root of the carried working tree,
+# Runs on the GPU machine (docs/gpu.md "Benchmark and the GPU machine"), in the repository root of the carried working tree,
 # with build-device/ (scripts/device_bench.sh) and .gl/ carried:
 #
-#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [runs] [study]   (default: all)
+#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study]   (default: all)
 #
 # Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
 # bench_factorization.json, runs.txt, results.tar.gz) and print a short table last. Only a few
@@ -14,7 +14,7 @@ B=$PWD/build-device
 T=/tmp/r
 mkdir -p "$T"
 stages=("$@")
-((${#stages[@]})) || stages=(probe tests bench factor runs study)
+((${#stages[@]})) || stages=(probe tests bench factor step runs study)
 
 # The bare device lacks the Vulkan loader: unpack the carried packages (not where it is installed).
 if ! ldconfig -p | grep -q libvulkan.so.1; then
@@ -65,6 +65,14 @@ for stage in "${stages[@]}"; do
       OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
         scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \
         --repeats 20 --out "$OUT/bench_factorization.json" 2>&1 | tee "$OUT/factor_table.txt" ;;
+    step)
+      # bench_step (docs/BENCHMARKS.md "The real-time step"): STEP_SIZES, STEP_BACKENDS, STEP_IDLE_MS.
+      for n in ${STEP_SIZES:-500 1000 2000}; do
+        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" scenarios/liver_timing_$n.jsonc --modes sync,async \
+          --backends "${STEP_BACKENDS:-cpu,vulkan,auto}" --idle-ms "${STEP_IDLE_MS:-0}" \
+          --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
+        tail -n 3 "$T/step_$n.err"
+      done ;;
     runs)
       for b in checked cpu vulkan; do
         "${X[@]}" "$I" run scenarios/liver_straight.jsonc --method iso --backend $b --duration 5 --out "$T/liver_$b" \
@@ -81,7 +89,7 @@ for stage in "${stages[@]}"; do
         echo "study $b rc=$?"
         tail -n 6 "$T/study_$b.txt"
       done 2>&1 | tee -a "$OUT/runs.txt" ;;
-    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor runs study)" >&2; exit 2 ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study)" >&2; exit 2 ;;
   esac
 done
 (cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)

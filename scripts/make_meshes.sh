@@ -1,13 +1,20 @@
 #!/usr/bin/env bash
-# Regenerates the shipped meshes of data/meshes/ from SOFA's liver surface (../shared/data/liver or
-# $LIVER_DIR) with the isoneedle CLI, which drives Debian's gmsh 4.8.4 (apt install gmsh).
-# Usage: scripts/make_meshes.sh [path/to/isoneedle]     (default: build/host/isoneedle)
+# Regenerates the shipped meshes of data/meshes/ from SOFA's liver surface (liver.vtk in the
+# folder $LIVER_DIR, default tests/data/sofa/ of this repository; origin and licence:
+# tests/data/sofa/NOTICE and data/meshes/NOTICE) with the isoneedle CLI, which drives Debian's
+# gmsh 4.8.4 (apt install gmsh).
+# Usage: [LIVER_DIR=dir] scripts/make_meshes.sh [path/to/isoneedle]     (default: build/host/isoneedle)
 # All coordinates stay in millimetres, the unit of liver.vtk; scenarios declare `unit: mm`.
 # Records every command and its report in data/meshes/make_meshes.log. See docs/meshes.md.
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 cli="${1:-$here/build/host/isoneedle}"
-liver_dir="${LIVER_DIR:-$here/../shared/data/liver}"
+liver_dir="${LIVER_DIR:-$here/tests/data/sofa}"
+if [[ ! -f "$liver_dir/liver.vtk" ]]; then
+  echo "make_meshes.sh: $liver_dir/liver.vtk not found." >&2
+  echo "usage: [LIVER_DIR=dir-with-SOFA-liver.vtk] $0 [path/to/isoneedle]  (default LIVER_DIR: tests/data/sofa)" >&2
+  exit 2
+fi
 out="$here/data/meshes"
 mkdir -p "$out"
 log="$out/make_meshes.log"

@@ -7,7 +7,7 @@ Each DIR is a study output folder (several --timing folders are merged into one 
 study's own step times are not used there: it runs several trials at once, which skews them) (summary.json, aggregate CSVs, figures). If DIR/command.txt exists
 (scripts/run_experiments.sh writes it) its content is quoted as the command that made the folder.
 Figures are copied to docs/results/<experiment>_<figure>.png. The paper's numbers are those of
-DESIGN.md section 8 (the paper's Fig. 6-8 and Table I). Every number of ours comes from the folders;
+docs/design.md §8 (the paper's Fig. 6-8 and Table I). Every number of ours comes from the folders;
 the optional notes file (why a target is missed, measured) is included verbatim at the end."""
 import argparse
 import datetime
@@ -267,7 +267,7 @@ def main():
              "- Backend: CPU reference (CHOLMOD, fp64) on this machine; %s" % (
                  "the GPU machine's CPU and Vulkan runs are in the last table." if args.device_timing else
                  "no GPU numbers here (they come from the GPU machine: `--device-timing`)."),
-             "- Paper's numbers: DESIGN.md section 8 (the paper's Fig. 6-8, Table I).",
+             "- Paper's numbers: docs/design.md §8 (the paper's Fig. 6-8, Table I).",
              "- All three experiments and this page in one command: `scripts/run_experiments.sh BINARY OUT TRIALS` "
              "(the runs below were launched one by one with the commands shown, in parallel with other work).", ""]
     for key, section in [("curve", curve_section), ("liver", liver_section)]:

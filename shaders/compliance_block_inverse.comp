@@ -1,6 +1,6 @@
 #version 460
 // Inverses of the diagonal blocks of L's panels, once per new factor (before the solve of
-// compliance_forward_solve.comp, which then needs no barrier per panel column): DESIGN.md §5.
+// compliance_forward_solve.comp, which then needs no barrier per panel column): docs/design.md §5.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), the pass
 // recorded first when set_factor() gave new values.
 //

@@ -1,5 +1,5 @@
 #version 460
-// X_c = L⁻¹ P h_c for every constraint column c (rows of H, then of H_O): DESIGN.md §5.
+// X_c = L⁻¹ P h_c for every constraint column c (rows of H, then of H_O): docs/design.md §5.1.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), first dispatch.
 //
 // v3: panel (supernodal) column solve with inverted diagonal blocks. One workgroup per column c.

@@ -1,5 +1,5 @@
 #version 460
-// W = Xᵀ D⁻¹ X (m by m) and W_O = X_Oᵀ D⁻¹ X (k by m): DESIGN.md §5, paper eq. (2) and §III-C.
+// W = Xᵀ D⁻¹ X (m by m) and W_O = X_Oᵀ D⁻¹ X (k by m): docs/design.md §5.1, paper eq. (2) and §III-C.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), second dispatch.
 // v2: one workgroup per output entry (r, c) of the stacked (m+k) by m matrix [W; W_O]
 // (dispatch (m+k) × m). X column a is zero outside reach(a), so the dot product runs over the

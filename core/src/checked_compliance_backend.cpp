@@ -69,7 +69,11 @@ void FallbackComplianceBackend::set_factor(const SparseFactor& factor) {
   if (!fell_back()) {
     try {
       m_primary->set_factor(factor);
-      m_factor_copy = factor;  // kept so that a failure in compute() can be replayed on the fallback
+      // Kept so that a failure in compute() can be replayed on the fallback; an unchanged factor
+      // (same epochs, e.g. a resident one between two asynchronous updates) is not copied again.
+      if (factor.values_epoch == 0 || factor.values_epoch != m_factor_copy.values_epoch ||
+          factor.pattern_epoch != m_factor_copy.pattern_epoch)
+        m_factor_copy = factor;
       return;
     } catch (const Error& e) {
       fail_over(e);

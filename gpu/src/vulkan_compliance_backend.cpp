@@ -69,6 +69,7 @@ struct VulkanComplianceBackend::Impl {
 
   // Factor pattern (host copies for the equality test and the reach computation).
   bool has_factor = false;
+  std::uint64_t pattern_epoch = 0, values_epoch = 0;  // of the held factor (0: unknown)
   bool ldlt = false;
   int n = 0;
   std::vector<int> f_col_ptr, f_row_index, f_perm, inv_perm, parent;
@@ -204,7 +205,13 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   if (!f.diagonal.empty() && f.diagonal.size() != static_cast<std::size_t>(n)) bad("diagonal must be empty (LLᵀ) or have n entries");
   if (f.col_ptr.front() != 0 || static_cast<std::size_t>(f.col_ptr.back()) != nnz) bad("col_ptr must start at 0 and end at nnz");
 
-  const bool same = s.has_factor && s.n == n && s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm;
+  // The factor held: nothing to upload (a resident factor, e.g. a step of an asynchronous factor
+  // update that found no new factor).
+  if (s.has_factor && f.values_epoch != 0 && f.values_epoch == s.values_epoch && f.pattern_epoch == s.pattern_epoch) return;
+  const bool same = s.has_factor && s.n == n &&
+                    (f.pattern_epoch != 0 && f.pattern_epoch == s.pattern_epoch
+                         ? true
+                         : s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm);
   if (!same) {
     // New pattern: validate it, derive P⁻¹ and the elimination tree of L, upload the structure.
     std::vector<int> inv(n, -1);
@@ -291,6 +298,8 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
     std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
   else
     std::fill(d, d + n, 1.0);  // LLᵀ: D = I
+  s.pattern_epoch = f.pattern_epoch;
+  s.values_epoch = f.values_epoch;
   s.has_factor = true;
 }
 

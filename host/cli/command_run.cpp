@@ -32,7 +32,7 @@ void progress(const host::StepReport& r, int total) {
 
 void add_run_commands(CLI::App& app) {
   struct RunArgs {
-    std::string scenario, out = "out/run", backend = "cpu", method, inverse_backend;
+    std::string scenario, out = "out/run", backend = "cpu", method, inverse_backend, factor_update;
     double duration = -1;
     bool vtu = false, replica = false;
   };
@@ -42,6 +42,9 @@ void add_run_commands(CLI::App& app) {
   cmd->add_option("--out", run->out, "Output folder")->capture_default_str();
   cmd->add_option("--backend", run->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
   cmd->add_option("--duration", run->duration, "Simulated time in s (default: the scenario's)");
+  cmd->add_option("--factor-update", run->factor_update,
+                  "Factor of the tissues and the skin: sync (refactorized in every step) | async (a background worker "
+                  "refactorizes, the step uses the newest factor; default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
   cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|reprojection (default: the scenario's)");
   cmd->add_flag("--replica", run->replica,
@@ -50,6 +53,8 @@ void add_run_commands(CLI::App& app) {
                   "With --replica: compliance backend of the inverse simulation (default: --backend)");
   cmd->callback([run] {
     host::Scenario scenario = host::load_scenario(run->scenario);
+    if (!run->factor_update.empty())
+      scenario.factor_update.mode = host::factor_update_mode_from_string(run->factor_update, "--factor-update");
     if (!run->method.empty()) {
       scenario.control.method = host::control_method_from_string(run->method, "--method");
       if (scenario.control.method != host::ControlMethod::none && !scenario.trajectory)
@@ -95,7 +100,7 @@ void add_run_commands(CLI::App& app) {
 
   struct StudyArgs {
     std::vector<std::string> scenarios;
-    std::string methods = "iso,virtual", out = "out/study", backend = "cpu";
+    std::string methods = "iso,virtual", out = "out/study", backend = "cpu", factor_update;
     int trials = 1, jobs = 0, end_steps = 25;
     double duration = -1, alignment_mm = 1.0;
     bool no_plots = false;
@@ -109,6 +114,7 @@ void add_run_commands(CLI::App& app) {
   st->add_option("--jobs", study->jobs, "Parallel runs (default: the number of cores)");
   st->add_option("--backend", study->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
   st->add_option("--out", study->out, "Output folder")->capture_default_str();
+  st->add_option("--factor-update", study->factor_update, "sync|async for every run (default: each scenario's)");
   st->add_flag("--no-plots", study->no_plots, "Do not call the plotting script");
   st->add_option("--end-steps", study->end_steps, "Steps at the end of each run for the end-of-insertion timing (Table I)")
       ->capture_default_str();
@@ -124,6 +130,8 @@ void add_run_commands(CLI::App& app) {
     options.duration = study->duration;
     options.jobs = study->jobs;
     options.backend = study->backend;
+    if (!study->factor_update.empty())
+      options.factor_update = host::factor_update_mode_from_string(study->factor_update, "--factor-update");
     options.out_dir = study->out;
     options.plots = !study->no_plots;
     options.end_steps = study->end_steps;

@@ -4,12 +4,13 @@
 
 namespace isoneedle::cli {
 
-/// `isoneedle mesh info|make|convert`.
+/// `isoneedle mesh info|make|box|skin|convert`.
 void add_mesh_commands(CLI::App& app);
 /// `isoneedle demo`: the foundation demo (needle cantilever, tissue block under gravity).
 void add_demo_command(CLI::App& app);
 
-/// `isoneedle run SCENARIO` and `isoneedle export-system SCENARIO --step K`.
+/// `isoneedle run SCENARIO`, `isoneedle export-system SCENARIO --step K` and
+/// `isoneedle study SCENARIO...` (trials × methods, aggregated, with figures).
 void add_run_commands(CLI::App& app);
 /// `isoneedle info`: version, BLAS, Vulkan devices.
 void add_info_command(CLI::App& app);

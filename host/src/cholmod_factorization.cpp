@@ -1,6 +1,9 @@
 // CHOLMOD wrapper: see cholmod_factorization.hpp and docs/factorization.md.
 #include "isoneedle/host/cholmod_factorization.hpp"
 
+#include <atomic>
+#include <cstdint>
+
 #include <cholmod.h>
 #include <dlfcn.h>
 #include <link.h>
@@ -109,8 +112,16 @@ struct SparseGuard {
 
 }  // namespace
 
+/// Numbers for SparseFactor::pattern_epoch / values_epoch, unique in the process.
+std::uint64_t next_epoch() {
+  static std::atomic<std::uint64_t> counter{0};
+  return counter.fetch_add(1, std::memory_order_relaxed) + 1;
+}
+
 struct CholmodFactorization::Impl {
   cholmod_common common{};
+  std::uint64_t pattern_epoch = 0;  ///< of the last analysis
+  std::uint64_t values_epoch = 0;   ///< of the last numeric factorization
   cholmod_factor* factor = nullptr;
   bool factorized = false;
   int analyses = 0;
@@ -203,7 +214,26 @@ void CholmodFactorization::analyze(const SparseMatrix& A) {
   s.n = static_cast<int>(A.rows());
   s.pattern_outer.assign(A.outerIndexPtr(), A.outerIndexPtr() + A.cols() + 1);
   s.pattern_inner.assign(A.innerIndexPtr(), A.innerIndexPtr() + A.nonZeros());
+  s.pattern_epoch = next_epoch();
   ++s.analyses;
+}
+
+CholmodFactorization CholmodFactorization::copy_analysis() const {
+  ISONEEDLE_ASSERT(m_impl && m_impl->factor, "copy_analysis: analyze() first");
+  const Impl& s = *m_impl;
+  CholmodFactorization copy(m_options);
+  Impl& c = *copy.m_impl;
+  // The symbolic part only: a numeric factor is reduced to its pattern on the copy.
+  c.factor = cholmod_copy_factor(s.factor, &c.common);
+  if (!c.factor) throw_cholmod("cholmod_copy_factor", c.common);
+  if (c.factor->xtype != CHOLMOD_PATTERN &&
+      !cholmod_change_factor(CHOLMOD_PATTERN, c.factor->is_ll, c.factor->is_super, 0, 0, c.factor, &c.common))
+    throw_cholmod("cholmod_change_factor", c.common);
+  c.n = s.n;
+  c.pattern_outer = s.pattern_outer;
+  c.pattern_inner = s.pattern_inner;
+  c.pattern_epoch = s.pattern_epoch;
+  return copy;
 }
 
 FactorStatus CholmodFactorization::try_factorize(const SparseMatrix& A) {
@@ -254,6 +284,7 @@ FactorStatus CholmodFactorization::try_factorize(const SparseMatrix& A) {
     return status;
   }
   s.factorized = true;
+  s.values_epoch = next_epoch();
   status.ok = true;
   return status;
 }
@@ -367,6 +398,8 @@ SparseFactor CholmodFactorization::factor_view() const {
 void CholmodFactorization::factor_view(SparseFactor& f) const {
   ISONEEDLE_ASSERT(m_impl && m_impl->factorized, "factor_view: factorize() first");
   Impl& s = *m_impl;
+  f.pattern_epoch = s.pattern_epoch;
+  f.values_epoch = s.values_epoch;
   if (s.factor->is_super) {
     supernodal_view(*s.factor, f);
     return;
@@ -434,6 +467,11 @@ void CholmodFactorization::factor_view(SparseFactor& f) const {
 }
 
 int CholmodFactorization::rows() const { return m_impl ? m_impl->n : 0; }
+
+std::uint64_t CholmodFactorization::values_epoch() const {
+  ISONEEDLE_ASSERT(m_impl && m_impl->factorized, "values_epoch: factorize() first");
+  return m_impl->values_epoch;
+}
 
 Index CholmodFactorization::factor_nonzeros() const {
   ISONEEDLE_ASSERT(m_impl && m_impl->factor, "factor_nonzeros: analyze() first");

@@ -27,13 +27,21 @@ void CpuComplianceBackend::set_factor(const SparseFactor& f) {
                    "set_factor: row_index/values must have col_ptr[n] entries");
   ISONEEDLE_ASSERT(f.diagonal.empty() || f.diagonal.size() == n, "set_factor: diagonal must be empty or have n entries");
 
-  const bool same_pattern = m_has_factor && m_factor.n == f.n && m_factor.is_ldlt() == f.is_ldlt() &&
-                            m_factor.perm == f.perm && m_factor.col_ptr == f.col_ptr &&
-                            m_factor.row_index == f.row_index && m_factor.parent == f.parent;
+  // The factor held (same epochs, docs/factorization.md "Asynchronous factor update"): nothing to do.
+  if (m_has_factor && f.values_epoch != 0 && f.values_epoch == m_factor.values_epoch &&
+      f.pattern_epoch == m_factor.pattern_epoch)
+    return;
+  const bool same_pattern =
+      m_has_factor && m_factor.n == f.n && m_factor.is_ldlt() == f.is_ldlt() &&
+      (f.pattern_epoch != 0 && f.pattern_epoch == m_factor.pattern_epoch
+           ? true
+           : m_factor.perm == f.perm && m_factor.col_ptr == f.col_ptr && m_factor.row_index == f.row_index &&
+                 m_factor.parent == f.parent);
   if (same_pattern) {
     // Per-step path: values only, into the existing storage.
     std::copy(f.values.begin(), f.values.end(), m_factor.values.begin());
     std::copy(f.diagonal.begin(), f.diagonal.end(), m_factor.diagonal.begin());
+    m_factor.values_epoch = f.values_epoch;
     return;
   }
 

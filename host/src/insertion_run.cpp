@@ -48,7 +48,8 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   std::ofstream csv = detail::open_output_file(options.out_dir / "steps.csv");
   csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
          "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
-         "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated\n";
+         "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated,"
+         "factor_age,cg_iterations\n";
 
   const bool frames = options.write_frames || scenario.output.vtu;
   std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
@@ -64,20 +65,25 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   nlohmann::json events = nlohmann::json::array();
   std::vector<double> totals;
   double distance_sum = 0;
-  int degraded = 0, max_constraints = 0;
+  int degraded = 0, max_constraints = 0, max_factor_age = 0, factor_degraded = 0;
+  long cg_iterations = 0;
   for (int k = 0; k < steps; ++k) {
     const StepReport& r = options.step ? options.step() : simulation.step();
     const PhaseTimes& t = r.times;
-    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d}\n",
+    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d},{},{}\n",
                        r.time, r.tip.x(), r.tip.y(), r.tip.z(), 1e3 * r.tip_target_distance, r.tip_angle,
                        r.mean_von_mises, r.constraint_count, r.solution.iterations, to_string(r.solution.status), r.contact_force,
                        t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total(), t.inverse, r.command[0],
-                       r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0);
+                       r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0,
+                       r.factor_age, r.cg_iterations);
     for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e}});
     totals.push_back(t.total());
     distance_sum += r.tip_target_distance;
     degraded += r.constraint_count > 0 && r.solution.degraded();
     max_constraints = std::max<int>(max_constraints, static_cast<int>(r.constraint_count));
+    max_factor_age = std::max(max_factor_age, r.factor_age);
+    cg_iterations += r.cg_iterations;
+    factor_degraded += r.factor_degraded;
     const bool frame_now = frames && (k % std::max(1, scenario.output.frames_every) == 0 || k + 1 == steps);
     if (frame_now) {
       for (std::size_t i = 0; i < simulation.tissue_count(); ++i) {
@@ -114,6 +120,12 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
       {"max_constraints", max_constraints},
       {"degraded_solves", degraded},
       {"step_ms", {{"p50", percentile(totals, 0.5)}, {"p99", percentile(totals, 0.99)}, {"max", percentile(totals, 1.0)}}},
+      {"factor_update",
+       {{"mode", to_string(scenario.factor_update.mode)},
+        {"lag", scenario.factor_update.lag},
+        {"max_factor_age", max_factor_age},
+        {"cg_iterations", cg_iterations},
+        {"degraded_steps", factor_degraded}}},
       {"skin_punctured", simulation.skin_punctured()},
       {"events", events},
   };

@@ -265,7 +265,8 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     t->tetrahedra = tets.get();
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::move(tets));
-    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration, factor_options);
+    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration, factor_options,
+                                                  scenario.factor_update);
     for (Index n : select_nodes(ts.fixed, t->mesh.vertices, t->mesh, where + "/fixed")) t->object->system().fix_node(n);
     if (ts.respiration) {
       t->respiration = ts.respiration;
@@ -289,7 +290,8 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     rest.positions = k->mesh.vertices;
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::make_unique<CorotationalMembrane>(k->mesh.vertices, k->mesh.triangles, ks.material));
-    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options);
+    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options,
+                                                  scenario.factor_update);
     for (Index n : select_nodes(ks.fixed, k->mesh.vertices, k->mesh, scenario.source.filename().string() + ":/skin/fixed"))
       k->object->system().fix_node(n);
     k->proximity = std::make_unique<SurfaceProximity>(k->mesh.vertices, k->mesh.triangles);
@@ -487,6 +489,12 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   if (s.free_motion_workers) s.free_motion_workers->run(s.object_count(), free_motion);
   else
     for (int k = 0; k < s.object_count(); ++k) free_motion(k);
+  for (int o = 0; o < s.object_count(); ++o) {
+    const FactorUpdateReport& u = s.object(o).factor_update_report();
+    report.factor_age = std::max(report.factor_age, u.factor_age);
+    report.cg_iterations += u.cg_iterations;
+    report.factor_degraded = report.factor_degraded || u.degraded;
+  }
   report.times.free_motion = ms_since(t0);
 
   // ---- 2. Collision, proximity and constraint rows (line 2) -----------------------------------------
@@ -666,6 +674,8 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     VectorX& force = s.constraint_force[static_cast<std::size_t>(o)];
     force.noalias() = H.transpose() * report.solution.lambda;
     VectorX& correction = s.correction[static_cast<std::size_t>(o)];
+    // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
+    // the correction see one operator (docs/factorization.md "Asynchronous factor update").
     object.factorization().solve(force, correction);
     object.finish_step(correction);
   }
@@ -761,7 +771,9 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   const Positions& x = s.needle->state().positions;
   const VectorX& dx_free = s.needle->free_motion();
   auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour, ObjectiveInputs& in) {
-    in = ObjectiveInputs{.needle_nodes = std::move(in.needle_nodes)};  // keeps the node storage
+    Positions storage = std::move(in.needle_nodes);  // keeps the node storage
+    in = ObjectiveInputs{};
+    in.needle_nodes = std::move(storage);
     in.needle_nodes = needle_nodes;
     in.tip = needle_nodes.row(nodes - 1).transpose();
     in.tip_previous = needle_nodes.row(nodes - 2).transpose();

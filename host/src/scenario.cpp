@@ -606,7 +606,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
                    "interaction", "trajectory", "solver", "control", "output", "factorization",
-                   "factorization_openmp", "free_motion_threads"});
+                   "factorization_openmp", "free_motion_threads", "factor_update"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -676,6 +676,24 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   if (s.has("factorization_openmp"))
     scenario.factorization_openmp = r.boolean(s.at("factorization_openmp"), s.path("factorization_openmp"));
   s.integer("free_motion_threads", scenario.free_motion_threads, 0, 1024);
+  if (s.has("factor_update")) {
+    // "sync" | "async" | {"mode": "sync" | "async", "lag", "cg_tolerance", "cg_max_iterations"}.
+    const Json& j = s.at("factor_update");
+    FactorUpdateOptions& u = scenario.factor_update;
+    auto mode = [&](const Json& value, const std::string& path) {
+      const std::string text = r.string(value, path);
+      u.mode = factor_update_mode_from_string(text, r.where(path));
+    };
+    if (j.is_object()) {
+      const Section f(r, j, s.path("factor_update"), {"mode", "lag", "cg_tolerance", "cg_max_iterations"});
+      if (f.has("mode")) mode(f.at("mode"), f.path("mode"));
+      f.integer("lag", u.lag, -1, 1000);
+      f.number("cg_tolerance", u.cg_tolerance, Range::open(0.0, 1.0));
+      f.integer("cg_max_iterations", u.cg_max_iterations, 0, 10000);
+    } else {
+      mode(j, s.path("factor_update"));
+    }
+  }
   return scenario;
 }
 
@@ -699,6 +717,12 @@ const char* to_string(ControlMethod method) {
     case ControlMethod::reprojection: return "reprojection";
   }
   return "?";
+}
+
+FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where) {
+  for (FactorUpdateMode m : {FactorUpdateMode::sync, FactorUpdateMode::async})
+    if (name == to_string(m)) return m;
+  throw InputError(where, "unknown factor update '" + name + "'; expected one of sync, async");
 }
 
 ControlMethod control_method_from_string(const std::string& name, const std::string& where) {

@@ -1,6 +1,8 @@
 #include "isoneedle/host/simulated_object.hpp"
 
+#include "async_factor.hpp"
 #include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -14,19 +16,32 @@ std::vector<const ForceField*> borrow(const std::vector<std::unique_ptr<ForceFie
 
 SimulatedObject::SimulatedObject(std::string name, ObjectState state,
                                  std::vector<std::unique_ptr<ForceField>> force_fields,
-                                 const ImplicitEulerParameters& parameters, CholmodOptions factor_options)
+                                 const ImplicitEulerParameters& parameters, CholmodOptions factor_options,
+                                 FactorUpdateOptions factor_update)
     : m_name(std::move(name)),
       m_state(std::move(state)),
       m_force_fields(std::move(force_fields)),
       m_system(borrow(m_force_fields), m_state.dof_count(), m_state.dofs_per_node(), parameters),
       m_factor(factor_options),
+      m_factor_update(factor_update),
       m_free_motion(VectorX::Zero(m_state.dof_count())),
       m_increment(m_state.dof_count()) {
   if (m_state.velocity.size() != m_state.dof_count()) m_state.velocity = VectorX::Zero(m_state.dof_count());
+  if (factor_update.mode == FactorUpdateMode::async)
+    m_async = std::make_unique<AsyncFactor>(m_name, factor_options, factor_update);
 }
+
+SimulatedObject::~SimulatedObject() = default;
+
+const CholmodFactorization& SimulatedObject::factorization() const { return m_async ? m_async->current() : m_factor; }
 
 void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& external_force) {
   m_system.assemble(m_state, external_force, m_A, m_b);
+  if (m_async) {
+    m_async->free_motion(m_A, m_b, m_free_motion, m_factor_report);
+    m_free_motion_ready = true;
+    return;
+  }
   if (!m_factor.is_analyzed()) m_factor.analyze(m_A);
   m_factor.factorize(m_A);
   m_factor.solve(m_b, m_free_motion);
@@ -40,6 +55,10 @@ void SimulatedObject::adjust_free_motion(const Eigen::Ref<const VectorX>& delta)
 }
 
 const SparseFactor& SimulatedObject::factor_view() {
+  if (m_async) {
+    ISONEEDLE_ASSERT(m_async->current().is_factorized(), "factor_view() before compute_free_motion()");
+    return m_async->current_view();
+  }
   ISONEEDLE_ASSERT(m_factor.is_factorized(), "factor_view() before compute_free_motion()");
   if (!m_factor_view_ready) {
     m_factor.factor_view(m_factor_view);

@@ -93,6 +93,7 @@ nlohmann::json run_study(const StudyOptions& options) {
   std::vector<Scenario> scenarios;
   for (const auto& file : options.scenarios) {
     Scenario s = load_scenario(file);
+    if (options.factor_update) s.factor_update.mode = *options.factor_update;
     for (ControlMethod m : options.methods)
       if (m != ControlMethod::none && !s.trajectory)
         throw InputError(file.string(), std::string("method ") + to_string(m) + " needs a trajectory in the scenario");

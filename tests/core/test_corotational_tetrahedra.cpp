@@ -321,7 +321,7 @@ TEST(PolarRotation, MatchesTheSvdPolarFactorForAllDeformations) {
     if ((U * svd.matrixV().transpose()).determinant() < 0.0) U.col(2) = -U.col(2);
     const Vec3 s_values = svd.singularValues();
     // The polar factor is unique when the two smallest singular values (det F > 0: all) are distinct from 0.
-    if (s_values[2] > 1e-9 * s_values[0]) EXPECT_LE((R - U * svd.matrixV().transpose()).norm(), 1e-9);
+    if (s_values[2] > 1e-9 * s_values[0]) { EXPECT_LE((R - U * svd.matrixV().transpose()).norm(), 1e-9); }
   }
   EXPECT_GT(inverted, 100);
 }

@@ -161,7 +161,7 @@ TEST(ImplicitEuler, PrescribedIncrementsAreReproducedExactlyAndASymmetricPositiv
   unconstrained.assemble(s, VectorX(), A_free, b_free);
   const VectorX residual = MatrixX(A_free) * dx - b_free;
   for (int i = 0; i < s.dof_count(); ++i)
-    if (!system.is_fixed(i)) EXPECT_NEAR(residual[i], 0.0, 1e-9) << "dof " << i;
+    if (!system.is_fixed(i)) { EXPECT_NEAR(residual[i], 0.0, 1e-9) << "dof " << i; }
 }
 
 TEST(ImplicitEuler, PatternIsReusedBetweenSteps) {

@@ -1,4 +1,4 @@
-// VulkanComplianceBackend against references: W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5)
+// VulkanComplianceBackend against references: W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (docs/design.md §5)
 // on seeded random SPD systems, with LDLᵀ and LLᵀ factors, the validation layer on, and zero
 // validation errors required at the end of every test. Also buffer reuse and the failure paths.
 #include <gtest/gtest.h>
@@ -62,7 +62,7 @@ SparseMatrix random_spd(int nx, int ny, int nz, std::mt19937& rng) {
 }
 
 /// `rows by n` constraint rows: each couples 4 random nodes with barycentric-like weights along a
-/// random direction (a tissue point), as the needle–tissue rows of DESIGN.md §4 do.
+/// random direction (a tissue point), as the needle–tissue rows of docs/design.md §4.4 do.
 SparseMatrix random_constraints(int rows, int n, std::mt19937& rng) {
   std::uniform_int_distribution<int> node(0, n / 3 - 1);
   std::uniform_real_distribution<double> u(0.05, 1.0);
@@ -224,7 +224,7 @@ TEST_P(VulkanBackendCases, MatchesIndependentSparseReference) {
   ASSERT_EQ(W_O.rows(), c.k);
   ASSERT_EQ(W_O.cols(), c.m);
   EXPECT_LE(relative_difference(W, W_ref), 1e-10) << "n = " << n;
-  if (c.k > 0) EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << "n = " << n;
+  if (c.k > 0) { EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << "n = " << n; }
   EXPECT_EQ(W, W.transpose()) << "W must be exactly symmetric";
   EXPECT_TRUE(std::isfinite(m_backend->last_gpu_time_ms()));
   EXPECT_GE(m_backend->last_gpu_time_ms(), 0.0);
@@ -351,7 +351,7 @@ TEST_F(VulkanBackendTest, ZeroDeadlineTimesOutOrCompletesButNeverReturnsStaleDat
   } catch (const VulkanError& e) {
     EXPECT_TRUE(e.timed_out()) << e.what();
   }
-  if (completed) EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  if (completed) { EXPECT_LE(relative_difference(W, W_ref), 1e-10); }
   m_context->set_fence_timeout(std::chrono::seconds(5));
   m_backend->compute(H, H_O, W, W_O);  // waits for the abandoned submission first
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
@@ -401,7 +401,7 @@ TEST_P(VulkanBackendCholmod, MatchesCholmodSolve) {
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
 
-  // The CPU reference backend (the oracle of DESIGN.md §5) on the same factor.
+  // The CPU reference backend (the oracle of docs/design.md §5.2) on the same factor.
   host::CpuComplianceBackend cpu;
   cpu.set_factor(chol.factor_view());
   MatrixX W_cpu, W_O_cpu;

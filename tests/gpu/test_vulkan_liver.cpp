@@ -1,8 +1,8 @@
 // VulkanComplianceBackend on the shipped liver meshes (data/meshes/liver_{500,1000}.msh): W = H A⁻¹ Hᵀ
-// and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5, paper eq. (2)) with A the backward-Euler system of the
+// and W_O = H_O A⁻¹ Hᵀ (docs/design.md §5, paper eq. (2)) with A the backward-Euler system of the
 // corotational tissue (ImplicitEulerSystem, Dirichlet rows of the fixed nodes included), factorized
 // by CHOLMOD (supernodal LLᵀ and simplicial LDLᵀ), against CpuComplianceBackend: relative max
-// difference ≤ 1e-10. Constraint rows are needle–tissue couplings (DESIGN.md §4): barycentric
+// difference ≤ 1e-10. Constraint rows are needle–tissue couplings (docs/design.md §4.4): barycentric
 // weights over the 4 nodes of a tetrahedron times a unit direction (12 nonzeros per row), some of
 // them on fixed nodes; H_O selects 10 DOFs. Validation layer on, zero validation errors required.
 #include <gtest/gtest.h>

@@ -135,7 +135,7 @@ TEST(SkinPatch, DrapedAboveTheOrganWithOutwardNormals) {
   // Over a flat top the draped height is exactly top + offset; nowhere below it over the organ.
   for (Index i = 0; i < skin.vertices.rows(); ++i) {
     const double x = skin.vertices(i, 0), z = skin.vertices(i, 2);
-    if (x >= 0 && x <= 40 && z >= 0 && z <= 30) EXPECT_GE(skin.vertices(i, 1), 12.0 - 1e-9) << "vertex " << i;
+    if (x >= 0 && x <= 40 && z >= 0 && z <= 30) { EXPECT_GE(skin.vertices(i, 1), 12.0 - 1e-9) << "vertex " << i; }
   }
   for (Index f = 0; f < skin.triangles.rows(); ++f) {
     const Vec3 a = skin.vertices.row(skin.triangles(f, 0)).transpose(), b = skin.vertices.row(skin.triangles(f, 1)).transpose(),

@@ -121,9 +121,8 @@ TEST(MalformedBytes, LyingBlockCountMsh41Binary) {
 }
 
 TEST(MalformedBytes, TruncatedBinaryVtk) {
-  const std::filesystem::path liver = std::filesystem::exists("/work/shared/data/liver/liver.vtk")
-                                          ? std::filesystem::path("/work/shared/data/liver/liver.vtk")
-                                          : std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "../shared/data/liver/liver.vtk";
+  const std::filesystem::path liver = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "tests/data/sofa/liver.vtk";
+  ASSERT_TRUE(std::filesystem::exists(liver)) << liver << " (SOFA's liver.vtk, shipped in tests/data/sofa/)";
   std::string bytes = slurp(liver);
   const std::size_t data = bytes.find("POINTS 5008 float\n") + std::strlen("POINTS 5008 float\n");
   bytes.resize(1000);

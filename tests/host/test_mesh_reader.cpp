@@ -1,4 +1,4 @@
-// Readers against SOFA's liver files (counts measured in shared/data/liver/NOTICE) and small
+// Readers against SOFA's liver files (tests/data/sofa/, counts measured in its NOTICE) and small
 // synthetic files for every other format variant (tests/data/mesh/, made with gmsh and meshio).
 #include <gtest/gtest.h>
 
@@ -15,15 +15,11 @@
 namespace isoneedle::host {
 namespace {
 
-const std::filesystem::path k_liver = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "../shared/data/liver";
+const std::filesystem::path k_liver = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "tests/data/sofa";
 const std::filesystem::path k_data = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "tests/data/mesh";
 
-std::filesystem::path liver_file(const char* name) {
-  // The shared data lives next to the working tree; fall back to its absolute location.
-  std::filesystem::path p = k_liver / name;
-  if (!std::filesystem::exists(p)) p = std::filesystem::path("/work/shared/data/liver") / name;
-  return p;
-}
+// SOFA's liver files, shipped in tests/data/sofa/ (origin and LGPL-2.1 licence: its NOTICE).
+std::filesystem::path liver_file(const char* name) { return k_liver / name; }
 
 TEST(MeshReader, LiverMshV1) {
   MeshReadInfo info;

@@ -35,7 +35,7 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
     ++progress_calls;
     EXPECT_EQ(total, 4);
     EXPECT_LE(done, total);
-    if (openblas) EXPECT_EQ(blas_threads(), 1) << "OpenBLAS must be single-threaded while runs share the cores";
+    if (openblas) { EXPECT_EQ(blas_threads(), 1) << "OpenBLAS must be single-threaded while runs share the cores"; }
   };
   const nlohmann::json s = run_study(options);
   EXPECT_EQ(progress_calls, 4);

@@ -1,6 +1,6 @@
 #pragma once
 // The compliance workload shared by the GPU tests and bench/bench_compliance: a liver mesh as a
-// simulated object and random constraint rows of the shape the insertion produces (DESIGN.md §4, §5).
+// simulated object and random constraint rows of the shape the insertion produces (docs/design.md §4.4, §5).
 #include <algorithm>
 #include <memory>
 #include <random>

@@ -10,7 +10,7 @@ namespace isoneedle {
 /// Computes, for one object with system matrix A = Pᵀ L D Lᵀ P (paper eq. (2), Algorithm 1 lines 3–4):
 ///   W   = H A⁻¹ Hᵀ      (`m by m`, m/N: compliance in constraint space, the Delassus operator)
 ///   W_O = H_O A⁻¹ Hᵀ    (`k by m`: isolated objective constraint compliance)
-/// via X = L⁻¹ P Hᵀ, X_O = L⁻¹ P H_Oᵀ, W = Xᵀ D⁻¹ X, W_O = X_Oᵀ D⁻¹ X (DESIGN.md §5).
+/// via X = L⁻¹ P Hᵀ, X_O = L⁻¹ P H_Oᵀ, W = Xᵀ D⁻¹ X, W_O = X_Oᵀ D⁻¹ X (docs/design.md §5.1).
 /// The total W of a coupled problem is the sum over objects (paper eq. (2)).
 class ComplianceBackend {
 public:

@@ -1,5 +1,5 @@
 #pragma once
-/// Constraint rows of the four-step Lagrange-multiplier method (paper §II, eq. (1)–(2); DESIGN.md §4;
+/// Constraint rows of the four-step Lagrange-multiplier method (paper §II, eq. (1)–(2); docs/design.md §4;
 /// docs/constraints.md): the per-object Jacobians H_n, the violations δ and the row laws.
 #include <array>
 #include <span>

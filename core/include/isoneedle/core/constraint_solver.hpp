@@ -1,6 +1,6 @@
 #pragma once
-/// Step (4) of the four-step method: the constraint forces λ of W λ = δ (paper eq. (1)–(2); DESIGN.md
-/// §4; docs/constraints.md "Solver").
+/// Step (4) of the four-step method: the constraint forces λ of W λ = δ (paper eq. (1)–(2);
+/// docs/design.md §4.3; docs/constraints.md "Solver").
 #include <Eigen/Cholesky>
 #include <functional>
 #include <string_view>

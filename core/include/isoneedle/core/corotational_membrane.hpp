@@ -1,7 +1,7 @@
 #pragma once
 /// Skin force model: corotational constant-strain triangles (CST) with a thickness, an isotropic
 /// plane-stress Hooke law and a per-triangle rotation from the polar decomposition of the 3×2
-/// deformation gradient (DESIGN.md §3; paper §IV: E = 20 kPa, ν = 0.3, 1836 triangles).
+/// deformation gradient (docs/design.md §3.2; paper §IV: E = 20 kPa, ν = 0.3, 1836 triangles).
 /// Formulas, sign conventions, choices and references: docs/mechanics/membrane.md.
 #include <string>
 #include <vector>

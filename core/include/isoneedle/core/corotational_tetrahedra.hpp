@@ -1,6 +1,6 @@
 #pragma once
 /// Tissue force model: corotational linear (P1) tetrahedra with an isotropic Hooke law and a
-/// per-element rotation from the polar decomposition of the deformation gradient (DESIGN.md §3).
+/// per-element rotation from the polar decomposition of the deformation gradient (docs/design.md §3.1).
 /// Formulas, sign conventions and references: docs/mechanics/tetrahedra.md.
 #include <string>
 #include <vector>

@@ -8,7 +8,7 @@
 
 namespace isoneedle {
 
-/// Time-integration parameters (DESIGN.md §3). Rayleigh damping D = α_M M + α_K K.
+/// Time-integration parameters (docs/design.md §3.4). Rayleigh damping D = α_M M + α_K K.
 struct ImplicitEulerParameters {
   double time_step = 0.02;           ///< h, s (50 Hz control)
   double rayleigh_mass = 0.1;        ///< α_M, 1/s
@@ -55,7 +55,7 @@ public:
   /// ∂b/∂u_dof of the last assemble(): the right-hand side's response to the prescribed increment
   /// of fixed DOF `dof` (`#dofs`): −A(:, dof) on free rows, the kept diagonal d on row `dof`. The
   /// free motion responds to prescribed increments linearly, dx_free(u) = dx_free + A⁻¹ Σ r_dof u_dof
-  /// (how the inverse loop moves the needle base without refactorizing, DESIGN.md §6).
+  /// (how the inverse loop moves the needle base without refactorizing, docs/design.md §6.3).
   void prescribed_response(Index dof, Eigen::Ref<VectorX> r) const;
 
   /// Lumped mass diagonal (`#dofs`).

@@ -1,10 +1,10 @@
 #pragma once
 /// The inverse-problem step of the needle controller (paper §II-A eq. (4)–(5), Algorithm 1 lines
-/// 6–13; DESIGN.md §6; docs/inverse_control.md): the central-difference Jacobian of the objectives
+/// 6–13; docs/design.md §6.5; docs/inverse_control.md): the central-difference Jacobian of the objectives
 /// w.r.t. the 6 end-effector (EE) pose coordinates, the damped weighted least-squares command
 /// ΔX = −J_α⁺ ē, and its saturation to the EE rate limits.
 ///
-/// EE pose increments ΔX are 6-vectors (translation m, rotation vector rad), DESIGN.md §2.
+/// EE pose increments ΔX are 6-vectors (translation m, rotation vector rad), docs/design.md §2.
 #include <Eigen/Core>
 #include <Eigen/QR>
 #include <functional>

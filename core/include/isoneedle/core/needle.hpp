@@ -1,5 +1,5 @@
 #pragma once
-/// The flexible needle: a straight chain of corotational Timoshenko beams (DESIGN.md §3).
+/// The flexible needle: a straight chain of corotational Timoshenko beams (docs/design.md §3.3).
 #include <string>
 
 #include "isoneedle/core/state.hpp"

@@ -1,5 +1,5 @@
 #pragma once
-/// Objective functions of the inverse needle control (paper §III-A, eq. (6)–(7); DESIGN.md §6;
+/// Objective functions of the inverse needle control (paper §III-A, eq. (6)–(7); docs/design.md §6.1;
 /// docs/inverse_control.md). They are evaluated NON-linearly on a handful of positions — the
 /// isolated objective-constraint positions x_iso of paper eq. (8) — so the same functions serve the
 /// `iso` method (positions from x_iso), the `reprojection` method (positions from the full

@@ -1,5 +1,6 @@
 #pragma once
 /// A backend-neutral view of a sparse Cholesky factor, A = Pᵀ L D Lᵀ P.
+#include <cstdint>
 #include <vector>
 
 #include "isoneedle/core/types.hpp"
@@ -21,6 +22,13 @@ struct SparseFactor {
   std::vector<double> values;   ///< `nnz(L)`
   std::vector<double> diagonal; ///< `n` (LDLᵀ) or empty (LLᵀ)
   std::vector<int> parent;      ///< `n`
+  /// Identity of the pattern (n, perm, col_ptr, row_index, parent) and of the values (values,
+  /// diagonal), unique in the process: a producer that changes either gives it a new number
+  /// (CholmodFactorization numbers every analysis and every numeric factorization). Backends then
+  /// skip work for an unchanged factor without comparing arrays. 0 means "unknown": the consumer
+  /// compares (or re-reads) everything.
+  std::uint64_t pattern_epoch = 0;
+  std::uint64_t values_epoch = 0;
 
   bool is_ldlt() const { return !diagonal.empty(); }
   Index nnz() const { return static_cast<Index>(values.size()); }

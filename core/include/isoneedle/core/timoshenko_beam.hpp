@@ -1,5 +1,5 @@
 #pragma once
-/// Needle force model: corotational 3-D Timoshenko beams with shear (DESIGN.md §3), 6 DOFs per
+/// Needle force model: corotational 3-D Timoshenko beams with shear (docs/design.md §3.3), 6 DOFs per
 /// node (translation, then world-frame rotation vector). Formulas, conventions and references:
 /// docs/mechanics/beam.md.
 #include <array>

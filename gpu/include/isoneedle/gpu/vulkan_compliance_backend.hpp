@@ -1,5 +1,5 @@
 #pragma once
-/// The Vulkan compute backend for W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (DESIGN.md §5, docs/gpu.md).
+/// The Vulkan compute backend for W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ (docs/design.md §5, docs/gpu.md).
 #include <cstddef>
 #include <cstdint>
 #include <memory>

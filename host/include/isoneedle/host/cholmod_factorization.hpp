@@ -1,8 +1,9 @@
 #pragma once
 /// Sparse Cholesky factorization of the system matrix A through CHOLMOD (SuiteSparse):
 /// A = Pᵀ L D Lᵀ P, symbolic analysis once per sparsity pattern, numeric factorization per step
-/// (DESIGN.md §3 last bullet, §5; docs/factorization.md). CHOLMOD stays behind this header: the
+/// (docs/design.md §3.4, §5; docs/factorization.md). CHOLMOD stays behind this header: the
 /// host library links it privately.
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -48,7 +49,8 @@ struct CholmodOptions {
   bool openmp = false;
 };
 
-/// Outcome of a numeric factorization, as a value (STYLE.md "numerical outcomes are values").
+/// Outcome of a numeric factorization, returned as a value the caller can act on rather than thrown
+/// (numerical outcomes are values: docs/api.md "Errors").
 struct FactorStatus {
   bool ok = false;
   /// −1 when ok. Otherwise the column k of P A Pᵀ at which the pivot was not positive
@@ -73,7 +75,7 @@ enum class FactorSystem {
 
 /// RAII owner of a cholmod_common and a cholmod_factor. Non-copyable, movable.
 ///
-/// Typical use, once per step with a fixed pattern (DESIGN.md §3):
+/// Typical use, once per step with a fixed pattern (docs/design.md §3.4):
 ///   CholmodFactorization chol({.kind = FactorKind::supernodal_llt});
 ///   chol.analyze(A0);          // symbolic, once
 ///   chol.factorize(A_step);    // numeric, every step; same pattern reuses the analysis
@@ -96,6 +98,12 @@ public:
   /// CHOLMOD fails (out of memory, METIS missing), ContractViolation if A is not square.
   void analyze(const SparseMatrix& A);
 
+  /// A new object with the same options and the same symbolic analysis (ordering, pattern of L
+  /// and its SparseFactor::pattern_epoch), not factorized: two factors of one pattern, e.g. the
+  /// one a step uses and the one a background worker fills (docs/factorization.md "Asynchronous
+  /// factor update"). Requires analyze().
+  CholmodFactorization copy_analysis() const;
+
   /// Numeric factorization A = Pᵀ L D Lᵀ P (D = I for LLᵀ), reusing the symbolic analysis.
   /// If the pattern of `A` (sizes, column pointers, row indices) differs from the analysed one, or
   /// nothing was analysed yet, it first calls analyze(A) (see analysis_count()): a changed
@@ -113,7 +121,7 @@ public:
   /// Solves A X = B for `B`: `n by r` dense right-hand sides. Requires is_factorized().
   MatrixX solve(const MatrixX& B) const;
   /// Solves `system` for `B`: `n by r` sparse right-hand sides (cholmod_spsolve); the result is
-  /// sparse, `n by r`. E.g. FactorSystem::P then FactorSystem::L gives X = L⁻¹ P Hᵀ (DESIGN.md §5).
+  /// sparse, `n by r`. E.g. FactorSystem::P then FactorSystem::L gives X = L⁻¹ P Hᵀ (docs/design.md §5.1).
   SparseMatrix solve(const SparseMatrix& B, FactorSystem system = FactorSystem::A) const;
   /// Solves `system` for dense `B` (`n by r`).
   MatrixX solve(const MatrixX& B, FactorSystem system) const;
@@ -130,6 +138,9 @@ public:
 
   /// n (0 before analyze()).
   int rows() const;
+  /// The number of the last numeric factorization, unique in the process (the factor view's
+  /// SparseFactor::values_epoch). Requires is_factorized().
+  std::uint64_t values_epoch() const;
   /// Number of stored entries of L (including the diagonal and, for supernodal factors, the
   /// explicit zeros of the supernodes). Requires analyze().
   Index factor_nonzeros() const;
@@ -158,7 +169,7 @@ private:
 /// The BLAS implementation loaded in this process, found from the shared objects mapped
 /// (dl_iterate_phdr, symlinks resolved) and the OpenBLAS/MKL entry points: "OpenBLAS",
 /// "Intel MKL", "BLIS", "ATLAS", "reference BLAS" (Netlib, e.g. Debian's libblas3) or "unknown".
-/// CHOLMOD's supernodal factorization is 3.5–5× slower with the reference BLAS (DESIGN.md §5):
+/// CHOLMOD's supernodal factorization is 3.5–5× slower with the reference BLAS (docs/design.md §5.3):
 /// the CLI warns when this does not return an optimized BLAS.
 std::string blas_vendor();
 

@@ -1,6 +1,6 @@
 #pragma once
 /// The CPU reference compliance backend: W = H A⁻¹ Hᵀ and W_O = H_O A⁻¹ Hᵀ from a sparse factor
-/// A = Pᵀ L D Lᵀ P by reach-pruned sparse triangular solves (DESIGN.md §5, docs/factorization.md).
+/// A = Pᵀ L D Lᵀ P by reach-pruned sparse triangular solves (docs/design.md §5.1, docs/factorization.md).
 /// It is the fp64 oracle every GPU backend is tested against; the Vulkan shaders mirror
 /// CpuComplianceBackend::compute() (one sparse solve per column, then Xᵀ D⁻¹ X).
 #include <string>
@@ -48,7 +48,7 @@ public:
 
   /// `H`: `m by n`, `H_O`: `k by n` (k = 0 allowed, then H_O may also be `0 by 0`).
   /// Writes `W` (`m by m`, m/N, exactly symmetric) and `W_O` (`k by m`).
-  /// W = Xᵀ D⁻¹ X, W_O = X_Oᵀ D⁻¹ X with X = L⁻¹ P Hᵀ, X_O = L⁻¹ P H_Oᵀ (DESIGN.md §5, paper
+  /// W = Xᵀ D⁻¹ X, W_O = X_Oᵀ D⁻¹ X with X = L⁻¹ P Hᵀ, X_O = L⁻¹ P H_Oᵀ (docs/design.md §5.1, paper
   /// eq. (2) and Algorithm 1 lines 3–4). Requires set_factor() (ContractViolation otherwise).
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
 

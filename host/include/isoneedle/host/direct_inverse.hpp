@@ -1,5 +1,5 @@
 #pragma once
-/// Direct and inverse simulation (paper §III; DESIGN.md §7): the direct simulation is the world
+/// Direct and inverse simulation (paper §III; docs/design.md §7.1): the direct simulation is the world
 /// (organs, skin, respiration, needle), the inverse simulation is its replica that computes the
 /// commands. Each step the state is copied direct → inverse, the inverse runs Algorithm 1 and its
 /// command goes back to the direct simulation, which steps with its controller off.

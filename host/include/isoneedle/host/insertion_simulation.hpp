@@ -1,7 +1,7 @@
 #pragma once
 /// The direct simulation of a needle insertion: needle held by the end effector, tissues, skin, and
 /// their interaction solved per step by the four-step Lagrange-multiplier method (paper §II, eq. (1)–(2);
-/// DESIGN.md §4). The laws, their parameters and the sign of λ: docs/constraints.md.
+/// docs/design.md §4). The laws, their parameters and the sign of λ: docs/constraints.md.
 #include <array>
 #include <functional>
 #include <memory>
@@ -54,6 +54,12 @@ struct StepReport {
   Eigen::Matrix<double, 6, 1> command = Eigen::Matrix<double, 6, 1>::Zero();
   bool command_saturated = false;
   std::vector<std::string> events;  ///< e.g. "puncture skin", "coupling point 3 in liver"
+  /// The factor update of the objects (Scenario::factor_update): the oldest factor age in steps,
+  /// the CG iterations summed over objects, and whether an object had to wait for (or make) a
+  /// fresh factor on the step's thread (`async`; zero / false with `sync`).
+  int factor_age = 0;
+  int cg_iterations = 0;
+  bool factor_degraded = false;
 };
 
 /// The matrices of one step, for export and inspection (paper eq. (1)–(2)).
@@ -71,7 +77,7 @@ struct StepSystem {
   std::vector<MatrixX> W_O;  ///< per object, H_O A⁻¹ Hᵀ
 };
 
-/// The pose of the end effector, which rigidly holds the needle base node (DESIGN.md §4): the base
+/// The pose of the end effector, which rigidly holds the needle base node (docs/design.md §4.4): the base
 /// node's position (m, world) and its frame's orientation (unit quaternion, world ← node frame;
 /// the node frame's x axis is the needle axis at the base, core/needle.hpp).
 struct EndEffectorPose {
@@ -104,7 +110,7 @@ public:
   /// The end effector's increment for the next step, applied the way Algorithm 1 line 14 applies
   /// the controller's own command: collision and constraint rows are built with the base where it
   /// is at the start of the step, then the free motion and δ are updated linearly,
-  /// dx_free += G ΔX, δ −= H G ΔX with G = A⁻¹ ∂b/∂u (DESIGN.md §6). This is how the direct
+  /// dx_free += G ΔX, δ −= H G ΔX with G = A⁻¹ ∂b/∂u (docs/design.md §6.3). This is how the direct
   /// simulation receives the inverse simulation's command (DirectInverseSimulation) and reproduces
   /// the in-step controller exactly. Translation m, rotation vector rad (world), rate-limited like
   /// command_end_effector. Throws InputError for a non-finite command (nothing is changed then).

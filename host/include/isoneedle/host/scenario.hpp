@@ -15,6 +15,7 @@
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/core/types.hpp"
 #include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/factor_update.hpp"
 
 namespace isoneedle::host {
 
@@ -81,7 +82,7 @@ struct RobotSpec {
   double insertion_depth = 0.05;    ///< m
 };
 
-/// Needle–tissue interaction laws (DESIGN.md §4, docs/constraints.md).
+/// Needle–tissue interaction laws (docs/design.md §4.4, docs/constraints.md).
 struct InteractionSpec {
   double constraint_spacing = 0.01;  ///< m of tip travel between shaft coupling points (paper: 10 mm)
   double puncture_force = 1.0;       ///< N: the tip contact force at which the surface is punctured
@@ -115,6 +116,8 @@ enum class ControlMethod {
 const char* to_string(ControlMethod method);
 /// Throws InputError (where = `where`) for any other name.
 ControlMethod control_method_from_string(const std::string& name, const std::string& where);
+/// "sync" / "async" → FactorUpdateMode; InputError naming `where` otherwise.
+FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where);
 
 struct ControlSpec {
   ControlMethod method = ControlMethod::none;
@@ -154,6 +157,10 @@ struct Scenario {
   /// (needle, tissues, skin) in parallel, at most one per object; 0 = one per hardware thread,
   /// 1 = in order on the stepping thread. The results do not depend on it (bit-identical).
   int free_motion_threads = 0;
+  /// Top-level "factor_update" (default "sync"): how the factor of each tissue and of the skin
+  /// follows A (FactorUpdateOptions; the needle's small factor is always refreshed in the step).
+  /// "async" takes the factorization off the step's critical path (docs/factorization.md).
+  FactorUpdateOptions factor_update;
 };
 
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths

@@ -2,6 +2,7 @@
 /// Simulated insertion studies: scenarios × methods × trials (trials differ by respiration phase),
 /// run in parallel, aggregated per time step, plotted (the paper's experiments, §IV–V; docs/RESULTS.md).
 #include <filesystem>
+#include <optional>
 #include <functional>
 #include <cstddef>
 #include <string>
@@ -21,6 +22,8 @@ struct StudyOptions {
   double duration = -1;        ///< s; < 0: each scenario's own
   int jobs = 0;                ///< parallel runs; 0: the number of cores (each run's free_motion_threads 0 then means cores / runs)
   std::string backend = "cpu"; ///< compliance backend of every run
+  /// If set, replaces every scenario's factor_update mode (the CLI's --factor-update).
+  std::optional<FactorUpdateMode> factor_update;
   std::filesystem::path out_dir;
   bool plots = true;           ///< call scripts/plot_study.py (Debian python3-matplotlib)
   /// Steps at the end of each run over which the "end of insertion" step time is taken (paper

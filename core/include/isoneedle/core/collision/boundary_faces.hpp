@@ -1,6 +1,6 @@
 #pragma once
 /// Boundary surface of a tetrahedral mesh: the organ or phantom surface the needle tip is tested
-/// against before puncture (DESIGN.md §4, issue 4 step 2).
+/// against before puncture (docs/design.md §4.4, issue 4 step 2).
 #include <vector>
 
 #include "isoneedle/core/types.hpp"

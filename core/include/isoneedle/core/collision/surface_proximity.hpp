@@ -1,7 +1,7 @@
 #pragma once
 /// Proximity queries against a triangle surface (organ boundary, skin): closest point with a
 /// signed distance, and the first crossing of a segment (the tip's motion over one step), used for
-/// the puncture contact before entry (DESIGN.md §4, issue 4 step 2).
+/// the puncture contact before entry (docs/design.md §4.4, issue 4 step 2).
 #include <limits>
 #include <optional>
 #include <vector>

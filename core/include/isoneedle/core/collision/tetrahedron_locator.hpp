@@ -1,7 +1,7 @@
 #pragma once
 /// Point location in a (deforming) tetrahedral mesh: which tetrahedron holds a point and its
 /// barycentric coordinates there. Used to fix shaft coupling points in tissue material
-/// coordinates and to find the tissue material point ahead of the tip (DESIGN.md §4).
+/// coordinates and to find the tissue material point ahead of the tip (docs/design.md §4.4).
 #include <limits>
 #include <optional>
 #include <vector>

@@ -1,0 +1,231 @@
+// The real step, end to end: each scenario run to its end under every (factor update × backend)
+// configuration, in one run on one machine, so that the ratios compare (docs/BENCHMARKS.md
+// "The real-time step").
+//
+//   bench_step scenarios/liver_timing_500.jsonc ... [--modes sync,async] [--backends cpu,vulkan]
+//              [--end-steps 25] [--duration S] [--idle-ms 0] [--out FILE.json]
+//
+// Per scenario and configuration: p50 / p99 / max over the last `end-steps` steps (the end of
+// insertion, paper Table I) of the step and of each phase; the mean and max CG iterations and
+// factor age there; degraded steps over the whole run; and the accuracy of the configuration
+// against `sync` on the same backend: the largest difference of the tip–target distance and of the
+// tip position over all steps. --idle-ms sleeps that long between steps (a 50 Hz loop leaves the
+// rest of its 20 ms period idle: the GPU's clocks drop in between, docs/BENCHMARKS.md).
+// Writes JSON (--out) and prints a table.
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/scenario.hpp"
+#include "bench_support.hpp"
+
+namespace {
+
+using namespace isoneedle;
+using bench::Clock;
+using bench::ms_since;
+
+struct Options {
+  std::vector<std::string> scenarios;
+  std::vector<std::string> modes{"sync", "async"};
+  std::vector<std::string> backends{"cpu"};
+  int end_steps = 25;
+  double duration = -1;
+  double idle_ms = 0;
+  std::string out;
+};
+
+std::vector<std::string> split(const std::string& list) {
+  std::vector<std::string> out;
+  std::stringstream in(list);
+  for (std::string item; std::getline(in, item, ',');)
+    if (!item.empty()) out.push_back(item);
+  return out;
+}
+
+Options parse(int argc, char** argv) {
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) throw InputError(a, "missing value");
+      return argv[++i];
+    };
+    if (a == "--modes") o.modes = split(next());
+    else if (a == "--backends") o.backends = split(next());
+    else if (a == "--end-steps") o.end_steps = std::max(1, std::stoi(next()));
+    else if (a == "--duration") o.duration = std::stod(next());
+    else if (a == "--idle-ms") o.idle_ms = std::max(0.0, std::stod(next()));
+    else if (a == "--out") o.out = next();
+    else if (a == "--help" || a == "-h") {
+      std::puts("bench_step SCENARIO.jsonc... [--modes sync,async] [--backends cpu,vulkan] [--end-steps 25] "
+                "[--duration S] [--idle-ms 0] [--out FILE.json]");
+      std::exit(0);
+    } else if (!a.empty() && a[0] == '-') {
+      throw InputError(a, "unknown option (see --help)");
+    } else {
+      o.scenarios.push_back(a);
+    }
+  }
+  if (o.scenarios.empty()) throw InputError("bench_step", "no scenario given (see --help)");
+  for (const std::string& m : o.modes) host::factor_update_mode_from_string(m, "--modes");
+  return o;
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const double at = q * static_cast<double>(v.size() - 1);
+  const auto lo = static_cast<std::size_t>(std::floor(at));
+  const auto hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (at - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
+nlohmann::json spread(const std::vector<double>& v) {
+  return {{"p50", percentile(v, 0.5)}, {"p99", percentile(v, 0.99)}, {"max", percentile(v, 1.0)}};
+}
+
+struct Run {
+  std::vector<Vec3> tip;
+  std::vector<double> distance;
+  nlohmann::json result;
+};
+
+Run run_one(host::Scenario scenario, const std::string& mode, const std::string& backend, const Options& o) {
+  scenario.factor_update.mode = host::factor_update_mode_from_string(mode, "--modes");
+  const double duration = o.duration > 0 ? o.duration : scenario.duration;
+  const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
+  host::BackendSet backends(backend);
+  host::InsertionSimulation sim(scenario, backends.factory());
+  Run run;
+  std::vector<double> total, free_motion, collision, compliance, inverse, solve, correction, wall;
+  std::vector<double> cg, age;
+  int degraded = 0;
+  for (int k = 0; k < steps; ++k) {
+    const auto t0 = Clock::now();
+    const host::StepReport& r = sim.step();
+    const double w = ms_since(t0);
+    run.tip.push_back(r.tip);
+    run.distance.push_back(r.tip_target_distance);
+    degraded += r.factor_degraded;
+    if (k >= steps - o.end_steps) {
+      wall.push_back(w);
+      total.push_back(r.times.total());
+      free_motion.push_back(r.times.free_motion);
+      collision.push_back(r.times.collision);
+      compliance.push_back(r.times.compliance);
+      inverse.push_back(r.times.inverse);
+      solve.push_back(r.times.solve);
+      correction.push_back(r.times.correction);
+      cg.push_back(r.cg_iterations);
+      age.push_back(r.factor_age);
+    }
+    if (o.idle_ms > 0) std::this_thread::sleep_for(std::chrono::duration<double, std::milli>(o.idle_ms));
+  }
+  const host::StepReport& last = sim.last_report();
+  Index vertices = 0;
+  for (std::size_t i = 0; i < sim.tissue_count(); ++i) vertices += sim.tissue(i).state().node_count();
+  run.result = {{"scenario", scenario.name},
+                {"tissue_vertices", vertices},
+                {"mode", mode},
+                {"backend", sim.backend_name()},
+                {"steps", steps},
+                {"end_constraints", last.constraint_count},
+                {"step_ms", spread(wall)},
+                {"phases_ms",
+                 {{"total", spread(total)},
+                  {"free_motion", spread(free_motion)},
+                  {"collision", spread(collision)},
+                  {"compliance", spread(compliance)},
+                  {"inverse", spread(inverse)},
+                  {"solve", spread(solve)},
+                  {"correction", spread(correction)}}},
+                {"cg_iterations", {{"mean", percentile(cg, 0.5)}, {"max", percentile(cg, 1.0)}}},
+                {"factor_age", {{"p50", percentile(age, 0.5)}, {"max", percentile(age, 1.0)}}},
+                {"degraded_steps", degraded},
+                {"final_distance_mm", 1e3 * last.tip_target_distance}};
+  return run;
+}
+
+int run(const Options& o) {
+  nlohmann::json out;
+  out["end_steps"] = o.end_steps;
+  out["idle_ms"] = o.idle_ms;
+  out["blas"] = host::blas_vendor();
+  out["hardware_threads"] = std::thread::hardware_concurrency();
+  out["cases"] = nlohmann::json::array();
+  std::vector<std::string> table;
+  for (const std::string& file : o.scenarios) {
+    const host::Scenario scenario = host::load_scenario(file);
+    for (const std::string& backend : o.backends) {
+      std::vector<Run> runs;
+      const Run* reference = nullptr;
+      for (const std::string& mode : o.modes) {
+        std::fprintf(stderr, "[bench_step] %s %s %s\n", scenario.name.c_str(), backend.c_str(), mode.c_str());
+        runs.push_back(run_one(scenario, mode, backend, o));
+      }
+      for (std::size_t i = 0; i < runs.size(); ++i)
+        if (o.modes[i] == "sync") reference = &runs[i];
+      for (std::size_t i = 0; i < runs.size(); ++i) {
+        Run& r = runs[i];
+        double d_distance = NAN, d_tip = NAN;
+        if (reference) {
+          d_distance = d_tip = 0;
+          for (std::size_t k = 0; k < r.tip.size() && k < reference->tip.size(); ++k) {
+            d_distance = std::max(d_distance, std::abs(r.distance[k] - reference->distance[k]));
+            d_tip = std::max(d_tip, (r.tip[k] - reference->tip[k]).norm());
+          }
+          r.result["vs_sync"] = {{"max_distance_difference_mm", 1e3 * d_distance}, {"max_tip_difference_mm", 1e3 * d_tip}};
+        }
+        const nlohmann::json& j = r.result;
+        const double sync_p50 = reference ? reference->result["step_ms"]["p50"].get<double>() : NAN;
+        table.push_back(fmt::format(
+            "{:<18} {:>6} {:<7} {:<6} {:>4} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>5.1f} {:>4.0f} {:>4} {:>7.2f} {:>9.2e}",
+            j["scenario"].get<std::string>(), j["tissue_vertices"].get<long>(), backend, j["mode"].get<std::string>(),
+            j["end_constraints"].get<long>(), j["step_ms"]["p50"].get<double>(), j["step_ms"]["p99"].get<double>(),
+            j["step_ms"]["max"].get<double>(), j["phases_ms"]["free_motion"]["p50"].get<double>(),
+            j["phases_ms"]["compliance"]["p50"].get<double>(), j["phases_ms"]["inverse"]["p50"].get<double>(),
+            j["cg_iterations"]["mean"].get<double>(), j["factor_age"]["max"].get<double>(), j["degraded_steps"].get<int>(),
+            sync_p50 / j["step_ms"]["p50"].get<double>(), 1e3 * d_tip));
+        out["cases"].push_back(r.result);
+      }
+    }
+  }
+  if (!o.out.empty()) {
+    std::ofstream f(o.out);
+    if (!f) throw InputError(o.out, "cannot open for writing");
+    f << out.dump(2) << "\n";
+    if (!f) throw InputError(o.out, "cannot write");
+  }
+  std::printf("step at the end of insertion (last %d steps), ms; BLAS %s, %u hardware threads\n", o.end_steps,
+              host::blas_vendor().c_str(), std::thread::hardware_concurrency());
+  std::printf("%-18s %6s %-7s %-6s %4s %8s %8s %8s %8s %8s %8s %5s %4s %4s %7s %9s\n", "scenario", "verts", "backend",
+              "mode", "rows", "p50", "p99", "max", "free p50", "W p50", "inv p50", "cg", "age", "degr", "sync/x",
+              "dtip mm");
+  for (const auto& line : table) std::printf("%s\n", line.c_str());
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(parse(argc, argv));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_step: %s\n", e.what());
+    return 2;
+  }
+}

@@ -1,0 +1,48 @@
+#pragma once
+/// How an object's factor of A follows the changing system matrix: refactorized on the step's
+/// critical path every step (`sync`), or continuously by a background worker while the step uses
+/// the most recent finished factor (`async`). docs/factorization.md "Asynchronous factor update".
+
+namespace isoneedle::host {
+
+enum class FactorUpdateMode {
+  /// Every step: numeric factorization of this step's A, then dx_free = A⁻¹ b (direct).
+  sync,
+  /// A worker thread factorizes the assembled A off the critical path; the step solves
+  /// A dx_free = b on the current A by conjugate gradients preconditioned with the newest finished
+  /// factor L_k, and W, W_O and the correction use that same L_k (after Courtecuisse et al. 2010,
+  /// as SOFA's AsyncSparseLDLSolver).
+  async,
+};
+
+/// Options of an object's factor update (scenario fields "factor_update", "factor_lag",
+/// "factor_cg_tolerance", "factor_cg_max_iterations"; docs/scenario.md).
+struct FactorUpdateOptions {
+  FactorUpdateMode mode = FactorUpdateMode::sync;
+  /// `async` only. −1: the step takes the newest factor the worker has finished and hands it the
+  /// current A whenever it is idle: the factor age adapts to the machine, results depend on timing.
+  /// k ≥ 0: a deterministic schedule: a factorization of the step-s matrix is started every
+  /// max(k, 1) steps and used from step s + k on (the step waits for it if the worker is late), so
+  /// the factor age cycles through k … 2k−1 (0 = a fresh factor every step) and the run is
+  /// reproducible bit for bit.
+  int lag = -1;
+  /// `async` only: the preconditioned CG stops at ‖b − A x‖ ≤ tolerance · ‖b‖ ...
+  double cg_tolerance = 1e-10;
+  /// ... or after this many iterations; the step then refactorizes A on its own thread (a degraded
+  /// step) and solves directly.
+  int cg_max_iterations = 50;
+};
+
+/// What one object's factor update did in the last step.
+struct FactorUpdateReport {
+  int factor_age = 0;       ///< steps between the A that was factorized and this step's A (0: fresh)
+  int cg_iterations = 0;    ///< async: CG iterations of the free motion (0: the factor was exact)
+  double cg_residual = 0;   ///< async: ‖b − A dx_free‖ / ‖b‖ reached (0 for `sync`)
+  bool degraded = false;    ///< async: the step waited for, or made, a fresh factor on its own thread
+  double wait_ms = 0;       ///< time the step spent waiting for the worker or factorizing itself
+};
+
+/// "sync" / "async".
+const char* to_string(FactorUpdateMode mode);
+
+}  // namespace isoneedle::host

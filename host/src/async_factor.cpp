@@ -1,0 +1,182 @@
+#include "async_factor.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <exception>
+#include <utility>
+
+#include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
+
+namespace isoneedle::host {
+namespace {
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+}  // namespace
+
+const char* to_string(FactorUpdateMode mode) { return mode == FactorUpdateMode::sync ? "sync" : "async"; }
+
+AsyncFactor::AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options)
+    : m_object(std::move(object)),
+      m_options(options),
+      m_current(std::make_unique<Slot>(factor_options)),
+      m_work(std::make_unique<Slot>(factor_options)) {
+  ISONEEDLE_ASSERT(options.mode == FactorUpdateMode::async, "AsyncFactor needs FactorUpdateMode::async");
+  ISONEEDLE_ASSERT(options.lag >= -1 && options.cg_max_iterations >= 0 && options.cg_tolerance > 0,
+                   "AsyncFactor: lag ≥ −1, cg_max_iterations ≥ 0, cg_tolerance > 0");
+  m_thread = std::thread([this] { work(); });
+}
+
+AsyncFactor::~AsyncFactor() {
+  {
+    std::lock_guard lock(m_mutex);
+    m_stop = true;
+  }
+  m_wake.notify_all();
+  m_thread.join();
+}
+
+void AsyncFactor::work() {
+  std::unique_lock lock(m_mutex);
+  for (;;) {
+    m_wake.wait(lock, [this] { return m_stop || (m_in_flight && !m_done); });
+    if (m_stop) return;
+    lock.unlock();
+    // Between submit() and the hand-back, only this thread touches m_work and m_input.
+    Slot& w = *m_work;
+    w.error.clear();
+    try {
+      const FactorStatus status = w.factor.try_factorize(m_input);
+      if (status.ok) w.factor.factor_view(w.view);
+      else
+        w.error = "matrix is not positive definite: non-positive pivot at column " +
+                  std::to_string(status.failed_column_of_A) + " of A";
+    } catch (const std::exception& e) {
+      w.error = e.what();
+    }
+    lock.lock();
+    m_done = true;
+    m_finished.notify_all();
+  }
+}
+
+void AsyncFactor::submit(const SparseMatrix& A, long step) {
+  // The worker is idle (nothing in flight): m_input and m_work are the step's to write.
+  if (m_input.nonZeros() != A.nonZeros() || m_input.rows() != A.rows()) m_input = A;  // first use
+  else std::copy(A.valuePtr(), A.valuePtr() + A.nonZeros(), m_input.valuePtr());
+  m_work->step = step;
+  m_last_submit = step;
+  {
+    std::lock_guard lock(m_mutex);
+    m_in_flight = true;
+    m_done = false;
+  }
+  m_wake.notify_all();
+}
+
+void AsyncFactor::wait_and_take() {
+  {
+    std::unique_lock lock(m_mutex);
+    m_finished.wait(lock, [this] { return m_done; });
+    m_in_flight = false;
+    m_done = false;
+  }
+  if (!m_work->error.empty())
+    throw NumericalError("object '" + m_object + "': the background factorization of the system matrix of step " +
+                         std::to_string(m_work->step + 1) + " failed: " + m_work->error);
+  if (m_work->step > m_current->step) std::swap(m_current, m_work);
+}
+
+void AsyncFactor::refactorize_here(const SparseMatrix& A) {
+  Slot& c = *m_current;
+  try {
+    c.factor.factorize(A);
+  } catch (const NumericalError& e) {
+    c.step = -1;
+    throw NumericalError("object '" + m_object + "': step " + std::to_string(m_step + 1) + ": " + e.what());
+  }
+  c.factor.factor_view(c.view);
+  c.step = m_step;
+}
+
+bool AsyncFactor::conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report) {
+  // Preconditioned CG (Saad 2003, Algorithm 9.1) on the current A with M = the factor's A_k.
+  const CholmodFactorization& M = m_current->factor;
+  m_z.resize(b.size());  // no-op after the first step
+  M.solve(b, x);  // x₀ = A_k⁻¹ b
+  const double b_norm = b.norm();
+  report.cg_iterations = 0;
+  report.cg_residual = 0;
+  if (b_norm == 0) return true;
+  const double target = m_options.cg_tolerance * b_norm;
+  m_r = b;
+  m_r.noalias() -= A * x;
+  double r_norm = m_r.norm();
+  if (r_norm > target) {
+    M.solve(m_r, m_z);
+    m_p = m_z;
+    double rz = m_r.dot(m_z);
+    while (report.cg_iterations < m_options.cg_max_iterations) {
+      m_q.noalias() = A * m_p;
+      const double pq = m_p.dot(m_q);
+      if (!(pq > 0)) break;  // breakdown (A not SPD, or NaN): the caller refactorizes
+      const double alpha = rz / pq;
+      x += alpha * m_p;
+      m_r -= alpha * m_q;
+      ++report.cg_iterations;
+      r_norm = m_r.norm();
+      if (r_norm <= target) break;
+      M.solve(m_r, m_z);
+      const double rz_next = m_r.dot(m_z);
+      m_p = m_z + (rz_next / rz) * m_p;
+      rz = rz_next;
+    }
+  }
+  report.cg_residual = r_norm / b_norm;
+  return r_norm <= target;
+}
+
+void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report) {
+  ++m_step;
+  report = FactorUpdateReport{};
+  const long s = m_step;
+  const int lag = m_options.lag;
+  auto waited = [&report](auto&& wait) {
+    const auto t0 = Clock::now();
+    wait();
+    report.wait_ms += ms_since(t0);
+  };
+  if (!m_current->factor.is_analyzed()) {
+    // First step: one symbolic analysis for both factors.
+    m_current->factor.analyze(A);
+    m_work->factor = m_current->factor.copy_analysis();
+  }
+  // (a) Take back the worker's factor: when it is due (deterministic schedule) or finished (latest).
+  if (m_in_flight) {
+    bool take = lag >= 0 && s - m_work->step >= lag;
+    if (!take) {
+      std::lock_guard lock(m_mutex);
+      take = lag < 0 && m_done;
+    }
+    if (take) waited([this] { wait_and_take(); });
+  }
+  // (b) Hand it this step's A when the schedule says so (latest: whenever it is idle).
+  if (!m_in_flight && (lag < 0 || m_last_submit < 0 || s - m_last_submit >= std::max(lag, 1))) submit(A, s);
+  // (c) Lag 0, or no factor at all yet (the first step): wait for this one.
+  const bool first = m_current->step < 0;
+  if (m_in_flight && (first || (lag >= 0 && s - m_work->step >= lag))) waited([this] { wait_and_take(); });
+  report.degraded = first;
+
+  if (m_current->step == s) {
+    m_current->factor.solve(b, x);  // the factor of this very A: the direct solve, as `sync`
+  } else if (!conjugate_gradients(A, b, x, report)) {
+    // CG did not converge within its cap: a fresh factor, here, then the direct solve.
+    waited([&] { refactorize_here(A); });
+    m_current->factor.solve(b, x);
+    report.degraded = true;
+  }
+  report.factor_age = static_cast<int>(s - m_current->step);
+}
+
+}  // namespace isoneedle::host

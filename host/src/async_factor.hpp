@@ -1,0 +1,76 @@
+#pragma once
+// The asynchronous factor update of one object (FactorUpdateMode::async): a background thread
+// refactorizes the system matrix off the step's critical path, the step solves with the newest
+// finished factor. Private to the host library; docs/factorization.md "Asynchronous factor update".
+#include <condition_variable>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+
+#include "isoneedle/core/sparse_factor.hpp"
+#include "isoneedle/core/types.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/factor_update.hpp"
+
+namespace isoneedle::host {
+
+/// Two factors of one symbolic analysis: `current` (read by the step: solves, the factor view
+/// for the compliance backends) and `work` (written by the worker thread). A finished factor is
+/// handed over by swapping the two under the mutex, so the step never reads a factor being
+/// written. The matrix the worker factorizes is a copy of a step's A (values copied into a fixed
+/// pattern, no allocation).
+///
+/// free_motion() is called once per step, from one thread at a time.
+class AsyncFactor {
+public:
+  /// `object`: the object's name, for errors. options.mode must be async.
+  AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options);
+  ~AsyncFactor();  // stops and joins the worker (waits for a factorization in progress)
+  AsyncFactor(const AsyncFactor&) = delete;
+  AsyncFactor& operator=(const AsyncFactor&) = delete;
+
+  /// One step: takes the newest factor due (FactorUpdateOptions::lag), hands `A` to the worker
+  /// when the schedule says so, and solves A x = b (`#dofs`) by CG preconditioned with the factor
+  /// (directly when the factor is of this very A). `A` must keep its pattern from step to step.
+  /// Throws NumericalError naming the object and the step whose matrix failed to factorize (in
+  /// the worker or here).
+  void free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
+
+  /// The factor the current step uses, and its view (extracted by the worker, off the step).
+  /// Require a free_motion() first.
+  const CholmodFactorization& current() const { return m_current->factor; }
+  const SparseFactor& current_view() const { return m_current->view; }
+
+private:
+  struct Slot {
+    explicit Slot(CholmodOptions options) : factor(options) {}
+    CholmodFactorization factor;
+    SparseFactor view;
+    long step = -1;     // the step whose A this factor is of (−1: none)
+    std::string error;  // worker: why the factorization failed (empty: it did not)
+  };
+
+  void work();
+  void submit(const SparseMatrix& A, long step);  // worker idle; copies A
+  void wait_and_take();                            // worker in flight: waits, takes a newer factor
+  void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
+  bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
+
+  std::string m_object;
+  FactorUpdateOptions m_options;
+  std::unique_ptr<Slot> m_current, m_work;
+  SparseMatrix m_input;  // the worker's copy of A
+  long m_step = -1;      // index of the current step (0 for the first free_motion())
+  long m_last_submit = -1;
+  VectorX m_r, m_z, m_p, m_q;  // CG workspace, `#dofs`
+
+  std::mutex m_mutex;
+  std::condition_variable m_wake, m_finished;
+  bool m_in_flight = false;  // a job was handed to the worker and not yet taken back
+  bool m_done = false;       // ... and the worker has finished it
+  bool m_stop = false;
+  std::thread m_thread;      // last: started once everything above exists
+};
+
+}  // namespace isoneedle::host

@@ -3,7 +3,8 @@
 // "The real-time step").
 //
 //   bench_step scenarios/liver_timing_500.jsonc ... [--modes sync,async] [--backends cpu,vulkan]
-//              [--end-steps 25] [--duration S] [--idle-ms 0] [--out FILE.json]
+//              [--end-steps 25] [--duration S] [--idle-ms 0] [--lag K] [--solve direct|cg]
+//              [--cg-tolerance T] [--assembly-threads N] [--out FILE.json]
 //
 // Per scenario and configuration: p50 / p99 / max over the last `end-steps` steps (the end of
 // insertion, paper Table I) of the step and of each phase; the mean and max CG iterations and
@@ -45,6 +46,10 @@ struct Options {
   int end_steps = 25;
   double duration = -1;
   double idle_ms = 0;
+  int lag = -2;               // −2: the scenario's
+  double cg_tolerance = -1;   // ≤ 0: the scenario's
+  std::string solve;          // empty: the scenario's
+  int assembly_threads = -1;  // < 0: the scenario's
   std::string out;
 };
 
@@ -70,9 +75,13 @@ Options parse(int argc, char** argv) {
     else if (a == "--duration") o.duration = std::stod(next());
     else if (a == "--idle-ms") o.idle_ms = std::max(0.0, std::stod(next()));
     else if (a == "--out") o.out = next();
+    else if (a == "--lag") o.lag = std::stoi(next());
+    else if (a == "--cg-tolerance") o.cg_tolerance = std::stod(next());
+    else if (a == "--solve") o.solve = next();
+    else if (a == "--assembly-threads") o.assembly_threads = std::stoi(next());
     else if (a == "--help" || a == "-h") {
       std::puts("bench_step SCENARIO.jsonc... [--modes sync,async] [--backends cpu,vulkan] [--end-steps 25] "
-                "[--duration S] [--idle-ms 0] [--out FILE.json]");
+                "[--duration S] [--idle-ms 0] [--lag K] [--solve direct|cg] [--cg-tolerance T] [--assembly-threads N] [--out FILE.json]");
       std::exit(0);
     } else if (!a.empty() && a[0] == '-') {
       throw InputError(a, "unknown option (see --help)");
@@ -106,6 +115,12 @@ struct Run {
 
 Run run_one(host::Scenario scenario, const std::string& mode, const std::string& backend, const Options& o) {
   scenario.factor_update.mode = host::factor_update_mode_from_string(mode, "--modes");
+  if (o.lag >= -1) scenario.factor_update.lag = o.lag;
+  if (o.cg_tolerance > 0) scenario.factor_update.cg_tolerance = o.cg_tolerance;
+  if (o.assembly_threads >= 0) scenario.assembly_threads = o.assembly_threads;
+  if (o.solve == "direct") scenario.factor_update.solve = host::StaleSolve::direct;
+  else if (o.solve == "cg") scenario.factor_update.solve = host::StaleSolve::cg;
+  else if (!o.solve.empty()) throw InputError("--solve", "expected direct or cg, got '" + o.solve + "'");
   const double duration = o.duration > 0 ? o.duration : scenario.duration;
   const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
   host::BackendSet backends(backend);
@@ -141,6 +156,10 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
   run.result = {{"scenario", scenario.name},
                 {"tissue_vertices", vertices},
                 {"mode", mode},
+                {"lag", scenario.factor_update.lag},
+                {"cg_tolerance", scenario.factor_update.cg_tolerance},
+                {"solve", host::to_string(scenario.factor_update.solve)},
+                {"assembly_threads", scenario.assembly_threads},
                 {"backend", sim.backend_name()},
                 {"steps", steps},
                 {"end_constraints", last.constraint_count},
@@ -184,11 +203,20 @@ int run(const Options& o) {
         double d_distance = NAN, d_tip = NAN;
         if (reference) {
           d_distance = d_tip = 0;
+          std::size_t worst = 0;
           for (std::size_t k = 0; k < r.tip.size() && k < reference->tip.size(); ++k) {
             d_distance = std::max(d_distance, std::abs(r.distance[k] - reference->distance[k]));
-            d_tip = std::max(d_tip, (r.tip[k] - reference->tip[k]).norm());
+            const double d = (r.tip[k] - reference->tip[k]).norm();
+            if (d > d_tip) {
+              d_tip = d;
+              worst = k;
+            }
           }
-          r.result["vs_sync"] = {{"max_distance_difference_mm", 1e3 * d_distance}, {"max_tip_difference_mm", 1e3 * d_tip}};
+          const double final_difference = r.distance.back() - reference->distance.back();
+          r.result["vs_sync"] = {{"max_distance_difference_mm", 1e3 * d_distance},
+                                 {"max_tip_difference_mm", 1e3 * d_tip},
+                                 {"max_tip_difference_step", worst + 1},
+                                 {"final_distance_difference_mm", 1e3 * final_difference}};
         }
         const nlohmann::json& j = r.result;
         const double sync_p50 = reference ? reference->result["step_ms"]["p50"].get<double>() : NAN;

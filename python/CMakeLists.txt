@@ -34,4 +34,11 @@ if(ISONEEDLE_BUILD_TESTS)
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
   set_tests_properties(python.control_loop PROPERTIES LABELS python TIMEOUT 300
     ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  # Two threads stepping one object take turns (the per-object lock); every C++ error reaches Python
+  # with a valid, non-empty message; indices out of range are IndexErrors naming index and count.
+  add_test(NAME python.robustness
+           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_robustness
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+  set_tests_properties(python.robustness PROPERTIES LABELS python TIMEOUT 300
+    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
 endif()

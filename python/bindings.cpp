@@ -2,13 +2,23 @@
 //
 // Results are copied into Python objects (dicts, numpy arrays): nothing returned aliases the
 // simulation's memory, so stepping never invalidates an array the caller holds.
+//
+// Threads: step() and update() release the GIL. Each InsertionSimulation and ControlLoop object
+// has a mutex that every method touching its state holds, so calls on one object from several
+// Python threads take turns (different objects still run in parallel). The mutex is only ever
+// waited for with the GIL released and the C++ result is copied out before the GIL is taken back
+// (no lock-order inversion with the GIL).
 #include <pybind11/eigen.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
 #include <memory>
+#include <mutex>
+#include <optional>
+#include <stdexcept>
 #include <string>
+#include <utility>
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
@@ -24,6 +34,47 @@ using host::InsertionSimulation;
 using host::Scenario;
 
 namespace {
+
+/// The bound objects: the library's classes with the per-object lock of the bindings.
+struct LockedSimulation : InsertionSimulation {
+  using InsertionSimulation::InsertionSimulation;
+  std::mutex mutex;
+};
+struct LockedControlLoop : ControlLoop {
+  using ControlLoop::ControlLoop;
+  std::mutex mutex;
+};
+
+/// Runs f() (pure C++: no Python object may be touched) with the GIL released and the object's
+/// mutex held; returns its result, converted to Python by the caller once the GIL is back.
+template <class Object, class F>
+auto locked(Object& object, F&& f) {
+  py::gil_scoped_release release;
+  std::lock_guard<std::mutex> lock(object.mutex);
+  return f();
+}
+
+/// An index into the tissues, checked: IndexError naming the index and the count.
+void check_tissue_index(std::size_t i, std::size_t count) {
+  if (i >= count)
+    throw py::index_error("tissue index " + std::to_string(i) + " out of range: the simulation has " + std::to_string(count) +
+                          (count == 1 ? " tissue" : " tissues") + (count ? " (0 to " + std::to_string(count - 1) + ")" : ""));
+}
+
+/// A C++ message as Python text: invalid UTF-8 (e.g. bytes quoted from a file) shown as \xNN
+/// escapes, never an empty message (PyErr_SetString leaves the exception without a message when its
+/// text does not decode).
+void set_python_error(PyObject* type, const char* what, const char* fallback) {
+  std::string text = what ? what : "";
+  if (text.empty()) text = fallback;
+  PyObject* message = PyUnicode_DecodeUTF8(text.data(), static_cast<Py_ssize_t>(text.size()), "backslashreplace");
+  if (!message) {
+    PyErr_Clear();
+    message = PyUnicode_FromString(fallback);
+  }
+  PyErr_SetObject(type, message);
+  Py_XDECREF(message);
+}
 
 /// A sparse matrix as the (data, indices, indptr, shape) tuple of scipy.sparse.csc_matrix.
 py::tuple csc_tuple(const SparseMatrix& matrix) {
@@ -159,7 +210,7 @@ Vec3 vec3_from(const py::object& o, const char* what) {
   return v;
 }
 
-std::unique_ptr<ControlLoop> make_control_loop(const py::object& scenario, const std::string& backend,
+std::unique_ptr<LockedControlLoop> make_control_loop(const py::object& scenario, const std::string& backend,
                                                const std::string& method, double deadline_ms,
                                                double workspace_radius, const py::object& workspace_box,
                                                std::size_t timing_window, bool record_system) {
@@ -175,13 +226,13 @@ std::unique_ptr<ControlLoop> make_control_loop(const py::object& scenario, const
   }
   o.timing_window = timing_window;
   o.record_system = record_system;
-  if (py::isinstance<Scenario>(scenario)) return std::make_unique<ControlLoop>(scenario.cast<const Scenario&>(), o);
-  return std::make_unique<ControlLoop>(std::filesystem::path(py::str(scenario).cast<std::string>()), o);
+  if (py::isinstance<Scenario>(scenario)) return std::make_unique<LockedControlLoop>(scenario.cast<const Scenario&>(), o);
+  return std::make_unique<LockedControlLoop>(std::filesystem::path(py::str(scenario).cast<std::string>()), o);
 }
 
-std::unique_ptr<InsertionSimulation> make_simulation(const Scenario& scenario, const std::string& backend) {
+std::unique_ptr<LockedSimulation> make_simulation(const Scenario& scenario, const std::string& backend) {
   host::make_compliance_backend(backend);  // rejects an unknown or unusable backend before building anything
-  return std::make_unique<InsertionSimulation>(
+  return std::make_unique<LockedSimulation>(
       scenario, [backend](const std::string&) { return host::make_compliance_backend(backend); });
 }
 
@@ -205,15 +256,29 @@ PYBIND11_MODULE(isoneedle, m) {
   m.attr("Error") = py::handle(error);
   m.attr("InputError") = py::handle(input_error);
   m.attr("NumericalError") = py::handle(numerical_error);
+  // Every C++ exception becomes a Python one with a valid, non-empty message (set_python_error);
+  // pybind11's own (py::index_error, error_already_set, ...) go on to pybind11's translator.
   py::register_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
+    } catch (const py::builtin_exception&) {
+      throw;
+    } catch (const py::error_already_set&) {
+      throw;
     } catch (const InputError& e) {
-      PyErr_SetString(input_error, e.what());
+      set_python_error(input_error, e.what(), "invalid input");
     } catch (const NumericalError& e) {
-      PyErr_SetString(numerical_error, e.what());
+      set_python_error(numerical_error, e.what(), "numerical failure");
     } catch (const Error& e) {
-      PyErr_SetString(error, e.what());
+      set_python_error(error, e.what(), "isoneedle error");
+    } catch (const std::out_of_range& e) {
+      set_python_error(PyExc_IndexError, e.what(), "index out of range");
+    } catch (const std::invalid_argument& e) {
+      set_python_error(PyExc_ValueError, e.what(), "invalid argument");
+    } catch (const std::bad_alloc&) {
+      PyErr_SetString(PyExc_MemoryError, "out of memory");
+    } catch (const std::exception& e) {
+      set_python_error(PyExc_RuntimeError, e.what(), "C++ exception without a message");
     }
   });
 
@@ -245,19 +310,18 @@ PYBIND11_MODULE(isoneedle, m) {
     return py::make_tuple(ok, reason);
   }, "(available, reason)");
 
-  py::class_<InsertionSimulation>(m, "InsertionSimulation",
-                                  "The direct simulation: needle held by the end effector, tissues, skin")
+  py::class_<LockedSimulation>(m, "InsertionSimulation",
+                               "The direct simulation: needle held by the end effector, tissues, skin. Calls from "
+                               "several threads on one object take turns.")
       .def(py::init(&make_simulation), py::arg("scenario"), py::arg("backend") = "cpu",
            "Builds every object; backend: 'cpu', 'vulkan', 'auto' or 'checked' (one backend per object).")
       .def(
           "step",
-          [](InsertionSimulation& sim, bool export_system) {
+          [](LockedSimulation& sim, bool export_system) {
             host::StepSystem system;
-            {
-              py::gil_scoped_release release;
-              sim.step(export_system ? &system : nullptr);
-            }
-            py::dict d = report_dict(sim.last_report());
+            // The report copied under the lock: another thread may step as soon as it is released.
+            const host::StepReport report = locked(sim, [&] { return sim.step(export_system ? &system : nullptr); });
+            py::dict d = report_dict(report);
             if (export_system) d["system"] = system_dict(system);
             return d;
           },
@@ -265,49 +329,60 @@ PYBIND11_MODULE(isoneedle, m) {
           "One time step; returns the StepReport as a dict. export=True adds 'system': object_names, "
           "A and H per object as scipy CSC tuples (data, indices, indptr, shape), W, delta, lambda "
           "(W = sum_n H_n A_n^-1 H_n^T, W lambda = delta).")
-      .def("command_end_effector", &InsertionSimulation::command_end_effector, py::arg("translation"),
-           py::arg("rotation"),
+      .def("command_end_effector",
+           [](LockedSimulation& sim, const Vec3& translation, const Vec3& rotation) {
+             locked(sim, [&] { sim.command_end_effector(translation, rotation); });
+           },
+           py::arg("translation"), py::arg("rotation"),
            "End-effector increment for the next step: translation (m) and rotation vector (rad), "
            "saturated to the robot's rate limits.")
-      .def("last_report", [](const InsertionSimulation& sim) { return report_dict(sim.last_report()); })
-      .def_property_readonly("time", &InsertionSimulation::time, "s")
-      .def_property_readonly("step_count", &InsertionSimulation::step_count)
-      .def_property_readonly("scenario", &InsertionSimulation::scenario, py::return_value_policy::copy)
-      .def_property_readonly("backend_name", &InsertionSimulation::backend_name)
-      .def_property_readonly("tissue_count", &InsertionSimulation::tissue_count)
-      .def("needle_positions", [](const InsertionSimulation& sim) { return Positions(sim.needle().state().positions); },
+      .def("last_report",
+           [](LockedSimulation& sim) { return report_dict(locked(sim, [&] { return sim.last_report(); })); })
+      .def_property_readonly("time", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.time(); }); }, "s")
+      .def_property_readonly("step_count", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.step_count(); }); })
+      .def_property_readonly("scenario", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.scenario(); }); })
+      .def_property_readonly("backend_name", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.backend_name(); }); })
+      .def_property_readonly("tissue_count", &InsertionSimulation::tissue_count)  // fixed at construction
+      .def("needle_positions",
+           [](LockedSimulation& sim) { return locked(sim, [&] { return Positions(sim.needle().state().positions); }); },
            "Needle node positions, (N, 3), m; node 0 is the base held by the end effector, the last the tip.")
       .def("tissue_positions",
-           [](const InsertionSimulation& sim, std::size_t i) {
-             if (i >= sim.tissue_count()) throw py::index_error("tissue index out of range");
-             return Positions(sim.tissue(i).state().positions);
+           [](LockedSimulation& sim, std::size_t i) {
+             check_tissue_index(i, sim.tissue_count());
+             return locked(sim, [&] { return Positions(sim.tissue(i).state().positions); });
            },
-           py::arg("i"), "Node positions of tissue i, (N, 3), m, world frame.")
+           py::arg("i"), "Node positions of tissue i, (N, 3), m, world frame. IndexError for i out of range.")
       .def("tissue_name",
-           [](const InsertionSimulation& sim, std::size_t i) {
-             if (i >= sim.tissue_count()) throw py::index_error("tissue index out of range");
-             return sim.tissue(i).name();
+           [](LockedSimulation& sim, std::size_t i) {
+             check_tissue_index(i, sim.tissue_count());
+             return sim.tissue(i).name();  // fixed at construction
            },
            py::arg("i"))
       .def("tissue_von_mises",
-           [](const InsertionSimulation& sim, std::size_t i) {
-             if (i >= sim.tissue_count()) throw py::index_error("tissue index out of range");
-             return sim.tissue_von_mises(i);
+           [](LockedSimulation& sim, std::size_t i) {
+             check_tissue_index(i, sim.tissue_count());
+             return locked(sim, [&] { return VectorX(sim.tissue_von_mises(i)); });
            },
            py::arg("i"), "von Mises stress per tetrahedron of tissue i, Pa.")
       .def("skin_positions",
-           [](const InsertionSimulation& sim) -> py::object {
+           [](LockedSimulation& sim) -> py::object {
              if (!sim.skin()) return py::none();
-             return py::cast(Positions(sim.skin()->state().positions));
+             return py::cast(locked(sim, [&] { return Positions(sim.skin()->state().positions); }));
            },
            "Skin node positions, (N, 3), m, or None without skin.")
-      .def_property_readonly("skin_punctured", &InsertionSimulation::skin_punctured)
-      .def("tissue_punctured", &InsertionSimulation::tissue_punctured, py::arg("i"))
-      .def("coupling_points", [](const InsertionSimulation& sim) { return sim.coupling_points(); },
+      .def_property_readonly("skin_punctured", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.skin_punctured(); }); })
+      .def("tissue_punctured",
+           [](LockedSimulation& sim, std::size_t i) {
+             check_tissue_index(i, sim.tissue_count());
+             return locked(sim, [&] { return sim.tissue_punctured(i); });
+           },
+           py::arg("i"), "Whether the needle has punctured tissue i. IndexError for i out of range.")
+      .def("coupling_points", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.coupling_points(); }); },
            "Coupling points of all tissues and the skin, (K, 3), m.");
 
-  py::class_<ControlLoop>(m, "ControlLoop",
-                          "The embedding facade: one update() per control period (docs/api.md, 'Control loop')")
+  py::class_<LockedControlLoop>(m, "ControlLoop",
+                                "The embedding facade: one update() per control period (docs/api.md, 'Control loop'). "
+                                "Calls from several threads on one object take turns.")
       .def(py::init(&make_control_loop), py::arg("scenario"), py::arg("backend") = "cpu", py::arg("method") = "iso",
            py::arg("deadline_ms") = 20.0, py::arg("workspace_radius") = 0.25, py::arg("workspace_box") = py::none(),
            py::arg("timing_window") = 3000, py::arg("record_system") = false,
@@ -316,26 +391,31 @@ PYBIND11_MODULE(isoneedle, m) {
            "step's matrices for system() (allocates every update).")
       .def(
           "update",
-          [](ControlLoop& loop, double time, const py::object& ee_position, const py::object& ee_orientation_wxyz,
+          [](LockedControlLoop& loop, double time, const py::object& ee_position, const py::object& ee_orientation_wxyz,
              const py::object& target) {
+            // Python values converted with the GIL held; the rest (the last command for a missing pose
+            // part, the update, the copy of its output) under the object's lock.
             host::Measurement m;
             m.time = time;
-            if (!ee_position.is_none() || !ee_orientation_wxyz.is_none()) {
-              host::EndEffectorPose p = loop.last_output().command;
-              if (!ee_position.is_none()) p.position = vec3_from(ee_position, "measurement.end_effector.position");
-              if (!ee_orientation_wxyz.is_none()) {
-                const auto q = ee_orientation_wxyz.cast<VectorX>();
-                if (q.size() != 4) throw InputError("measurement.end_effector.orientation", "expected 4 values w, x, y, z");
-                p.orientation = Quat(q[0], q[1], q[2], q[3]);
-              }
-              m.end_effector = p;
+            std::optional<Vec3> position;
+            std::optional<Quat> orientation;
+            if (!ee_position.is_none()) position = vec3_from(ee_position, "measurement.end_effector.position");
+            if (!ee_orientation_wxyz.is_none()) {
+              const auto q = ee_orientation_wxyz.cast<VectorX>();
+              if (q.size() != 4) throw InputError("measurement.end_effector.orientation", "expected 4 values w, x, y, z");
+              orientation = Quat(q[0], q[1], q[2], q[3]);
             }
             if (!target.is_none()) m.target = vec3_from(target, "measurement.target");
-            {
-              py::gil_scoped_release release;
-              loop.update(m);
-            }
-            return output_dict(loop.last_output());
+            const host::ControlOutput output = locked(loop, [&] {
+              if (position || orientation) {
+                host::EndEffectorPose p = loop.last_output().command;
+                if (position) p.position = *position;
+                if (orientation) p.orientation = *orientation;
+                m.end_effector = p;
+              }
+              return loop.update(m);
+            });
+            return output_dict(output);
           },
           py::arg("time"), py::arg("ee_position") = py::none(), py::arg("ee_orientation_wxyz") = py::none(),
           py::arg("target") = py::none(),
@@ -344,21 +424,23 @@ PYBIND11_MODULE(isoneedle, m) {
           "Returns the output dict: command {position, orientation_wxyz}, increment, tip, target, "
           "tip_target_distance, tip_angle, solver_status, degraded {...}, times_ms, update_ms. "
           "Raises InputError, with nothing changed, for an invalid measurement.")
-      .def("timing", [](const ControlLoop& loop) { return timing_dict(loop.timing()); },
+      .def("timing", [](LockedControlLoop& loop) { return timing_dict(locked(loop, [&] { return loop.timing(); })); },
            "{steps, window, p50_ms, p99_ms, max_ms, mean_ms, overruns, deadline_ms}")
-      .def("last_output", [](const ControlLoop& loop) { return output_dict(loop.last_output()); })
-      .def("last_report", [](const ControlLoop& loop) { return report_dict(loop.last_report()); },
+      .def("last_output", [](LockedControlLoop& loop) { return output_dict(locked(loop, [&] { return loop.last_output(); })); })
+      .def("last_report", [](LockedControlLoop& loop) { return report_dict(locked(loop, [&] { return loop.last_report(); })); },
            "The StepReport dict, with objectives and objective_jacobian (#objectives, 6).")
-      .def("system", [](const ControlLoop& loop) { return system_dict(loop.last_system()); },
+      .def("system", [](LockedControlLoop& loop) { return system_dict(locked(loop, [&] { return loop.last_system(); })); },
            "The last step's matrices (record_system=True): A, H, H_O (CSC tuples), W, W_O, delta, lambda.")
       .def_property_readonly("initial_end_effector_position",
-                             [](const ControlLoop& loop) { return VectorX(loop.initial_end_effector_position()); })
-      .def_property_readonly("time_step", [](const ControlLoop& loop) { return loop.simulation().scenario().integration.time_step; })
-      .def("needle_positions", [](const ControlLoop& loop) { return Positions(loop.simulation().needle().state().positions); })
+                             [](const LockedControlLoop& loop) { return VectorX(loop.initial_end_effector_position()); })
+      .def_property_readonly("time_step",
+                             [](const LockedControlLoop& loop) { return loop.simulation().scenario().integration.time_step; })
+      .def("needle_positions",
+           [](LockedControlLoop& loop) { return locked(loop, [&] { return Positions(loop.simulation().needle().state().positions); }); })
       .def("tissue_positions",
-           [](const ControlLoop& loop, std::size_t i) {
-             if (i >= loop.simulation().tissue_count()) throw py::index_error("tissue index out of range");
-             return Positions(loop.simulation().tissue(i).state().positions);
+           [](LockedControlLoop& loop, std::size_t i) {
+             check_tissue_index(i, loop.simulation().tissue_count());
+             return locked(loop, [&] { return Positions(loop.simulation().tissue(i).state().positions); });
            },
-           py::arg("i"));
+           py::arg("i"), "Node positions of tissue i, (N, 3), m. IndexError for i out of range.");
 }

@@ -66,11 +66,12 @@ for stage in "${stages[@]}"; do
         scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \
         --repeats 20 --out "$OUT/bench_factorization.json" 2>&1 | tee "$OUT/factor_table.txt" ;;
     step)
-      # bench_step (docs/BENCHMARKS.md "The real-time step"): STEP_SIZES, STEP_BACKENDS, STEP_IDLE_MS.
+      # bench_step (docs/BENCHMARKS.md "The real-time step"): STEP_SIZES, STEP_BACKENDS, STEP_MODES,
+      # STEP_IDLE_MS, STEP_ASSEMBLY (assembly threads).
       for n in ${STEP_SIZES:-500 1000 2000}; do
-        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" scenarios/liver_timing_$n.jsonc --modes sync,async \
-          --backends "${STEP_BACKENDS:-cpu,vulkan,auto}" --idle-ms "${STEP_IDLE_MS:-0}" \
-          --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
+        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" scenarios/liver_timing_$n.jsonc --modes "${STEP_MODES:-sync,async}" \
+          --backends "${STEP_BACKENDS:-cpu,vulkan,auto}" --idle-ms "${STEP_IDLE_MS:-0}" --assembly-threads "${STEP_ASSEMBLY:-1}" \
+          --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}_asm${STEP_ASSEMBLY:-1}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
         tail -n 3 "$T/step_$n.err"
       done ;;
     runs)

@@ -24,6 +24,11 @@ endfunction()
 
 isoneedle_add_tests(core isoneedle::core)
 isoneedle_add_tests(host isoneedle::host CHOLMOD::CHOLMOD nlohmann_json::nlohmann_json)
+# tests/host/test_cli.cpp runs the built command-line tool: its path, and a rebuild of it first.
+if(TARGET test_host_cli AND TARGET isoneedle)
+  target_compile_definitions(test_host_cli PRIVATE ISONEEDLE_CLI="$<TARGET_FILE:isoneedle>")
+  add_dependencies(test_host_cli isoneedle)
+endif()
 if(TARGET isoneedle_gpu)
   isoneedle_add_tests(gpu isoneedle::gpu isoneedle::host)
 endif()

@@ -233,8 +233,29 @@ void CorotationalTetrahedra::add_force_and_stiffness(const ObjectState& state, d
   }
 }
 
+void CorotationalTetrahedra::add_force_and_stiffness_elements(const ObjectState& state, double scale, Index begin,
+                                                              Index end, Eigen::Ref<VectorX> f, Triplet* K) const {
+  ISONEEDLE_ASSERT(0 <= begin && begin <= end && end <= m_tets.rows(), "element range out of bounds");
+  ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  Mat3 R;
+  Vec12 u;
+  for (Index e = begin; e < end; ++e) {
+    element_kinematics(state, e, R, u);
+    const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
+    for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
+    write_element_stiffness(e, R, u, ku, scale, K + (e - begin) * 144);
+  }
+}
+
 void CorotationalTetrahedra::append_element_stiffness(Index e, const Mat3& R, const Vec12& u, const Vec12& ku,
                                                       double scale, Triplets& K) const {
+  const std::size_t at = K.size();
+  K.resize(at + 144);  // within the capacity after the first assembly
+  write_element_stiffness(e, R, u, ku, scale, K.data() + at);
+}
+
+void CorotationalTetrahedra::write_element_stiffness(Index e, const Mat3& R, const Vec12& u, const Vec12& ku,
+                                                     double scale, Triplet* K) const {
   const auto k = static_cast<std::size_t>(e);
   const Mat12& K0 = m_stiffness[k];
   Mat12 Kw;
@@ -269,7 +290,7 @@ void CorotationalTetrahedra::append_element_stiffness(Index e, const Mat3& R, co
     for (int b = 0; b < 4; ++b) {
       const int cb = 3 * m_tets(e, b);
       for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) K.emplace_back(ra + i, cb + j, scale * Kw(3 * a + i, 3 * b + j));
+        for (int j = 0; j < 3; ++j) *K++ = Triplet(ra + i, cb + j, scale * Kw(3 * a + i, 3 * b + j));
     }
   }
 }

@@ -106,7 +106,29 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
 
   m_triplets.clear();  // keeps its capacity: no allocation after the first step
   m_force.setZero();
-  for (const ForceField* f : m_force_fields) f->add_force_and_stiffness(state, stiffness_scale, m_force, m_triplets);
+  for (const ForceField* f : m_force_fields) {
+    // Ranges of at least this many elements are worth a task (measured: docs/BENCHMARKS.md).
+    constexpr Index k_min_elements_per_task = 1000;
+    const Index elements = f->parallel_element_count();
+    const int tasks = m_runner ? static_cast<int>(std::min<Index>(m_runner->threads(), elements / k_min_elements_per_task)) : 1;
+    if (tasks <= 1) {
+      f->add_force_and_stiffness(state, stiffness_scale, m_force, m_triplets);
+      continue;
+    }
+    const Index per = f->entries_per_element();
+    const std::size_t at = m_triplets.size();
+    m_triplets.resize(at + static_cast<std::size_t>(elements * per));  // within the capacity after the first step
+    if (m_partial_force.size() < static_cast<std::size_t>(tasks)) m_partial_force.resize(static_cast<std::size_t>(tasks));
+    Triplet* K = m_triplets.data() + at;
+    auto range = [&](int t) {
+      const Index begin = elements * t / tasks, end = elements * (t + 1) / tasks;
+      VectorX& partial = m_partial_force[static_cast<std::size_t>(t)];
+      partial.setZero(m_dof_count);
+      f->add_force_and_stiffness_elements(state, stiffness_scale, begin, end, partial, K + begin * per);
+    };
+    m_runner->for_each(tasks, range);
+    for (int t = 0; t < tasks; ++t) m_force += m_partial_force[static_cast<std::size_t>(t)];
+  }
   if (!m_pattern_built || A.rows() != m_dof_count || A.nonZeros() == 0) build_pattern(A);
   ISONEEDLE_ASSERT(m_slot_of_triplet.size() == m_triplets.size(),
                    "force fields changed their stiffness topology between steps");

@@ -214,10 +214,10 @@ void add_mesh_commands(CLI::App& app) {
   make->add_option("--out,-o", make_args->out, "output mesh (.msh = MSH 2.2, .vtk = legacy VTK)")->required();
   make->add_option("--unit", make_args->unit, "unit of the input coordinates, for the report only (m, cm, mm); the output keeps them");
   make->add_option("--seed", make_args->options.seed, "gmsh Mesh.RandomSeed (0 = gmsh's default)");
-  make->add_option("--tolerance", make_args->options.tolerance, "relative tolerance on the vertex count (default 0.05)");
-  make->add_option("--max-runs", make_args->options.max_runs, "gmsh runs at most (default 14)");
-  make->add_option("--feature-angle", make_args->options.feature_angle_deg, "gmsh ClassifySurfaces angle in degrees (default 40)");
-  make->add_option("--initial-size", make_args->options.initial_size, "first mesh size tried, file units (default (2V/N)^(1/3))");
+  make->add_option("--tolerance", make_args->options.tolerance, "relative tolerance on the vertex count, in (0, 1) (default 0.05)");
+  make->add_option("--max-runs", make_args->options.max_runs, "gmsh runs at most, 1 to 100 (default 14)");
+  make->add_option("--feature-angle", make_args->options.feature_angle_deg, "gmsh ClassifySurfaces angle in degrees, 0 to 180 (default 40)");
+  make->add_option("--initial-size", make_args->options.initial_size, "first mesh size tried, file units, > 0 (default (2V/N)^(1/3))");
   make->add_option("--gmsh", make_args->options.gmsh, "gmsh executable (default: gmsh on PATH)");
   make->add_flag("--binary", make_args->binary, "write MSH 2.2 binary instead of ASCII");
   make->add_flag("--keep-temp", make_args->options.keep_temporary, "keep gmsh's work directory (surface.stl, .geo, logs)");
@@ -225,6 +225,7 @@ void add_mesh_commands(CLI::App& app) {
     check_unit(make_args->unit);
     if (make_args->vertices < 10) throw InputError("--vertices", "expected at least 10 vertices");
     make_args->options.target_vertices = make_args->vertices;
+    host::check_tet_mesh_options(make_args->options);  // before reading the surface
     const Mesh surface = host::read_mesh(make_args->input);
     host::TetMeshReport report;
     const Mesh result = host::make_tetrahedral_mesh(surface, make_args->options, &report);
@@ -250,12 +251,13 @@ void add_mesh_commands(CLI::App& app) {
   box->add_option("--out,-o", box_args->out, "output mesh (.msh or .vtk)")->required();
   box->add_option("--unit", box_args->unit, "unit of lo/hi, for the report only");
   box->add_option("--seed", box_args->options.seed, "gmsh Mesh.RandomSeed");
-  box->add_option("--tolerance", box_args->options.tolerance, "relative tolerance on the vertex count (default 0.05)");
+  box->add_option("--tolerance", box_args->options.tolerance, "relative tolerance on the vertex count, in (0, 1) (default 0.05)");
   box->add_flag("--binary", box_args->binary, "write MSH 2.2 binary");
   box->callback([box_args] {
     check_unit(box_args->unit);
     if (box_args->vertices < 10) throw InputError("--vertices", "expected at least 10 vertices");
     box_args->options.target_vertices = box_args->vertices;
+    host::check_tet_mesh_options(box_args->options);
     const Mesh surface = host::box_surface(parse_vec3(box_args->lo, "--lo"), parse_vec3(box_args->hi, "--hi"));
     host::TetMeshReport report;
     const Mesh result = host::make_tetrahedral_mesh(surface, box_args->options, &report);
@@ -276,14 +278,15 @@ void add_mesh_commands(CLI::App& app) {
   skin->add_option("ORGAN", skin_args->organ, "organ surface or volume mesh (its triangles are used)")->required();
   skin->add_option("--out,-o", skin_args->out, "output surface (.msh, .vtk or .stl)")->required();
   skin->add_option("--side", skin_args->side, "outward direction x,y,z of the insertion side (default 0,1,0)")->delimiter(',');
-  skin->add_option("--cells-u", skin_args->options.cells_u, "grid cells along the organ's longer in-plane extent (default 34)");
-  skin->add_option("--cells-v", skin_args->options.cells_v, "grid cells along the shorter (default 27; triangles = 2 u v)");
-  skin->add_option("--offset", skin_args->options.offset, "clearance above the organ, file units (default 10)");
-  skin->add_option("--margin", skin_args->options.margin, "extension beyond the organ's silhouette, file units (default 10)");
-  skin->add_option("--smoothing", skin_args->options.smoothing, "smoothing sweeps of the height field (default 20)");
+  skin->add_option("--cells-u", skin_args->options.cells_u, "grid cells along the organ's longer in-plane extent, 1 to 2000 (default 34)");
+  skin->add_option("--cells-v", skin_args->options.cells_v, "grid cells along the shorter, 1 to 2000 (default 27; triangles = 2 u v)");
+  skin->add_option("--offset", skin_args->options.offset, "clearance above the organ, file units, finite, >= 0 (default 10)");
+  skin->add_option("--margin", skin_args->options.margin, "extension beyond the organ's silhouette, file units, finite, >= 0 (default 10)");
+  skin->add_option("--smoothing", skin_args->options.smoothing, "smoothing sweeps of the height field, 0 to 10000 (default 20)");
   skin->add_flag("--binary", skin_args->binary, "write MSH 2.2 binary");
   skin->callback([skin_args] {
     skin_args->options.side = parse_vec3(skin_args->side, "--side");
+    host::check_skin_patch_options(skin_args->options);  // before reading the organ
     Mesh organ = host::read_mesh(skin_args->organ);
     organ.edges.resize(0, 2);
     organ.edge_regions.clear();

@@ -1,6 +1,7 @@
 #include <fmt/format.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdio>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -18,6 +19,12 @@
 
 namespace isoneedle::cli {
 namespace {
+
+/// An explicitly given --duration must be a finite time > 0 (left out, the scenario's is used).
+void check_duration_option(const CLI::Option* option, double duration) {
+  if (option->count() > 0 && !(std::isfinite(duration) && duration > 0))
+    throw InputError("--duration", fmt::format("expected a finite time > 0 s (leave it out for the scenario's), got {}", duration));
+}
 
 void progress(const host::StepReport& r, int total) {
   if (!isatty(fileno(stderr))) return;
@@ -41,7 +48,9 @@ void add_run_commands(CLI::App& app) {
   cmd->add_option("scenario", run->scenario, "Scenario file (.json/.jsonc)")->required();
   cmd->add_option("--out", run->out, "Output folder")->capture_default_str();
   cmd->add_option("--backend", run->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
-  cmd->add_option("--duration", run->duration, "Simulated time in s (default: the scenario's)");
+  CLI::Option* run_duration = cmd->add_option(
+      "--duration", run->duration,
+      "Simulated time in s, finite and > 0, at least one time step and at most 10000000 steps (default: the scenario's)");
   cmd->add_option("--factor-update", run->factor_update,
                   "Factor of the tissues and the skin: sync (refactorized in every step) | async (a background worker "
                   "refactorizes, the step uses the newest factor; default: the scenario's)");
@@ -51,8 +60,10 @@ void add_run_commands(CLI::App& app) {
                 "Run the controller in a replica of the world (direct/inverse simulation, paper §III) instead of inside its step");
   cmd->add_option("--inverse-backend", run->inverse_backend,
                   "With --replica: compliance backend of the inverse simulation (default: --backend)");
-  cmd->callback([run] {
+  cmd->callback([run, run_duration] {
+    check_duration_option(run_duration, run->duration);
     host::Scenario scenario = host::load_scenario(run->scenario);
+    host::run_step_count(scenario, run->duration, "--duration");  // before the meshes load
     if (!run->factor_update.empty())
       scenario.factor_update.mode = host::factor_update_mode_from_string(run->factor_update, "--factor-update");
     if (!run->method.empty()) {
@@ -110,8 +121,9 @@ void add_run_commands(CLI::App& app) {
   st->add_option("scenarios", study->scenarios, "Scenario files")->required();
   st->add_option("--methods", study->methods, "Comma-separated: iso,virtual,reprojection,none")->capture_default_str();
   st->add_option("--trials", study->trials, "Trials per scenario and method (respiration phase 2*pi*k/trials)")->capture_default_str();
-  st->add_option("--duration", study->duration, "Simulated time in s (default: each scenario's)");
-  st->add_option("--jobs", study->jobs, "Parallel runs (default: the number of cores)");
+  CLI::Option* study_duration = st->add_option(
+      "--duration", study->duration, "Simulated time in s, finite and > 0, at least one time step of every scenario (default: each scenario's)");
+  st->add_option("--jobs", study->jobs, "Parallel runs, >= 1, or 0 for the number of cores (default 0)");
   st->add_option("--backend", study->backend, "Compliance backend: cpu|vulkan|auto|checked")->capture_default_str();
   st->add_option("--out", study->out, "Output folder")->capture_default_str();
   st->add_option("--factor-update", study->factor_update, "sync|async for every run (default: each scenario's)");
@@ -120,7 +132,8 @@ void add_run_commands(CLI::App& app) {
       ->capture_default_str();
   st->add_option("--alignment-mm", study->alignment_mm, "Data collection starts when the tip is this close to the target (mm)")
       ->capture_default_str();
-  st->callback([study] {
+  st->callback([study, study_duration] {
+    check_duration_option(study_duration, study->duration);
     host::StudyOptions options;
     for (const auto& s : study->scenarios) options.scenarios.emplace_back(s);
     options.methods.clear();
@@ -161,10 +174,15 @@ void add_run_commands(CLI::App& app) {
   auto exp = std::make_shared<ExportArgs>();
   CLI::App* ex = app.add_subcommand("export-system", "Write A, H, delta, W, lambda of one step as Matrix Market");
   ex->add_option("scenario", exp->scenario, "Scenario file")->required();
-  ex->add_option("--step", exp->step, "Step number (1-based)")->capture_default_str();
+  ex->add_option("--step", exp->step, "Step number, from 1 to the scenario's step count (duration / time_step)")->capture_default_str();
   ex->add_option("--out", exp->out, "Output folder")->capture_default_str();
   ex->callback([exp] {
-    host::InsertionSimulation simulation(host::load_scenario(exp->scenario));
+    const host::Scenario scenario = host::load_scenario(exp->scenario);
+    const int steps = host::run_step_count(scenario);
+    if (exp->step < 1 || exp->step > steps)  // before the meshes load (export_system checks it too)
+      throw InputError("--step", fmt::format("expected a step number from 1 to {} (the scenario's {} s at {} s per step), got {}",
+                                             steps, scenario.duration, scenario.integration.time_step, exp->step));
+    host::InsertionSimulation simulation(scenario);
     const nlohmann::json index = host::export_system(simulation, exp->step, exp->out);
     fmt::print("step {}: {} constraint rows; matrices and index.json written to {}\n", exp->step,
                index["constraints"].get<long long>(), exp->out);

@@ -15,7 +15,8 @@ void add_run_commands(CLI::App& app);
 /// `isoneedle info`: version, BLAS, Vulkan devices.
 void add_info_command(CLI::App& app);
 
-/// Exit code for bad input (a file, a scenario, a parameter); 1 is reserved for internal errors.
+/// Exit code for bad input (a file, a scenario, a parameter, a malformed command line, an output
+/// file that cannot be written: every InputError); 1 is reserved for internal errors.
 inline constexpr int exit_bad_input = 2;
 
 }  // namespace isoneedle::cli

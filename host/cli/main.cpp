@@ -17,7 +17,9 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e);
+    // --help and --version exit 0; a malformed command line (unknown option, a value that is not a
+    // number, a missing argument) is bad input like any other: CLI11's message, exit code 2.
+    return app.exit(e) == 0 ? 0 : isoneedle::cli::exit_bad_input;
   } catch (const isoneedle::InputError& e) {
     std::cerr << "isoneedle: error: " << e.what() << '\n';
     return isoneedle::cli::exit_bad_input;

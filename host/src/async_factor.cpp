@@ -16,6 +16,7 @@ double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std
 }  // namespace
 
 const char* to_string(FactorUpdateMode mode) { return mode == FactorUpdateMode::sync ? "sync" : "async"; }
+const char* to_string(StaleSolve solve) { return solve == StaleSolve::direct ? "direct" : "cg"; }
 
 AsyncFactor::AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options)
     : m_object(std::move(object)),
@@ -168,8 +169,9 @@ void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& 
   if (m_in_flight && (first || (lag >= 0 && s - m_work->step >= lag))) waited([this] { wait_and_take(); });
   report.degraded = first;
 
-  if (m_current->step == s) {
-    m_current->factor.solve(b, x);  // the factor of this very A: the direct solve, as `sync`
+  if (m_current->step == s || m_options.solve == StaleSolve::direct) {
+    // The factor of this very A (the direct solve, as `sync`), or a stale one used as it is.
+    m_current->factor.solve(b, x);
   } else if (!conjugate_gradients(A, b, x, report)) {
     // CG did not converge within its cap: a fresh factor, here, then the direct solve.
     waited([&] { refactorize_here(A); });

@@ -21,7 +21,69 @@ double percentile(std::vector<double> v, double p) {
   return v[static_cast<std::size_t>(std::clamp(p * static_cast<double>(v.size() - 1), 0.0, double(v.size() - 1)))];
 }
 
+std::string printable(const std::string& name) {
+  std::string out;
+  for (const char c : name) {
+    const auto u = static_cast<unsigned char>(c);
+    if (u < 0x20 || u == 0x7f || c == '\\')
+      out += fmt::format("\\x{:02x}", u);
+    else
+      out += c;
+  }
+  return out;
+}
+
 }  // namespace
+
+int run_step_count(const Scenario& scenario, double duration, const std::string& option) {
+  const std::string file = scenario.source.empty() ? scenario.name : scenario.source.string();
+  const double time_step = scenario.integration.time_step;
+  if (!std::isfinite(time_step) || !(time_step > 0))
+    throw InputError(file + ":/time_step", fmt::format("expected a finite time step > 0 s, got {}", time_step));
+  const bool explicit_duration = !(duration < 0) || std::isinf(duration);  // NaN and -∞ count as given (and are rejected)
+  if (!explicit_duration) duration = scenario.duration;
+  const std::string where = explicit_duration ? option : file + ":/duration";
+  if (!std::isfinite(duration) || !(duration > 0))
+    throw InputError(where, fmt::format("expected a finite duration > 0 s{}, got {}",
+                                        explicit_duration ? " (or < 0 for the scenario's)" : "", duration));
+  const double steps = duration / time_step;
+  if (!(steps < max_run_steps + 0.5))
+    throw InputError(where, fmt::format("the duration {} s is {:.0f} time steps of {} s, more than the limit of {} steps per run",
+                                        duration, steps, time_step, max_run_steps));
+  const long count = std::lround(steps);
+  if (count < 1)
+    throw InputError(where, fmt::format("the duration {} s is shorter than one time step {} s: the run would make no step",
+                                        duration, time_step));
+  return static_cast<int>(count);
+}
+
+void check_output_name(const std::string& name, const std::string& where) {
+  const bool control = std::any_of(name.begin(), name.end(), [](char c) {
+    const auto u = static_cast<unsigned char>(c);
+    return u < 0x20 || u == 0x7f;
+  });
+  if (name.empty() || name == "." || name == ".." || name.size() > 200 || control ||
+      name.find_first_of("/\\") != std::string::npos)
+    throw InputError(where, fmt::format("expected a name usable as an output file or folder name (non-empty, at most 200 "
+                                        "bytes, no '/', '\\' or control characters, not '.' or '..'), got '{}'",
+                                        printable(name)));
+}
+
+std::filesystem::path output_path_inside(const std::filesystem::path& root, const std::filesystem::path& relative) {
+  // Lexically, from absolute paths (so that "." and "" roots compare too); a trailing '/' ignored.
+  auto normal = [](const std::filesystem::path& p) {
+    std::filesystem::path n = std::filesystem::absolute(p).lexically_normal();
+    if (!n.has_filename() && n != n.root_path()) n = n.parent_path();
+    return n;
+  };
+  const std::filesystem::path base = normal(root.empty() ? std::filesystem::path(".") : root);
+  const std::filesystem::path full = normal((root.empty() ? std::filesystem::path(".") : root) / relative);
+  const auto [b, f] = std::mismatch(base.begin(), base.end(), full.begin(), full.end());
+  if (relative.is_absolute() || b != base.end() || f == full.end())
+    throw InputError((root / relative).lexically_normal().string(),
+                     fmt::format("the output path is not inside the output folder {}", root.string()));
+  return (root / relative).lexically_normal();
+}
 
 void write_matrix_market(const std::filesystem::path& file, const SparseMatrix& matrix) {
   std::ofstream out = detail::open_output_file(file);
@@ -30,6 +92,7 @@ void write_matrix_market(const std::filesystem::path& file, const SparseMatrix& 
   for (Index j = 0; j < matrix.outerSize(); ++j)
     for (SparseMatrix::InnerIterator it(matrix, j); it; ++it)
       out << fmt::format("{} {} {:.17g}\n", it.row() + 1, it.col() + 1, it.value());
+  detail::close_output_file(out, file);
 }
 
 void write_matrix_market(const std::filesystem::path& file, const MatrixX& matrix) {
@@ -38,20 +101,27 @@ void write_matrix_market(const std::filesystem::path& file, const MatrixX& matri
   out << matrix.rows() << ' ' << matrix.cols() << '\n';
   for (Index j = 0; j < matrix.cols(); ++j)
     for (Index i = 0; i < matrix.rows(); ++i) out << fmt::format("{:.17g}\n", matrix(i, j));
+  detail::close_output_file(out, file);
 }
 
 nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& options) {
-  detail::create_output_folder(options.out_dir);
   const Scenario& scenario = simulation.scenario();
-  const double duration = options.duration > 0 ? options.duration : scenario.duration;
-  const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
-  std::ofstream csv = detail::open_output_file(options.out_dir / "steps.csv");
+  const int steps = run_step_count(scenario, options.duration);
+  const bool frames = options.write_frames || scenario.output.vtu;
+  if (frames)
+    for (std::size_t i = 0; i < simulation.tissue_count(); ++i)
+      check_output_name(scenario.tissues[i].name,
+                        fmt::format("{}:/tissues/{}/name", scenario.source.empty() ? scenario.name : scenario.source.string(), i));
+  detail::create_output_folder(options.out_dir);
+  const std::filesystem::path summary_path = options.out_dir / "summary.json";
+  detail::remove_stale_output(summary_path);
+  const std::filesystem::path csv_path = options.out_dir / "steps.csv";
+  std::ofstream csv = detail::open_output_file(csv_path);
   csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
          "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
          "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated,"
          "factor_age,cg_iterations\n";
 
-  const bool frames = options.write_frames || scenario.output.vtu;
   std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
   std::unique_ptr<VtuSeries> needle_frames, coupling_frames, skin_frames;
   if (frames) {
@@ -76,6 +146,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
                        t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total(), t.inverse, r.command[0],
                        r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0,
                        r.factor_age, r.cg_iterations);
+    detail::check_output_file(csv, csv_path);  // a full disk stops the run at once, not at its end
     for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e}});
     totals.push_back(t.total());
     distance_sum += r.tip_target_distance;
@@ -103,6 +174,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
     }
     if (options.on_step) options.on_step(r, steps);
   }
+  detail::close_output_file(csv, csv_path);
   const StepReport& last = simulation.last_report();
   nlohmann::json summary = {
       {"scenario", scenario.name},
@@ -143,13 +215,18 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
     }
     summary["backends"] = backends;
   }
-  std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
+  detail::write_file_atomically(summary_path, summary.dump(2) + '\n');  // last: it marks a complete run
   return summary;
 }
 
 nlohmann::json export_system(InsertionSimulation& simulation, int step, const std::filesystem::path& out_dir) {
-  if (step < 1) throw InputError("--step", "expected a step number >= 1");
+  const int steps = run_step_count(simulation.scenario());
+  if (step < 1 || step > steps)
+    throw InputError("--step", fmt::format("expected a step number from 1 to {} (the scenario's {} s at {} s per step), got {}",
+                                           steps, simulation.scenario().duration, simulation.scenario().integration.time_step, step));
   detail::create_output_folder(out_dir);
+  const std::filesystem::path index_path = out_dir / "index.json";
+  detail::remove_stale_output(index_path);
   StepSystem system;
   while (simulation.step_count() < step - 1) simulation.step();
   simulation.step(&system);
@@ -166,15 +243,16 @@ nlohmann::json export_system(InsertionSimulation& simulation, int step, const st
   nlohmann::json objects = nlohmann::json::array();
   for (std::size_t o = 0; o < system.object_names.size(); ++o) {
     const std::string& name = system.object_names[o];
-    write_matrix_market(out_dir / ("A_" + name + ".mtx"), system.A[o]);
-    write_matrix_market(out_dir / ("H_" + name + ".mtx"), system.H[o]);
+    check_output_name(name, fmt::format("object {} of the step system", o));
+    write_matrix_market(output_path_inside(out_dir, "A_" + name + ".mtx"), system.A[o]);
+    write_matrix_market(output_path_inside(out_dir, "H_" + name + ".mtx"), system.H[o]);
     objects.push_back({{"name", name}, {"A", "A_" + name + ".mtx"}, {"H", "H_" + name + ".mtx"}, {"dofs", system.A[o].rows()}});
   }
   index["objects"] = objects;
   write_matrix_market(out_dir / "delta.mtx", MatrixX(system.delta));
   write_matrix_market(out_dir / "W.mtx", system.W);
   write_matrix_market(out_dir / "lambda.mtx", MatrixX(system.lambda));
-  std::ofstream(out_dir / "index.json") << index.dump(2) << '\n';
+  detail::write_file_atomically(index_path, index.dump(2) + '\n');
   return index;
 }
 

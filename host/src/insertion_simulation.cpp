@@ -125,6 +125,7 @@ struct TissueRuntime {
   std::unique_ptr<SurfaceProximity> proximity;
   std::unique_ptr<TetrahedronLocator> locator;
   std::unique_ptr<ComplianceBackend> backend;
+  std::unique_ptr<WorkerPool> assembly;  // the scenario's assembly_threads > 1: element-parallel assembly
   std::vector<Index> respiration_nodes;
   std::optional<Respiration> respiration;
   bool punctured = false;
@@ -267,6 +268,11 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     fields.push_back(std::move(tets));
     t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration, factor_options,
                                                   scenario.factor_update);
+    const int assembly_threads = scenario.assembly_threads > 0 ? scenario.assembly_threads : free_motion_thread_count(0);
+    if (assembly_threads > 1) {
+      t->assembly = std::make_unique<WorkerPool>(assembly_threads);
+      t->object->system().set_task_runner(t->assembly.get());
+    }
     for (Index n : select_nodes(ts.fixed, t->mesh.vertices, t->mesh, where + "/fixed")) t->object->system().fix_node(n);
     if (ts.respiration) {
       t->respiration = ts.respiration;
@@ -290,8 +296,10 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     rest.positions = k->mesh.vertices;
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::make_unique<CorotationalMembrane>(k->mesh.vertices, k->mesh.triangles, ks.material));
-    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options,
-                                                  scenario.factor_update);
+    // The skin's factor is always refreshed in the step (docs/factorization.md "Asynchronous
+    // factor update": a membrane has no stiffness normal to its plane, a stale factor is a poor
+    // model of its A).
+    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options);
     for (Index n : select_nodes(ks.fixed, k->mesh.vertices, k->mesh, scenario.source.filename().string() + ":/skin/fixed"))
       k->object->system().fix_node(n);
     k->proximity = std::make_unique<SurfaceProximity>(k->mesh.vertices, k->mesh.triangles);

@@ -304,10 +304,23 @@ Mesh run_gmsh(const std::filesystem::path& dir, const TetMeshOptions& options, d
 
 }  // namespace
 
-Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, TetMeshReport* report) {
+void check_tet_mesh_options(const TetMeshOptions& options) {
   if (options.target_vertices < 10) throw InputError("--vertices", fmt::format("target vertex count {} is below 10", options.target_vertices));
-  if (!(options.tolerance > 0)) throw InputError("--tolerance", "the tolerance must be positive");
-  ISONEEDLE_ASSERT(options.max_runs >= 1, "max_runs must be at least 1");
+  if (options.target_vertices > max_target_vertices)
+    throw InputError("--vertices", fmt::format("target vertex count {} is above the limit of {}", options.target_vertices, max_target_vertices));
+  if (!(options.tolerance > 0 && options.tolerance < 1))
+    throw InputError("--tolerance", fmt::format("expected a relative tolerance in (0, 1), got {}", options.tolerance));
+  if (options.max_runs < 1 || options.max_runs > 100)
+    throw InputError("--max-runs", fmt::format("expected 1 to 100 gmsh runs, got {}", options.max_runs));
+  if (!(options.feature_angle_deg >= 0 && options.feature_angle_deg <= 180))
+    throw InputError("--feature-angle", fmt::format("expected an angle in [0, 180] degrees, got {}", options.feature_angle_deg));
+  if (!(std::isfinite(options.initial_size) && options.initial_size >= 0))
+    throw InputError("--initial-size", fmt::format("expected a finite mesh size > 0 (or 0 for the automatic one), got {}", options.initial_size));
+  if (options.run_timeout_s < 1) throw InputError("TetMeshOptions.run_timeout_s", fmt::format("expected at least 1 s, got {}", options.run_timeout_s));
+}
+
+Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, TetMeshReport* report) {
+  check_tet_mesh_options(options);
   TetMeshReport r;
   Mesh clean = clean_closed_surface(surface, &r.cleaning);
   r.work_dir = make_work_dir();
@@ -383,6 +396,9 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
 }
 
 Mesh box_surface(const Vec3& lo, const Vec3& hi) {
+  if (!lo.allFinite() || !hi.allFinite())
+    throw InputError("box", fmt::format("expected finite corners, got lo = {} {} {}, hi = {} {} {}", lo.x(), lo.y(), lo.z(),
+                                        hi.x(), hi.y(), hi.z()));
   if (!(hi.array() > lo.array()).all())
     throw InputError("box", fmt::format("the box needs hi > lo in every coordinate (lo = {} {} {}, hi = {} {} {})", lo.x(),
                                         lo.y(), lo.z(), hi.x(), hi.y(), hi.z()));
@@ -403,10 +419,25 @@ Mesh box_surface(const Vec3& lo, const Vec3& hi) {
   return m;
 }
 
+void check_skin_patch_options(const SkinPatchOptions& options) {
+  if (options.cells_u < 1 || options.cells_u > max_skin_cells)
+    throw InputError("--cells-u", fmt::format("expected 1 to {} grid cells, got {}", max_skin_cells, options.cells_u));
+  if (options.cells_v < 1 || options.cells_v > max_skin_cells)
+    throw InputError("--cells-v", fmt::format("expected 1 to {} grid cells, got {}", max_skin_cells, options.cells_v));
+  if (!options.side.allFinite() || !(options.side.norm() > 0))
+    throw InputError("--side", fmt::format("expected a finite, non-zero direction, got {} {} {}", options.side.x(),
+                                           options.side.y(), options.side.z()));
+  if (!(std::isfinite(options.offset) && options.offset >= 0))
+    throw InputError("--offset", fmt::format("expected a finite clearance >= 0 (file units), got {}", options.offset));
+  if (!(std::isfinite(options.margin) && options.margin >= 0))
+    throw InputError("--margin", fmt::format("expected a finite margin >= 0 (file units), got {}", options.margin));
+  if (options.smoothing < 0 || options.smoothing > max_skin_smoothing)
+    throw InputError("--smoothing", fmt::format("expected 0 to {} smoothing sweeps, got {}", max_skin_smoothing, options.smoothing));
+}
+
 Mesh make_skin_patch(const Mesh& organ, const SkinPatchOptions& options) {
   if (organ.triangles.rows() == 0) throw InputError(organ.source, "the organ has no triangles to drape a skin over");
-  if (options.cells_u < 1 || options.cells_v < 1) throw InputError("skin", "the skin grid needs at least one cell per side");
-  if (!(options.side.norm() > 0)) throw InputError("--side", "the side direction must be non-zero");
+  check_skin_patch_options(options);
   const Vec3 d = options.side.normalized();
   // In-plane axes: u from the coordinate axis least aligned with d, v = d × u (so u × v = d).
   Index axis = 0;

@@ -606,7 +606,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
                    "interaction", "trajectory", "solver", "control", "output", "factorization",
-                   "factorization_openmp", "free_motion_threads", "factor_update"});
+                   "factorization_openmp", "free_motion_threads", "factor_update", "assembly_threads"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -676,8 +676,9 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   if (s.has("factorization_openmp"))
     scenario.factorization_openmp = r.boolean(s.at("factorization_openmp"), s.path("factorization_openmp"));
   s.integer("free_motion_threads", scenario.free_motion_threads, 0, 1024);
+  s.integer("assembly_threads", scenario.assembly_threads, 0, 1024);
   if (s.has("factor_update")) {
-    // "sync" | "async" | {"mode": "sync" | "async", "lag", "cg_tolerance", "cg_max_iterations"}.
+    // "sync" | "async" | {"mode": "sync" | "async", "lag", "solve", "cg_tolerance", "cg_max_iterations"}.
     const Json& j = s.at("factor_update");
     FactorUpdateOptions& u = scenario.factor_update;
     auto mode = [&](const Json& value, const std::string& path) {
@@ -685,9 +686,15 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
       u.mode = factor_update_mode_from_string(text, r.where(path));
     };
     if (j.is_object()) {
-      const Section f(r, j, s.path("factor_update"), {"mode", "lag", "cg_tolerance", "cg_max_iterations"});
+      const Section f(r, j, s.path("factor_update"), {"mode", "lag", "solve", "cg_tolerance", "cg_max_iterations"});
       if (f.has("mode")) mode(f.at("mode"), f.path("mode"));
       f.integer("lag", u.lag, -1, 1000);
+      if (f.has("solve")) {
+        const std::string solve = r.string(f.at("solve"), f.path("solve"));
+        if (solve == "direct") u.solve = StaleSolve::direct;
+        else if (solve == "cg") u.solve = StaleSolve::cg;
+        else r.fail(f.path("solve"), "unknown solve '" + solve + "'; expected one of direct, cg");
+      }
       f.number("cg_tolerance", u.cg_tolerance, Range::open(0.0, 1.0));
       f.integer("cg_max_iterations", u.cg_max_iterations, 0, 10000);
     } else {

@@ -8,6 +8,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <mutex>
 #include <numbers>
 #include <thread>
@@ -66,6 +67,13 @@ double arrival_time(const Scenario& s) {
   return length / s.trajectory->target_speed;
 }
 
+/// `text` as one single-quoted shell word (a ' inside becomes '\'').
+std::string shell_quoted(const std::string& text) {
+  std::string out = "'";
+  for (const char c : text) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
+}
+
 }  // namespace
 
 std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>& time, const std::vector<double>& distance_mm,
@@ -90,9 +98,21 @@ nlohmann::json run_study(const StudyOptions& options) {
   if (options.end_steps < 1) throw InputError("StudyOptions.end_steps", "expected at least one step");
   if (!(options.alignment_mm > 0) || !std::isfinite(options.alignment_mm))
     throw InputError("StudyOptions.alignment_mm", "expected a finite distance > 0 (mm)");
+  if (options.jobs < 0)
+    throw InputError("--jobs", fmt::format("expected a number of parallel runs >= 1, or 0 for one per core, got {}", options.jobs));
   std::vector<Scenario> scenarios;
+  std::map<std::string, std::filesystem::path> names;  // scenario name -> the file that has it
   for (const auto& file : options.scenarios) {
     Scenario s = load_scenario(file);
+    // The name becomes part of the output paths (runs/<name>/…, <name>_<method>.csv): it must be
+    // one plain path component, and two scenarios must not write into the same place.
+    check_output_name(s.name, file.string() + ":/name");
+    if (const auto [it, inserted] = names.try_emplace(s.name, file); !inserted)
+      throw InputError(file.string() + ":/name",
+                       fmt::format("the scenario name '{}' is also the name of {}: their outputs (runs/{}/, {}_<method>.csv) "
+                                   "would overwrite each other; give one of them another \"name\"",
+                                   s.name, it->second.string(), s.name, s.name));
+    run_step_count(s, options.duration, "--duration");  // too short, too long or not a number: before any run
     if (options.factor_update) s.factor_update.mode = *options.factor_update;
     for (ControlMethod m : options.methods)
       if (m != ControlMethod::none && !s.trajectory)
@@ -101,6 +121,8 @@ nlohmann::json run_study(const StudyOptions& options) {
   }
   make_compliance_backend(options.backend);  // a bad backend fails here, not in a worker
   detail::create_output_folder(options.out_dir);
+  const std::filesystem::path summary_path = options.out_dir / "summary.json";
+  detail::remove_stale_output(summary_path);  // summary.json appears only when this study succeeded
 
   struct Job {
     std::size_t scenario;
@@ -109,13 +131,14 @@ nlohmann::json run_study(const StudyOptions& options) {
     Series series;
     nlohmann::json summary;
     std::string error;
+    bool input_error = false;  ///< the run failed for its input or an output it could not write
     Index vertices = 0;  ///< of the tissue carrying the target (else the first tissue)
     std::ptrdiff_t organ_entry = -1;  ///< series index of the step that punctured the target tissue
   };
   std::vector<Job> jobs;
   for (std::size_t s = 0; s < scenarios.size(); ++s)
     for (ControlMethod m : options.methods)
-      for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}, 0, -1});
+      for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}, false, 0, -1});
 
   const int hardware = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   const int threads = std::clamp(options.jobs > 0 ? options.jobs : hardware, 1, static_cast<int>(jobs.size()));
@@ -141,7 +164,8 @@ nlohmann::json run_study(const StudyOptions& options) {
           if (i == 0 || (scenario.trajectory && scenario.tissues[i].name == scenario.trajectory->target_tissue))
             job.vertices = simulation.tissue_mesh(i).vertices.rows();
         RunOptions run;
-        run.out_dir = options.out_dir / "runs" / scenario.name / to_string(job.method) / fmt::format("trial_{}", job.trial);
+        run.out_dir = output_path_inside(options.out_dir, std::filesystem::path("runs") / scenario.name /
+                                                              to_string(job.method) / fmt::format("trial_{}", job.trial));
         run.duration = options.duration;
         const std::string entry_event =
             scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
@@ -162,6 +186,9 @@ nlohmann::json run_study(const StudyOptions& options) {
         };
         job.summary = run_insertion(simulation, run);
         if (job.series.time.empty()) throw Error("the run made no step (duration too short?)");
+      } catch (const InputError& e) {
+        job.error = e.what();
+        job.input_error = true;
       } catch (const std::exception& e) {
         job.error = e.what();
       }
@@ -183,9 +210,11 @@ nlohmann::json run_study(const StudyOptions& options) {
   for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();
   for (const Job& job : jobs)
-    if (!job.error.empty())
-      throw Error(fmt::format("study run {} / {} / trial {} failed: {}", scenarios[job.scenario].name, to_string(job.method),
-                              job.trial, job.error));
+    if (!job.error.empty()) {
+      const std::string run = fmt::format("study run {} / {} / trial {}", scenarios[job.scenario].name, to_string(job.method), job.trial);
+      if (job.input_error) throw InputError(run, job.error);  // e.g. a file it could not write: exit 2, as for a single run
+      throw Error(fmt::format("{} failed: {}", run, job.error));
+    }
 
   nlohmann::json summary = {{"trials", options.trials},
                             {"backend", options.backend},
@@ -205,7 +234,8 @@ nlohmann::json run_study(const StudyOptions& options) {
       std::size_t steps = trials.front()->series.time.size();
       for (const Job* t : trials) steps = std::min(steps, t->series.time.size());
       const std::string csv_name = fmt::format("{}_{}.csv", scenarios[s].name, to_string(m));
-      std::ofstream csv = detail::open_output_file(options.out_dir / csv_name);
+      const std::filesystem::path csv_path = output_path_inside(options.out_dir, csv_name);
+      std::ofstream csv = detail::open_output_file(csv_path);
       csv << "time_s,distance_mm_mean,distance_mm_std,angle_rad_mean,angle_rad_std,mean_von_mises_Pa_mean,"
              "mean_von_mises_Pa_std,MM_ms_mean,Inv_ms_mean,FE_ms_mean,constraints_mean\n";
       auto stats = [&](std::vector<double> Series::*member, std::size_t k) {
@@ -224,6 +254,7 @@ nlohmann::json run_study(const StudyOptions& options) {
                            d.first, d.second, a.first, a.second, v.first, v.second, mm.first, inv.first, fe.first, c.first);
         distance_sum += d.first;
       }
+      detail::close_output_file(csv, csv_path);
       std::vector<double> all_mm, all_inv, all_fe, end_mm, end_inv, end_fe, end_total, end_constraints;
       std::vector<double> finals, final_angles, final_stresses, window_distance, window_angle, window_start, window_end;
       nlohmann::json per_trial = nlohmann::json::array();
@@ -284,18 +315,21 @@ nlohmann::json run_study(const StudyOptions& options) {
                                     {"arrival_s", std::isfinite(arrival) ? nlohmann::json(arrival) : nlohmann::json(nullptr)},
                                     {"methods", methods}});
   }
-  std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
+  // Atomically (summary.json.tmp, flushed, closed, renamed); with plots it is written again, with the
+  // figures, after the plotting script (which reads it) succeeded.
+  detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
 
   if (options.plots) {
     const auto script = options.out_dir / "plot_study.py";
-    detail::open_output_file(script) << detail::plot_study_script;
-    const std::string command = fmt::format("/usr/bin/python3 '{}' '{}' > '{}' 2>&1", script.string(), options.out_dir.string(),
-                                            (options.out_dir / "plot_study.log").string());
+    detail::write_file_atomically(script, detail::plot_study_script);
+    const std::string command = fmt::format("/usr/bin/python3 {} {} > {} 2>&1", shell_quoted(script.string()),
+                                            shell_quoted(options.out_dir.string()),
+                                            shell_quoted((options.out_dir / "plot_study.log").string()));
     if (std::system(command.c_str()) != 0)
       throw Error("plotting failed (needs /usr/bin/python3 with matplotlib): see " + (options.out_dir / "plot_study.log").string());
     summary["figures"] = {"timing.png", "end_errors.png"};
     for (const Scenario& s : scenarios) summary["figures"].push_back(s.name + "_errors.png");
-    std::ofstream(options.out_dir / "summary.json") << summary.dump(2) << '\n';
+    detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
   }
   return summary;
 }

@@ -100,7 +100,8 @@ void write_text_file(const std::filesystem::path& path, const std::string& text)
   std::ofstream file(path, std::ios::binary);
   if (!file) throw InputError(path.string(), "cannot open the file for writing");
   file.write(text.data(), static_cast<std::streamsize>(text.size()));
-  if (!file) throw InputError(path.string(), "writing failed");
+  file.close();  // the last buffered bytes are written here: a full disk shows only now
+  if (!file) throw InputError(path.string(), "writing failed (no space left on the device, or an I/O error)");
 }
 
 }  // namespace

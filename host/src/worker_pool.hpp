@@ -10,6 +10,8 @@
 #include <thread>
 #include <vector>
 
+#include "isoneedle/core/task_runner.hpp"
+
 namespace isoneedle::host {
 
 /// `threads()` threads in all: the caller of run() and threads() − 1 workers started by the
@@ -19,7 +21,7 @@ namespace isoneedle::host {
 /// real-time step stays allocation-free. If tasks throw, every task still runs and run() rethrows
 /// the exception of the lowest index, on the caller's thread. run() is not reentrant and must be
 /// called from one thread at a time.
-class WorkerPool {
+class WorkerPool final : public TaskRunner {
 public:
   /// threads ≥ 1 (1: run() calls the tasks in order on the caller's thread, no worker).
   explicit WorkerPool(int threads);
@@ -27,7 +29,9 @@ public:
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
 
-  int threads() const { return static_cast<int>(m_workers.size()) + 1; }
+  int threads() const override { return static_cast<int>(m_workers.size()) + 1; }
+  /// TaskRunner: as run(count, task) (e.g. the element-parallel assembly of one object).
+  void run(int count, void (*task)(void*, int), void* context) override { run_tasks(count, task, context); }
 
   template <class Task>
   void run(int count, Task& task) {

@@ -87,7 +87,8 @@ struct SwingingColumn {
 
 TEST(AsyncFactorUpdate, AStaleFactorConvergesByCgToTheSyncFreeMotion) {
   // Deterministic lag 3: the factor of step s is started at s and used from s + 3 on.
-  FactorUpdateOptions async{.mode = FactorUpdateMode::async, .lag = 3, .cg_tolerance = 1e-10, .cg_max_iterations = 100};
+  FactorUpdateOptions async{
+      .mode = FactorUpdateMode::async, .lag = 3, .solve = StaleSolve::cg, .cg_tolerance = 1e-10, .cg_max_iterations = 100};
   SwingingColumn sync({}), stale(async);
   const int expected_age[] = {0, 1, 2, 3, 4, 5, 3, 4, 5, 3, 4, 5, 3, 4, 5, 3, 4, 5, 3, 4, 5, 3, 4, 5};
   int stale_steps = 0, iterations = 0;
@@ -115,6 +116,37 @@ TEST(AsyncFactorUpdate, AStaleFactorConvergesByCgToTheSyncFreeMotion) {
   }
   EXPECT_EQ(stale_steps, 23);
   EXPECT_GT(iterations, 23);
+}
+
+TEST(AsyncFactorUpdate, TheDirectStaleSolveIsTheSolveWithTheMatrixOfItsAge) {
+  // StaleSolve::direct: dx_free = A_{s−age}⁻¹ b_s, checked against a factorization of the matrix
+  // the sync twin assembled `age` steps earlier.
+  FactorUpdateOptions async{.mode = FactorUpdateMode::async, .lag = 2, .solve = StaleSolve::direct};
+  SwingingColumn sync({}), stale(async);
+  std::vector<SparseMatrix> history;
+  int stale_steps = 0;
+  for (int k = 0; k < 12; ++k) {
+    sync.prescribe(k);
+    stale.prescribe(k);
+    sync.object->compute_free_motion();
+    stale.object->compute_free_motion();
+    history.push_back(sync.object->system_matrix());
+    const FactorUpdateReport& r = stale.object->factor_update_report();
+    ASSERT_LE(r.factor_age, k);
+    EXPECT_EQ(r.cg_iterations, 0);
+    CholmodFactorization reference;
+    reference.factorize(history[static_cast<std::size_t>(k - r.factor_age)]);
+    VectorX b = stale.object->system_matrix() * sync.object->free_motion();  // this step's b
+    VectorX expected(b.size());
+    reference.solve(b, expected);
+    const VectorX& got = stale.object->free_motion();
+    EXPECT_LE((got - expected).norm(), 1e-9 * expected.norm()) << "step " << k << ", age " << r.factor_age;
+    stale_steps += r.factor_age > 0;
+    sync.object->finish_step();
+    stale.object->finish_step();
+    stale.object->state() = sync.object->state();
+  }
+  EXPECT_GE(stale_steps, 10);
 }
 
 TEST(AsyncFactorUpdate, LagZeroEqualsSyncOnAControlledInsertion) {
@@ -152,11 +184,13 @@ TEST(AsyncFactorUpdate, ADeterministicLagIsReproducibleAndTracksSync) {
     max_age = std::max(max_age, first.last_report().factor_age);
   }
   EXPECT_EQ(max_age, 3);  // ages cycle 2, 3
-  // The constraint response of a matrix 2–3 steps old: measured 62 µm at most on this block, 11 µm
-  // in the final distance (docs/BENCHMARKS.md "The real-time step").
-  EXPECT_LT(worst, 1e-4) << "m: the tip of the async run left the sync one";
-  EXPECT_NEAR(first.last_report().tip_target_distance, sync.last_report().tip_target_distance, 3e-5);
-  EXPECT_GT(worst, 0.0) << "a stale factor changes W and the correction: the runs cannot be identical";
+  // A matrix 2–3 steps old: measured on this small, quickly punctured block, the tip left the sync
+  // one by 0.26 mm at most and the final tip–target distance differs by 0.051 mm (a divergent
+  // update leaves it by metres; docs/BENCHMARKS.md "The real-time step").
+  EXPECT_LT(worst, 5e-4) << "m: the tip of the async run left the sync one";
+  EXPECT_GT(worst, 0.0) << "a stale factor changes the free motion: the runs cannot be identical";
+  EXPECT_NEAR(first.last_report().tip_target_distance, sync.last_report().tip_target_distance, 1e-4)
+      << "sync final distance " << sync.last_report().tip_target_distance;
 }
 
 TEST(AsyncFactorUpdate, TheLatestFactorModeTracksSync) {
@@ -171,12 +205,14 @@ TEST(AsyncFactorUpdate, TheLatestFactorModeTracksSync) {
     worst = std::max(worst, (sync.last_report().tip - async.last_report().tip).norm());
     EXPECT_GE(async.last_report().factor_age, 0);
   }
-  EXPECT_LT(worst, 1e-4) << "m";
-  EXPECT_NEAR(async.last_report().tip_target_distance, sync.last_report().tip_target_distance, 3e-5);
+  EXPECT_LT(worst, 5e-4) << "m";
+  EXPECT_NEAR(async.last_report().tip_target_distance, sync.last_report().tip_target_distance, 5e-5)
+      << "sync final distance " << sync.last_report().tip_target_distance;
 }
 
 TEST(AsyncFactorUpdate, ACgThatCannotConvergeMakesAFreshFactorInTheStep) {
-  FactorUpdateOptions async{.mode = FactorUpdateMode::async, .lag = 2, .cg_tolerance = 1e-14, .cg_max_iterations = 0};
+  FactorUpdateOptions async{
+      .mode = FactorUpdateMode::async, .lag = 2, .solve = StaleSolve::cg, .cg_tolerance = 1e-14, .cg_max_iterations = 0};
   SwingingColumn sync({}), capped(async);
   for (int k = 0; k < 8; ++k) {
     sync.prescribe(k);

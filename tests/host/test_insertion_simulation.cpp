@@ -188,6 +188,25 @@ TEST(InsertionSimulation, FreeMotionThreadsDoNotChangeTheResult) {
   EXPECT_TRUE((a.last_report().command.array() == b.last_report().command.array()).all());
 }
 
+// "assembly_threads": the gel's element forces and stiffness assembled in ranges on a worker pool;
+// the stiffness is identical, the forces equal up to the rounding of their per-range sums.
+TEST(InsertionSimulation, AssemblyThreadsChangeTheResultOnlyByRounding) {
+  Scenario s = block_scenario(scratch_dir("assembly_threads"));
+  s.control.method = ControlMethod::iso;
+  Scenario threaded = s;
+  threaded.assembly_threads = 3;
+  InsertionSimulation a(s), b(threaded), c(threaded);
+  for (int k = 0; k < steps_of(s); ++k) {
+    a.step();
+    b.step();
+    c.step();
+    ASSERT_LE((a.tissue(0).state().positions - b.tissue(0).state().positions).cwiseAbs().maxCoeff(), 1e-9) << "step " << k;
+    ASSERT_TRUE((b.tissue(0).state().positions.array() == c.tissue(0).state().positions.array()).all()) << "step " << k;
+  }
+  EXPECT_TRUE(a.tissue_punctured(0));
+  EXPECT_LE((a.needle().state().positions - b.needle().state().positions).cwiseAbs().maxCoeff(), 1e-9);
+}
+
 TEST(InsertionSimulation, ExportedSystemReproducesTheComplianceMatrix) {
   const fs::path dir = scratch_dir("export");
   const Scenario s = block_scenario(dir);

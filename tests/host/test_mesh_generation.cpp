@@ -2,6 +2,7 @@
 // and the meshes shipped in data/meshes/.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 #include <string>
 
@@ -118,6 +119,73 @@ TEST(MeshMake, MissingGmshIsAnError) {
   options.target_vertices = 100;
   options.gmsh = "/nonexistent/gmsh";
   EXPECT_THROW(host::make_tetrahedral_mesh(host::box_surface(Vec3::Zero(), Vec3::Ones()), options), Error);
+}
+
+/// Runs f, expects an InputError whose where() is `option`.
+template <class F>
+void expect_option_error(F&& f, const std::string& option) {
+  try {
+    f();
+    ADD_FAILURE() << option << ": no error";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), option) << e.what();
+  }
+}
+
+TEST(MeshMake, OptionsOutOfRangeAreInputErrorsNamingTheOption) {
+  const Mesh box = host::box_surface(Vec3::Zero(), Vec3::Ones());
+  const double nan = std::nan(""), inf = HUGE_VAL;
+  auto expect = [&](auto change, const std::string& option) {
+    host::TetMeshOptions options;
+    options.target_vertices = 100;
+    options.gmsh = "/nonexistent/gmsh";  // checked before gmsh would run: an InputError, not "cannot run gmsh"
+    change(options);
+    expect_option_error([&] { host::make_tetrahedral_mesh(box, options); }, option);
+    expect_option_error([&] { host::check_tet_mesh_options(options); }, option);
+  };
+  expect([](host::TetMeshOptions& o) { o.max_runs = 0; }, "--max-runs");
+  expect([](host::TetMeshOptions& o) { o.max_runs = -3; }, "--max-runs");
+  expect([](host::TetMeshOptions& o) { o.max_runs = 1000; }, "--max-runs");
+  expect([&](host::TetMeshOptions& o) { o.tolerance = nan; }, "--tolerance");
+  expect([&](host::TetMeshOptions& o) { o.tolerance = inf; }, "--tolerance");
+  expect([](host::TetMeshOptions& o) { o.tolerance = 1.0; }, "--tolerance");
+  expect([&](host::TetMeshOptions& o) { o.feature_angle_deg = nan; }, "--feature-angle");
+  expect([](host::TetMeshOptions& o) { o.feature_angle_deg = 400; }, "--feature-angle");
+  expect([&](host::TetMeshOptions& o) { o.initial_size = inf; }, "--initial-size");
+  expect([&](host::TetMeshOptions& o) { o.initial_size = nan; }, "--initial-size");
+  expect([](host::TetMeshOptions& o) { o.initial_size = -1; }, "--initial-size");
+  expect([](host::TetMeshOptions& o) { o.target_vertices = 5; }, "--vertices");
+  expect([](host::TetMeshOptions& o) { o.target_vertices = 1'000'000'000; }, "--vertices");
+  EXPECT_THROW(host::box_surface(Vec3::Zero(), Vec3(inf, 1, 1)), InputError);
+  EXPECT_THROW(host::box_surface(Vec3(nan, 0, 0), Vec3::Ones()), InputError);
+}
+
+TEST(SkinPatch, OptionsOutOfRangeAreInputErrorsNamingTheOption) {
+  const Mesh organ = host::box_surface(Vec3(0, 0, 0), Vec3(40, 10, 30));
+  const double nan = std::nan(""), inf = HUGE_VAL;
+  auto expect = [&](auto change, const std::string& option) {
+    host::SkinPatchOptions options;
+    change(options);
+    expect_option_error([&] { host::make_skin_patch(organ, options); }, option);
+  };
+  expect([&](host::SkinPatchOptions& o) { o.offset = nan; }, "--offset");
+  expect([&](host::SkinPatchOptions& o) { o.offset = inf; }, "--offset");
+  expect([](host::SkinPatchOptions& o) { o.offset = -1; }, "--offset");
+  expect([&](host::SkinPatchOptions& o) { o.margin = nan; }, "--margin");
+  expect([&](host::SkinPatchOptions& o) { o.margin = -inf; }, "--margin");
+  expect([](host::SkinPatchOptions& o) { o.smoothing = 100'000'000; }, "--smoothing");
+  expect([](host::SkinPatchOptions& o) { o.smoothing = -1; }, "--smoothing");
+  expect([](host::SkinPatchOptions& o) { o.cells_u = 0; }, "--cells-u");
+  expect([](host::SkinPatchOptions& o) { o.cells_v = 100'000; }, "--cells-v");
+  expect([&](host::SkinPatchOptions& o) { o.side = Vec3(nan, 1, 0); }, "--side");
+  expect([&](host::SkinPatchOptions& o) { o.side = Vec3(inf, 1, 0); }, "--side");
+  expect([](host::SkinPatchOptions& o) { o.side = Vec3::Zero(); }, "--side");
+  host::SkinPatchOptions edge;  // the limits themselves are accepted
+  edge.smoothing = host::max_skin_smoothing;
+  edge.offset = 0;
+  edge.margin = 0;
+  edge.cells_u = edge.cells_v = 4;
+  EXPECT_NO_THROW(host::make_skin_patch(organ, edge));
 }
 
 TEST(SkinPatch, DrapedAboveTheOrganWithOutwardNormals) {

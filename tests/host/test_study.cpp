@@ -1,9 +1,13 @@
 // Studies: trials × methods run in parallel, aggregated per step, with figures.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <nlohmann/json.hpp>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -111,6 +115,135 @@ TEST(Study, RejectsBadOptionsBeforeRunning) {
   options.backend = "quantum";
   EXPECT_THROW(run_study(options), InputError);
   EXPECT_FALSE(fs::exists(options.out_dir / "summary.json"));
+}
+
+/// A scenario file in `dir` named `file` with the scenario name `name` (JSON-escaped here): the
+/// one-tetrahedron block of tests/data/scenarios/minimal.jsonc, by absolute mesh path.
+fs::path write_named_scenario(const fs::path& dir, const std::string& file, const std::string& name) {
+  const fs::path mesh = fs::path(ISONEEDLE_SOURCE_DIR) / "tests" / "data" / "scenarios" / "one_tet.msh";
+  const nlohmann::json j = {{"name", name},
+                            {"duration", 0.06},
+                            {"tissues", {{{"name", "block"}, {"mesh", {{"file", mesh.string()}, {"unit", "m"}}}}}}};
+  const fs::path path = dir / file;
+  std::ofstream(path) << j.dump() << '\n';
+  return path;
+}
+
+fs::path study_scratch(const std::string& name) {
+  const fs::path dir = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "study_paths" / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+StudyOptions quick_study(const fs::path& out) {
+  StudyOptions options;
+  options.methods = {ControlMethod::none};
+  options.plots = false;
+  options.jobs = 1;
+  options.out_dir = out;
+  return options;
+}
+
+TEST(Study, RejectsScenarioNamesThatWouldChooseOutputPaths) {
+  const fs::path dir = study_scratch("names");
+  const fs::path out = dir / "a" / "b" / "out";
+  int k = 0;
+  for (const std::string bad : {"../../escape", "/abs/escape", "a/b", "..", ".", "tab\tname", "nul\x01", "back\\slash"}) {
+    const fs::path file = write_named_scenario(dir, fmt::format("s{}.json", k++), bad);
+    StudyOptions options = quick_study(out);
+    options.scenarios = {file};
+    try {
+      run_study(options);
+      ADD_FAILURE() << "accepted the name '" << bad << "'";
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.where(), file.string() + ":/name") << e.what();
+      EXPECT_NE(std::string(e.what()).find("usable as an output"), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_FALSE(fs::exists(out)) << "rejected before anything is written";
+  EXPECT_FALSE(fs::exists(dir / "escape"));
+  EXPECT_FALSE(fs::exists(dir / "a" / "escape"));
+}
+
+TEST(Study, RejectsTwoScenariosOfOneNameNamingBothFiles) {
+  const fs::path dir = study_scratch("duplicates");
+  const fs::path first = write_named_scenario(dir, "first.json", "same");
+  const fs::path second = write_named_scenario(dir, "second.json", "same");
+  StudyOptions options = quick_study(dir / "out");
+  options.scenarios = {first, second};
+  try {
+    run_study(options);
+    ADD_FAILURE() << "two scenarios named 'same' accepted";
+  } catch (const InputError& e) {
+    const std::string message = e.what();
+    EXPECT_NE(message.find(first.string()), std::string::npos) << message;
+    EXPECT_NE(message.find(second.string()), std::string::npos) << message;
+    EXPECT_NE(message.find("'same'"), std::string::npos) << message;
+  }
+  EXPECT_FALSE(fs::exists(dir / "out"));
+}
+
+TEST(Study, RejectsBadJobsAndDurationsBeforeRunning) {
+  const fs::path dir = study_scratch("options");
+  StudyOptions options = quick_study(dir / "out");
+  options.scenarios = {write_named_scenario(dir, "ok.json", "ok")};
+  options.jobs = -1;
+  EXPECT_THROW(run_study(options), InputError);
+  options.jobs = 0;  // one per core
+  for (double bad : {0.0, std::nan(""), std::numeric_limits<double>::infinity(), 0.001, 1e9}) {
+    options.duration = bad;
+    try {
+      run_study(options);
+      ADD_FAILURE() << "duration " << bad << " accepted";
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.where(), "--duration") << e.what();
+    }
+  }
+  EXPECT_FALSE(fs::exists(dir / "out"));
+  options.duration = 0.04;
+  const nlohmann::json s = run_study(options);
+  EXPECT_EQ(s["scenarios"][0]["methods"][0]["steps"].get<int>(), 2);
+  EXPECT_TRUE(fs::exists(dir / "out" / "runs" / "ok" / "none" / "trial_0" / "summary.json"));
+  EXPECT_TRUE(fs::exists(dir / "out" / "summary.json"));
+}
+
+TEST(Study, AFailedWriteIsAnInputErrorAndLeavesNoSummary) {
+  if (!fs::exists("/dev/full")) GTEST_SKIP() << "no /dev/full";
+  const fs::path dir = study_scratch("full");
+  StudyOptions options = quick_study(dir / "out");
+  options.scenarios = {write_named_scenario(dir, "ok.json", "ok")};
+  // A run's steps.csv on a full disk: the study fails with the run and the path named.
+  const fs::path run = dir / "out" / "runs" / "ok" / "none" / "trial_0";
+  fs::create_directories(run);
+  fs::create_symlink("/dev/full", run / "steps.csv");
+  std::ofstream(dir / "out" / "summary.json") << "{}\n";  // an earlier study's
+  try {
+    run_study(options);
+    ADD_FAILURE() << "a run that could not write steps.csv succeeded";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find((run / "steps.csv").string()), std::string::npos) << e.what();
+    EXPECT_NE(e.where().find("study run ok / none / trial 0"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
+  // The aggregate CSV on a full disk.
+  fs::remove(run / "steps.csv");
+  fs::create_symlink("/dev/full", dir / "out" / "ok_none.csv");
+  try {
+    run_study(options);
+    ADD_FAILURE() << "an aggregate that could not be written succeeded";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), (dir / "out" / "ok_none.csv").string()) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
+  // summary.json itself, written through summary.json.tmp.
+  fs::remove(dir / "out" / "ok_none.csv");
+  fs::create_symlink("/dev/full", dir / "out" / "summary.json.tmp");
+  EXPECT_THROW(run_study(options), InputError);
+  EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
+  fs::remove(dir / "out" / "summary.json.tmp");
+  EXPECT_NO_THROW(run_study(options));
+  EXPECT_TRUE(fs::exists(dir / "out" / "summary.json"));
 }
 
 }  // namespace

@@ -69,6 +69,10 @@ public:
   /// Both, with one polar decomposition per element (bit-identical to the two calls).
   void add_force_and_stiffness(const ObjectState& state, double scale, Eigen::Ref<VectorX> f,
                                Triplets& K) const override;
+  Index parallel_element_count() const override { return m_tets.rows(); }
+  int entries_per_element() const override { return 144; }
+  void add_force_and_stiffness_elements(const ObjectState& state, double scale, Index begin, Index end,
+                                        Eigen::Ref<VectorX> f, Triplet* K) const override;
   /// m += ρV_e/4 on each of the 3 translation DOFs of each node of every element, kg.
   void add_lumped_mass(Eigen::Ref<VectorX> m) const override;
 
@@ -100,6 +104,8 @@ private:
   /// Appends scale·K_e of element e given its rotation R, corotated displacement u and K₀u.
   void append_element_stiffness(Index e, const Mat3& R, const Eigen::Matrix<double, 12, 1>& u,
                                 const Eigen::Matrix<double, 12, 1>& ku, double scale, Triplets& K) const;
+  void write_element_stiffness(Index e, const Mat3& R, const Eigen::Matrix<double, 12, 1>& u,
+                                const Eigen::Matrix<double, 12, 1>& ku, double scale, Triplet* K) const;
 
   Positions m_rest;
   Tetrahedra m_tets;

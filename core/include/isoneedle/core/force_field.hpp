@@ -31,6 +31,18 @@ public:
     add_stiffness(state, scale, K);
     add_force(state, f);
   }
+  /// Element-parallel assembly (ImplicitEulerSystem::set_task_runner). A model whose elements
+  /// each append the same number of stiffness entries, in element order, may return its element
+  /// count here (0: not offered) ...
+  virtual Index parallel_element_count() const { return 0; }
+  /// ... that number of entries per element ...
+  virtual int entries_per_element() const { return 0; }
+  /// ... and assemble elements [begin, end) alone: their force added into `f` (`#dofs`), their
+  /// entries written to K[0 .. (end − begin) · entries_per_element()), exactly as
+  /// add_force_and_stiffness() gives them. Called concurrently for disjoint ranges, each with its
+  /// own `f`: must not write shared state.
+  virtual void add_force_and_stiffness_elements(const ObjectState& /*state*/, double /*scale*/, Index /*begin*/,
+                                                Index /*end*/, Eigen::Ref<VectorX> /*f*/, Triplet* /*K*/) const {}
   /// m += lumped (diagonal) mass: kg for translations, kg·m² for rotations.
   virtual void add_lumped_mass(Eigen::Ref<VectorX> m) const = 0;
 };

@@ -3,6 +3,7 @@
 #include <vector>
 
 #include "isoneedle/core/force_field.hpp"
+#include "isoneedle/core/task_runner.hpp"
 #include "isoneedle/core/state.hpp"
 #include "isoneedle/core/types.hpp"
 
@@ -47,6 +48,13 @@ public:
   void set_prescribed_increment(Index dof, double value);
   bool is_fixed(Index dof) const { return m_fixed[static_cast<std::size_t>(dof)] != 0; }
 
+  /// Runs the per-element work of force fields that offer it (ForceField::parallel_element_count)
+  /// on `runner` (borrowed, must outlive this object; null: in order on the caller's thread, the
+  /// default). With T > 1 threads the elements are split into T contiguous ranges, each with its
+  /// own force vector, summed in range order: bit-identical for a fixed T, equal to the sequential
+  /// result up to rounding (docs/factorization.md "Parallel assembly").
+  void set_task_runner(TaskRunner* runner) { m_runner = runner; }
+
   /// Assembles A (`#dofs by #dofs`, full symmetric storage) and b (`#dofs`) at `state`.
   /// `external_force` (`#dofs`, N and N·m) is added to b, may be empty. Gravity is added here.
   void assemble(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force, SparseMatrix& A,
@@ -78,6 +86,8 @@ private:
   VectorX m_prescribed;
   VectorX m_force;       // scratch: internal force
   Triplets m_triplets;   // scratch: stiffness entries, capacity kept between steps
+  TaskRunner* m_runner = nullptr;
+  std::vector<VectorX> m_partial_force;  // scratch: one force vector per parallel range
   std::vector<int> m_slot_of_triplet;  // triplet k -> index into A.valuePtr()
   std::vector<int> m_diagonal_slot;    // dof i -> index of A(i,i)
   std::vector<double> m_fixed_column_values;  // values of fixed columns before decoupling, in pattern order

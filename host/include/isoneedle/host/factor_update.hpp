@@ -8,11 +8,22 @@ namespace isoneedle::host {
 enum class FactorUpdateMode {
   /// Every step: numeric factorization of this step's A, then dx_free = A⁻¹ b (direct).
   sync,
-  /// A worker thread factorizes the assembled A off the critical path; the step solves
-  /// A dx_free = b on the current A by conjugate gradients preconditioned with the newest finished
-  /// factor L_k, and W, W_O and the correction use that same L_k (after Courtecuisse et al. 2010,
-  /// as SOFA's AsyncSparseLDLSolver).
+  /// A worker thread factorizes the assembled A off the critical path; the step solves its free
+  /// motion with the newest finished factor L_k (StaleSolve), and W, W_O and the correction use
+  /// that same L_k (after Courtecuisse et al. 2010, as SOFA's AsyncSparseLDLSolver).
   async,
+};
+
+/// How an `async` step solves its free motion A dx_free = b with a factor L_k of an older A_k.
+enum class StaleSolve {
+  /// dx_free = A_k⁻¹ b: one solve, as SOFA's AsyncSparseLDLSolver; with b of the current state
+  /// this is a modified Newton step (the tangent k steps old), not the backward-Euler step of A.
+  direct,
+  /// Conjugate gradients on the current A, preconditioned with L_k, to cg_tolerance: the
+  /// backward-Euler step of A, at the cost of one solve with L_k and one product with A per
+  /// iteration. Measured less accurate than `direct` against `sync` (the free motion of A, the
+  /// constraint response of A_k) and slower: docs/BENCHMARKS.md "The real-time step".
+  cg,
 };
 
 /// Options of an object's factor update (scenario fields "factor_update", "factor_lag",
@@ -26,7 +37,9 @@ struct FactorUpdateOptions {
   /// the factor age cycles through k … 2k−1 (0 = a fresh factor every step) and the run is
   /// reproducible bit for bit.
   int lag = -1;
-  /// `async` only: the preconditioned CG stops at ‖b − A x‖ ≤ tolerance · ‖b‖ ...
+  /// `async` only: how the free motion uses a stale factor.
+  StaleSolve solve = StaleSolve::direct;
+  /// `async` with StaleSolve::cg: the preconditioned CG stops at ‖b − A x‖ ≤ tolerance · ‖b‖ ...
   double cg_tolerance = 1e-10;
   /// ... or after this many iterations; the step then refactorizes A on its own thread (a degraded
   /// step) and solves directly.
@@ -44,5 +57,7 @@ struct FactorUpdateReport {
 
 /// "sync" / "async".
 const char* to_string(FactorUpdateMode mode);
+/// "direct" / "cg".
+const char* to_string(StaleSolve solve);
 
 }  // namespace isoneedle::host

@@ -36,18 +36,26 @@ struct SurfaceCleaning {
 /// (counts of bad edges in the message), or encloses no volume.
 Mesh clean_closed_surface(const Mesh& surface, SurfaceCleaning* cleaning = nullptr);
 
-/// Settings of make_tetrahedral_mesh.
+/// Largest TetMeshOptions::target_vertices (make_tetrahedral_mesh).
+inline constexpr Index max_target_vertices = 100'000'000;
+
+/// Settings of make_tetrahedral_mesh (checked there: InputError naming the CLI option).
 struct TetMeshOptions {
-  Index target_vertices = 1000;      ///< N, the wanted vertex count of the tetrahedral mesh
-  double tolerance = 0.05;           ///< stop once |#V - N| <= tolerance·N
-  int max_runs = 14;                 ///< gmsh runs at most
-  double feature_angle_deg = 40.0;   ///< ClassifySurfaces angle: dihedral angles above it stay sharp edges
-  double initial_size = 0.0;         ///< first mesh size tried; 0 = (2 V / N)^(1/3)
+  Index target_vertices = 1000;      ///< N, the wanted vertex count of the tetrahedral mesh, 10 to max_target_vertices
+  double tolerance = 0.05;           ///< stop once |#V - N| <= tolerance·N; in (0, 1)
+  int max_runs = 14;                 ///< gmsh runs at most, 1 to 100
+  double feature_angle_deg = 40.0;   ///< ClassifySurfaces angle: dihedral angles above it stay sharp edges; [0, 180]
+  double initial_size = 0.0;         ///< first mesh size tried, finite; 0 = (2 V / N)^(1/3)
   int seed = 0;                      ///< Mesh.RandomSeed given to gmsh (0 = gmsh's default)
   std::string gmsh = "gmsh";         ///< the executable (PATH lookup by the shell)
-  int run_timeout_s = 600;           ///< per gmsh run (coreutils timeout)
+  int run_timeout_s = 600;           ///< per gmsh run (coreutils timeout), >= 1
   bool keep_temporary = false;       ///< keep the work directory (surface.stl, mesh.geo, logs)
 };
+
+/// Throws InputError, naming the CLI option ("--vertices", "--tolerance", "--max-runs",
+/// "--feature-angle", "--initial-size"), for a value out of the ranges above (NaN and ±∞ included);
+/// make_tetrahedral_mesh calls it first.
+void check_tet_mesh_options(const TetMeshOptions& options);
 
 /// One gmsh run of the size search.
 struct GmshRun {
@@ -85,15 +93,24 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
 /// Throws InputError unless hi > lo componentwise.
 Mesh box_surface(const Vec3& lo, const Vec3& hi);
 
-/// Settings of make_skin_patch.
+/// Most grid cells per side of a skin patch (SkinPatchOptions::cells_u, cells_v).
+inline constexpr int max_skin_cells = 2000;
+/// Most smoothing sweeps of a skin patch (SkinPatchOptions::smoothing).
+inline constexpr int max_skin_smoothing = 10'000;
+
+/// Settings of make_skin_patch (checked there: InputError naming the CLI option).
 struct SkinPatchOptions {
-  Vec3 side = Vec3::UnitY();   ///< outward direction of the insertion side (normalised internally)
-  int cells_u = 34;            ///< grid cells along the first in-plane axis
+  Vec3 side = Vec3::UnitY();   ///< outward direction of the insertion side (finite, non-zero; normalised internally)
+  int cells_u = 34;            ///< grid cells along the first in-plane axis, 1 to max_skin_cells
   int cells_v = 27;            ///< grid cells along the second; triangles = 2·cells_u·cells_v (1836)
-  double offset = 10.0;        ///< clearance above the organ along `side`, file units
-  double margin = 10.0;        ///< extension of the patch beyond the organ's silhouette, file units
-  int smoothing = 20;          ///< Jacobi smoothing sweeps of the height field (clearance kept)
+  double offset = 10.0;        ///< clearance above the organ along `side`, file units, finite, >= 0
+  double margin = 10.0;        ///< extension of the patch beyond the organ's silhouette, file units, finite, >= 0
+  int smoothing = 20;          ///< Jacobi smoothing sweeps of the height field (clearance kept), 0 to max_skin_smoothing
 };
+
+/// Throws InputError, naming the CLI option ("--cells-u", "--cells-v", "--side", "--offset", "--margin",
+/// "--smoothing"), for a value out of the ranges above (NaN and ±∞ included); make_skin_patch calls it first.
+void check_skin_patch_options(const SkinPatchOptions& options);
 
 /// A triangulated skin patch over the side `options.side` of `organ` (its triangles): a regular
 /// (cells_u+1)×(cells_v+1) grid on the plane orthogonal to d = side, spanning the organ's projected

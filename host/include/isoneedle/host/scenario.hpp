@@ -161,6 +161,10 @@ struct Scenario {
   /// follows A (FactorUpdateOptions; the needle's small factor is always refreshed in the step).
   /// "async" takes the factorization off the step's critical path (docs/factorization.md).
   FactorUpdateOptions factor_update;
+  /// Top-level "assembly_threads" (default 1): threads assembling each tissue's element forces and
+  /// stiffness (ImplicitEulerSystem::set_task_runner); 0 = one per hardware thread. Results are
+  /// bit-identical for a fixed count, equal to 1's up to rounding.
+  int assembly_threads = 1;
 };
 
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths

@@ -1,0 +1,91 @@
+// Element-parallel assembly (ImplicitEulerSystem::set_task_runner, ForceField's element ranges):
+// the same A and b as the sequential assembly, up to the rounding of the force sums.
+#include <gtest/gtest.h>
+
+#include <thread>
+#include <vector>
+
+#include "isoneedle/core/box_mesh.hpp"
+#include "isoneedle/core/corotational_tetrahedra.hpp"
+#include "isoneedle/core/implicit_euler.hpp"
+#include "isoneedle/core/state.hpp"
+
+namespace isoneedle {
+namespace {
+
+/// A TaskRunner on real threads: one std::thread per task (test only; the runtime's pool reuses
+/// its threads). `threads_reported` is what threads() says, so ranges are split that many ways.
+class ThreadPerTask final : public TaskRunner {
+public:
+  explicit ThreadPerTask(int threads_reported) : m_threads(threads_reported) {}
+  int threads() const override { return m_threads; }
+  void run(int count, void (*task)(void*, int), void* context) override {
+    std::vector<std::thread> team;
+    for (int i = 0; i < count; ++i) team.emplace_back([=] { task(context, i); });
+    for (auto& t : team) t.join();
+    ++runs;
+  }
+  int runs = 0;
+
+private:
+  int m_threads;
+};
+
+struct Block {
+  Mesh mesh = box_tetrahedra(Vec3(0, 0, 0), Vec3(0.04, 0.03, 0.05), 10, 8, 12);  // 5760 tetrahedra
+  CorotationalTetrahedra tets{mesh.vertices, mesh.tetrahedra, TetrahedronMaterial{12e3, 0.45, 1000.0}};
+  ObjectState state;
+  Block() {
+    state.positions = mesh.vertices;
+    // A deformed, rotated state: every element has its own rotation.
+    for (Index v = 0; v < state.positions.rows(); ++v) {
+      const Vec3 p = mesh.vertices.row(v).transpose();
+      const Eigen::AngleAxisd twist(6.0 * p.z(), Vec3::UnitZ());
+      state.positions.row(v) = (twist * p + Vec3(0.002 * std::sin(80 * p.x()), 0, 0.001 * p.y())).transpose();
+    }
+    state.velocity = VectorX::Constant(state.dof_count(), 0.01);
+  }
+};
+
+TEST(ParallelAssembly, EqualsTheSequentialAssemblyAndIsReproducible) {
+  Block block;
+  ASSERT_GE(block.tets.parallel_element_count(), 2000);
+  const ImplicitEulerParameters parameters;
+  SparseMatrix A_seq, A_par, A_again;
+  VectorX b_seq, b_par, b_again;
+  ImplicitEulerSystem sequential({&block.tets}, block.state.dof_count(), 3, parameters);
+  sequential.assemble(block.state, VectorX(), A_seq, b_seq);
+  for (int threads : {2, 3}) {
+    ThreadPerTask runner(threads);
+    ImplicitEulerSystem parallel({&block.tets}, block.state.dof_count(), 3, parameters);
+    parallel.set_task_runner(&runner);
+    parallel.assemble(block.state, VectorX(), A_par, b_par);
+    parallel.assemble(block.state, VectorX(), A_again, b_again);
+    EXPECT_EQ(runner.runs, 2) << "the ranges did not run on the runner";
+    ASSERT_EQ(A_par.nonZeros(), A_seq.nonZeros());
+    EXPECT_TRUE(std::equal(A_par.innerIndexPtr(), A_par.innerIndexPtr() + A_par.nonZeros(), A_seq.innerIndexPtr()));
+    // The stiffness entries are the same numbers summed in the same order: identical.
+    EXPECT_TRUE(std::equal(A_par.valuePtr(), A_par.valuePtr() + A_par.nonZeros(), A_seq.valuePtr())) << threads;
+    // The forces are summed per range first: equal up to rounding.
+    EXPECT_LE((b_par - b_seq).cwiseAbs().maxCoeff(), 1e-12 * b_seq.cwiseAbs().maxCoeff()) << threads;
+    EXPECT_GT((b_seq - block.state.velocity.cwiseProduct(sequential.lumped_mass()) / parameters.time_step).norm(), 0.0);
+    EXPECT_TRUE((b_par.array() == b_again.array()).all()) << "not reproducible for a fixed thread count";
+  }
+}
+
+TEST(ParallelAssembly, SmallModelsStaySequential) {
+  const Mesh mesh = box_tetrahedra(Vec3(0, 0, 0), Vec3(0.01, 0.01, 0.01), 2, 2, 2);  // 48 tetrahedra
+  CorotationalTetrahedra tets(mesh.vertices, mesh.tetrahedra, TetrahedronMaterial{12e3, 0.45, 1000.0});
+  ObjectState state;
+  state.positions = mesh.vertices;
+  ThreadPerTask runner(4);
+  ImplicitEulerSystem system({&tets}, state.dof_count(), 3, ImplicitEulerParameters{});
+  system.set_task_runner(&runner);
+  SparseMatrix A;
+  VectorX b;
+  system.assemble(state, VectorX(), A, b);
+  EXPECT_EQ(runner.runs, 0) << "a task per 12 elements costs more than it saves";
+}
+
+}  // namespace
+}  // namespace isoneedle

@@ -1,0 +1,142 @@
+// The `isoneedle` command-line tool, run as a process: exit code 2 and a message naming the problem
+// for bad input, exit 0 and the result files for a short valid run. ISONEEDLE_CLI is the path of
+// the built executable (tests/CMakeLists.txt: $<TARGET_FILE:isoneedle>).
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Result {
+  int exit_code = -1;
+  std::string output;  ///< stdout and stderr together
+};
+
+std::string quoted(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
+
+/// Runs `isoneedle ARGS` (ARGS already shell-quoted where needed), stderr merged into stdout.
+Result run_cli(const std::string& args) {
+  const std::string command = quoted(ISONEEDLE_CLI) + " " + args + " 2>&1 < /dev/null";
+  Result r;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) {
+    ADD_FAILURE() << "cannot run " << command;
+    return r;
+  }
+  std::array<char, 4096> buffer{};
+  for (std::size_t n; (n = std::fread(buffer.data(), 1, buffer.size(), pipe)) > 0;) r.output.append(buffer.data(), n);
+  const int status = pclose(pipe);
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
+  return r;
+}
+
+fs::path scratch(const std::string& name) {
+  const fs::path dir = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "cli" / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+/// tests/data/scenarios/minimal.jsonc: one tetrahedron, 1 s at 0.02 s; a step takes microseconds.
+const std::string minimal = quoted((fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/minimal.jsonc").string());
+
+TEST(Cli, MissingScenarioFileExitsTwoNamingTheFile) {
+  const fs::path dir = scratch("missing");
+  const std::string missing = (dir / "no_such_scenario.jsonc").string();
+  const Result r = run_cli("run " + quoted(missing) + " --out " + quoted((dir / "out").string()));
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("isoneedle: error: " + missing), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir / "out"));
+}
+
+TEST(Cli, DurationThatIsNotAFiniteTimeAboveZeroExitsTwo) {
+  const fs::path dir = scratch("duration");
+  for (const char* bad : {"0", "nan", "inf", "-1", "-inf"}) {
+    const Result r = run_cli("run " + minimal + " --duration " + bad + " --out " + quoted((dir / "out").string()));
+    EXPECT_EQ(r.exit_code, 2) << bad << ": " << r.output;
+    EXPECT_NE(r.output.find("--duration: expected a finite time > 0 s"), std::string::npos) << bad << ": " << r.output;
+  }
+  const Result short_run = run_cli("run " + minimal + " --duration 0.001 --out " + quoted((dir / "out").string()));
+  EXPECT_EQ(short_run.exit_code, 2) << short_run.output;
+  EXPECT_NE(short_run.output.find("the duration 0.001 s is shorter than one time step 0.02 s"), std::string::npos)
+      << short_run.output;
+  const Result study = run_cli("study " + minimal + " --methods none --no-plots --duration nan --out " + quoted((dir / "study").string()));
+  EXPECT_EQ(study.exit_code, 2) << study.output;
+  EXPECT_FALSE(fs::exists(dir / "out"));
+  EXPECT_FALSE(fs::exists(dir / "study"));
+}
+
+TEST(Cli, StudyOfAScenarioWhoseNameClimbsOutOfTheOutputFolderExitsTwo) {
+  const fs::path dir = scratch("traversal");
+  const fs::path mesh = fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/one_tet.msh";
+  const fs::path file = dir / "evil.jsonc";
+  std::ofstream(file) << nlohmann::json{{"name", "../../escape"},
+                                        {"tissues", {{{"name", "block"}, {"mesh", {{"file", mesh.string()}, {"unit", "m"}}}}}}}
+                             .dump();
+  const fs::path out = dir / "x" / "y" / "out";
+  const Result r = run_cli("study " + quoted(file.string()) + " --methods none --no-plots --duration 0.04 --out " + quoted(out.string()));
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find(file.string() + ":/name"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("../../escape"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(out));
+  EXPECT_FALSE(fs::exists(dir / "x" / "escape"));
+}
+
+TEST(Cli, BadNumbersOfOtherCommandsExitTwo) {
+  const fs::path dir = scratch("options");
+  const std::string out = quoted((dir / "out").string());
+  for (const std::string& args : {"study " + minimal + " --methods none --no-plots --jobs -2 --out " + out,
+                                  "export-system " + minimal + " --step 0 --out " + out,
+                                  "export-system " + minimal + " --step 51 --out " + out,
+                                  "run " + minimal + " --duration abc --out " + out,
+                                  "mesh box --lo 0,0,0 --hi 1,1,1 -n 100 -o " + quoted((dir / "box.msh").string()) + " --tolerance nan",
+                                  "mesh skin " + minimal + " -o " + quoted((dir / "skin.msh").string()) + " --offset nan",
+                                  "mesh skin " + minimal + " -o " + quoted((dir / "skin.msh").string()) + " --smoothing 1000000000",
+                                  "mesh make " + minimal + " -n 100 -o " + quoted((dir / "m.msh").string()) + " --max-runs 0"}) {
+    const Result r = run_cli(args);
+    EXPECT_EQ(r.exit_code, 2) << args << "\n" << r.output;
+    EXPECT_EQ(r.output.find("internal error"), std::string::npos) << args << "\n" << r.output;
+  }
+  EXPECT_FALSE(fs::exists(dir / "out"));
+}
+
+TEST(Cli, ShortValidRunExitsZeroWithItsSummary) {
+  const fs::path dir = scratch("valid");
+  const fs::path out = dir / "out";
+  const Result r = run_cli("run " + minimal + " --duration 0.1 --out " + quoted(out.string()));
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("minimal: 5 steps"), std::string::npos) << r.output;
+  ASSERT_TRUE(fs::exists(out / "summary.json"));
+  EXPECT_FALSE(fs::exists(out / "summary.json.tmp"));
+  const nlohmann::json summary = nlohmann::json::parse(std::ifstream(out / "summary.json"));
+  EXPECT_EQ(summary["steps"].get<int>(), 5);
+  std::ifstream csv(out / "steps.csv");
+  int lines = 0;
+  for (std::string line; std::getline(csv, line);) ++lines;
+  EXPECT_EQ(lines, 6) << "header and one row per step";
+}
+
+TEST(Cli, RunThatCannotWriteItsResultsFails) {
+  if (!fs::exists("/dev/full")) GTEST_SKIP() << "no /dev/full";
+  const fs::path out = scratch("full");
+  fs::create_symlink("/dev/full", out / "steps.csv");
+  const Result r = run_cli("run " + minimal + " --duration 0.1 --out " + quoted(out.string()));
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find((out / "steps.csv").string()), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("results written"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(out / "summary.json"));
+}
+
+}  // namespace

@@ -1,0 +1,140 @@
+"""Robustness of the pybind11 module `isoneedle` (python/bindings.cpp): threads and error messages.
+
+Run by ctest (python.robustness) as `/usr/bin/python3 -m unittest test_robustness` with PYTHONPATH
+pointing at the built module; the scenario is test_bindings.py's small box.
+- step() releases the GIL: two Python threads stepping one simulation (or one control loop) must
+  take turns (a per-object lock), not run two steps of one object at once;
+- every C++ exception reaches Python as a Python exception with a non-empty, valid message, and
+  an index out of range is an IndexError naming the index and the count.
+"""
+import tempfile
+import threading
+import unittest
+
+import isoneedle
+from test_bindings import write_scenario
+
+
+def run_in_threads(count, target):
+    """Runs target(k) on `count` threads started together; returns the exceptions they raised."""
+    errors = []
+    barrier = threading.Barrier(count)
+
+    def body(k):
+        try:
+            barrier.wait()
+            target(k)
+        except BaseException as e:  # noqa: BLE001 -- reported by the test
+            errors.append(e)
+
+    threads = [threading.Thread(target=body, args=(k,)) for k in range(count)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return errors
+
+
+class ThreadsTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory(prefix="isoneedle_py_threads_")
+        cls.path, _ = write_scenario(cls.tmp.name)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_two_threads_stepping_one_simulation_take_turns(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        per_thread = 12
+        seen = [[], []]
+
+        def stepper(k):
+            for _ in range(per_thread):
+                seen[k].append(sim.step()["step"])
+                sim.needle_positions()  # reads while the other thread steps
+                sim.last_report()
+
+        errors = run_in_threads(2, stepper)
+        self.assertEqual(errors, [])
+        self.assertEqual(sim.step_count, 2 * per_thread)
+        # Each step ran once, whole: the reports numbered 1..24, each returned to exactly one thread.
+        self.assertEqual(sorted(seen[0] + seen[1]), list(range(1, 2 * per_thread + 1)))
+        for s in seen:
+            self.assertEqual(s, sorted(s))
+
+    def test_two_threads_updating_one_control_loop_take_turns(self):
+        loop = isoneedle.ControlLoop(self.path, method="none", deadline_ms=1e9)
+        h = loop.time_step
+        lock = threading.Lock()
+        clock = [0]
+        steps = []
+
+        def updater(_):
+            for _ in range(8):
+                with lock:  # strictly increasing measurement times, handed out in order
+                    clock[0] += 1
+                    t = clock[0] * h
+                try:
+                    steps.append(loop.update(t)["step"])
+                except isoneedle.InputError:
+                    pass  # the other thread's later time got in first: rejected, nothing changed
+                loop.needle_positions()
+
+        errors = run_in_threads(2, updater)
+        self.assertEqual(errors, [])
+        self.assertEqual(len(set(steps)), len(steps))
+        self.assertEqual(loop.timing()["steps"], len(steps))
+
+
+class ErrorMessageTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory(prefix="isoneedle_py_errors_")
+        cls.path, _ = write_scenario(cls.tmp.name)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_invalid_utf8_input_gives_a_readable_input_error(self):
+        with self.assertRaises(isoneedle.InputError) as ctx:
+            isoneedle.parse_scenario(b"\xff\xfe", "bytes", self.tmp.name)
+        message = str(ctx.exception)
+        self.assertTrue(message, "the message must not be empty")
+        self.assertIn("bytes", message)
+        self.assertIn("syntax error", message)
+        message.encode("utf-8")  # valid text
+        self.assertIn("\\xff", message)  # the undecodable byte is shown, escaped
+
+    def test_index_out_of_range_is_an_index_error_naming_index_and_count(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        for call in (sim.tissue_punctured, sim.tissue_positions, sim.tissue_name, sim.tissue_von_mises):
+            with self.assertRaises(IndexError) as ctx:
+                call(12345)
+            message = str(ctx.exception)
+            self.assertIn("12345", message)
+            self.assertIn("1 tissue", message)
+            self.assertNotIn("_M_range_check", message)
+        loop = isoneedle.ControlLoop(self.path, method="none")
+        with self.assertRaises(IndexError) as ctx:
+            loop.tissue_positions(7)
+        self.assertIn("7", str(ctx.exception))
+        self.assertIn("1 tissue", str(ctx.exception))
+
+    def test_every_error_has_a_message(self):
+        cases = [
+            lambda: isoneedle.load_scenario(self.tmp.name + "/missing.jsonc"),
+            lambda: isoneedle.parse_scenario("{", "x", self.tmp.name),
+            lambda: isoneedle.parse_scenario("", "x", self.tmp.name),
+            lambda: isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path), backend="\xff"),
+        ]
+        for case in cases:
+            with self.assertRaises(isoneedle.Error) as ctx:
+                case()
+            self.assertTrue(str(ctx.exception))
+
+
+if __name__ == "__main__":
+    unittest.main()

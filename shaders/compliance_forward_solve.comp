@@ -2,7 +2,7 @@
 // X_c = L⁻¹ P h_c for every constraint column c (rows of H, then of H_O): docs/design.md §5.1.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), first dispatch.
 //
-// v3: panel (supernodal) column solve with inverted diagonal blocks. One workgroup per column c.
+// Panel (supernodal) column solve with inverted diagonal blocks. One workgroup per column c.
 // The host splits L into panels: runs of consecutive columns f..l-1 with parent(t) = t+1 and nested
 // patterns, i.e. column t holds the rows t..l-1 followed by the same "below" rows B (a supernode,
 // Ng & Peyton 1993; Davis 2006 "Direct Methods for Sparse Linear Systems" §4.8), at most
@@ -16,9 +16,10 @@
 //      barrier), then the block's columns update the segment's rows below the block (another);
 //   3. x_B -= L_BS x_S: one dot product per below row (independent, coalesced over rows, no
 //      atomics), then a buffer barrier before the next segment reads x.
-// v1 needed one barrier with global-memory round trips per reach node; v2 one barrier per column of
-// a panel (measured on an H100: the solve was latency-bound, ~1.6 µs per panel); v3 needs ~3 per
-// block of 32 columns.
+// Why blocks: the solve is bound by the latency of each column's serial walk along its reach
+// (barriers and global-memory round trips), not by the bytes of L. Substitution inside a panel
+// would need a barrier per panel column; with the block inverses a segment needs about three
+// barriers per block of 32 columns (docs/gpu.md "The algorithm"; timings: docs/BENCHMARKS.md "H100").
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_push_constants.glsl"
 

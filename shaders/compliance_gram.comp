@@ -1,7 +1,7 @@
 #version 460
 // W = Xᵀ D⁻¹ X (m by m) and W_O = X_Oᵀ D⁻¹ X (k by m): docs/design.md §5.1, paper eq. (2) and §III-C.
 // Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), second dispatch.
-// v2: one workgroup per output entry (r, c) of the stacked (m+k) by m matrix [W; W_O]
+// One workgroup per output entry (r, c) of the stacked (m+k) by m matrix [W; W_O]
 // (dispatch (m+k) × m). X column a is zero outside reach(a), so the dot product runs over the
 // shorter of the two reaches, strided over the invocations, then a fixed-order tree reduction in
 // shared memory (deterministic). W is symmetric: the workgroup with r <= c writes both W(r,c)

@@ -7,6 +7,11 @@ target_include_directories(isoneedle_test_support INTERFACE ${CMAKE_CURRENT_SOUR
 target_compile_definitions(isoneedle_test_support INTERFACE
   ISONEEDLE_SOURCE_DIR="${PROJECT_SOURCE_DIR}" ISONEEDLE_BINARY_DIR="${PROJECT_BINARY_DIR}")
 
+# The GPU tests run on lavapipe, whose speed depends on the load of a shared machine: a fence
+# deadline of 5 s (the library's default) is a machine-speed assumption, so the suite allows 10 min.
+# The deadline itself is tested with deliberately small values (tests/gpu/test_vulkan_context.cpp).
+set(ISONEEDLE_TEST_ENVIRONMENT "OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1;ISONEEDLE_VK_FENCE_TIMEOUT_MS=600000")
+
 function(isoneedle_add_tests area)
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${area}/test_*.cpp)
   foreach(src IN LISTS sources)
@@ -18,7 +23,7 @@ function(isoneedle_add_tests area)
                          PROPERTIES LABELS ${area}
                          # ctest runs two test processes on two cores: BLAS/OpenMP threads that
                          # spin-wait for a busy core only slow both down.
-                         ENVIRONMENT "OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+                         ENVIRONMENT "${ISONEEDLE_TEST_ENVIRONMENT}")
   endforeach()
 endfunction()
 

@@ -3,10 +3,13 @@
 #include <algorithm>
 #include <atomic>
 #include <cctype>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <string>
 
+#include "isoneedle/core/error.hpp"
 #include "vulkan_context_impl.hpp"
 
 namespace isoneedle::gpu {
@@ -212,6 +215,15 @@ VulkanContext::VulkanContext(const ContextOptions& options) : m_impl(std::make_u
   Impl& s = *m_impl;
   s.options = options;
   s.fence_timeout = options.fence_timeout;
+  if (const char* v = std::getenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS")) {
+    // A deadline for a machine whose speed the caller cannot know (the test suite on a loaded
+    // machine's software driver sets a generous one).
+    char* end = nullptr;
+    const double ms = std::strtod(v, &end);
+    if (end == v || *end != '\0' || !(ms >= 0) || !std::isfinite(ms))
+      throw InputError("ISONEEDLE_VK_FENCE_TIMEOUT_MS", std::string("expected a finite number of milliseconds >= 0, got '") + v + "'");
+    s.fence_timeout = std::chrono::nanoseconds(static_cast<std::int64_t>(ms * 1e6));
+  }
   s.validation = options.validation || env_flag("ISONEEDLE_VK_VALIDATION");
   s.counter->print = options.print_validation_messages;
 

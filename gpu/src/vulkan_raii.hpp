@@ -87,7 +87,8 @@ enum class BufferMemory {
   /// preferred (on a discrete GPU the BAR window: write-combined, fast to write, very slow to read).
   upload,
   /// Mapped, host-coherent, written by the device and read by the host: HOST_CACHED preferred
-  /// (a host read of uncached BAR memory runs at ~15 MB/s on an H100: 50 ms for a 300 × 310 W).
+  /// (host reads of uncached, write-combined BAR memory are slow enough to dominate the step:
+  /// docs/gpu.md "Buffers", docs/BENCHMARKS.md "H100").
   readback,
 };
 

@@ -2,7 +2,7 @@
 
 #include "commands.hpp"
 #include "isoneedle/host/backend_factory.hpp"
-#include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/blas.hpp"
 #include "isoneedle/host/version.hpp"
 #ifdef ISONEEDLE_HAVE_GPU
 #include "isoneedle/core/error.hpp"

@@ -23,6 +23,10 @@ int main(int argc, char** argv) {
   } catch (const isoneedle::InputError& e) {
     std::cerr << "isoneedle: error: " << e.what() << '\n';
     return isoneedle::cli::exit_bad_input;
+  } catch (const isoneedle::NumericalError& e) {
+    // The scenario's system diverged or is not positive definite (e.g. E = 1e300): bad input too.
+    std::cerr << "isoneedle: numerical error: " << e.what() << '\n';
+    return isoneedle::cli::exit_bad_input;
   } catch (const std::exception& e) {
     std::cerr << "isoneedle: internal error: " << e.what() << '\n';
     return 1;

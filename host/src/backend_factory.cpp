@@ -1,6 +1,6 @@
 #include "isoneedle/host/backend_factory.hpp"
 
-#include <cstdlib>
+#include <chrono>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/checked_compliance_backend.hpp"
@@ -33,42 +33,63 @@ bool vulkan_available(std::string* reason) {
 
 namespace {
 
-/// `auto` on a machine with a device: the object's first factor decides where its compliance is
-/// computed — on the GPU (Vulkan, falling back to the CPU) from auto_gpu_min_factor_nonzeros()
-/// entries of L up, else on the CPU, where a small factor's few reach-pruned solves cost less than
-/// a GPU submission (docs/gpu.md "Per-object placement").
+/// `auto` on a machine with a device: each object's first steps are computed by both the CPU
+/// reference and the Vulkan backend (with its fallback), timed on this machine, and the faster is
+/// kept for the rest of the run (docs/gpu.md "Per-object placement"). While measuring, the CPU's
+/// W and W_O are returned.
 class PlacedComplianceBackend final : public ComplianceBackend {
 public:
-  std::string name() const override { return m_chosen ? m_chosen->name() : "auto (no factor yet)"; }
+  static constexpr int k_trials = 4;  ///< timed steps with rows (after one untimed warm-up)
+
+  PlacedComplianceBackend() : m_cpu(std::make_unique<CpuComplianceBackend>()), m_gpu(make_compliance_backend("vulkan")) {}
+  std::string name() const override {
+    if (!m_chosen) return "auto (measuring: " + m_cpu->name() + " vs " + m_gpu->name() + ")";
+    return m_chosen->name();
+  }
   void set_factor(const SparseFactor& factor) override {
-    if (!m_chosen) {
-      if (factor.nnz() >= auto_gpu_min_factor_nonzeros()) m_chosen = make_compliance_backend("vulkan");
-      else m_chosen = std::make_unique<CpuComplianceBackend>();
+    if (m_chosen) {
+      m_chosen->set_factor(factor);
+      return;
     }
-    m_chosen->set_factor(factor);
+    m_cpu_ms += timed([&] { m_cpu->set_factor(factor); });
+    m_gpu_ms += timed([&] { m_gpu->set_factor(factor); });
   }
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
-    ISONEEDLE_ASSERT(m_chosen, "compute() before set_factor()");
-    m_chosen->compute(H, H_O, W, W_O);
+    if (m_chosen) {
+      m_chosen->compute(H, H_O, W, W_O);
+      return;
+    }
+    m_gpu_ms += timed([&] { m_gpu->compute(H, H_O, m_W, m_W_O); });
+    m_cpu_ms += timed([&] { m_cpu->compute(H, H_O, W, W_O); });
+    if (m_calls++ == 0) m_cpu_ms = m_gpu_ms = 0;  // the first call warms the GPU up (pipelines, buffers)
+    if (m_calls <= k_trials) return;
+    if (m_gpu_ms < m_cpu_ms) {
+      m_chosen = std::move(m_gpu);
+      m_cpu.reset();
+    } else {
+      m_chosen = std::move(m_cpu);
+      m_gpu.reset();  // releases the device memory
+    }
   }
+  /// The backend kept, null while measuring; the measured totals (ms over the timed steps).
   const ComplianceBackend* chosen() const { return m_chosen.get(); }
+  double cpu_ms() const { return m_cpu_ms; }
+  double gpu_ms() const { return m_gpu_ms; }
 
 private:
-  std::unique_ptr<ComplianceBackend> m_chosen;
+  template <class F>
+  static double timed(F&& f) {
+    const auto t0 = std::chrono::steady_clock::now();
+    f();
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  }
+  std::unique_ptr<ComplianceBackend> m_cpu, m_gpu, m_chosen;
+  MatrixX m_W, m_W_O;  // the GPU's results while measuring
+  int m_calls = 0;
+  double m_cpu_ms = 0, m_gpu_ms = 0;
 };
 
 }  // namespace
-
-Index auto_gpu_min_factor_nonzeros() {
-  if (const char* v = std::getenv("ISONEEDLE_AUTO_GPU_MIN_NNZ")) {
-    char* end = nullptr;
-    const long long n = std::strtoll(v, &end, 10);
-    if (end == v || *end != '\0' || n < 0)
-      throw InputError("ISONEEDLE_AUTO_GPU_MIN_NNZ", std::string("expected a non-negative integer, got '") + v + "'");
-    return static_cast<Index>(n);
-  }
-  return 400000;
-}
 
 std::unique_ptr<ComplianceBackend> make_compliance_backend(const std::string& kind) {
   if (kind == "cpu") return std::make_unique<CpuComplianceBackend>();

@@ -494,9 +494,13 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
       for (int k = 0; k < 3; ++k) t->object->system().set_prescribed_increment(3 * n + k, du[k]);
   }
   auto free_motion = [&s](int k) { s.object(s.free_motion_order[static_cast<std::size_t>(k)]).compute_free_motion(); };
-  if (s.free_motion_workers) s.free_motion_workers->run(s.object_count(), free_motion);
-  else
-    for (int k = 0; k < s.object_count(); ++k) free_motion(k);
+  try {
+    if (s.free_motion_workers) s.free_motion_workers->run(s.object_count(), free_motion);
+    else
+      for (int k = 0; k < s.object_count(); ++k) free_motion(k);
+  } catch (const NumericalError& e) {
+    throw NumericalError("step " + std::to_string(report.step) + " (t = " + std::to_string(report.time) + " s): " + e.what());
+  }
   for (int o = 0; o < s.object_count(); ++o) {
     const FactorUpdateReport& u = s.object(o).factor_update_report();
     report.factor_age = std::max(report.factor_age, u.factor_age);
@@ -688,6 +692,19 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     object.finish_step(correction);
   }
   report.times.correction = ms_since(t0);
+  // A diverged step (non-finite forces, an overflowing load) must not be reported as converged:
+  // O(#nodes) per object, a few microseconds.
+  for (int o = 0; o < s.object_count(); ++o) {
+    const Positions& x = s.object(o).state().positions;
+    if (x.allFinite()) continue;
+    Index node = 0;
+    while (node < x.rows() && x.row(node).allFinite()) ++node;
+    throw NumericalError("step " + std::to_string(report.step) + " (t = " + std::to_string(report.time) +
+                         " s): object '" + s.object(o).name() + "' has a non-finite position at node " +
+                         std::to_string(node) + " after the correction: the simulation diverged");
+  }
+  if (!report.solution.lambda.allFinite())
+    throw NumericalError("step " + std::to_string(report.step) + ": a constraint force (lambda) is not finite");
 
   // ---- Bookkeeping: puncture, tip anchor, coupling points ----------------------------------------------
   for (const auto& c : s.contacts) {

@@ -36,14 +36,22 @@ SimulatedObject::~SimulatedObject() = default;
 const CholmodFactorization& SimulatedObject::factorization() const { return m_async ? m_async->current() : m_factor; }
 
 void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& external_force) {
-  m_system.assemble(m_state, external_force, m_A, m_b);
+  try {
+    m_system.assemble(m_state, external_force, m_A, m_b);
+  } catch (const NumericalError& e) {
+    throw NumericalError("object '" + m_name + "': " + e.what());
+  }
   if (m_async) {
     m_async->free_motion(m_A, m_b, m_free_motion, m_factor_report);
     m_free_motion_ready = true;
     return;
   }
   if (!m_factor.is_analyzed()) m_factor.analyze(m_A);
-  m_factor.factorize(m_A);
+  try {
+    m_factor.factorize(m_A);
+  } catch (const NumericalError& e) {
+    throw NumericalError("object '" + m_name + "': " + e.what());
+  }
   m_factor.solve(m_b, m_free_motion);
   m_free_motion_ready = true;
   m_factor_view_ready = false;

@@ -16,7 +16,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
-#include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/blas.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "output_files.hpp"
@@ -200,7 +200,7 @@ nlohmann::json run_study(const StudyOptions& options) {
     }
   };
   // Several simulations at once: OpenBLAS single-threaded while they run (threaded OpenBLAS
-  // called from several threads contends for its team: the 2-run gel study ran 3.7× slower).
+  // called from several threads contends for its team, docs/BENCHMARKS.md "Studies").
   struct BlasThreads {
     int previous = -1;
     explicit BlasThreads(bool single) { if (single) previous = set_blas_threads(1); }

@@ -6,6 +6,7 @@
 #include <cstring>
 #include <string>
 
+#include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_context.hpp"
 #include "isoneedle/gpu/vulkan_error.hpp"
 
@@ -107,11 +108,28 @@ TEST(VulkanContext, ValidationErrorIsDetected) {
 
 TEST(VulkanContext, FenceTimeoutIsConfigurable) {
   ISONEEDLE_REQUIRE_VULKAN();
-  VulkanContext ctx(validated());
-  EXPECT_EQ(ctx.fence_timeout(), std::chrono::seconds(5));
-  ctx.set_fence_timeout(std::chrono::milliseconds(250));
-  EXPECT_EQ(ctx.fence_timeout(), std::chrono::milliseconds(250));
-  EXPECT_EQ(ctx.validation_error_count(), 0u);
+  // The default, 5 s, or the environment's ISONEEDLE_VK_FENCE_TIMEOUT_MS (the suite sets one).
+  const char* env = std::getenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS");
+  const std::string saved = env ? env : "";
+  unsetenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS");
+  {
+    VulkanContext ctx(validated());
+    EXPECT_EQ(ctx.fence_timeout(), std::chrono::seconds(5));
+    ctx.set_fence_timeout(std::chrono::milliseconds(250));
+    EXPECT_EQ(ctx.fence_timeout(), std::chrono::milliseconds(250));
+    EXPECT_EQ(ctx.validation_error_count(), 0u);
+  }
+  setenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS", "1500", 1);
+  EXPECT_EQ(VulkanContext(validated()).fence_timeout(), std::chrono::milliseconds(1500));
+  setenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS", "soon", 1);
+  try {
+    VulkanContext bad(validated());
+    ADD_FAILURE() << "a deadline of 'soon' was accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("ISONEEDLE_VK_FENCE_TIMEOUT_MS"), std::string::npos) << e.what();
+  }
+  if (env) setenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS", saved.c_str(), 1);
+  else unsetenv("ISONEEDLE_VK_FENCE_TIMEOUT_MS");
 }
 
 }  // namespace

@@ -4,6 +4,7 @@
 // in summary.json) and with `--backend vulkan` against a CPU-only run of the same scenario.
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 
@@ -69,6 +70,34 @@ TEST(VulkanInsertion, VulkanRunFollowsTheCpuRun) {
   EXPECT_LE(worst, 1e-9) << "m, tip position Vulkan vs CPU";
   EXPECT_GT(max_rows, 4);
   for (const BackendSet::Report& r : vulkan.reports()) EXPECT_TRUE(r.fallback.empty()) << r.object << ": " << r.fallback;
+  EXPECT_EQ(gpu::process_validation_error_count(), 0u);
+}
+
+// `auto` times the CPU and the Vulkan backend on each object's first steps and keeps the faster;
+// meanwhile it returns the CPU's W, afterwards either's: the run follows the CPU run, and every
+// object ends on one named backend.
+TEST(VulkanInsertion, AutoPlacesEachObjectOnTheFasterBackendAndFollowsTheCpuRun) {
+  if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
+  setenv("ISONEEDLE_VK_VALIDATION", "1", 1);
+  const auto dir = test::scratch_dir("vulkan_auto");
+  const Scenario scenario = closed_loop_block(dir);
+  BackendSet automatic("auto"), cpu("cpu");
+  InsertionSimulation placed(scenario, automatic.factory()), on_cpu(scenario, cpu.factory());
+  double worst = 0;
+  while (on_cpu.time() < scenario.duration - 1e-9) {
+    const StepReport& a = placed.step();
+    const StepReport& c = on_cpu.step();
+    worst = std::max(worst, (a.tip - c.tip).norm());
+    ASSERT_EQ(a.constraint_count, c.constraint_count) << "step " << c.step;
+  }
+  EXPECT_LE(worst, 1e-9) << "m, tip position auto vs CPU";
+  const auto reports = automatic.reports();
+  ASSERT_EQ(reports.size(), 2u);
+  for (const BackendSet::Report& r : reports) {
+    const bool decided = r.backend.rfind("cpu", 0) == 0 || r.backend.rfind("vulkan", 0) == 0;
+    EXPECT_TRUE(decided) << r.object << " is still on '" << r.backend << "' after " << on_cpu.last_report().step << " steps";
+    std::printf("auto placed %s on %s\n", r.object.c_str(), r.backend.c_str());
+  }
   EXPECT_EQ(gpu::process_validation_error_count(), 0u);
 }
 

@@ -1,7 +1,8 @@
 // Memory type choice of the Vulkan buffers (gpu/src/vulkan_raii.hpp, memory_type_candidates), on
 // the memory properties a discrete NVIDIA GPU with a resizable BAR reports (no device needed):
 // the host must read W and W_O from HOST_CACHED memory, never from the write-combined BAR window
-// (measured on an H100: ~15 MB/s, 50 ms for m = 300), and write uploads into the BAR window.
+// (far too slow to read from the host: docs/BENCHMARKS.md "H100"), and write uploads into the BAR
+// window.
 #include <gtest/gtest.h>
 
 #include <cstdint>

@@ -94,6 +94,20 @@ TEST(Cli, StudyOfAScenarioWhoseNameClimbsOutOfTheOutputFolderExitsTwo) {
   EXPECT_FALSE(fs::exists(dir / "x" / "escape"));
 }
 
+TEST(Cli, ADivergingScenarioIsANumericalErrorWithExitTwo) {
+  const fs::path dir = scratch("diverging");
+  const fs::path mesh = fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/one_tet.msh";
+  const fs::path file = dir / "heavy.jsonc";
+  std::ofstream(file) << nlohmann::json{{"gravity", {0, 0, -1e300}},
+                                        {"tissues", {{{"name", "block"}, {"mesh", {{"file", mesh.string()}, {"unit", "m"}}}}}}}
+                             .dump();
+  const Result r = run_cli("run " + quoted(file.string()) + " --duration 0.2 --out " + quoted((dir / "out").string()));
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("numerical error: step "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("finite"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir / "out" / "summary.json")) << "a diverged run reported results";
+}
+
 TEST(Cli, BadNumbersOfOtherCommandsExitTwo) {
   const fs::path dir = scratch("options");
   const std::string out = quoted((dir / "out").string());

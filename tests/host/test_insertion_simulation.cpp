@@ -2,6 +2,8 @@
 // symmetry, rotation invariance, determinism and the exported system.
 #include <gtest/gtest.h>
 
+#include "isoneedle/core/error.hpp"
+
 #include <Eigen/Dense>
 #include <cstdio>
 #include <filesystem>
@@ -205,6 +207,25 @@ TEST(InsertionSimulation, AssemblyThreadsChangeTheResultOnlyByRounding) {
   }
   EXPECT_TRUE(a.tissue_punctured(0));
   EXPECT_LE((a.needle().state().positions - b.needle().state().positions).cwiseAbs().maxCoeff(), 1e-9);
+}
+
+// A load that overflows makes the state non-finite: the step stops with a NumericalError naming
+// the step and the object (from the assembly, the factorization or the state check after the
+// correction), instead of reporting a converged step with NaN positions.
+TEST(InsertionSimulation, ADivergedStepIsANumericalErrorNamingStepAndObject) {
+  Scenario s = block_scenario(scratch_dir("diverged"));
+  s.integration.gravity = Vec3(0, 0, -1e300);
+  InsertionSimulation sim(s);
+  int k = 0;
+  try {
+    for (; k < 10; ++k) sim.step();
+    FAIL() << "10 steps under a gravity of 1e300 m/s^2 passed";
+  } catch (const NumericalError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("step " + std::to_string(k + 1)), std::string::npos) << what;
+    EXPECT_NE(what.find("finite"), std::string::npos) << what;
+    EXPECT_TRUE(what.find("'needle'") != std::string::npos || what.find("'gel'") != std::string::npos) << what;
+  }
 }
 
 TEST(InsertionSimulation, ExportedSystemReproducesTheComplianceMatrix) {

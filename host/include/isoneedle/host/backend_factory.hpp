@@ -13,17 +13,13 @@ namespace isoneedle::host {
 
 /// `cpu`: the CPU reference (reach-pruned sparse solves on the CHOLMOD factor).
 /// `vulkan`: the Vulkan backend, falling back to the CPU (with a message) if it fails mid-run.
-/// `auto`: per object, from its first factor: Vulkan (with the fallback) for a factor of at least
-/// auto_gpu_min_factor_nonzeros() entries when a usable device exists, else the CPU (the needle's
-/// and the skin's small factors stay on the CPU); `checked`: both, recording the
+/// `auto`: the CPU without a usable device; with one, per object, the faster of the CPU and Vulkan
+/// (with the fallback) as timed on the object's first steps (docs/gpu.md "Per-object placement");
+/// `checked`: both, recording the
 /// precision of Vulkan against the CPU (CheckedComplianceBackend).
 /// Throws InputError for an unknown name or for `vulkan`/`checked` without a usable device
 /// (or in a build without Vulkan), naming the reason.
 std::unique_ptr<ComplianceBackend> make_compliance_backend(const std::string& kind);
-
-/// nnz(L) from which `auto` computes an object's compliance on the GPU: 400 000 (measured
-/// crossover, docs/gpu.md "Per-object placement"), or the environment's ISONEEDLE_AUTO_GPU_MIN_NNZ.
-Index auto_gpu_min_factor_nonzeros();
 
 /// The accepted names, for help texts.
 std::vector<std::string> compliance_backend_kinds();

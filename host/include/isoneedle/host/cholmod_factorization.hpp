@@ -2,7 +2,8 @@
 /// Sparse Cholesky factorization of the system matrix A through CHOLMOD (SuiteSparse):
 /// A = Pᵀ L D Lᵀ P, symbolic analysis once per sparsity pattern, numeric factorization per step
 /// (docs/design.md §3.4, §5; docs/factorization.md). CHOLMOD stays behind this header: the
-/// host library links it privately.
+/// host library links it privately. The BLAS probe (blas_vendor, set_blas_threads, …) is in
+/// blas.hpp, included here.
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -11,6 +12,7 @@
 
 #include "isoneedle/core/sparse_factor.hpp"
 #include "isoneedle/core/types.hpp"
+#include "isoneedle/host/blas.hpp"
 
 namespace isoneedle::host {
 
@@ -42,10 +44,11 @@ struct CholmodOptions {
   FillOrdering ordering = FillOrdering::automatic;
   StoredTriangle triangle = StoredTriangle::lower;
   /// Let Debian CHOLMOD's OpenMP teams run the supernodal numeric factorization. Off (the
-  /// default), its parallel regions run inline on the calling thread: measured 2–6× faster per
-  /// factorization on every mesh of docs/BENCHMARKS.md (a region's team start and barrier cost
-  /// more than a small supernode's arithmetic) and free of libgomp's heap allocations. BLAS
-  /// threads (OPENBLAS_NUM_THREADS) are not affected. docs/factorization.md "CHOLMOD's OpenMP teams".
+  /// default), its parallel regions run inline on the calling thread: faster when supernodes are
+  /// small, as in the tissue meshes, because a small supernode's arithmetic costs less than a
+  /// region's team start and barrier (docs/BENCHMARKS.md "Numeric factorization"), and free of
+  /// libgomp's heap allocations. BLAS threads (OPENBLAS_NUM_THREADS) are not affected.
+  /// docs/factorization.md "CHOLMOD's OpenMP teams".
   bool openmp = false;
 };
 
@@ -165,25 +168,6 @@ private:
   std::unique_ptr<Impl> m_impl;
   CholmodOptions m_options;
 };
-
-/// The BLAS implementation loaded in this process, found from the shared objects mapped
-/// (dl_iterate_phdr, symlinks resolved) and the OpenBLAS/MKL entry points: "OpenBLAS",
-/// "Intel MKL", "BLIS", "ATLAS", "reference BLAS" (Netlib, e.g. Debian's libblas3) or "unknown".
-/// CHOLMOD's supernodal factorization is 3.5–5× slower with the reference BLAS (docs/design.md §5.3):
-/// the CLI warns when this does not return an optimized BLAS.
-std::string blas_vendor();
-
-/// True if blas_vendor() names an optimized implementation (OpenBLAS, MKL, BLIS, ATLAS).
-bool blas_is_optimized();
-
-/// Threads of OpenBLAS's own team (openblas_get_num_threads), or −1 when the BLAS in this
-/// process is not OpenBLAS (no such control).
-int blas_threads();
-/// Sets OpenBLAS's team to `threads` (≥ 1, process-wide: openblas_set_num_threads) and returns
-/// the previous count; −1 and nothing changed when the BLAS is not OpenBLAS. `isoneedle study`
-/// sets 1 while it runs several simulations at once: threaded OpenBLAS called from several
-/// threads at once contends for its thread team (docs/BENCHMARKS.md "Studies").
-int set_blas_threads(int threads);
 
 /// Human-readable name of an ordering ("amd", "metis", ...), for logs and JSON.
 const char* to_string(FillOrdering ordering);

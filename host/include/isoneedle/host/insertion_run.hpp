@@ -52,7 +52,8 @@ std::filesystem::path output_path_inside(const std::filesystem::path& root, cons
 /// Runs `simulation` for the duration and writes into `out_dir`:
 /// steps.csv (time_s, tip_x_m, tip_y_m, tip_z_m, distance_mm, angle_rad, mean_von_mises_Pa,
 /// constraints, solver_iterations, solver_status, contact_force_N, free_motion_ms, collision_ms, compliance_ms,
-/// solve_ms, correction_ms, total_ms), summary.json, vtu/*.pvd when frames are on.
+/// solve_ms, correction_ms, total_ms, inverse_ms, command_dx_m … command_rz_rad, command_saturated,
+/// factor_age, cg_iterations), summary.json, vtu/*.pvd when frames are on.
 /// The step count is checked first (run_step_count), and a summary.json left in `out_dir` by an
 /// earlier run is removed. steps.csv is checked after every row and after it is closed;
 /// summary.json is written last, atomically (summary.json.tmp, flushed, closed, renamed): it exists

@@ -7,7 +7,7 @@
 //              [--cg-tolerance T] [--assembly-threads N] [--out FILE.json]
 //
 // Per scenario and configuration: p50 / p99 / max over the last `end-steps` steps (the end of
-// insertion, paper Table I) of the step and of each phase; the mean and max CG iterations and
+// insertion, paper Table I) of the step and of each phase; the median and max CG iterations and
 // factor age there; degraded steps over the whole run; and the accuracy of the configuration
 // against `sync` on the same backend: the largest difference of the tip–target distance and of the
 // tip position over all steps. --idle-ms sleeps that long between steps (a 50 Hz loop leaves the
@@ -29,6 +29,7 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "bench_support.hpp"
@@ -121,8 +122,7 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
   if (o.solve == "direct") scenario.factor_update.solve = host::StaleSolve::direct;
   else if (o.solve == "cg") scenario.factor_update.solve = host::StaleSolve::cg;
   else if (!o.solve.empty()) throw InputError("--solve", "expected direct or cg, got '" + o.solve + "'");
-  const double duration = o.duration > 0 ? o.duration : scenario.duration;
-  const int steps = static_cast<int>(std::lround(duration / scenario.integration.time_step));
+  const int steps = host::run_step_count(scenario, o.duration, "--duration");
   host::BackendSet backends(backend);
   host::InsertionSimulation sim(scenario, backends.factory());
   Run run;
@@ -172,7 +172,7 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
                   {"inverse", spread(inverse)},
                   {"solve", spread(solve)},
                   {"correction", spread(correction)}}},
-                {"cg_iterations", {{"mean", percentile(cg, 0.5)}, {"max", percentile(cg, 1.0)}}},
+                {"cg_iterations", {{"p50", percentile(cg, 0.5)}, {"max", percentile(cg, 1.0)}}},
                 {"factor_age", {{"p50", percentile(age, 0.5)}, {"max", percentile(age, 1.0)}}},
                 {"degraded_steps", degraded},
                 {"final_distance_mm", 1e3 * last.tip_target_distance}};
@@ -226,7 +226,7 @@ int run(const Options& o) {
             j["end_constraints"].get<long>(), j["step_ms"]["p50"].get<double>(), j["step_ms"]["p99"].get<double>(),
             j["step_ms"]["max"].get<double>(), j["phases_ms"]["free_motion"]["p50"].get<double>(),
             j["phases_ms"]["compliance"]["p50"].get<double>(), j["phases_ms"]["inverse"]["p50"].get<double>(),
-            j["cg_iterations"]["mean"].get<double>(), j["factor_age"]["max"].get<double>(), j["degraded_steps"].get<int>(),
+            j["cg_iterations"]["p50"].get<double>(), j["factor_age"]["max"].get<double>(), j["degraded_steps"].get<int>(),
             sync_p50 / j["step_ms"]["p50"].get<double>(), 1e3 * d_tip));
         out["cases"].push_back(r.result);
       }

@@ -1,5 +1,7 @@
 #include "isoneedle/gpu/vulkan_bandwidth.hpp"
 
+#include <mutex>
+
 #include <algorithm>
 #include <cstdint>
 
@@ -47,7 +49,10 @@ double measure_copy_bandwidth_gbs(VulkanContext& context, std::size_t bytes, int
     VkSubmitInfo submit{VK_STRUCTURE_TYPE_SUBMIT_INFO};
     submit.commandBufferCount = 1;
     submit.pCommandBuffers = &c;
-    detail::check(vkQueueSubmit(ctx.queue, 1, &submit, f), "vkQueueSubmit");
+    {
+      const std::lock_guard queue_lock(ctx.queue_mutex);
+      detail::check(vkQueueSubmit(ctx.queue, 1, &submit, f), "vkQueueSubmit");
+    }
     const auto timeout = static_cast<std::uint64_t>(std::max<std::int64_t>(ctx.fence_timeout.count(), 0));
     detail::check(vkWaitForFences(device, 1, &f, VK_TRUE, timeout), "vkWaitForFences", "bandwidth probe");
     std::uint64_t t[2] = {};

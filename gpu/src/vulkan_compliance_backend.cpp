@@ -486,7 +486,11 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   submit.commandBufferCount = 1;
   submit.pCommandBuffers = &c;
   // Host writes to the mapped (coherent) inputs are made visible by the submission itself.
-  const VkResult sr = vkQueueSubmit(ctx->queue, 1, &submit, f);
+  VkResult sr = VK_SUCCESS;
+  {
+    const std::lock_guard queue_lock(ctx->queue_mutex);
+    sr = vkQueueSubmit(ctx->queue, 1, &submit, f);
+  }
   if (sr == VK_ERROR_DEVICE_LOST) lost = true;
   detail::check(sr, "vkQueueSubmit");
   in_flight = true;

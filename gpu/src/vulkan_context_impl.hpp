@@ -31,6 +31,9 @@ struct VulkanContext::Impl {
   detail::UniqueDevice device;
   std::uint32_t queue_family = 0;
   VkQueue queue = VK_NULL_HANDLE;
+  /// vkQueueSubmit needs the queue externally synchronized: backends of one context may submit
+  /// from several threads (e.g. the runs of a study sharing the process's context).
+  std::mutex queue_mutex;
   std::uint32_t timestamp_valid_bits = 0;
   VkPhysicalDeviceLimits limits{};
   std::chrono::nanoseconds fence_timeout{std::chrono::seconds(5)};

@@ -1,6 +1,7 @@
 #include "isoneedle/host/backend_factory.hpp"
 
 #include <chrono>
+#include <mutex>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/checked_compliance_backend.hpp"
@@ -32,6 +33,21 @@ bool vulkan_available(std::string* reason) {
 }
 
 namespace {
+
+#ifdef ISONEEDLE_HAVE_GPU
+/// One Vulkan context (instance, device, queue) per process, shared by every backend made here
+/// while any of them lives: a scene's objects, a study's runs. Backends keep their own pipelines,
+/// buffers and command buffers; submissions to the shared queue are serialized by the context.
+std::shared_ptr<gpu::VulkanContext> shared_vulkan_context() {
+  static std::mutex mutex;
+  static std::weak_ptr<gpu::VulkanContext> shared;
+  const std::lock_guard lock(mutex);
+  if (auto context = shared.lock()) return context;
+  auto context = std::make_shared<gpu::VulkanContext>();
+  shared = context;
+  return context;
+}
+#endif
 
 /// `auto` on a machine with a device: each object's first steps are computed by both the CPU
 /// reference and the Vulkan backend (with its fallback), timed on this machine, and the faster is
@@ -101,7 +117,7 @@ std::unique_ptr<ComplianceBackend> make_compliance_backend(const std::string& ki
     throw InputError("--backend", "unknown backend '" + kind + "'; expected one of cpu, vulkan, auto, checked");
   if (!gpu) throw InputError("--backend", kind + " needs a Vulkan device: " + reason);
 #ifdef ISONEEDLE_HAVE_GPU
-  auto vulkan = std::make_unique<gpu::VulkanComplianceBackend>();
+  auto vulkan = std::make_unique<gpu::VulkanComplianceBackend>(shared_vulkan_context());
   if (kind == "checked")
     return std::make_unique<CheckedComplianceBackend>(std::move(vulkan), std::make_unique<CpuComplianceBackend>());
   return std::make_unique<FallbackComplianceBackend>(std::move(vulkan), std::make_unique<CpuComplianceBackend>());
@@ -110,7 +126,10 @@ std::unique_ptr<ComplianceBackend> make_compliance_backend(const std::string& ki
 #endif
 }
 
-BackendSet::BackendSet(std::string kind) : m_kind(std::move(kind)) { make_compliance_backend(m_kind); }
+// The probe backend is kept: it checks the kind now and keeps the process's shared Vulkan context
+// alive for the backends the factory will make.
+BackendSet::BackendSet(std::string kind) : m_kind(std::move(kind)), m_probe(make_compliance_backend(m_kind)) {}
+BackendSet::~BackendSet() = default;
 
 std::function<std::unique_ptr<ComplianceBackend>(const std::string&)> BackendSet::factory() {
   return [this](const std::string& object) {

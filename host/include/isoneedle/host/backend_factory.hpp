@@ -31,6 +31,9 @@ class BackendSet {
 public:
   /// Checks `kind` now (InputError for an unknown name or a missing device, before any mesh loads).
   explicit BackendSet(std::string kind);
+  ~BackendSet();
+  BackendSet(const BackendSet&) = delete;
+  BackendSet& operator=(const BackendSet&) = delete;
   const std::string& kind() const { return m_kind; }
 
   /// A factory for InsertionSimulation (same signature as ComplianceBackendFactory). The simulation
@@ -47,6 +50,7 @@ public:
 
 private:
   std::string m_kind;
+  std::unique_ptr<ComplianceBackend> m_probe;
   std::vector<std::pair<std::string, ComplianceBackend*>> m_made;
 };
 

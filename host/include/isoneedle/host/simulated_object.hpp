@@ -39,7 +39,8 @@ public:
   const std::vector<std::unique_ptr<ForceField>>& force_fields() const { return m_force_fields; }
 
   /// Assembles A and b at the current state, factorizes A and solves dx_free = A⁻¹ b (`async`:
-  /// the factor due by the schedule, CG on this A; see factor_update_report()).
+  /// solves with the factor the schedule makes current, FactorUpdateOptions::solve; see
+  /// factor_update_report()).
   /// `external_force`: `#dofs` (N, N·m) or empty. Throws NumericalError if A is not SPD.
   void compute_free_motion(const Eigen::Ref<const VectorX>& external_force = VectorX());
   /// Adds `delta` (`#dofs`) to dx_free: a change of prescribed increments within the step, whose

@@ -1,8 +1,10 @@
 // `isoneedle mesh info|make|box|skin|convert`: inspect, generate and convert meshes.
 #include <fmt/format.h>
+#include <signal.h>
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <numeric>
@@ -155,6 +157,54 @@ void print_info(const nlohmann::json& j) {
   for (const auto& p : problems) std::cout << "  problem: " << p << '\n';
 }
 
+/// While alive (around make_tetrahedral_mesh), SIGINT, SIGTERM and SIGHUP only set the stop flag
+/// that TetMeshOptions::stop points to: the library then kills gmsh, removes its work folder and
+/// throws. On destruction the previous handlers come back and a caught signal is raised again, so
+/// the process still ends by that signal (exit status 128 + n for the shell), with nothing left
+/// behind. A signal ignored when this starts (e.g. SIGHUP under nohup) stays ignored.
+class StopOnSignals {
+public:
+  StopOnSignals() {
+    static_assert(std::atomic<bool>::is_always_lock_free, "the stop flag is set from a signal handler");
+    s_stop.store(false);
+    s_signal = 0;
+    struct sigaction action {};
+    action.sa_handler = &StopOnSignals::handle;
+    sigemptyset(&action.sa_mask);
+    for (std::size_t i = 0; i < k_signals.size(); ++i) {
+      struct sigaction old {};
+      sigaction(k_signals[i], nullptr, &old);
+      m_installed[i] = old.sa_handler != SIG_IGN && sigaction(k_signals[i], &action, &m_old[i]) == 0;
+    }
+  }
+  ~StopOnSignals() {
+    for (std::size_t i = 0; i < k_signals.size(); ++i)
+      if (m_installed[i]) sigaction(k_signals[i], &m_old[i], nullptr);
+    if (s_signal != 0) ::raise(s_signal);
+  }
+  StopOnSignals(const StopOnSignals&) = delete;
+  StopOnSignals& operator=(const StopOnSignals&) = delete;
+  static const std::atomic<bool>* flag() { return &s_stop; }
+
+private:
+  static void handle(int signal) {
+    s_signal = signal;
+    s_stop.store(true);
+  }
+  static constexpr std::array<int, 3> k_signals{SIGINT, SIGTERM, SIGHUP};
+  static inline std::atomic<bool> s_stop{false};
+  static inline volatile sig_atomic_t s_signal = 0;
+  std::array<struct sigaction, 3> m_old{};
+  std::array<bool, 3> m_installed{};
+};
+
+/// make_tetrahedral_mesh with SIGINT, SIGTERM and SIGHUP turned into its stop request.
+Mesh make_tetrahedral_mesh_interruptibly(const Mesh& surface, host::TetMeshOptions options, host::TetMeshReport& report) {
+  const StopOnSignals signals;
+  options.stop = StopOnSignals::flag();
+  return host::make_tetrahedral_mesh(surface, options, &report);
+}
+
 Vec3 parse_vec3(const std::vector<double>& v, const char* option) {
   if (v.size() != 3) throw InputError(option, fmt::format("expected three numbers x,y,z, got {}", v.size()));
   return {v[0], v[1], v[2]};
@@ -228,7 +278,7 @@ void add_mesh_commands(CLI::App& app) {
     host::check_tet_mesh_options(make_args->options);  // before reading the surface
     const Mesh surface = host::read_mesh(make_args->input);
     host::TetMeshReport report;
-    const Mesh result = host::make_tetrahedral_mesh(surface, make_args->options, &report);
+    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, make_args->options, report);
     host::write_mesh(make_args->out, result, make_args->binary);
     std::cout << fmt::format("{} -> {}\n", make_args->input, make_args->out);
     print_make_report(report, result, make_args->vertices, make_args->unit);
@@ -252,7 +302,9 @@ void add_mesh_commands(CLI::App& app) {
   box->add_option("--unit", box_args->unit, "unit of lo/hi, for the report only");
   box->add_option("--seed", box_args->options.seed, "gmsh Mesh.RandomSeed");
   box->add_option("--tolerance", box_args->options.tolerance, "relative tolerance on the vertex count, in (0, 1) (default 0.05)");
+  box->add_option("--gmsh", box_args->options.gmsh, "gmsh executable (default: gmsh on PATH)");
   box->add_flag("--binary", box_args->binary, "write MSH 2.2 binary");
+  box->add_flag("--keep-temp", box_args->options.keep_temporary, "keep gmsh's work directory (surface.stl, .geo, logs)");
   box->callback([box_args] {
     check_unit(box_args->unit);
     if (box_args->vertices < 10) throw InputError("--vertices", "expected at least 10 vertices");
@@ -260,10 +312,11 @@ void add_mesh_commands(CLI::App& app) {
     host::check_tet_mesh_options(box_args->options);
     const Mesh surface = host::box_surface(parse_vec3(box_args->lo, "--lo"), parse_vec3(box_args->hi, "--hi"));
     host::TetMeshReport report;
-    const Mesh result = host::make_tetrahedral_mesh(surface, box_args->options, &report);
+    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, box_args->options, report);
     host::write_mesh(box_args->out, result, box_args->binary);
     std::cout << fmt::format("box -> {}\n", box_args->out);
     print_make_report(report, result, box_args->vertices, box_args->unit);
+    if (box_args->options.keep_temporary) std::cout << "  gmsh files kept in " << report.work_dir.string() << '\n';
   });
 
   // --- skin ---

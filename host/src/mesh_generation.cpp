@@ -2,21 +2,29 @@
 // (see mesh_generation.hpp).
 #include "isoneedle/host/mesh_generation.hpp"
 
+#include <fcntl.h>
 #include <fmt/format.h>
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <cerrno>
+#include <chrono>
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <fstream>
 #include <limits>
 #include <map>
 #include <random>
 #include <sstream>
 #include <system_error>
+#include <thread>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
@@ -32,17 +40,6 @@ double bounding_diagonal(const Positions& v) {
   return (v.colwise().maxCoeff() - v.colwise().minCoeff()).norm();
 }
 
-std::string shell_quote(const std::string& s) {
-  std::string r = "'";
-  for (char c : s) {
-    if (c == '\'')
-      r += "'\\''";
-    else
-      r += c;
-  }
-  return r + "'";
-}
-
 /// A fresh directory under the system temp dir, unique per process and call.
 std::filesystem::path make_work_dir() {
   static std::atomic<unsigned> counter{0};
@@ -54,6 +51,192 @@ std::filesystem::path make_work_dir() {
     if (std::filesystem::create_directory(dir, ec)) return dir;
   }
   throw Error("cannot create a temporary directory for gmsh under " + std::filesystem::temp_directory_path().string());
+}
+
+/// The work folder of make_tetrahedral_mesh: removed when this object goes, on every exit path
+/// (return or exception), unless kept (--keep-temp). A process killed by a signal runs no
+/// destructor: the CLI turns SIGINT, SIGTERM and SIGHUP into TetMeshOptions::stop for that.
+class WorkFolder {
+public:
+  WorkFolder(std::filesystem::path dir, bool keep) : m_dir(std::move(dir)), m_keep(keep) {}
+  ~WorkFolder() {
+    std::error_code ec;
+    if (!m_keep) std::filesystem::remove_all(m_dir, ec);
+  }
+  WorkFolder(const WorkFolder&) = delete;
+  WorkFolder& operator=(const WorkFolder&) = delete;
+  const std::filesystem::path& path() const { return m_dir; }
+
+private:
+  std::filesystem::path m_dir;
+  bool m_keep;
+};
+
+/// The file execv would run for `program`: itself when it contains a '/', else the first
+/// executable regular file `dir/program` along PATH (an empty entry is the working directory;
+/// no PATH: /usr/local/bin:/usr/bin:/bin). Empty when there is none. Resolved before fork, so
+/// the child only calls async-signal-safe functions.
+std::string find_executable(const std::string& program) {
+  if (program.empty()) return {};
+  if (program.find('/') != std::string::npos) return program;
+  const char* env = std::getenv("PATH");
+  const std::string path = env != nullptr ? env : "/usr/local/bin:/usr/bin:/bin";
+  std::size_t begin = 0;
+  for (;;) {
+    const std::size_t end = path.find(':', begin);
+    const std::string dir = path.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
+    const std::string candidate = (dir.empty() ? std::string(".") : dir) + "/" + program;
+    struct stat info {};
+    if (::stat(candidate.c_str(), &info) == 0 && S_ISREG(info.st_mode) && ::access(candidate.c_str(), X_OK) == 0)
+      return candidate;
+    if (end == std::string::npos) return {};
+    begin = end + 1;
+  }
+}
+
+/// A file descriptor (close-on-exec, >= 3 so that it never is the child's stdin/stdout/stderr),
+/// closed when this object goes.
+class Descriptor {
+public:
+  explicit Descriptor(int fd) : m_fd(fd) {
+    if (m_fd >= 0 && m_fd < 3) {
+      const int moved = ::fcntl(m_fd, F_DUPFD_CLOEXEC, 3);
+      ::close(m_fd);
+      m_fd = moved;
+    }
+  }
+  ~Descriptor() { reset(); }
+  Descriptor(const Descriptor&) = delete;
+  Descriptor& operator=(const Descriptor&) = delete;
+  int get() const { return m_fd; }
+  void reset() {
+    if (m_fd >= 0) ::close(m_fd);
+    m_fd = -1;
+  }
+
+private:
+  int m_fd;
+};
+
+/// A running child process: killed (SIGKILL) and reaped when this object goes before the child
+/// was waited for, so no exit path of the parent leaves it running.
+class ChildProcess {
+public:
+  explicit ChildProcess(pid_t pid) : m_pid(pid) {}
+  ~ChildProcess() { kill_and_reap(); }
+  ChildProcess(const ChildProcess&) = delete;
+  ChildProcess& operator=(const ChildProcess&) = delete;
+  pid_t pid() const { return m_pid; }
+  /// Non-blocking waitpid: true (and `status`) once the child has ended and was reaped.
+  bool try_wait(int& status) {
+    for (;;) {
+      const pid_t r = ::waitpid(m_pid, &status, WNOHANG);
+      if (r == m_pid) {
+        m_pid = -1;
+        return true;
+      }
+      if (r == 0) return false;
+      if (errno == EINTR) continue;
+      const int error = errno;
+      m_pid = -1;  // not our child any more (e.g. SIGCHLD ignored): nothing to reap
+      throw Error(fmt::format("waiting for gmsh failed: {}", std::strerror(error)));
+    }
+  }
+  void kill_and_reap() noexcept {
+    if (m_pid <= 0) return;
+    ::kill(m_pid, SIGKILL);
+    int status = 0;
+    while (::waitpid(m_pid, &status, 0) < 0 && errno == EINTR) {
+    }
+    m_pid = -1;
+  }
+
+private:
+  pid_t m_pid;
+};
+
+/// How a child ended: exit status, killed by a signal, or killed here after the time limit.
+struct ChildEnd {
+  enum class Kind { exited, signaled, timed_out } kind = Kind::exited;
+  int value = 0;  ///< the exit status or the signal number
+};
+
+/// Runs `args` (args[0] the program, found as find_executable does) with stdin from /dev/null and
+/// stdout and stderr into `log`, and waits at most `timeout_s` seconds (then SIGKILL). The child
+/// dies with the parent: fork, then in the child prctl(PR_SET_PDEATHSIG, SIGKILL) before exec (the
+/// kernel kills it when the forking thread ends, including when the process is killed by a
+/// signal); on any exception here, and on a stop request, it is killed and reaped. Throws Error
+/// when the program cannot be started and on a stop request.
+ChildEnd run_child(const std::vector<std::string>& args, const std::filesystem::path& log, int timeout_s,
+                   const std::atomic<bool>* stop) {
+  const std::string& program = args.front();
+  const std::string executable = find_executable(program);
+  if (executable.empty())
+    throw Error(fmt::format("cannot run gmsh ('{}': not found on PATH): install Debian's gmsh package", program));
+  std::vector<std::string> arg_copy = args;
+  std::vector<char*> argv;
+  for (std::string& a : arg_copy) argv.push_back(a.data());
+  argv.push_back(nullptr);
+
+  const Descriptor in(::open("/dev/null", O_RDONLY | O_CLOEXEC));
+  const Descriptor out(::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644));
+  if (in.get() < 0 || out.get() < 0)
+    throw Error(fmt::format("cannot open {} for gmsh: {}", in.get() < 0 ? "/dev/null" : log.string(), std::strerror(errno)));
+  int exec_error_pipe[2];
+  if (::pipe2(exec_error_pipe, O_CLOEXEC) != 0) throw Error(fmt::format("cannot start gmsh: pipe: {}", std::strerror(errno)));
+  Descriptor error_read(exec_error_pipe[0]);
+  Descriptor error_write(exec_error_pipe[1]);
+
+  const pid_t parent = ::getpid();
+  const pid_t pid = ::fork();
+  if (pid < 0) throw Error(fmt::format("cannot start gmsh: fork: {}", std::strerror(errno)));
+  if (pid == 0) {
+    // The child: async-signal-safe calls only (the parent may have other threads).
+    int error = 0;
+    if (::prctl(PR_SET_PDEATHSIG, SIGKILL) != 0) error = errno;
+    if (error == 0 && ::getppid() != parent) ::_exit(127);  // the parent is already gone
+    sigset_t none;
+    sigemptyset(&none);
+    sigprocmask(SIG_SETMASK, &none, nullptr);  // the forking thread's blocked signals
+    if (error == 0 && (::dup2(in.get(), 0) < 0 || ::dup2(out.get(), 1) < 0 || ::dup2(out.get(), 2) < 0)) error = errno;
+    if (error == 0) {
+      ::execv(executable.c_str(), argv.data());
+      error = errno;
+    }
+    [[maybe_unused]] const ssize_t n = ::write(error_write.get(), &error, sizeof error);
+    ::_exit(127);
+  }
+  ChildProcess child(pid);
+  error_write.reset();
+  int exec_error = 0;
+  ssize_t n;
+  while ((n = ::read(error_read.get(), &exec_error, sizeof exec_error)) < 0 && errno == EINTR) {
+  }
+  if (n == static_cast<ssize_t>(sizeof exec_error)) {
+    child.kill_and_reap();
+    throw Error(fmt::format("cannot run gmsh ('{}': {}): install Debian's gmsh package", program, std::strerror(exec_error)));
+  }
+
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(timeout_s);
+  auto pause = std::chrono::microseconds(500);
+  for (;;) {
+    int status = 0;
+    if (child.try_wait(status)) {
+      if (stop != nullptr && stop->load()) throw Error("mesh generation interrupted (stop requested): gmsh stopped");
+      if (WIFSIGNALED(status)) return {ChildEnd::Kind::signaled, WTERMSIG(status)};
+      return {ChildEnd::Kind::exited, WIFEXITED(status) ? WEXITSTATUS(status) : -1};
+    }
+    if (stop != nullptr && stop->load()) {
+      child.kill_and_reap();
+      throw Error("mesh generation interrupted (stop requested): gmsh stopped");
+    }
+    if (std::chrono::steady_clock::now() >= deadline) {
+      child.kill_and_reap();
+      return {ChildEnd::Kind::timed_out, SIGKILL};
+    }
+    std::this_thread::sleep_for(pause);
+    pause = std::min(2 * pause, std::chrono::microseconds(20'000));
+  }
 }
 
 std::string read_text(const std::filesystem::path& p) {
@@ -259,18 +442,19 @@ Mesh run_gmsh(const std::filesystem::path& dir, const TetMeshOptions& options, d
     if (options.seed != 0) g << fmt::format("Mesh.RandomSeed = {};\n", options.seed);
     if (!g) throw Error("cannot write " + geo.string());
   }
-  const std::string command =
-      fmt::format("timeout {} {} {} -3 -nt 1 -format msh22 -o {} > {} 2>&1", options.run_timeout_s,
-                  shell_quote(options.gmsh), shell_quote(geo.string()), shell_quote(msh.string()), shell_quote(log.string()));
-  const int status = std::system(command.c_str());
-  const int code = status == -1 ? -1 : (WIFEXITED(status) ? WEXITSTATUS(status) : 128);
-  if (code == 127 || code == 126 || code == -1)
-    throw Error(fmt::format("cannot run gmsh ('{}', exit code {}): install Debian's gmsh package", options.gmsh, code));
-  if (code == 124) {
-    run.error = fmt::format("gmsh ran longer than {} s", options.run_timeout_s);
+  const ChildEnd end = run_child({options.gmsh, geo.string(), "-3", "-nt", "1", "-format", "msh22", "-o", msh.string()},
+                                 log, options.run_timeout_s, options.stop);
+  if (end.kind == ChildEnd::Kind::timed_out) {
+    run.error = fmt::format("gmsh ran longer than {} s (killed)", options.run_timeout_s);
     return {};
   }
-  if (code != 0 || !std::filesystem::exists(msh)) {
+  if (end.kind == ChildEnd::Kind::signaled) {
+    run.error = fmt::format("gmsh was killed by signal {} ({}): {}", end.value, strsignal(end.value), gmsh_errors(read_text(log)));
+    return {};
+  }
+  if (end.value == 127 || end.value == 126)  // e.g. a wrapper script whose interpreter or command is missing
+    throw Error(fmt::format("cannot run gmsh ('{}', exit code {}): install Debian's gmsh package", options.gmsh, end.value));
+  if (end.value != 0 || !std::filesystem::exists(msh)) {
     run.error = gmsh_errors(read_text(log));
     return {};
   }
@@ -323,15 +507,8 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
   check_tet_mesh_options(options);
   TetMeshReport r;
   Mesh clean = clean_closed_surface(surface, &r.cleaning);
-  r.work_dir = make_work_dir();
-  struct Cleanup {
-    std::filesystem::path dir;  // a copy: r is moved into *report before this runs
-    bool keep;
-    ~Cleanup() {
-      std::error_code ec;
-      if (!keep) std::filesystem::remove_all(dir, ec);
-    }
-  } cleanup{r.work_dir, options.keep_temporary};
+  const WorkFolder work(make_work_dir(), options.keep_temporary);  // removed on every exit path unless kept
+  r.work_dir = work.path();
   write_stl_ascii(r.work_dir / "surface.stl", clean);
 
   const double n_target = static_cast<double>(options.target_vertices);
@@ -343,6 +520,7 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
   const GmshRun* previous_ok = nullptr;
   r.runs.reserve(static_cast<std::size_t>(options.max_runs));
   for (int k = 0; k < options.max_runs; ++k) {
+    if (options.stop != nullptr && options.stop->load()) throw Error("mesh generation interrupted (stop requested)");
     r.runs.emplace_back();
     GmshRun& run = r.runs.back();
     Index reoriented = 0;
@@ -387,6 +565,7 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
   if (best.tetrahedra.rows() == 0) {
     std::string errors;
     for (const auto& run : r.runs) errors += fmt::format("\n  size {:.6g}: {}", run.mesh_size, run.error);
+    if (options.keep_temporary) errors += fmt::format("\n  gmsh files kept in {}", r.work_dir.string());
     throw Error(fmt::format("gmsh produced no usable mesh of {} in {} runs:{}", surface.source, r.runs.size(), errors));
   }
   r.within_tolerance = best_error <= options.tolerance;

@@ -6,13 +6,12 @@
 #include <fmt/format.h>
 
 #include <cmath>
-#include <fstream>
 #include <limits>
 #include <set>
-#include <sstream>
 #include <string_view>
 #include <unordered_map>
 
+#include "input_file.hpp"
 #include "isoneedle/core/error.hpp"
 #include "json_reader.hpp"
 
@@ -52,7 +51,11 @@ MeshPlacement read_mesh(const Reader& r, const Json& j, const std::string& path)
   if (resolved.is_relative()) resolved = r.base_dir() / resolved;
   resolved = std::filesystem::absolute(resolved).lexically_normal();
   std::error_code ec;
-  if (!std::filesystem::is_regular_file(resolved, ec)) r.fail(s.path("file"), "mesh file not found: " + resolved.string());
+  const std::filesystem::file_status status = std::filesystem::status(resolved, ec);
+  if (status.type() == std::filesystem::file_type::not_found) r.fail(s.path("file"), "mesh file not found: " + resolved.string());
+  if (ec) r.fail(s.path("file"), "cannot access the mesh file " + resolved.string() + ": " + ec.message());
+  if (status.type() != std::filesystem::file_type::regular)
+    r.fail(s.path("file"), "mesh file is not a regular file (" + detail::describe_file_type(status.type()) + "): " + resolved.string());
   mesh.file = resolved;
 
   const std::string unit = r.string(s.required("unit", "one of m, cm, mm"), s.path("unit"), false);
@@ -393,13 +396,10 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
 }
 
 Scenario load_scenario(const std::filesystem::path& file) {
-  std::ifstream in(file, std::ios::binary);
-  if (!in) throw InputError(file.string(), "cannot open scenario file");
-  std::ostringstream buffer;
-  buffer << in.rdbuf();
-  if (in.bad()) throw InputError(file.string(), "cannot read scenario file");
+  // A regular file of at most max_scenario_file_bytes (ISONEEDLE_MAX_INPUT_BYTES), checked before it is opened.
+  const std::string text = detail::read_input_file(file, "scenario file", max_scenario_file_bytes);
   const std::filesystem::path absolute = std::filesystem::absolute(file).lexically_normal();
-  Scenario scenario = parse_scenario(buffer.str(), absolute.filename().string(), absolute.parent_path());
+  Scenario scenario = parse_scenario(text, absolute.filename().string(), absolute.parent_path());
   scenario.source = absolute;
   return scenario;
 }

@@ -2,14 +2,20 @@
 // for bad input, exit 0 and the result files for a short valid run. ISONEEDLE_CLI is the path of
 // the built executable (tests/CMakeLists.txt: $<TARGET_FILE:isoneedle>).
 #include <gtest/gtest.h>
+#include <signal.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <array>
+#include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <thread>
+#include <vector>
 
 namespace {
 
@@ -151,6 +157,64 @@ TEST(Cli, RunThatCannotWriteItsResultsFails) {
   EXPECT_NE(r.output.find((out / "steps.csv").string()), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("results written"), std::string::npos) << r.output;
   EXPECT_FALSE(fs::exists(out / "summary.json"));
+}
+
+TEST(Cli, SpecialFileAsInputExitsTwoNamingIt) {
+  const fs::path dir = scratch("special");
+  fs::create_directories(dir / "folder.msh");
+  const Result mesh = run_cli("mesh info " + quoted((dir / "folder.msh").string()));
+  EXPECT_EQ(mesh.exit_code, 2) << mesh.output;
+  EXPECT_NE(mesh.output.find("isoneedle: error: " + (dir / "folder.msh").string() + ": not a regular file (a directory)"),
+            std::string::npos)
+      << mesh.output;
+  const Result scenario = run_cli("run " + quoted(dir.string()) + " --out " + quoted((dir / "out").string()));
+  EXPECT_EQ(scenario.exit_code, 2) << scenario.output;
+  EXPECT_NE(scenario.output.find("not a regular file (a directory); expected a scenario file"), std::string::npos) << scenario.output;
+  EXPECT_FALSE(fs::exists(dir / "out"));
+}
+
+// `mesh box` with a stand-in gmsh that sleeps, stopped by SIGTERM: the CLI kills gmsh, removes
+// gmsh's work folder and ends by SIGTERM (what the caller asked for), leaving nothing behind.
+TEST(Cli, MeshBoxStoppedBySigtermLeavesNoGmshAndNoWorkFolder) {
+  const fs::path dir = scratch("mesh_box_sigterm");
+  fs::create_directories(dir / "tmp");
+  const fs::path pid_file = dir / "gmsh.pid";
+  const fs::path gmsh = dir / "gmsh_sleeps";
+  std::ofstream(gmsh) << "#!/bin/sh\necho $$ > '" << pid_file.string() << ".part'\nmv '" << pid_file.string() << ".part' '"
+                      << pid_file.string() << "'\nexec sleep 30\n";
+  fs::permissions(gmsh, fs::perms::owner_all);
+  std::vector<std::string> args{ISONEEDLE_CLI, "mesh", "box", "--lo", "0,0,0", "--hi", "1,1,1", "-n", "100",
+                                "-o", (dir / "box.msh").string(), "--gmsh", gmsh.string()};
+  std::vector<char*> argv;
+  for (std::string& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const pid_t cli = ::fork();
+  ASSERT_GE(cli, 0);
+  if (cli == 0) {
+    ::setenv("TMPDIR", (dir / "tmp").c_str(), 1);
+    ::execv(argv[0], argv.data());
+    ::_exit(127);
+  }
+  using Clock = std::chrono::steady_clock;
+  pid_t gmsh_pid = 0;
+  for (const auto deadline = Clock::now() + std::chrono::seconds(20); gmsh_pid == 0 && Clock::now() < deadline;) {
+    std::ifstream in(pid_file);
+    long pid = 0;
+    if (in >> pid) gmsh_pid = static_cast<pid_t>(pid);
+    else std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ::kill(cli, SIGTERM);
+  int status = 0;
+  const auto stopped = Clock::now();
+  ASSERT_EQ(::waitpid(cli, &status, 0), cli);
+  EXPECT_LT(std::chrono::duration<double>(Clock::now() - stopped).count(), 2.0);
+  ASSERT_GT(gmsh_pid, 0) << "the stand-in gmsh never started";
+  EXPECT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGTERM) << "status " << status;
+  const bool gmsh_alive = ::kill(gmsh_pid, 0) == 0;
+  EXPECT_FALSE(gmsh_alive) << "gmsh " << gmsh_pid << " outlived the CLI";
+  if (gmsh_alive) ::kill(gmsh_pid, SIGKILL);
+  EXPECT_TRUE(fs::is_empty(dir / "tmp")) << "gmsh's work folder was left in " << (dir / "tmp");
+  EXPECT_FALSE(fs::exists(dir / "box.msh"));
 }
 
 }  // namespace

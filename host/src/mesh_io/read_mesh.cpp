@@ -1,25 +1,17 @@
 // Dispatch of the mesh readers by extension, and loading a file into memory.
 #include <algorithm>
 #include <cctype>
-#include <fstream>
-#include <iterator>
 
+#include "../input_file.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "read_cursor.hpp"
 
 namespace isoneedle::host {
 namespace {
 
-std::string load_file(const std::filesystem::path& file) {
-  std::ifstream in(file, std::ios::binary);
-  if (!in) throw InputError(file.string(), "cannot open the mesh file for reading");
-  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  if (in.bad()) throw InputError(file.string(), "read error");
-  return bytes;
-}
-
 Mesh read_file(const std::filesystem::path& file, MeshFormat format, MeshReadInfo* info) {
-  const std::string bytes = load_file(file);
+  // A regular file of at most max_mesh_file_bytes (ISONEEDLE_MAX_INPUT_BYTES), checked before it is opened.
+  const std::string bytes = detail::read_input_file(file, "mesh file", max_mesh_file_bytes);
   return read_mesh_from_memory(bytes, format, file.string(), info);
 }
 

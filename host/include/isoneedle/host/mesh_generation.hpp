@@ -3,6 +3,7 @@
 /// meshing of it with about N vertices by driving the `gmsh` command-line tool (Geuzaine & Remacle
 /// 2009; Debian package gmsh, run as a subprocess, not linked), a box (gel phantom) and a skin patch
 /// draped over an organ. Everything stays in file units (the unit of the input surface).
+#include <atomic>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -47,9 +48,14 @@ struct TetMeshOptions {
   double feature_angle_deg = 40.0;   ///< ClassifySurfaces angle: dihedral angles above it stay sharp edges; [0, 180]
   double initial_size = 0.0;         ///< first mesh size tried, finite; 0 = (2 V / N)^(1/3)
   int seed = 0;                      ///< Mesh.RandomSeed given to gmsh (0 = gmsh's default)
-  std::string gmsh = "gmsh";         ///< the executable (PATH lookup by the shell)
-  int run_timeout_s = 600;           ///< per gmsh run (coreutils timeout), >= 1
-  bool keep_temporary = false;       ///< keep the work directory (surface.stl, mesh.geo, logs)
+  std::string gmsh = "gmsh";         ///< the executable (a path, or a name looked up in PATH as execvp does; no shell)
+  int run_timeout_s = 600;           ///< per gmsh run, >= 1; a run still going then is killed (SIGKILL) and counts as failed
+  bool keep_temporary = false;       ///< keep the work directory (surface.stl, mesh_NN.geo, gmsh_NN.log); else removed on every exit path
+  /// When set and it becomes true (e.g. from a signal handler: a lock-free atomic store is
+  /// async-signal-safe), the running gmsh is killed and reaped, the work directory removed (unless
+  /// keep_temporary) and make_tetrahedral_mesh throws Error("mesh generation interrupted ...").
+  /// The CLI's `mesh make` and `mesh box` set it on SIGINT, SIGTERM and SIGHUP. Polled every 20 ms.
+  const std::atomic<bool>* stop = nullptr;
 };
 
 /// Throws InputError, naming the CLI option ("--vertices", "--tolerance", "--max-runs",
@@ -85,8 +91,15 @@ struct TetMeshReport {
 /// failed gmsh run counts as "too coarse". Returns the run closest to N (within tolerance unless
 /// report->within_tolerance is false). Result: tetrahedra region 1, boundary triangles (the faces of one tetrahedron only, oriented outward) region 2,
 /// unused vertices removed, every tetrahedron positively oriented.
-/// Throws InputError for a bad surface (see clean_closed_surface), Error when gmsh cannot be run or
-/// no run produced a mesh (the last gmsh errors in the message).
+/// gmsh runs as a child process (fork + execv, no shell; stdin /dev/null, stdout and stderr into
+/// the work directory's gmsh_NN.log) that dies with its parent: the child sets
+/// prctl(PR_SET_PDEATHSIG, SIGKILL) before exec, so the kernel kills it when the calling thread
+/// ends, the process killed by a signal included; on an exception, a time-out or a stop request it
+/// is killed and reaped here. The work directory (a fresh folder isoneedle-gmsh-* under
+/// std::filesystem::temp_directory_path(), i.e. $TMPDIR or /tmp) is removed on every return and
+/// exception unless options.keep_temporary.
+/// Throws InputError for a bad surface (see clean_closed_surface), Error when gmsh cannot be run,
+/// no run produced a mesh (the last gmsh errors in the message) or options.stop was set.
 Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, TetMeshReport* report = nullptr);
 
 /// Closed triangle surface of the axis-aligned box [lo, hi] (8 vertices, 12 outward triangles).

@@ -10,8 +10,12 @@
 /// was expected. Sizes read from a file are bounded by the bytes that remain before anything is
 /// allocated. Each reader checks indices and finiteness (check_mesh_structure); orientation,
 /// quality and closedness are the caller's choice (core/mesh_check.hpp).
+/// The file readers read only regular files (symbolic links followed) of at most
+/// max_mesh_file_bytes: a directory, FIFO, device or socket is rejected from its type before it
+/// is opened (InputError "not a regular file (a FIFO (named pipe)); expected a mesh file").
 /// Supported variants and limitations: docs/mesh_formats.md.
 #include <cstddef>
+#include <cstdint>
 #include <filesystem>
 #include <map>
 #include <string>
@@ -20,6 +24,12 @@
 #include "isoneedle/core/mesh.hpp"
 
 namespace isoneedle::host {
+
+/// The largest mesh file the file readers read: 2 GiB. The environment variable
+/// ISONEEDLE_MAX_INPUT_BYTES (a whole number of bytes >= 1), when set, replaces this limit and
+/// that of scenario files (max_scenario_file_bytes, scenario.hpp). A larger file is an InputError
+/// naming its size, the limit and the variable.
+inline constexpr std::uint64_t max_mesh_file_bytes = std::uint64_t{2} << 30;
 
 /// The file formats the readers understand.
 enum class MeshFormat { msh, vtk, vtu, obj };
@@ -40,8 +50,10 @@ struct MeshReadInfo {
 MeshFormat mesh_format_from_extension(const std::filesystem::path& file);
 
 /// Reads `file`, choosing the reader by extension (mesh_format_from_extension). `info`, when not
-/// null, receives the variant read and the skipped elements. Throws InputError when the file cannot
-/// be opened or is malformed (where() = "file:line" or "file@byte N").
+/// null, receives the variant read and the skipped elements. Throws InputError when the file is not
+/// a regular file, is larger than max_mesh_file_bytes, cannot be opened (where() = the file, the
+/// message with the system's reason, e.g. "Permission denied") or is malformed (where() =
+/// "file:line" or "file@byte N").
 Mesh read_mesh(const std::filesystem::path& file, MeshReadInfo* info = nullptr);
 
 /// Gmsh MSH v1 ($NOD/$ELM, as SOFA ships), v2.2 and v4.1, ASCII and binary (data size 8; the

@@ -2,6 +2,7 @@
 /// The one scenario format (JSON with comments): what a simulation run is made of.
 /// Schema and examples: docs/scenario.md, scenarios/*.jsonc. Lengths are metres unless a field says
 /// otherwise; mesh files carry no unit, each mesh declares one (`unit`: "m", "cm" or "mm").
+#include <cstdint>
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -167,8 +168,16 @@ struct Scenario {
   int assembly_threads = 1;
 };
 
+/// The largest scenario file load_scenario reads: 16 MiB. The environment variable
+/// ISONEEDLE_MAX_INPUT_BYTES (a whole number of bytes >= 1), when set, replaces this limit and that
+/// of mesh files (max_mesh_file_bytes, mesh_reader.hpp).
+inline constexpr std::uint64_t max_scenario_file_bytes = std::uint64_t{16} << 20;
+
 /// Reads and validates a scenario file (JSON; // and /* */ comments allowed). Relative mesh paths
-/// are resolved against the file's folder. Throws InputError whose where() is "file:/json/path"
+/// are resolved against the file's folder (not the working directory), and each must name a
+/// regular file. The file must be a regular file (symbolic links followed) of at most
+/// max_scenario_file_bytes: a directory, FIFO or device is rejected before it is opened, and a file
+/// that cannot be opened gives the system's reason (InputError, where() = the path). Throws InputError whose where() is "file:/json/path"
 /// (e.g. "gel.jsonc:/tissues/0/material/poisson_ratio") and whose message says what was expected;
 /// unknown fields are errors (typos must not be silently ignored); a JSON syntax error names the
 /// line and column.

@@ -1,6 +1,5 @@
 // `isoneedle mesh info|make|box|skin|convert`: inspect, generate and convert meshes.
 #include <fmt/format.h>
-#include <signal.h>
 
 #include <algorithm>
 #include <array>
@@ -12,6 +11,7 @@
 #include <vector>
 
 #include "commands.hpp"
+#include "stop_on_signals.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/core/mesh_check.hpp"
 #include "isoneedle/host/mesh_generation.hpp"
@@ -156,47 +156,6 @@ void print_info(const nlohmann::json& j) {
   if (problems.empty()) std::cout << "  no problems found\n";
   for (const auto& p : problems) std::cout << "  problem: " << p << '\n';
 }
-
-/// While alive (around make_tetrahedral_mesh), SIGINT, SIGTERM and SIGHUP only set the stop flag
-/// that TetMeshOptions::stop points to: the library then kills gmsh, removes its work folder and
-/// throws. On destruction the previous handlers come back and a caught signal is raised again, so
-/// the process still ends by that signal (exit status 128 + n for the shell), with nothing left
-/// behind. A signal ignored when this starts (e.g. SIGHUP under nohup) stays ignored.
-class StopOnSignals {
-public:
-  StopOnSignals() {
-    static_assert(std::atomic<bool>::is_always_lock_free, "the stop flag is set from a signal handler");
-    s_stop.store(false);
-    s_signal = 0;
-    struct sigaction action {};
-    action.sa_handler = &StopOnSignals::handle;
-    sigemptyset(&action.sa_mask);
-    for (std::size_t i = 0; i < k_signals.size(); ++i) {
-      struct sigaction old {};
-      sigaction(k_signals[i], nullptr, &old);
-      m_installed[i] = old.sa_handler != SIG_IGN && sigaction(k_signals[i], &action, &m_old[i]) == 0;
-    }
-  }
-  ~StopOnSignals() {
-    for (std::size_t i = 0; i < k_signals.size(); ++i)
-      if (m_installed[i]) sigaction(k_signals[i], &m_old[i], nullptr);
-    if (s_signal != 0) ::raise(s_signal);
-  }
-  StopOnSignals(const StopOnSignals&) = delete;
-  StopOnSignals& operator=(const StopOnSignals&) = delete;
-  static const std::atomic<bool>* flag() { return &s_stop; }
-
-private:
-  static void handle(int signal) {
-    s_signal = signal;
-    s_stop.store(true);
-  }
-  static constexpr std::array<int, 3> k_signals{SIGINT, SIGTERM, SIGHUP};
-  static inline std::atomic<bool> s_stop{false};
-  static inline volatile sig_atomic_t s_signal = 0;
-  std::array<struct sigaction, 3> m_old{};
-  std::array<bool, 3> m_installed{};
-};
 
 /// make_tetrahedral_mesh with SIGINT, SIGTERM and SIGHUP turned into its stop request.
 Mesh make_tetrahedral_mesh_interruptibly(const Mesh& surface, host::TetMeshOptions options, host::TetMeshReport& report) {

@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "commands.hpp"
+#include "stop_on_signals.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/direct_inverse.hpp"
@@ -88,7 +89,14 @@ void add_run_commands(CLI::App& app) {
     options.write_frames = run->vtu;
     options.duration = run->duration;
     options.on_step = progress;
+    // SIGINT/SIGTERM/SIGHUP end the run after the current step, with its results written; the
+    // process then ends by that signal (exit status 128 + n).
+    const StopOnSignals signals;
+    options.stop = StopOnSignals::flag();
     const nlohmann::json s = host::run_insertion(simulation, options);
+    if (s["status"] == "interrupted")
+      std::fprintf(stderr, "isoneedle: interrupted after %d of %d steps; results so far written to %s\n",
+                   s["steps"].get<int>(), s["planned_steps"].get<int>(), run->out.c_str());
     fmt::print("{}: {} steps on {}; final tip-target distance {:.3f} mm, max {} constraint rows, p50 {:.2f} ms/step\n",
                scenario.name, s["steps"].get<int>(), s["backend"].get<std::string>(),
                s["final"]["distance_mm"].get<double>(), s["max_constraints"].get<int>(),

@@ -137,6 +137,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   double distance_sum = 0;
   int degraded = 0, max_constraints = 0, max_factor_age = 0, factor_degraded = 0;
   long cg_iterations = 0;
+  int done = steps;  // steps made (fewer when stopped)
   for (int k = 0; k < steps; ++k) {
     const StepReport& r = options.step ? options.step() : simulation.step();
     const PhaseTimes& t = r.times;
@@ -173,12 +174,18 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
       }
     }
     if (options.on_step) options.on_step(r, steps);
+    if (options.stop && options.stop->load()) {
+      done = k + 1;
+      break;
+    }
   }
   detail::close_output_file(csv, csv_path);
   const StepReport& last = simulation.last_report();
   nlohmann::json summary = {
       {"scenario", scenario.name},
-      {"steps", steps},
+      {"status", done < steps ? "interrupted" : "complete"},
+      {"steps", done},
+      {"planned_steps", steps},
       {"time_step_s", scenario.integration.time_step},
       {"backend", simulation.backend_name()},
       {"final",
@@ -188,7 +195,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
         {"mean_von_mises_Pa", last.mean_von_mises},
         {"constraints", last.constraint_count},
         {"insertion_depth_mm", 1e3 * last.insertion_depth}}},
-      {"mean_distance_mm", steps ? 1e3 * distance_sum / steps : 0.0},
+      {"mean_distance_mm", done ? 1e3 * distance_sum / done : 0.0},
       {"max_constraints", max_constraints},
       {"degraded_solves", degraded},
       {"step_ms", {{"p50", percentile(totals, 0.5)}, {"p99", percentile(totals, 0.99)}, {"max", percentile(totals, 1.0)}}},

@@ -175,6 +175,43 @@ TEST(Cli, SpecialFileAsInputExitsTwoNamingIt) {
 
 // `mesh box` with a stand-in gmsh that sleeps, stopped by SIGTERM: the CLI kills gmsh, removes
 // gmsh's work folder and ends by SIGTERM (what the caller asked for), leaving nothing behind.
+TEST(Cli, RunStoppedBySigtermWritesItsResultsMarkedInterrupted) {
+  const fs::path dir = scratch("run_sigterm");
+  const fs::path out = dir / "out";
+  const std::string scenario = (fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/minimal.jsonc").string();
+  std::vector<std::string> args{ISONEEDLE_CLI, "run", scenario, "--duration", "20000", "--out", out.string()};
+  std::vector<char*> argv;
+  for (std::string& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const pid_t cli = ::fork();
+  ASSERT_GE(cli, 0);
+  if (cli == 0) {
+    ::execv(argv[0], argv.data());
+    ::_exit(127);
+  }
+  // Wait until the run has made some steps (steps.csv grows), then stop it.
+  using Clock = std::chrono::steady_clock;
+  for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
+    std::error_code ec;
+    if (fs::exists(out / "steps.csv") && fs::file_size(out / "steps.csv", ec) > 4096) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ::kill(cli, SIGTERM);
+  int status = 0;
+  ASSERT_EQ(::waitpid(cli, &status, 0), cli);
+  EXPECT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGTERM) << "status " << status;
+  ASSERT_TRUE(fs::exists(out / "summary.json")) << "the interrupted run left no summary";
+  const nlohmann::json summary = nlohmann::json::parse(std::ifstream(out / "summary.json"));
+  EXPECT_EQ(summary["status"], "interrupted");
+  const int steps = summary["steps"].get<int>();
+  EXPECT_GT(steps, 0);
+  EXPECT_LT(steps, summary["planned_steps"].get<int>());
+  std::ifstream csv(out / "steps.csv");
+  int lines = 0;
+  for (std::string line; std::getline(csv, line);) ++lines;
+  EXPECT_EQ(lines, steps + 1) << "steps.csv (header + one line per step) and summary.json disagree";
+}
+
 TEST(Cli, MeshBoxStoppedBySigtermLeavesNoGmshAndNoWorkFolder) {
   const fs::path dir = scratch("mesh_box_sigterm");
   fs::create_directories(dir / "tmp");

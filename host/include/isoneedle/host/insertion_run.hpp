@@ -1,6 +1,7 @@
 #pragma once
 /// Running a scenario to completion with outputs: per-step CSV, summary JSON, VTU/PVD frames,
 /// and the exported matrices of one step.
+#include <atomic>
 #include <filesystem>
 #include <functional>
 #include <string>
@@ -26,6 +27,9 @@ struct RunOptions {
   /// If set, called instead of simulation.step() (e.g. DirectInverseSimulation::step, whose direct
   /// simulation is the `simulation` passed to run_insertion); may be empty.
   std::function<const StepReport&()> step;
+  /// If set and true after a step (e.g. from a signal handler), the run ends there: steps.csv and
+  /// summary.json hold the steps made, with "status": "interrupted" (else "complete").
+  const std::atomic<bool>* stop = nullptr;
 };
 
 /// Most steps of one run (run_step_count): 10 000 000, i.e. 55 h of simulated time at 20 ms per step.

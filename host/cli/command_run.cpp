@@ -53,7 +53,7 @@ void add_run_commands(CLI::App& app) {
       "--duration", run->duration,
       "Simulated time in s, finite and > 0, at least one time step and at most 10000000 steps (default: the scenario's)");
   cmd->add_option("--factor-update", run->factor_update,
-                  "Factor of the tissues and the skin: sync (refactorized in every step) | async (a background worker "
+                  "Factor of the tissues: sync (refactorized in every step) | async (a background worker "
                   "refactorizes, the step uses the newest factor; default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
   cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|reprojection (default: the scenario's)");

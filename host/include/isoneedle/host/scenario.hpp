@@ -158,8 +158,8 @@ struct Scenario {
   /// (needle, tissues, skin) in parallel, at most one per object; 0 = one per hardware thread,
   /// 1 = in order on the stepping thread. The results do not depend on it (bit-identical).
   int free_motion_threads = 0;
-  /// Top-level "factor_update" (default "sync"): how the factor of each tissue and of the skin
-  /// follows A (FactorUpdateOptions; the needle's small factor is always refreshed in the step).
+  /// Top-level "factor_update" (default "sync"): how the factor of each tissue follows A
+  /// (FactorUpdateOptions; the needle's and the skin's factors are always refreshed in the step).
   /// "async" takes the factorization off the step's critical path (docs/factorization.md).
   FactorUpdateOptions factor_update;
   /// Top-level "assembly_threads" (default 1): threads assembling each tissue's element forces and

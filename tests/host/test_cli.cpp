@@ -48,6 +48,22 @@ Result run_cli(const std::string& args) {
   return r;
 }
 
+/// Starts `isoneedle ARGS` as a child process (no shell), with TMPDIR set when `tmpdir` is not
+/// empty; returns its pid (−1 if fork failed), for tests that signal it.
+pid_t spawn_cli(std::vector<std::string> args, const std::string& tmpdir = {}) {
+  args.insert(args.begin(), ISONEEDLE_CLI);
+  std::vector<char*> argv;
+  for (std::string& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    if (!tmpdir.empty()) ::setenv("TMPDIR", tmpdir.c_str(), 1);
+    ::execv(argv[0], argv.data());
+    ::_exit(127);
+  }
+  return pid;
+}
+
 fs::path scratch(const std::string& name) {
   const fs::path dir = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "cli" / name;
   fs::remove_all(dir);
@@ -179,16 +195,8 @@ TEST(Cli, RunStoppedBySigtermWritesItsResultsMarkedInterrupted) {
   const fs::path dir = scratch("run_sigterm");
   const fs::path out = dir / "out";
   const std::string scenario = (fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/minimal.jsonc").string();
-  std::vector<std::string> args{ISONEEDLE_CLI, "run", scenario, "--duration", "20000", "--out", out.string()};
-  std::vector<char*> argv;
-  for (std::string& a : args) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  const pid_t cli = ::fork();
-  ASSERT_GE(cli, 0);
-  if (cli == 0) {
-    ::execv(argv[0], argv.data());
-    ::_exit(127);
-  }
+  const pid_t cli = spawn_cli({"run", scenario, "--duration", "20000", "--out", out.string()});
+  ASSERT_GT(cli, 0);
   // Wait until the run has made some steps (steps.csv grows), then stop it.
   using Clock = std::chrono::steady_clock;
   for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
@@ -220,18 +228,10 @@ TEST(Cli, MeshBoxStoppedBySigtermLeavesNoGmshAndNoWorkFolder) {
   std::ofstream(gmsh) << "#!/bin/sh\necho $$ > '" << pid_file.string() << ".part'\nmv '" << pid_file.string() << ".part' '"
                       << pid_file.string() << "'\nexec sleep 30\n";
   fs::permissions(gmsh, fs::perms::owner_all);
-  std::vector<std::string> args{ISONEEDLE_CLI, "mesh", "box", "--lo", "0,0,0", "--hi", "1,1,1", "-n", "100",
-                                "-o", (dir / "box.msh").string(), "--gmsh", gmsh.string()};
-  std::vector<char*> argv;
-  for (std::string& a : args) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  const pid_t cli = ::fork();
-  ASSERT_GE(cli, 0);
-  if (cli == 0) {
-    ::setenv("TMPDIR", (dir / "tmp").c_str(), 1);
-    ::execv(argv[0], argv.data());
-    ::_exit(127);
-  }
+  const pid_t cli = spawn_cli({"mesh", "box", "--lo", "0,0,0", "--hi", "1,1,1", "-n", "100", "-o", (dir / "box.msh").string(),
+                              "--gmsh", gmsh.string()},
+                             (dir / "tmp").string());
+  ASSERT_GT(cli, 0);
   using Clock = std::chrono::steady_clock;
   pid_t gmsh_pid = 0;
   for (const auto deadline = Clock::now() + std::chrono::seconds(20); gmsh_pid == 0 && Clock::now() < deadline;) {

@@ -386,7 +386,7 @@ PYBIND11_MODULE(isoneedle, m) {
       .def(py::init(&make_control_loop), py::arg("scenario"), py::arg("backend") = "cpu", py::arg("method") = "iso",
            py::arg("deadline_ms") = 20.0, py::arg("workspace_radius") = 0.25, py::arg("workspace_box") = py::none(),
            py::arg("timing_window") = 3000, py::arg("record_system") = false,
-           "scenario: a Scenario or a path. method: iso, virtual, reprojection or none. workspace_radius (m) "
+           "scenario: a Scenario or a path. method: iso, virtual, linearized, reprojection or none. workspace_radius (m) "
            "around the initial EE position; workspace_box: (min, max) world corners, m. record_system: keep the "
            "step's matrices for system() (allocates every update).")
       .def(

@@ -1,6 +1,7 @@
 #include "isoneedle/core/objectives.hpp"
 
 #include <cmath>
+#include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
@@ -302,6 +303,41 @@ VectorX evaluate_linearized(const ObjectiveInputs& at, const ObjectiveInputs& mo
   }
   const VectorX dy = objective_positions(moved, set, segment) - objective_positions(at, set, segment);
   return evaluate_objectives(at, set) + linearized_objective_jacobian(at, set, rcm) * dy;
+}
+
+std::vector<ObjectiveGroup> objective_groups(const ObjectiveSet& set) {
+  std::vector<ObjectiveGroup> groups;
+  const int angle_rows = set.signed_angles ? 2 : 1;
+  if (set.position) groups.insert(groups.end(), 3, ObjectiveGroup::position);
+  if (set.tip_angle) groups.insert(groups.end(), angle_rows, ObjectiveGroup::tip_angle);
+  if (set.base_angle) groups.insert(groups.end(), angle_rows, ObjectiveGroup::base_angle);
+  if (set.rcm) groups.insert(groups.end(), 3, ObjectiveGroup::rcm);
+  return groups;
+}
+
+VirtualObjectiveRows virtual_objective_rows(const ObjectiveInputs& at, const ObjectiveSet& set, Index dofs_per_node) {
+  ISONEEDLE_ASSERT(dofs_per_node >= 3, "virtual_objective_rows: at least 3 DOFs per node");
+  const Index nodes = at.needle_nodes.rows();
+  if (nodes < 2) throw InputError("ObjectiveInputs.needle_nodes", "expected at least 2 needle nodes, got " + std::to_string(nodes));
+  VirtualObjectiveRows rows;
+  rows.value = evaluate_objectives(at, set);
+  const MatrixX J = linearized_objective_jacobian(at, set, RcmLinearization::fixed_parameter);
+  const Index segment = set.rcm ? rcm_projection(at, set).segment : 0;
+  // Needle node of each position block (−1: not a needle node).
+  const Index node_of[objective_block_count] = {nodes - 1, nodes - 2, 0, 1, set.rcm ? segment : -1, set.rcm ? segment + 1 : -1, -1, -1};
+  Triplets t;
+  for (Index b = 0; b < objective_block_count; ++b) {
+    if (node_of[b] < 0) continue;
+    for (Index r = 0; r < J.rows(); ++r)
+      for (int k = 0; k < 3; ++k)
+        if (const double v = J(r, 3 * b + k); v != 0.0)
+          t.emplace_back(static_cast<int>(r), static_cast<int>(dofs_per_node * node_of[b] + k), v);
+  }
+  rows.needle.resize(J.rows(), dofs_per_node * nodes);
+  rows.needle.setFromTriplets(t.begin(), t.end());  // duplicates (one node, two blocks) are summed
+  rows.target = J.middleCols<3>(block_offset(ObjectiveBlock::target));
+  rows.rcm_point = J.middleCols<3>(block_offset(ObjectiveBlock::rcm_point));
+  return rows;
 }
 
 }  // namespace isoneedle

@@ -1,5 +1,5 @@
 // A 50 Hz robot control loop embedding isoneedle's inverse controller (docs/api.md, "Control loop").
-// Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|reprojection]
+// Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|linearized|reprojection]
 //
 // Each 20 ms period: the simulated robot reports its measured end-effector (EE) pose, the solver
 // computes the pose to command (isolated objective constraints, paper Algorithm 1), and the command

@@ -56,7 +56,7 @@ void add_run_commands(CLI::App& app) {
                   "Factor of the tissues: sync (refactorized in every step) | async (a background worker "
                   "refactorizes, the step uses the newest factor; default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
-  cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|reprojection (default: the scenario's)");
+  cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|linearized|reprojection (default: the scenario's)");
   cmd->add_flag("--replica", run->replica,
                 "Run the controller in a replica of the world (direct/inverse simulation, paper §III) instead of inside its step");
   cmd->add_option("--inverse-backend", run->inverse_backend,
@@ -127,7 +127,7 @@ void add_run_commands(CLI::App& app) {
   auto study = std::make_shared<StudyArgs>();
   CLI::App* st = app.add_subcommand("study", "Trials x methods x scenarios, aggregated, with figures (the paper's experiments)");
   st->add_option("scenarios", study->scenarios, "Scenario files")->required();
-  st->add_option("--methods", study->methods, "Comma-separated: iso,virtual,reprojection,none")->capture_default_str();
+  st->add_option("--methods", study->methods, "Comma-separated: iso,virtual,linearized,reprojection,none")->capture_default_str();
   st->add_option("--trials", study->trials, "Trials per scenario and method (respiration phase 2*pi*k/trials)")->capture_default_str();
   CLI::Option* study_duration = st->add_option(
       "--duration", study->duration, "Simulated time in s, finite and > 0, at least one time step of every scenario (default: each scenario's)");

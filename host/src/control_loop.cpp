@@ -102,6 +102,10 @@ void ControlLoop::validate(const Measurement& m) const {
                                                                 format_vec(w.box_max) + "]");
   }
   if (m.target && !m.target->allFinite()) throw InputError("measurement.target", "must be finite (m)");
+  const auto& trajectory = m_simulation->scenario().trajectory;
+  if (m.target && trajectory && (*m.target - trajectory->points.front()).norm() < 1e-6)
+    throw InputError("measurement.target", "must be at least 1e-6 m from the trajectory's entry point " +
+                                               format_vec(trajectory->points.front()) + " (the path runs from it to the target)");
 }
 
 const ControlOutput& ControlLoop::update(const Measurement& m) {

@@ -120,7 +120,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
          "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
          "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated,"
-         "factor_age,cg_iterations\n";
+         "factor_age,cg_iterations,rcm_mm\n";
 
   std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
   std::unique_ptr<VtuSeries> needle_frames, coupling_frames, skin_frames;
@@ -141,12 +141,12 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   for (int k = 0; k < steps; ++k) {
     const StepReport& r = options.step ? options.step() : simulation.step();
     const PhaseTimes& t = r.times;
-    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d},{},{}\n",
+    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d},{},{},{:.6f}\n",
                        r.time, r.tip.x(), r.tip.y(), r.tip.z(), 1e3 * r.tip_target_distance, r.tip_angle,
                        r.mean_von_mises, r.constraint_count, r.solution.iterations, to_string(r.solution.status), r.contact_force,
                        t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total(), t.inverse, r.command[0],
                        r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0,
-                       r.factor_age, r.cg_iterations);
+                       r.factor_age, r.cg_iterations, 1e3 * r.rcm_distance);
     detail::check_output_file(csv, csv_path);  // a full disk stops the run at once, not at its end
     for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e}});
     totals.push_back(t.total());
@@ -192,6 +192,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
        {{"tip_m", {last.tip.x(), last.tip.y(), last.tip.z()}},
         {"distance_mm", 1e3 * last.tip_target_distance},
         {"angle_rad", last.tip_angle},
+        {"rcm_mm", 1e3 * last.rcm_distance},
         {"mean_von_mises_Pa", last.mean_von_mises},
         {"constraints", last.constraint_count},
         {"insertion_depth_mm", 1e3 * last.insertion_depth}}},

@@ -16,6 +16,7 @@
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/core/inverse_step.hpp"
+#include "isoneedle/core/moving_path.hpp"
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/host/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
@@ -56,15 +57,35 @@ void begin_report(StepReport& r) {
   r = std::move(fresh);
 }
 
-/// A point of the trajectory polyline at arc length `s` from its start (clamped), with its tangent.
-std::pair<Vec3, Vec3> trajectory_point(const std::vector<Vec3>& points, double s) {
-  for (std::size_t k = 0; k + 1 < points.size(); ++k) {
-    const Vec3 d = points[k + 1] - points[k];
-    const double len = d.norm();
-    if (s <= len || k + 2 == points.size()) return {points[k] + std::clamp(s / len, 0.0, 1.0) * d, d / len};
-    s -= len;
-  }
-  return {points.back(), Vec3::UnitZ()};
+/// The objective inputs (core/objectives.hpp) of a needle configuration, the target (and its
+/// tangent) and the RCM point. Reuses in.needle_nodes' storage.
+void fill_objective_inputs(const Positions& needle_nodes, const PathPoint& target, const Vec3& entry, ObjectiveInputs& in) {
+  const Index nodes = needle_nodes.rows();
+  in.needle_nodes = needle_nodes;
+  in.tip = needle_nodes.row(nodes - 1).transpose();
+  in.tip_previous = needle_nodes.row(nodes - 2).transpose();
+  in.base = needle_nodes.row(0).transpose();
+  in.base_next = needle_nodes.row(1).transpose();
+  in.target = target.point;
+  in.target_tangent = target.tangent;
+  in.entry_point = entry;
+  in.entry_tissue_point.reset();
+}
+
+/// Weights for the rows of `set` taken group by group from `weights` given for the rows of `from`
+/// (the first weight of each group; an angle's one weight serves both signed components). Empty
+/// `weights`: default_objective_weights(set).
+VectorX weights_by_group(const ObjectiveSet& set, const ObjectiveSet& from, const VectorX& weights) {
+  if (weights.size() == 0) return default_objective_weights(set);
+  const std::vector<ObjectiveGroup> to_groups = objective_groups(set), from_groups = objective_groups(from);
+  VectorX out = default_objective_weights(set);
+  for (std::size_t r = 0; r < to_groups.size(); ++r)
+    for (std::size_t q = 0; q < from_groups.size(); ++q)
+      if (from_groups[q] == to_groups[r]) {
+        out[static_cast<Index>(r)] = weights[static_cast<Index>(q)];
+        break;
+      }
+  return out;
 }
 
 }  // namespace
@@ -177,7 +198,7 @@ struct InsertionSimulation::Impl {
   std::vector<MatrixX> W_O;            // per object, H_O A⁻¹ Hᵀ
   std::optional<PointInTetrahedron> tumour;  // material point carrying the trajectory, if any
   int tumour_object = -1;
-  Vec3 tumour_rest = Vec3::Zero();
+  Vec3 tumour_offset = Vec3::Zero();  // planned end − the material point's rest position (0 inside the tissue)
   VectorX scratch_r;
   // Per-step workspaces, sized on first use and reused (real-time hygiene, docs/factorization.md
   // "Allocation-free steps"): W and one object's H A⁻¹ Hᵀ (`m by m`), g after the correction
@@ -194,31 +215,67 @@ struct InsertionSimulation::Impl {
     ObjectiveInputs at_start, moved;
     ConstraintSolution solution;
     InverseStepWorkspace step;
+    std::vector<Vec6> cumulative;  // by priority: the steps of levels 0…k
+    InverseParameters masked;      // by priority: the weights of levels ≤ k
   } inverse;
   InverseParameters inverse_parameters;  // the scenario's, with default objective weights filled in
+  std::vector<int> priority_levels;      // per entry of T: its level (control.priority), or empty
+  // The faithful [15] (method `virtual`, docs/inverse_control.md "The faithful [15] baseline"): the
+  // objectives linearized at collision detection into rows H_E over the DOFs, carried through the
+  // compliance (W_E = H_E A⁻¹ Hᵀ, in the same backend call as W) and read from the constraint solve.
+  struct VirtualObjectives {
+    bool needed = false;                 // the method or the cross-check is `virtual`
+    ObjectiveSet set;                    // the scenario's objectives, angles signed as control.virtual_method says
+    std::vector<ObjectiveGroup> groups;  // per entry of `set`
+    VectorX weights;                     // per entry of `set`, before this step's subset
+    InverseParameters parameters;        // with this step's weights (0 outside the subset)
+    std::vector<int> priority_levels;    // per entry of `set` (control.priority), or empty
+    std::vector<SparseMatrix> H;         // per object, this step's rows (0 rows: none)
+    std::vector<MatrixX> W;              // per object, H_E A⁻¹ Hᵀ
+    VectorX free;                        // E(at) + Σ_tissues H_E,o · dx_free,o
+    MatrixX W_total;                     // Σ_o W[o]
+    ObjectiveInputs at;
+  } virtual_objectives;
+  std::vector<SparseMatrix> H_stacked;   // per object, [H_O; H_E] when both are needed
+  std::vector<MatrixX> W_stacked;
   // The free motion of the objects, largest first, on `free_motion_workers` (null: in order on
   // the caller's thread). The objects share nothing until the constraint rows, so the result does
   // not depend on the thread count.
   std::vector<int> free_motion_order;
   std::unique_ptr<WorkerPool> free_motion_workers;
 
-  /// The target at time `t` on the planned trajectory (moving at target_speed from its first point),
-  /// with its tangent. The path is carried rigidly by the displacement of its end point: the measured
-  /// target when one was given for this step (set_measured_target), else the tumour's material point
-  /// when the trajectory belongs to a tissue (`tumour_now`), else it stays where it was planned.
-  std::pair<Vec3, Vec3> target_at(const TrajectorySpec& tr, double t, const Vec3& tumour_now) const {
-    double length = 0;
-    for (std::size_t k = 0; k + 1 < tr.points.size(); ++k) length += (tr.points[k + 1] - tr.points[k]).norm();
-    const double along = tr.target_speed > 0 ? std::min(length, tr.target_speed * t) : length;
-    auto [target, tangent] = trajectory_point(tr.points, along);
-    if (measured_target) target += *measured_target - (tumour ? tumour_rest : tr.points.back());
-    else if (tumour) target += tumour_now - tumour_rest;
-    return {target, tangent};
+  /// The planned trajectory as a moving path (core/moving_path.hpp): pinned at its entry point (the
+  /// RCM point, trajectory.points.front()) and at its end: the measured target when one was given for
+  /// this step (set_measured_target), else the tumour's material point when the trajectory belongs
+  /// to a tissue, else its planned end.
+  std::optional<MovingPath> path;
+  double path_chord = 0;  // m: θ₁'s path tangent is the chord of the needle's tip element length
+  Vec3 path_end(const Vec3& tumour_now) const {
+    if (measured_target) return *measured_target;
+    if (tumour) return tumour_now + tumour_offset;
+    return path->planned().back();
   }
-  Vec3 tumour_position() {
+  /// The target's arc length on the planned path at time `t` (moving at target_speed from the entry).
+  double target_arc(const TrajectorySpec& tr, double t) const {
+    return tr.target_speed > 0 ? std::min(path->length(), tr.target_speed * t) : path->length();
+  }
+  /// The target at time `t` with its tangent, on the path whose end is at `end`.
+  PathPoint target_at(const TrajectorySpec& tr, double t, const Vec3& end) const {
+    return path->at(target_arc(tr, t), path->planned().front(), end, path_chord);
+  }
+  Vec3 tumour_position() const {
     return tumour ? tetrahedron_point_position(object(tumour_object).state().positions, *tumour) : Vec3::Zero();
   }
 
+  /// Where the tip is, for ObjectiveSubset::tip_location: 0 outside the body (skin, or without a
+  /// skin every tissue, unpunctured), 1 in the body, 2 in the target tissue (without one: in any tissue).
+  int tip_location() const {
+    bool any_tissue = false;
+    for (const auto& t : tissues) any_tissue |= t->punctured;
+    const bool in_body = skin ? skin->punctured : any_tissue;
+    const bool in_target = tumour ? tissues[static_cast<std::size_t>(tumour_object - 1)]->punctured : any_tissue;
+    return in_target ? 2 : in_body ? 1 : 0;
+  }
   int skin_object() const { return 1 + static_cast<int>(tissues.size()); }
   int object_count() const { return 1 + static_cast<int>(tissues.size()) + (skin ? 1 : 0); }
   SimulatedObject& object(int o) {
@@ -307,6 +364,11 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     s.skin = std::move(k);
   }
 
+  if (scenario.trajectory) {
+    s.path.emplace(scenario.trajectory->points, scenario.source.filename().string() + ":/trajectory/points");
+    const Positions& x = s.needle->state().positions;
+    s.path_chord = (x.row(x.rows() - 1) - x.row(x.rows() - 2)).norm();  // the tip element's rest length
+  }
   if (scenario.trajectory && !scenario.trajectory->target_tissue.empty()) {
     for (std::size_t i = 0; i < s.tissues.size(); ++i) {
       if (s.tissues[i]->name != scenario.trajectory->target_tissue) continue;
@@ -319,7 +381,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
       for (int c = 0; c < 4; ++c) p.nodes[static_cast<std::size_t>(c)] = s.tissues[i]->mesh.tetrahedra(at->tetrahedron, c);
       s.tumour = p;
       s.tumour_object = 1 + static_cast<int>(i);
-      s.tumour_rest = tetrahedron_point_position(s.tissues[i]->mesh.vertices, p);
+      s.tumour_offset = target - tetrahedron_point_position(s.tissues[i]->mesh.vertices, p);
     }
   }
 
@@ -365,6 +427,28 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
   s.inverse_parameters = scenario.control.parameters;
   if (s.inverse_parameters.objective_weights.size() == 0)
     s.inverse_parameters.objective_weights = default_objective_weights(scenario.control.objectives);
+  Impl::VirtualObjectives& v = s.virtual_objectives;
+  v.needed = scenario.control.method == ControlMethod::virtual_rows || scenario.control.cross_check == ControlMethod::virtual_rows;
+  v.set = scenario.control.objectives;
+  v.set.signed_angles = scenario.control.virtual_method.signed_angles;
+  v.groups = objective_groups(v.set);
+  v.weights = weights_by_group(v.set, scenario.control.objectives, scenario.control.parameters.objective_weights);
+  v.parameters = scenario.control.parameters;
+  v.parameters.objective_weights = v.weights;
+  const auto levels_of = [&](const ObjectiveSet& set) {
+    std::vector<int> levels;
+    if (scenario.control.priority.empty()) return levels;
+    for (const ObjectiveGroup g : objective_groups(set))
+      for (const auto& [group, level] : scenario.control.priority)
+        if (group == g) levels.push_back(level);
+    return levels;
+  };
+  s.priority_levels = levels_of(scenario.control.objectives);
+  v.priority_levels = levels_of(v.set);
+  v.H.assign(static_cast<std::size_t>(s.object_count()), SparseMatrix());
+  v.W.resize(static_cast<std::size_t>(s.object_count()));
+  s.H_stacked.resize(static_cast<std::size_t>(s.object_count()));
+  s.W_stacked.resize(static_cast<std::size_t>(s.object_count()));
 }
 
 InsertionSimulation::~InsertionSimulation() = default;
@@ -384,6 +468,10 @@ EndEffectorPose InsertionSimulation::end_effector_pose() const {
 
 void InsertionSimulation::set_measured_target(const Vec3& target) {
   if (!target.allFinite()) throw InputError("measured target", "position must be finite (m)");
+  // The path is pinned at the entry point and at the target (MovingPath): they must be apart.
+  if (m_impl->path && (target - m_impl->path->planned().front()).norm() < 1e-6)
+    throw InputError("measured target", "expected a position at least 1e-6 m from the trajectory's entry point (the path "
+                                        "runs from the entry to the target)");
   m_impl->measured_target = target;
 }
 
@@ -596,22 +684,52 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   const Index m = s.rows.size();
   MatrixX& W = s.W;
   W.setZero(m, m);  // reallocates only when m differs from the last step's
+  Impl::VirtualObjectives& v = s.virtual_objectives;
+  if (v.needed) build_virtual_rows();
+  const auto uses_isolated = [](ControlMethod c) { return c == ControlMethod::iso || c == ControlMethod::linearized; };
+  const bool isolate_any = uses_isolated(m_scenario.control.method) || uses_isolated(m_scenario.control.cross_check) ||
+                           system != nullptr;
   for (int o = 0; o < s.object_count(); ++o) {
-    SparseMatrix& H = s.H[static_cast<std::size_t>(o)];
+    const auto u = static_cast<std::size_t>(o);
+    SparseMatrix& H = s.H[u];
     s.rows.jacobian(o, H);
     // A prescribed DOF cannot be moved by a constraint force.
     const ImplicitEulerSystem& sys = s.object(o).system();
     H.prune([&](Index, Index col, double) { return !sys.is_fixed(col); });
-    s.W_O[static_cast<std::size_t>(o)].setZero(s.H_O[static_cast<std::size_t>(o)].rows(), m);
+    const SparseMatrix& H_O = isolate_any && s.H_O[u].rows() > 0 ? s.H_O[u] : s.no_objectives[u];
+    const SparseMatrix& H_E = v.needed && v.H[u].rows() > 0 ? v.H[u] : s.no_objectives[u];
+    s.W_O[u].setZero(s.H_O[u].rows(), m);
+    if (v.needed) v.W[u].setZero(v.H[u].rows(), m);
     if (m == 0 || H.nonZeros() == 0) continue;
     ComplianceBackend& backend = s.backend(o);
     backend.set_factor(s.object(o).factor_view());
-    const bool isolate = (m_scenario.control.method != ControlMethod::none || system != nullptr) &&
-                         s.H_O[static_cast<std::size_t>(o)].rows() > 0;
-    // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor.
-    backend.compute(H, isolate ? s.H_O[static_cast<std::size_t>(o)] : s.no_objectives[static_cast<std::size_t>(o)], s.W_n,
-                    s.W_O[static_cast<std::size_t>(o)]);
+    // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor; with [15]'s rows,
+    // the extended compliance W_E = H_E A⁻¹ Hᵀ in the same pass (the rows stacked under H_O).
+    if (H_E.rows() == 0) {
+      backend.compute(H, H_O, s.W_n, s.W_O[u]);
+    } else {
+      SparseMatrix& stacked = s.H_stacked[u];
+      if (H_O.rows() == 0) {
+        backend.compute(H, H_E, s.W_n, v.W[u]);
+      } else {
+        Triplets t;
+        for (const SparseMatrix* block : {&H_O, &H_E})
+          for (Index c = 0; c < block->outerSize(); ++c)
+            for (SparseMatrix::InnerIterator it(*block, c); it; ++it)
+              t.emplace_back(static_cast<int>(it.row() + (block == &H_E ? H_O.rows() : 0)), static_cast<int>(c), it.value());
+        stacked.resize(H_O.rows() + H_E.rows(), H.cols());
+        stacked.setFromTriplets(t.begin(), t.end());
+        backend.compute(H, stacked, s.W_n, s.W_stacked[u]);
+        s.W_O[u] = s.W_stacked[u].topRows(H_O.rows());
+        v.W[u] = s.W_stacked[u].bottomRows(H_E.rows());
+      }
+    }
     W += s.W_n;
+  }
+  if (v.needed) {
+    v.W_total.setZero(objective_count(v.set), m);
+    for (const MatrixX& part : v.W)
+      if (part.rows() > 0) v.W_total += part;
   }
   report.times.compliance = ms_since(t0);
 
@@ -748,9 +866,10 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   report.tip_direction = (tip - s.needle->state().positions.row(tip_node - 1).transpose()).normalized();
   report.target = tip;
   if (m_scenario.trajectory) {
-    const auto [target, tangent] = s.target_at(*m_scenario.trajectory, report.time, s.tumour_position());
-    report.target = target;
-    report.tip_angle = angle_between(tangent, report.tip_direction);
+    const PathPoint target = s.target_at(*m_scenario.trajectory, report.time, s.path_end(s.tumour_position()));
+    report.target = target.point;
+    report.tip_angle = angle_between(target.tangent, report.tip_direction);
+    report.rcm_distance = closest_point_on_polyline(s.needle->state().positions, m_scenario.trajectory->points.front()).distance;
   }
   report.tip_target_distance = (report.tip - report.target).norm();
   s.measured_target.reset();  // a measurement holds for its step only
@@ -767,6 +886,33 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   m_time = report.time;
   m_step = report.step;
   return m_report;
+}
+
+void InsertionSimulation::build_virtual_rows() {
+  Impl& s = *m_impl;
+  Impl::VirtualObjectives& v = s.virtual_objectives;
+  const TrajectorySpec& trajectory = *m_scenario.trajectory;
+  // Linearized at collision detection: the needle at the start of the step, the target of the step's end.
+  const Vec3 entry = trajectory.points.front();
+  const Vec3 end = s.path_end(s.tumour_position());
+  const PathPoint planned = s.path->planned_at(s.target_arc(trajectory, m_time + m_scenario.integration.time_step), s.path_chord);
+  fill_objective_inputs(s.needle->state().positions, s.path->motion(entry, end).apply(planned), entry, v.at);
+  VirtualObjectiveRows rows = virtual_objective_rows(v.at, v.set, 6);
+  v.H[0] = std::move(rows.needle);
+  v.free = std::move(rows.value);
+  if (s.tumour) {
+    // The target rides on the tumour's material point: ∂q_target/∂q_tumour (central differences of
+    // the path's motion; exact for a translation-only dependence), then its barycentric selector.
+    Mat3 M;
+    constexpr double d = 1e-6;  // m
+    for (int k = 0; k < 3; ++k)
+      M.col(k) = (s.path->motion(entry, end + d * Vec3::Unit(k)).apply(planned).point -
+                  s.path->motion(entry, end - d * Vec3::Unit(k)).apply(planned).point) / (2 * d);
+    const MatrixX through = rows.target * M;
+    v.H[static_cast<std::size_t>(s.tumour_object)] =
+        SparseMatrix(through.sparseView()) * s.H_O[static_cast<std::size_t>(s.tumour_object)];
+  }
+  // The RCM point is the fixed initial entry: rows.rcm_point has no DOFs to act on.
 }
 
 void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report) {
@@ -789,24 +935,16 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   ws.delta0 = s.rows.violations();
   const VectorX& delta0 = ws.delta0;
 
-  // Objective inputs: needle nodes, target on the (tumour-carried) trajectory, entry point.
+  // Objective inputs: needle nodes, target on the moving path (pinned at the entry and at the
+  // tumour, moved by the tumour's motion within the step too), entry point.
   const Vec3 tumour_now = s.tumour_position();
-  const auto [planned_target, tangent] = s.target_at(trajectory, m_time + h, tumour_now);
+  const Vec3 end_now = s.path_end(tumour_now);
+  const PathPoint planned_target = s.path->planned_at(s.target_arc(trajectory, m_time + h), s.path_chord);
   const Vec3 entry = trajectory.points.front();
   const Positions& x = s.needle->state().positions;
   const VectorX& dx_free = s.needle->free_motion();
   auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour, ObjectiveInputs& in) {
-    Positions storage = std::move(in.needle_nodes);  // keeps the node storage
-    in = ObjectiveInputs{};
-    in.needle_nodes = std::move(storage);
-    in.needle_nodes = needle_nodes;
-    in.tip = needle_nodes.row(nodes - 1).transpose();
-    in.tip_previous = needle_nodes.row(nodes - 2).transpose();
-    in.base = needle_nodes.row(0).transpose();
-    in.base_next = needle_nodes.row(1).transpose();
-    in.target = planned_target + (tumour - tumour_now);  // the tumour's motion within the step
-    in.target_tangent = tangent;
-    in.entry_point = entry;
+    fill_objective_inputs(needle_nodes, s.path->motion(entry, end_now + (tumour - tumour_now)).apply(planned_target), entry, in);
   };
   inputs_from(x, tumour_now, ws.at_start);
   const ObjectiveInputs& at_start = ws.at_start;
@@ -831,6 +969,14 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
     }
     VectorX& dx = ws.dx;
     dx.noalias() = dx_free + s.G * dX;
+    if (method == ControlMethod::virtual_rows) {
+      // [15]: E read from the extended constraint space, E(at) + H_E (dx_free(ΔX) + A⁻¹ Hᵀ λ).
+      const Impl::VirtualObjectives& v = s.virtual_objectives;
+      out = v.free;
+      out.noalias() += v.H[0] * dx;
+      if (m > 0) out.noalias() += v.W_total * lambda;
+      return;
+    }
     Vec3 tumour = tumour_now;
     if (method == ControlMethod::reprojection) {
       // [16]: the full correction over all DOFs of every object, then E.
@@ -875,13 +1021,27 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
       }
     }
     inputs_from(needle_after, tumour, ws.moved);
-    if (method == ControlMethod::virtual_rows)
-      out = evaluate_linearized(at_start, ws.moved, control.objectives);  // [15]: first-order objectives (allocates)
+    if (method == ControlMethod::linearized)
+      out = evaluate_linearized(at_start, ws.moved, control.objectives);  // first-order objectives (allocates)
     else
       evaluate_objectives(ws.moved, control.objectives, out);
   };
 
-  const InverseParameters& parameters = s.inverse_parameters;
+  if (s.virtual_objectives.needed) {
+    Impl::VirtualObjectives& v = s.virtual_objectives;
+    for (int o = 1; o < s.object_count(); ++o)
+      if (v.H[static_cast<std::size_t>(o)].rows() > 0) v.free.noalias() += v.H[static_cast<std::size_t>(o)] * s.object(o).free_motion();
+    // This step's subset of T by the tip's location (ObjectiveSubset::tip_location).
+    const int location = s.tip_location();
+    for (std::size_t r = 0; r < v.groups.size(); ++r) {
+      const ObjectiveGroup g = v.groups[r];
+      const bool active = control.virtual_method.objective_subset == ObjectiveSubset::all || location == 2 ||
+                          g == ObjectiveGroup::position || (location == 1 && g == ObjectiveGroup::rcm);
+      v.parameters.objective_weights[static_cast<Index>(r)] = active ? v.weights[static_cast<Index>(r)] : 0.0;
+    }
+  }
+  const InverseParameters& parameters =
+      control.method == ControlMethod::virtual_rows ? s.virtual_objectives.parameters : s.inverse_parameters;
   objectives_into(Vec6::Zero(), report.objectives);                                                          // line 5
   if (control.cross_check != ControlMethod::none) {
     method = control.cross_check;
@@ -889,9 +1049,26 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
     method = control.method;
   }
   central_difference_jacobian(objectives_into, parameters.perturbation, report.objective_jacobian, ws.step);  // lines 6–12
-  const Vec6 step = damped_least_squares_step(report.objective_jacobian, report.objectives, parameters, ws.step);  // line 13
+  const std::vector<int>& levels =
+      control.method == ControlMethod::virtual_rows ? s.virtual_objectives.priority_levels : s.priority_levels;
   const RateLimits limits{m_scenario.robot.max_linear_speed, m_scenario.robot.max_angular_speed};
-  report.command = saturate(step, limits, h, &report.command_saturated);
+  if (levels.empty()) {
+    const Vec6 step = damped_least_squares_step(report.objective_jacobian, report.objectives, parameters, ws.step);  // line 13
+    report.command = saturate(step, limits, h, &report.command_saturated);
+  } else {
+    // By priority (docs/inverse_control.md §8): the steps solving levels 0…k, each with the lower
+    // levels' weights set to 0, so that the rate limits cut the lowest levels first.
+    const int top = *std::max_element(levels.begin(), levels.end());
+    ws.cumulative.clear();
+    for (int k = 0; k <= top; ++k) {
+      if (std::find(levels.begin(), levels.end(), k) == levels.end()) continue;
+      ws.masked = parameters;
+      for (std::size_t r = 0; r < levels.size(); ++r)
+        if (levels[r] > k) ws.masked.objective_weights[static_cast<Index>(r)] = 0.0;
+      ws.cumulative.push_back(prioritized_least_squares_step(report.objective_jacobian, report.objectives, levels, ws.masked, ws.step));
+    }
+    report.command = saturate_by_priority(ws.cumulative, limits, h, &report.command_saturated);
+  }
 
   // Line 14: send the pose; within the step its effect on the free motion and on δ is linear.
   ws.dx.noalias() = s.G * report.command;
@@ -932,6 +1109,17 @@ const Mesh* InsertionSimulation::skin_mesh() const { return m_impl->skin ? &m_im
 bool InsertionSimulation::skin_punctured() const { return m_impl->skin && m_impl->skin->punctured; }
 bool InsertionSimulation::tissue_punctured(std::size_t i) const { return m_impl->tissues.at(i)->punctured; }
 std::string InsertionSimulation::backend_name() const { return m_impl->needle_backend->name(); }
+
+Positions InsertionSimulation::current_path() const {
+  const Impl& s = *m_impl;
+  if (!s.path) return Positions(0, 3);
+  const std::vector<Vec3>& planned = s.path->planned();
+  const PathMotion motion = s.path->motion(planned.front(), s.path_end(s.tumour_position()));
+  Positions out(static_cast<Index>(planned.size()), 3);
+  for (std::size_t k = 0; k < planned.size(); ++k) out.row(static_cast<Index>(k)) = motion.apply({planned[k], Vec3::UnitZ()}).point.transpose();
+
+  return out;
+}
 
 Positions InsertionSimulation::coupling_points() const {
   std::vector<Vec3> points;

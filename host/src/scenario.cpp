@@ -8,6 +8,7 @@
 #include <cmath>
 #include <limits>
 #include <set>
+#include <algorithm>
 #include <string_view>
 #include <unordered_map>
 
@@ -250,7 +251,7 @@ ConstraintSolverSpec read_solver(const Reader& r, const Json& j, const std::stri
 }
 
 ControlSpec read_control(const Reader& r, const Json& j, const std::string& path) {
-  const Section s(r, j, path, {"method", "objectives", "damping", "perturbation", "objective_weights"});
+  const Section s(r, j, path, {"method", "objectives", "virtual", "priority", "damping", "perturbation", "objective_weights"});
   ControlSpec control;
   if (s.has("method")) control.method = control_method_from_string(r.string(s.at("method"), s.path("method")), r.where(s.path("method")));
   if (s.has("objectives")) {
@@ -261,6 +262,48 @@ ControlSpec read_control(const Reader& r, const Json& j, const std::string& path
     o.boolean("rcm", control.objectives.rcm);
     o.boolean("signed_angles", control.objectives.signed_angles);  // smooth angle rows (docs/inverse_control.md §1)
     if (objective_count(control.objectives) == 0) r.fail(s.path("objectives"), "expected at least one active objective");
+  }
+  if (s.has("virtual")) {
+    const Section v(r, s.at("virtual"), s.path("virtual"), {"signed_angles", "objective_subset"});
+    v.boolean("signed_angles", control.virtual_method.signed_angles);
+    if (v.has("objective_subset")) {
+      const std::string subset = r.string(v.at("objective_subset"), v.path("objective_subset"));
+      if (subset == "all") control.virtual_method.objective_subset = ObjectiveSubset::all;
+      else if (subset == "tip_location") control.virtual_method.objective_subset = ObjectiveSubset::tip_location;
+      else r.fail(v.path("objective_subset"), "unknown objective subset '" + subset + "'; expected one of all, tip_location");
+    }
+  }
+  if (s.has("priority")) {
+    // [["position", "rcm"], ["tip_angle", "base_angle"]]: levels of objective groups, highest first;
+    // every active group exactly once.
+    const Json& levels = s.at("priority");
+    const std::string where = s.path("priority");
+    if (!levels.is_array() || levels.empty())
+      r.fail(where, "expected an array of levels, each an array of objective groups (position, tip_angle, base_angle, rcm)");
+    const std::pair<const char*, ObjectiveGroup> names[] = {{"position", ObjectiveGroup::position},
+                                                            {"tip_angle", ObjectiveGroup::tip_angle},
+                                                            {"base_angle", ObjectiveGroup::base_angle},
+                                                            {"rcm", ObjectiveGroup::rcm}};
+    for (std::size_t level = 0; level < levels.size(); ++level) {
+      const Json& groups = levels[level];
+      if (!groups.is_array() || groups.empty()) r.fail(child(where, level), "expected a non-empty array of objective groups");
+      for (std::size_t k = 0; k < groups.size(); ++k) {
+        const std::string name = r.string(groups[k], child(child(where, level), k));
+        const auto it = std::find_if(std::begin(names), std::end(names), [&](const auto& n) { return name == n.first; });
+        if (it == std::end(names))
+          r.fail(child(child(where, level), k), "unknown objective group '" + name + "'; expected one of position, tip_angle, base_angle, rcm");
+        for (const auto& [g, l] : control.priority)
+          if (g == it->second) r.fail(child(child(where, level), k), "objective group '" + name + "' is listed twice");
+        control.priority.emplace_back(it->second, static_cast<int>(level));
+      }
+    }
+    const ObjectiveSet& o = control.objectives;
+    for (const auto& [name, group] : names) {
+      const bool active = group == ObjectiveGroup::position ? o.position : group == ObjectiveGroup::tip_angle ? o.tip_angle
+                          : group == ObjectiveGroup::base_angle ? o.base_angle : o.rcm;
+      const bool listed = std::any_of(control.priority.begin(), control.priority.end(), [&](const auto& p) { return p.first == group; });
+      if (active && !listed) r.fail(where, std::string("the active objective group '") + name + "' has no priority level");
+    }
   }
   s.number("damping", control.parameters.damping, Range::at_least(0.0));
   if (s.has("perturbation")) {
@@ -409,6 +452,7 @@ const char* to_string(ControlMethod method) {
     case ControlMethod::none: return "none";
     case ControlMethod::iso: return "iso";
     case ControlMethod::virtual_rows: return "virtual";
+    case ControlMethod::linearized: return "linearized";
     case ControlMethod::reprojection: return "reprojection";
   }
   return "?";
@@ -421,9 +465,10 @@ FactorUpdateMode factor_update_mode_from_string(const std::string& name, const s
 }
 
 ControlMethod control_method_from_string(const std::string& name, const std::string& where) {
-  for (ControlMethod m : {ControlMethod::none, ControlMethod::iso, ControlMethod::virtual_rows, ControlMethod::reprojection})
+  for (ControlMethod m : {ControlMethod::none, ControlMethod::iso, ControlMethod::virtual_rows, ControlMethod::linearized,
+                          ControlMethod::reprojection})
     if (name == to_string(m)) return m;
-  throw InputError(where, "unknown method '" + name + "'; expected one of none, iso, virtual, reprojection");
+  throw InputError(where, "unknown method '" + name + "'; expected one of none, iso, virtual, linearized, reprojection");
 }
 
 }  // namespace isoneedle::host

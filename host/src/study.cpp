@@ -27,7 +27,7 @@ namespace {
 
 /// Per-step series of one run.
 struct Series {
-  std::vector<double> time, distance_mm, angle, stress, mm, inv, fe, constraints;
+  std::vector<double> time, distance_mm, angle, rcm_mm, stress, mm, inv, fe, constraints;
 };
 
 /// Algorithm 1's split (paper Table I): MM = lines 1–4 (free motion, rows, W and W_O),
@@ -79,13 +79,10 @@ std::string shell_quoted(const std::string& text) {
 std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>& time, const std::vector<double>& distance_mm,
                                                       double alignment_mm, double arrival_s, std::ptrdiff_t organ_entry) {
   ISONEEDLE_ASSERT(!time.empty() && time.size() == distance_mm.size(), "collection_window: one distance per step, ≥ 1 step");
-  std::size_t first = 0;
-  if (organ_entry >= 0) {
-    first = std::min(static_cast<std::size_t>(organ_entry), time.size() - 1);
-  } else {
-    while (first < distance_mm.size() && distance_mm[first] > alignment_mm) ++first;
-    if (first == distance_mm.size()) first = 0;  // never aligned: the whole run
-  }
+  const std::size_t entry = organ_entry >= 0 ? std::min(static_cast<std::size_t>(organ_entry), time.size() - 1) : 0;
+  std::size_t first = entry;
+  while (first < distance_mm.size() && distance_mm[first] > alignment_mm) ++first;
+  if (first == distance_mm.size()) first = entry;  // never aligned: from the entry (or the whole run)
   std::size_t last = time.size() - 1;
   while (last > first && time[last] > arrival_s + 1e-9) --last;
   return {first, last};
@@ -178,6 +175,7 @@ nlohmann::json run_study(const StudyOptions& options) {
           job.series.time.push_back(r.time);
           job.series.distance_mm.push_back(1e3 * r.tip_target_distance);
           job.series.angle.push_back(r.tip_angle);
+          job.series.rcm_mm.push_back(1e3 * r.rcm_distance);
           job.series.stress.push_back(r.mean_von_mises);
           job.series.mm.push_back(mm);
           job.series.inv.push_back(inv);
@@ -257,6 +255,7 @@ nlohmann::json run_study(const StudyOptions& options) {
       detail::close_output_file(csv, csv_path);
       std::vector<double> all_mm, all_inv, all_fe, end_mm, end_inv, end_fe, end_total, end_constraints;
       std::vector<double> finals, final_angles, final_stresses, window_distance, window_angle, window_start, window_end;
+      std::vector<double> final_rcm, window_rcm, window_rcm_max;
       nlohmann::json per_trial = nlohmann::json::array();
       for (const Job* t : trials) {
         const Series& x = t->series;
@@ -277,6 +276,10 @@ nlohmann::json run_study(const StudyOptions& options) {
         final_stresses.push_back(x.stress[steps - 1]);
         window_distance.push_back(mean_of(x.distance_mm, first, last));
         window_angle.push_back(mean_of(x.angle, first, last));
+        final_rcm.push_back(x.rcm_mm[steps - 1]);
+        window_rcm.push_back(mean_of(x.rcm_mm, first, last));
+        window_rcm_max.push_back(*std::max_element(x.rcm_mm.begin() + static_cast<std::ptrdiff_t>(first),
+                                                   x.rcm_mm.begin() + static_cast<std::ptrdiff_t>(last) + 1));
         window_start.push_back(x.time[first]);
         window_end.push_back(x.time[last]);
         per_trial.push_back({{"trial", t->trial},
@@ -286,6 +289,9 @@ nlohmann::json run_study(const StudyOptions& options) {
                              {"window_s", {x.time[first], x.time[last]}},
                              {"window_mean_distance_mm", window_distance.back()},
                              {"window_mean_angle_rad", window_angle.back()},
+                             {"final_rcm_mm", final_rcm.back()},
+                             {"window_mean_rcm_mm", window_rcm.back()},
+                             {"max_rcm_mm_in_window", window_rcm_max.back()},
                              {"max_distance_mm_in_window", *std::max_element(x.distance_mm.begin() + static_cast<std::ptrdiff_t>(first),
                                                                               x.distance_mm.begin() + static_cast<std::ptrdiff_t>(last) + 1)}});
       }
@@ -296,6 +302,9 @@ nlohmann::json run_study(const StudyOptions& options) {
                          {"mean_distance_mm", steps ? distance_sum / static_cast<double>(steps) : 0.0},
                          {"window_mean_distance_mm", mean_std(window_distance)},
                          {"window_mean_angle_rad", mean_std(window_angle)},
+                         {"window_mean_rcm_mm", mean_std(window_rcm)},
+                         {"max_rcm_mm_in_window", mean_std(window_rcm_max)},
+                         {"final_rcm_mm", mean_std(final_rcm)},
                          {"window_start_s", mean_std(window_start)},
                          {"window_end_s", mean_std(window_end)},
                          {"final_angle_rad", mean_std(final_angles)},

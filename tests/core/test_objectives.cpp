@@ -103,6 +103,11 @@ TEST(Objectives, NamesAndCounts) {
   EXPECT_EQ(objective_count(s), 7);
   EXPECT_EQ(objective_names(s),
             (std::vector<std::string>{"e_x", "e_y", "e_z", "theta_1_u", "theta_1_v", "theta_2_u", "theta_2_v"}));
+  using G = ObjectiveGroup;
+  EXPECT_EQ(objective_groups(s), (std::vector<G>{G::position, G::position, G::position, G::tip_angle, G::tip_angle,
+                                                 G::base_angle, G::base_angle}));
+  EXPECT_EQ(objective_groups(all), (std::vector<G>{G::position, G::position, G::position, G::tip_angle, G::base_angle,
+                                                   G::rcm, G::rcm, G::rcm}));
   ObjectiveSet none{false, false, false, false};
   EXPECT_EQ(objective_count(none), 0);
   EXPECT_TRUE(objective_names(none).empty());
@@ -370,6 +375,76 @@ TEST(Objectives, LinearizedIsExactAtZeroDisplacement) {
   SEEDED_RNG(rng);
   const ObjectiveInputs at = generic_inputs(rng);
   EXPECT_LT((evaluate_linearized(at, at, ObjectiveSet{}) - evaluate_objectives(at, ObjectiveSet{})).norm(), 1e-16);
+}
+
+TEST(Objectives, VirtualRowsAreTheFixedParameterLinearizationOverTheNeedleDofs) {
+  // [15]'s H rows (6 DOFs per beam node, rotations without entries) applied to a displacement give
+  // the fixed-parameter linearization of the objectives, for every objective group, signed or not.
+  SEEDED_RNG(rng);
+  for (int trial = 0; trial < 20; ++trial) {
+    const ObjectiveInputs at = generic_inputs(rng);
+    ObjectiveSet set;
+    set.signed_angles = trial % 2 == 1;
+    const VirtualObjectiveRows rows = virtual_objective_rows(at, set, 6);
+    const Index n = at.needle_nodes.rows();
+    ASSERT_EQ(rows.needle.rows(), objective_count(set));
+    ASSERT_EQ(rows.needle.cols(), 6 * n);
+    MatrixX dnodes(n, 3);
+    VectorX dx = VectorX::Zero(6 * n);
+    for (Index i = 0; i < n; ++i) {
+      dnodes.row(i) = random_vec(rng, 1e-4).transpose();
+      dx.segment<3>(6 * i) = dnodes.row(i).transpose();
+      dx.segment<3>(6 * i + 3) = random_vec(rng);  // rotations: no effect on the rows
+    }
+    const Vec3 dtarget = random_vec(rng, 1e-4);
+    const ObjectiveInputs moved = moved_inputs(at, 1.0, dnodes, dtarget, Vec3::Zero());
+    const VectorX from_rows = rows.value + rows.needle * dx + rows.target * dtarget;
+    const VectorX expected = evaluate_linearized(at, moved, set, RcmLinearization::fixed_parameter);
+    EXPECT_LT((from_rows - expected).norm(), 1e-12 * (1 + expected.norm())) << "trial " << trial;
+    // ∂E/∂p_entry: none for e_p, +I for the fixed-parameter e_rcm (θ₂ depends on it too).
+    EXPECT_LT(rows.rcm_point.topRows<3>().norm(), 1e-15);
+    EXPECT_LT((rows.rcm_point.bottomRows<3>() - Mat3::Identity()).norm(), 1e-15);
+  }
+}
+
+TEST(Objectives, LinearizationErrorsInClosedForm) {
+  // The designed cases where the difference between [15] (linearized E) and iso (exact E) is known.
+  // 1) θ₁: turn the tip element by φ about the tip, away from the trajectory tangent, starting at θ₀.
+  //    Exact θ₀ + φ; the linearization sees the chord's displacement, whose component normal to the
+  //    element is L sin φ (the rest, L(1 − cos φ) along it, is killed by the normalization):
+  //    θ₀ + sin φ. Error φ − sin φ.
+  const Positions straight = straight_needle(Vec3(0, 0, 0.1), Vec3(0, 0, -1), 0.1, 10);
+  const double theta0 = 0.2;
+  const Vec3 tangent(std::sin(theta0), 0, -std::cos(theta0));  // θ₁ = θ₀ for the straight needle
+  const ObjectiveInputs at = from_needle(straight, Vec3(0, 0, 0), tangent, Vec3(0.0, 0.0, 0.05));
+  const ObjectiveSet angle_only{false, true, false, false};
+  ASSERT_NEAR(evaluate_objectives(at, angle_only)[0], theta0, 1e-14);
+  for (const double phi : {0.01, 0.05, 0.2}) {
+    // Rotating the element away from the tangent (about +y through the tip: the previous node moves to +x).
+    Positions nodes = straight;
+    const Vec3 tip = nodes.row(10).transpose();
+    const Vec3 d = nodes.row(9).transpose() - tip;
+    nodes.row(9) = (tip + Eigen::AngleAxisd(phi, Vec3::UnitY()) * d).transpose();
+    const ObjectiveInputs moved = from_needle(nodes, at.target, tangent, at.entry_point);
+    const double exact = evaluate_objectives(moved, angle_only)[0];
+    const double linear = evaluate_linearized(at, moved, angle_only)[0];
+    ASSERT_NEAR(exact, theta0 + phi, 1e-12) << "phi " << phi;
+    EXPECT_NEAR(exact - linear, phi - std::sin(phi), 1e-12 * phi) << "phi " << phi;
+  }
+  // 2) e_rcm: slide the needle along its axis by a. The exact error does not change (the projection
+  //    slides with it); fixed barycentric weights carry the interpolated shaft point along by a:
+  //    error a along the shaft. The projected linearization is exact here.
+  const ObjectiveSet rcm_only{false, false, false, true};
+  const ObjectiveInputs off = from_needle(straight, Vec3(0, 0, 0), Vec3(0, 0, -1), Vec3(0.002, 0.0, 0.055));
+  for (const double a : {1e-5, 1e-4, 1e-3}) {
+    const Positions slid = straight.rowwise() + Eigen::RowVector3d(0, 0, -a);
+    const ObjectiveInputs moved = from_needle(slid, off.target, off.target_tangent, off.entry_point);
+    const VectorX exact = evaluate_objectives(moved, rcm_only);
+    EXPECT_LT((exact - evaluate_objectives(off, rcm_only)).norm(), 1e-15);
+    EXPECT_LT((evaluate_linearized(off, moved, rcm_only, RcmLinearization::projected) - exact).norm(), 1e-15);
+    const VectorX fixed = evaluate_linearized(off, moved, rcm_only, RcmLinearization::fixed_parameter);
+    EXPECT_LT((fixed - exact - Vec3(0, 0, a)).norm(), 1e-15) << "a " << a;
+  }
 }
 
 TEST(Objectives, BadInputsNameTheField) {

@@ -201,6 +201,8 @@ TEST(ControlLoop, InvalidMeasurementsAreRejectedWithTheStateUnchanged) {
       expect_rejected(with([&](Measurement& m) { m.end_effector->position = s.needle.base + Vec3(0.06, 0, 0); }),
                       "measurement.end_effector.position", "outside the workspace box");
       expect_rejected(with([](Measurement& m) { m.target = Vec3(0, nan, 0); }), "measurement.target", "finite");
+      expect_rejected(with([&](Measurement& m) { m.target = s.trajectory->points.front(); }), "measurement.target",
+                      "from the trajectory's entry point");
       EXPECT_THROW(loop.validate([&] { Measurement m = good; m.time = nan; return m; }()), InputError);
       EXPECT_NO_THROW(loop.validate(good));
       // Nothing changed: same step, same output, same statistics.

@@ -177,7 +177,8 @@ VectorX objectives_of(const InsertionSimulation& sim) {
   in.base = x.row(0).transpose();
   in.base_next = x.row(1).transpose();
   in.target = sim.last_report().target;  // on the trajectory, carried by the gel's material point
-  in.target_tangent = (s.trajectory->points[1] - s.trajectory->points[0]).normalized();
+  const Positions path = sim.current_path();  // the straight path, pinned at the entry and at the target
+  in.target_tangent = (path.row(1) - path.row(0)).transpose().normalized();
   in.entry_point = s.trajectory->points.front();
   return evaluate_objectives(in, s.control.objectives);
 }

@@ -1,4 +1,4 @@
-// Inverse control inside the step (paper Algorithm 1): iso vs reprojection vs virtual Jacobians,
+// Inverse control inside the step (paper Algorithm 1): iso vs reprojection vs [15] Jacobians,
 // a closed loop on a static target, saturation at the robot's rate limits.
 #include <gtest/gtest.h>
 
@@ -7,6 +7,7 @@
 #include <Eigen/SparseCholesky>
 
 #include "isoneedle/core/error.hpp"
+#include "isoneedle/core/inverse_step.hpp"
 
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "support/insertion_scenarios.hpp"
@@ -43,9 +44,9 @@ TEST(InverseControl, IsolatedObjectivesGiveTheReprojectionJacobian) {
   EXPECT_GT(compared, 20) << "the comparison must include steps with tissue constraints";
 }
 
-TEST(InverseControl, VirtualObjectivesDifferOnlyByTheirLinearization) {
-  Scenario s = controlled("virtual", ControlMethod::iso);
-  s.control.cross_check = ControlMethod::virtual_rows;
+TEST(InverseControl, LinearizedObjectivesDifferOnlyByTheirLinearization) {
+  Scenario s = controlled("linearized", ControlMethod::iso);
+  s.control.cross_check = ControlMethod::linearized;
   InsertionSimulation sim(s);
   double angle_difference = 0;
   for (int k = 0; k < 60; ++k) {
@@ -57,8 +58,86 @@ TEST(InverseControl, VirtualObjectivesDifferOnlyByTheirLinearization) {
     angle_difference = std::max(angle_difference, (Ja.middleRows(3, 2) - Jb.middleRows(3, 2)).norm() /
                                                       Ja.middleRows(3, 2).norm());
   }
-  // The angles are linearized by [15]: their Jacobian carries the linearization error.
+  // The angles are linearized: their Jacobian carries the linearization error.
   EXPECT_GT(angle_difference, 1e-6);
+}
+
+TEST(InverseControl, VirtualRowsReadFromTheConstraintSolveEqualTheLinearizedObjectives) {
+  // [15]: E(at) + H_E (dx_free(ΔX) + A⁻¹Hᵀλ), read through the extended compliance W_E = H_E A⁻¹ Hᵀ
+  // of the needle and the tumour-carrying gel, must equal the same first-order objectives
+  // evaluated on iso's x_iso positions (evaluate_linearized), perturbation by perturbation. The RCM
+  // is off: there the two formulations differ by design (fixed weights vs re-projected).
+  Scenario s = controlled("virtual_rows", ControlMethod::virtual_rows);
+  s.control.objectives.rcm = false;
+  s.control.virtual_method.objective_subset = ObjectiveSubset::all;
+  s.control.cross_check = ControlMethod::linearized;
+  InsertionSimulation sim(s);
+  int with_tissue = 0;
+  for (int k = 0; k < 60; ++k) {
+    const StepReport& r = sim.step();
+    const MatrixX& rows = r.objective_jacobian;
+    const MatrixX& positions = r.cross_check_jacobian;
+    ASSERT_EQ(rows.rows(), 5);
+    ASSERT_EQ(positions.rows(), 5);
+    EXPECT_LT((rows - positions).norm(), 1e-10 * positions.norm()) << "step " << r.step;
+    with_tissue += r.constraint_count > 2 && sim.tissue_punctured(0);
+  }
+  EXPECT_GT(with_tissue, 20) << "the comparison must include steps with tissue rows";
+}
+
+TEST(InverseControl, VirtualUsesOnlyThePositionBeforeTheTipEntersTheTissue) {
+  // ObjectiveSubset::tip_location: until the gel is punctured [15] steers on e_p alone, exactly as a
+  // position-only controller does; afterwards on every objective.
+  Scenario a = controlled("subset_a", ControlMethod::virtual_rows);
+  Scenario b = controlled("subset_b", ControlMethod::virtual_rows);
+  b.control.objectives.tip_angle = b.control.objectives.base_angle = b.control.objectives.rcm = false;
+  InsertionSimulation sa(a), sb(b);
+  int before = 0, after = 0;
+  for (int k = 0; k < 80 && after < 5; ++k) {
+    const bool outside = !sa.tissue_punctured(0);
+    const StepReport& ra = sa.step();
+    const StepReport& rb = sb.step();
+    if (outside) {
+      ++before;
+      ASSERT_LT((ra.command - rb.command).norm(), 1e-12 + 1e-9 * rb.command.norm()) << "step " << ra.step;
+    } else {
+      after += (ra.command - rb.command).norm() > 1e-6 * rb.command.norm();
+    }
+  }
+  EXPECT_GT(before, 3);
+  EXPECT_EQ(after, 5) << "inside the tissue the angles and the RCM must change the command";
+}
+
+TEST(InverseControl, ThePriorityCommandSolvesThePositionFirst) {
+  // control.priority = [[position], [tip_angle], [rcm, base_angle]]: in every step where the
+  // position-only step fits the rate limits (the lower levels then give way first), the command's
+  // linearized position residual ‖e_p + J_p ΔX‖ is that of the position-only step, never worse, and
+  // the lower levels still shape the command.
+  Scenario s = controlled("priority", ControlMethod::iso);
+  using G = ObjectiveGroup;
+  s.control.priority = {{G::position, 0}, {G::tip_angle, 1}, {G::rcm, 2}, {G::base_angle, 2}};
+  InsertionSimulation sim(s);
+  const InverseParameters p = [&] {
+    InverseParameters q = s.control.parameters;
+    q.objective_weights = default_objective_weights(ObjectiveSet{true, false, false, false});
+    return q;
+  }();
+  int compared = 0, shaped = 0;
+  for (int k = 0; k < 80; ++k) {
+    const StepReport& r = sim.step();
+    const MatrixX Jp = r.objective_jacobian.topRows(3);
+    const VectorX ep = r.objectives.head(3);
+    const Vec6 position_only = damped_least_squares_step(Jp, ep, p);
+    bool cut = false;
+    saturate(position_only, RateLimits{s.robot.max_linear_speed, s.robot.max_angular_speed}, s.integration.time_step, &cut);
+    if (cut) continue;
+    const double ours = (ep + Jp * r.command).norm(), reference = (ep + Jp * position_only).norm();
+    EXPECT_LE(ours, reference + 1e-12 + 1e-9 * ep.norm()) << "step " << r.step;
+    ++compared;
+    shaped += (r.command - position_only).norm() > 1e-3 * position_only.norm();
+  }
+  EXPECT_GT(compared, 20);
+  EXPECT_GT(shaped, 5) << "the angle and RCM levels must change the command in the null space";
 }
 
 TEST(InverseControl, ClosedLoopReachesAStaticTargetWithinHalfAMillimetre) {

@@ -6,6 +6,8 @@
 #include <cstdio>
 #include <filesystem>
 
+#include <Eigen/LU>
+
 #include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
@@ -51,10 +53,52 @@ TEST(LiverControl, IsoAndReprojectionJacobiansAgreeInTheBreathingLiver) {
   EXPECT_GE(in_liver, 6) << "the needle must reach the liver within the steps compared (" << compared << ")";
 }
 
+/// The tetrahedron of `mesh` holding `p` (by brute force, independent of the simulation's
+/// locator) and p's barycentric coordinates in it.
+std::pair<Index, Eigen::Vector4d> brute_force_locate(const Mesh& mesh, const Vec3& p) {
+  for (Index e = 0; e < mesh.tetrahedra.rows(); ++e) {
+    Mat3 D;
+    const Vec3 a = mesh.vertices.row(mesh.tetrahedra(e, 0)).transpose();
+    for (int c = 0; c < 3; ++c) D.col(c) = mesh.vertices.row(mesh.tetrahedra(e, c + 1)).transpose() - a;
+    const Vec3 b = D.inverse() * (p - a);
+    if (b.minCoeff() >= -1e-12 && b.sum() <= 1 + 1e-12) return {e, Eigen::Vector4d(1 - b.sum(), b[0], b[1], b[2])};
+  }
+  return {-1, Eigen::Vector4d::Zero()};
+}
+
+TEST(LiverControl, TheMovingPathIsPinnedAtTheEntryAndAtTheBreathingTumour) {
+  // Respiration moves the liver, and the tumour in it, by up to 12 mm; the planned path must keep
+  // passing through the fixed entry point on the skin and through the tumour's current position,
+  // and the target must sit on it at the arc fraction it has reached.
+  Scenario s = liver_controlled(ControlMethod::iso);
+  s.trajectory->target_speed = 0.0045;  // the target moving along the path (liver_500.jsonc's speed)
+  InsertionSimulation sim(s);
+  const TrajectorySpec& tr = *s.trajectory;
+  const auto [tet, bary] = brute_force_locate(sim.tissue_mesh(0), tr.points.back());
+  ASSERT_GE(tet, 0) << "the planned end must lie in the liver";
+  const double length = (tr.points.back() - tr.points.front()).norm();
+  double moved = 0;
+  for (int k = 0; k < 100; ++k) {
+    const StepReport& r = sim.step();
+    const Positions& x = sim.tissue(0).state().positions;
+    Vec3 tumour = Vec3::Zero();
+    for (int c = 0; c < 4; ++c) tumour += bary[c] * x.row(sim.tissue_mesh(0).tetrahedra(tet, c)).transpose();
+    moved = std::max(moved, (tumour - tr.points.back()).norm());
+    const Positions path = sim.current_path();
+    ASSERT_EQ(path.rows(), static_cast<Index>(tr.points.size()));
+    EXPECT_LT((path.row(0).transpose() - tr.points.front()).norm(), 1e-9) << "step " << r.step;
+    EXPECT_LT((path.row(path.rows() - 1).transpose() - tumour).norm(), 1e-9) << "step " << r.step;
+    const double f = tr.target_speed > 0 ? std::min(1.0, tr.target_speed * r.time / length) : 1.0;
+    EXPECT_LT((r.target - (tr.points.front() + f * (tumour - tr.points.front()))).norm(), 1e-9) << "step " << r.step;
+  }
+  EXPECT_GT(moved, 3e-3) << "respiration must have moved the tumour for the test to mean anything";
+}
+
 TEST(LiverControl, EachMethodSteersTheReplicaIntoTheBreathingLiver) {
   // The direct simulation (the world, with respiration) steps with the command that its replica
-  // computes, for each of the three methods.
-  for (ControlMethod method : {ControlMethod::iso, ControlMethod::virtual_rows, ControlMethod::reprojection}) {
+  // computes, for each method.
+  for (ControlMethod method : {ControlMethod::iso, ControlMethod::virtual_rows, ControlMethod::linearized,
+                               ControlMethod::reprojection}) {
     const Scenario s = liver_controlled(method);
     DirectInverseSimulation replica(s);
     const double h = s.integration.time_step;

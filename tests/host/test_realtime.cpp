@@ -350,7 +350,7 @@ TEST(Realtime, ControlLoopUpdateMakesNoAllocationAfterWarmUp) {
     Measurement m;
     m.time = (t += h);
     m.end_effector = loop.last_output().command;  // the robot reached the pose it was commanded
-    m.target = loop.last_report().target;
+    m.target = loop.simulation().scenario().trajectory->points.back();  // a tracked, static target
     loop.update(m);
   };
   const auto counts = steady_step_counts(update, [&] { return loop.last_report().constraint_count; }, 40, 12);

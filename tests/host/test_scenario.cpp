@@ -474,7 +474,7 @@ TEST(Scenario, ControlSectionIsValidated) {
     FAIL() << "unknown method accepted";
   } catch (const InputError& e) {
     EXPECT_EQ(e.where(), "c.jsonc:/control/method");
-    EXPECT_NE(std::string(e.what()).find("expected one of none, iso, virtual, reprojection"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("expected one of none, iso, virtual, linearized, reprojection"), std::string::npos) << e.what();
   }
   try {
     parse_scenario(base + R"("control": {"method": "iso"}})", "c.jsonc", dir);
@@ -492,6 +492,38 @@ TEST(Scenario, ControlSectionIsValidated) {
   EXPECT_EQ(ok.control.method, ControlMethod::virtual_rows);
   EXPECT_FALSE(ok.control.objectives.rcm);
   EXPECT_EQ(objective_count(ok.control.objectives), 5);
+  // [15]'s own settings: the paper's unsigned angles and the tip-location subset by default.
+  EXPECT_FALSE(ok.control.virtual_method.signed_angles);
+  EXPECT_EQ(ok.control.virtual_method.objective_subset, ObjectiveSubset::tip_location);
+  const Scenario v = parse_scenario(base + R"("trajectory": {"points": [[0,0,0],[0,0,-1]]}, "control": {"method": "linearized", "virtual": {"signed_angles": true, "objective_subset": "all"}}})", "c.jsonc", dir);
+  EXPECT_EQ(v.control.method, ControlMethod::linearized);
+  EXPECT_TRUE(v.control.virtual_method.signed_angles);
+  EXPECT_EQ(v.control.virtual_method.objective_subset, ObjectiveSubset::all);
+}
+
+TEST(Scenario, PriorityLevelsAreValidated) {
+  const std::string base = R"({"tissues": [{"name": "t", "mesh": {"file": "one_tet.msh", "unit": "m"}}], "trajectory": {"points": [[0,0,0],[0,0,-1]]}, )";
+  const auto dir = std::filesystem::path(ISONEEDLE_SOURCE_DIR) / "tests" / "data" / "scenarios";
+  const Scenario ok = parse_scenario(base + R"("control": {"priority": [["position"], ["tip_angle"], ["rcm", "base_angle"]]}})", "c.jsonc", dir);
+  using G = ObjectiveGroup;
+  EXPECT_EQ(ok.control.priority, (std::vector<std::pair<G, int>>{{G::position, 0}, {G::tip_angle, 1}, {G::rcm, 2}, {G::base_angle, 2}}));
+  auto where_and_what = [&](const std::string& control) {
+    try {
+      parse_scenario(base + R"("control": )" + control + "}", "c.jsonc", dir);
+    } catch (const InputError& e) {
+      return e.where() + " | " + e.what();
+    }
+    return std::string("accepted");
+  };
+  EXPECT_NE(where_and_what(R"({"priority": [["position"], ["tip"]]})").find("c.jsonc:/control/priority/1/0 | "), std::string::npos);
+  EXPECT_NE(where_and_what(R"({"priority": [["position"], ["tip"]]})").find("unknown objective group 'tip'"), std::string::npos);
+  EXPECT_NE(where_and_what(R"({"priority": [["position", "rcm"], ["rcm"]]})").find("listed twice"), std::string::npos);
+  EXPECT_NE(where_and_what(R"({"priority": [["position"]]})").find("'tip_angle' has no priority level"), std::string::npos);
+  EXPECT_NE(where_and_what(R"({"priority": [[]]})").find("non-empty array"), std::string::npos);
+  EXPECT_NE(where_and_what(R"({"priority": {}})").find("expected an array of levels"), std::string::npos);
+  // A group that is not active may be listed (it has no rows); every active one must be.
+  EXPECT_EQ(where_and_what(R"({"objectives": {"rcm": false}, "priority": [["position"], ["tip_angle", "base_angle"]]})"), "accepted");
+  EXPECT_NE(where_and_what(R"({"virtual": {"objective_subset": "some"}})").find("expected one of all, tip_location"), std::string::npos);
 }
 
 }  // namespace

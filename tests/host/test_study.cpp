@@ -93,9 +93,12 @@ TEST(Study, CollectionWindowRunsFromAlignmentToArrival) {
   // Never aligned: the whole run; arrival before alignment: the window is the aligned step alone.
   EXPECT_EQ(collection_window(time, distance, 0.1, 1.0), (std::pair<std::size_t, std::size_t>{0, 5}));
   EXPECT_EQ(collection_window(time, distance, 1.0, 0.01), (std::pair<std::size_t, std::size_t>{2, 2}));
-  // With the step at which the tip entered the organ, the window starts there, aligned or not.
-  EXPECT_EQ(collection_window(time, distance, 1.0, 0.11, 1), (std::pair<std::size_t, std::size_t>{1, 4}));
-  EXPECT_EQ(collection_window(time, distance, 1.0, 1.0, 0), (std::pair<std::size_t, std::size_t>{0, 5}));
+  // With the step at which the tip entered the organ: the first aligned step from there on (an
+  // alignment before the entry does not count), or the entry if it never aligns after it.
+  EXPECT_EQ(collection_window(time, distance, 1.0, 0.11, 1), (std::pair<std::size_t, std::size_t>{2, 4}));
+  EXPECT_EQ(collection_window(time, distance, 1.0, 1.0, 4), (std::pair<std::size_t, std::size_t>{5, 5}));
+  EXPECT_EQ(collection_window(time, distance, 0.6, 1.0, 4), (std::pair<std::size_t, std::size_t>{4, 5}));
+  EXPECT_EQ(collection_window(time, distance, 1.0, 1.0, 0), (std::pair<std::size_t, std::size_t>{2, 5}));
 }
 
 TEST(Study, RejectsBadOptionsBeforeRunning) {

@@ -8,6 +8,7 @@
 #include <Eigen/Core>
 #include <Eigen/QR>
 #include <functional>
+#include <vector>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/objectives.hpp"
@@ -83,10 +84,22 @@ struct InverseStepWorkspace {
   MatrixX stacked;      ///< [W_e J W_x⁻¹; √α I], `(m + 6) by 6`
   VectorX rhs, c;       ///< [−W_e e; 0] and Qᵀ rhs, `m + 6`
   VectorX weights;      ///< W_e diagonal, `m`
-  /// The decomposition of `stacked`; derived only to reach Z* (used for a rank-deficient J, α = 0).
+  /// The decomposition of `stacked` (derived to reach Z*; Z* is now applied by hand, without the
+  /// scratch vector Eigen's applyZAdjointOnTheLeftInPlace allocates).
   struct Decomposition : Eigen::CompleteOrthogonalDecomposition<MatrixX> {
     using Eigen::CompleteOrthogonalDecomposition<MatrixX>::applyZAdjointOnTheLeftInPlace;
   } decomposition;
+  /// Scratch of prioritized_least_squares_step for one priority level k (the levels present, in
+  /// ascending order); z = W_x ΔX, N the null-space basis of the levels above k (6 by n).
+  struct Level {
+    std::vector<Index> rows;  ///< the objective rows of the level, ascending (`m_k`)
+    MatrixX scaled;           ///< B_k = W_e,k J_k W_x⁻¹, `m_k by 6`
+    MatrixX stacked;          ///< [B_k N, 0; √α I], `(m_k + 6) by 6` (the 6 − n last columns of B_k N are 0)
+    VectorX rhs, c;           ///< [−W_e,k (e_k + J_k ΔX_{k−1}); 0] and Qᵀ rhs, `m_k + 6`
+    Decomposition decomposition;  ///< of `stacked`
+    MatrixX reduced;              ///< B_k N triangularized in place (its R: the singular values of B_k N)
+  };
+  std::vector<Level> levels;
 };
 
 /// As central_difference_jacobian above, allocation-free: `objectives_into(dX, out)` writes E at
@@ -102,6 +115,33 @@ void central_difference_jacobian(ObjectivesInto&& objectives_into, const Vec6& p
 Vec6 damped_least_squares_step(const MatrixX& J, const VectorX& e, const InverseParameters& parameters,
                                InverseStepWorkspace& workspace);
 
+/// Objectives by priority (task-priority / hierarchical least squares; docs/inverse_control.md
+/// "Objectives by priority"). `level_of_row[i]` ≥ 0 is the priority level of objective row i
+/// (0 = highest; levels need not be contiguous numbers, rows of a level need not be contiguous).
+/// With z = W_x ΔX, B_k = W_e,k J_k W_x⁻¹ and r_k = W_e,k e_k (the rows of level k):
+///   level 0:  z₀ = argmin ‖r₀ + B₀ z‖² + α ‖z‖²  (damped_least_squares_step on the level-0 rows);
+///   level k:  z_k = z_{k−1} + N_{k−1} y,  y = argmin ‖r_k + B_k (z_{k−1} + N_{k−1} y)‖² + α ‖y‖²,
+/// where N_{k−1} (orthonormal columns) spans the exact, undamped null space of [B₀; …; B_{k−1}],
+/// built level by level: N_k = N_{k−1} V_k, V_k the right singular vectors of B_k N_{k−1} whose
+/// singular values are ≤ 1e-9 × its largest (priority_rank_tolerance). A lower level therefore cannot
+/// change a higher level's residual (up to that tolerance and rounding); α damps each level's own
+/// increment ‖W_x N y‖ = ‖y‖. ΔX = W_x⁻¹ z_last.
+/// (Siciliano & Slotine, ICAR 1991; Kanoun, Lamiraux & Wieber, IEEE T-RO 27(4), 2011.)
+/// An empty `level_of_row`, or a single level, returns exactly damped_least_squares_step(J, e,
+/// parameters, workspace). Errors as damped_least_squares_step; a `level_of_row` of a size other than
+/// J's rows, or a negative level, is a ContractViolation. No heap allocation once the shape (the rows of
+/// each level) has been seen: the per-level matrices are in `workspace.levels`, sized by the rows (the
+/// null-space coordinates are padded to 6 columns), the null-space bases and their SVD (≤ 6 by 6)
+/// live on the stack.
+Vec6 prioritized_least_squares_step(const MatrixX& J, const VectorX& e, const std::vector<int>& level_of_row,
+                                    const InverseParameters& parameters, InverseStepWorkspace& workspace);
+/// As above with a fresh workspace.
+Vec6 prioritized_least_squares_step(const MatrixX& J, const VectorX& e, const std::vector<int>& level_of_row,
+                                    const InverseParameters& parameters);
+/// Relative rank tolerance of the null spaces in prioritized_least_squares_step: a singular value
+/// σ ≤ priority_rank_tolerance × σ_max (of B_k N_{k−1}) counts as zero.
+inline constexpr double priority_rank_tolerance = 1e-9;
+
 /// EE rate limits (paper §IV: 50 mm/s and 0.2 rad/s).
 struct RateLimits {
   double linear = 0.05;  ///< m/s, > 0 (+∞: none)
@@ -114,6 +154,18 @@ struct RateLimits {
 /// the weighted linearized error, which scaling the two parts separately would not guarantee).
 /// *saturated (if not null) is set to c < 1. InputError for bad limits, h or a non-finite ΔX.
 Vec6 saturate(const Vec6& dX, const RateLimits& limits, double h, bool* saturated = nullptr);
+
+/// Saturation that keeps the priorities of prioritized_least_squares_step: `cumulative[k]` is the
+/// step that solves levels 0…k (the step with the weights of every lower level set to 0; the last
+/// entry is the full step). Where the full step exceeds a rate limit, the lowest levels give way
+/// first: the result is cumulative[k−1] + c (cumulative[k] − cumulative[k−1]) for the first level k
+/// that does not fit, with the largest c ∈ [0, 1] that respects both limits (each limit a norm, so
+/// c is the root of a quadratic). If level 0 alone exceeds them it is scaled as a whole (saturate).
+/// Scaling the whole step instead lets a large lower-level rotation shrink the higher-level
+/// translation with it (measured on gel_curve: the insertion stalled behind the target).
+/// *saturated (if not null) is set when the result differs from cumulative.back(). InputError as
+/// saturate; ContractViolation for an empty `cumulative`.
+Vec6 saturate_by_priority(const std::vector<Vec6>& cumulative, const RateLimits& limits, double h, bool* saturated = nullptr);
 
 // ---- template definitions ------------------------------------------------------------------
 

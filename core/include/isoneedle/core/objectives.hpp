@@ -59,6 +59,11 @@ Index objective_count(const ObjectiveSet& set);
 /// (or "theta_1_u", "theta_1_v"), "theta_2" (or "theta_2_u", "theta_2_v"), "e_rcm_x", "e_rcm_y", "e_rcm_z".
 std::vector<std::string> objective_names(const ObjectiveSet& set);
 
+/// The four groups of T (paper eq. (7)).
+enum class ObjectiveGroup { position, tip_angle, base_angle, rcm };
+/// The group of each active entry, in the order of evaluate_objectives (`objective_count(set)`).
+std::vector<ObjectiveGroup> objective_groups(const ObjectiveSet& set);
+
 /// Unsigned angle (rad, [0, π]) between the non-zero vectors a and b: atan2(‖a × b‖, a · b).
 /// Same value as acos(â · b̂) but accurate near 0 and π, where acos loses half the digits
 /// (acos(1 − ε) ≈ √(2ε)).
@@ -148,5 +153,28 @@ VectorX objective_positions(const ObjectiveInputs& in, const ObjectiveSet& set, 
 /// the angles by O(‖Δ‖²).
 VectorX evaluate_linearized(const ObjectiveInputs& at, const ObjectiveInputs& moved, const ObjectiveSet& set,
                             RcmLinearization rcm = RcmLinearization::projected);
+
+/// The objectives of Baksic et al. [15] as constraint-space rows ("virtual objective functions"):
+/// E linearized once per step, at collision detection, into rows over the DOFs, which the extended
+/// compliance [W, W_Eᵀ; W_E, ·] then carries through the constraint solve (docs/inverse_control.md
+/// "The faithful [15] baseline"). For positions moved by Δ from the linearization point:
+///   E ≈ value + needle · Δx_needle + target · Δq_target,
+/// equal to evaluate_linearized(at, moved, set, RcmLinearization::fixed_parameter) — a fixed H row
+/// keeps the RCM's interpolation weights fixed, which is what [15] can represent.
+struct VirtualObjectiveRows {
+  VectorX value;        ///< E(at), `objective_count(set)`
+  /// ∂E/∂x over the needle DOFs, `objective_count(set) by dofs_per_node·#N`: the translation of
+  /// needle node i is DOFs dofs_per_node·i + (0, 1, 2) (rotations, if any, have no entry).
+  SparseMatrix needle;
+  Eigen::Matrix<double, Eigen::Dynamic, 3> target;     ///< ∂E/∂q_target, `objective_count(set) by 3`
+  Eigen::Matrix<double, Eigen::Dynamic, 3> rcm_point;  ///< ∂E/∂p_entry, `objective_count(set) by 3`
+};
+
+/// The rows above at `at` (blocks of linearized_objective_jacobian with the fixed-parameter RCM,
+/// chained onto the needle nodes: tip = node #N−1, tip_previous = #N−2, base = 0, base_next = 1,
+/// rcm_a/rcm_b = the nodes of the current RCM segment; where two blocks are one node their columns
+/// add). dofs_per_node ≥ 3 (6 for the beam needle). Throws as evaluate_objectives, and InputError
+/// "ObjectiveInputs.needle_nodes" for fewer than 2 nodes.
+VirtualObjectiveRows virtual_objective_rows(const ObjectiveInputs& at, const ObjectiveSet& set, Index dofs_per_node);
 
 }  // namespace isoneedle

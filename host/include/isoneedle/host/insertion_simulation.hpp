@@ -37,6 +37,10 @@ struct StepReport {
   Vec3 target = Vec3::Zero();      ///< current target on the trajectory, m (tip if none)
   double tip_target_distance = 0;  ///< m
   double tip_angle = 0;            ///< rad, tip direction vs trajectory tangent at the target
+  /// m, distance from the RCM point (the trajectory's entry point) to the needle's centreline: how
+  /// far the shaft has left the remote centre of motion (before the tip reaches the entry, the
+  /// distance from the tip to it).
+  double rcm_distance = 0;
   double mean_von_mises = 0;       ///< Pa, mean over all tetrahedra of all tissues
   Index constraint_count = 0;
   int contact_rows = 0, tip_rows = 0, shaft_rows = 0, skin_rows = 0;
@@ -127,10 +131,10 @@ public:
   void set_end_effector_pose(const EndEffectorPose& measured);
 
   /// A measured position of the target (the trajectory's last point: tumour or fiducial, m, world)
-  /// for the next step: the planned path is carried rigidly so that its end is there, instead of by
-  /// the modelled tumour's motion; the controller steers to it and the report measures against it.
-  /// Holds for one step (give it every period while it is tracked). Throws InputError for a
-  /// non-finite position (nothing is changed then).
+  /// for the next step: the moving path (pinned at the entry point) ends there instead of at the
+  /// modelled tumour; the controller steers to it and the report measures against it. Holds for
+  /// one step (give it every period while it is tracked). Throws InputError for a non-finite
+  /// position or one within 1e-6 m of the entry point (nothing is changed then).
   void set_measured_target(const Vec3& target);
 
   /// Makes this simulation the replica of `direct` (paper §III: the inverse simulation is a copy
@@ -159,6 +163,11 @@ public:
   bool tissue_punctured(std::size_t i) const;
   /// Coupling points (world positions, m) of all tissues and the skin, for output.
   Positions coupling_points() const;
+  /// The planned trajectory as it is now (docs/inverse_control.md "The moving path"): its planned
+  /// points moved by the similarity that pins the first at the entry point and the last at the
+  /// tumour's material point (a measured target holds for its step only), one row per point; 0 rows
+  /// without a trajectory.
+  Positions current_path() const;
   const StepReport& last_report() const { return m_report; }
   std::string backend_name() const;
 
@@ -167,6 +176,7 @@ private:
   /// perturbations of the end-effector pose, the damped least-squares command, and its effect on
   /// the needle's free motion and on δ.
   void run_inverse_loop(const MatrixX& W, StepReport& report);
+  void build_virtual_rows();  // [15]'s objective rows H_E of this step (method virtual)
   /// Algorithm 1 line 14 for a received command (command_end_effector_in_step).
   void apply_command_in_step(const Vec6& command);
 

@@ -110,19 +110,51 @@ struct ConstraintSolverSpec {
 enum class ControlMethod {
   none,          ///< open-loop insertion (robot section)
   iso,           ///< isolated objective constraints: x_iso = x_free,O + W_O λ, E non-linear (the paper)
-  virtual_rows,  ///< Baksic et al. [15]: objectives linearized, read in constraint space
+  /// Baksic et al. [15], faithfully: the objectives linearized at collision detection into fixed
+  /// constraint rows H_E (fixed-weight RCM), W_E = H_E A⁻¹ Hᵀ extends the compliance, E is read from
+  /// the constraint solve; the paper's unsigned angles and a subset of T by the tip's location
+  /// (VirtualMethodSpec).
+  virtual_rows,
+  /// An idealized [15]: iso's exact x_iso positions with the objectives expanded to first order at
+  /// the start of the step (re-projected RCM, the scenario's objective set at all times). It
+  /// isolates the linearization error of smooth objectives (second order in the step).
+  linearized,
   reprojection,  ///< Adagolodjo et al. [16]: full correction over all DOFs per perturbation
 };
-/// "none", "iso", "virtual", "reprojection".
+/// "none", "iso", "virtual", "linearized", "reprojection".
 const char* to_string(ControlMethod method);
 /// Throws InputError (where = `where`) for any other name.
 ControlMethod control_method_from_string(const std::string& name, const std::string& where);
 /// "sync" / "async" → FactorUpdateMode; InputError naming `where` otherwise.
 FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where);
 
+/// Which entries of T the `virtual` method ([15]) uses at a step (control.virtual.objective_subset).
+enum class ObjectiveSubset {
+  all,           ///< every active objective, every step
+  /// By the tip's location relative to the organs (the paper: "[15] uses a subset of T based on the
+  /// tip's location relative to organs"; our rule, docs/inverse_control.md): before the tip enters
+  /// the body (the skin, or without a skin any tissue) the position only; in the body but not yet
+  /// in the target tissue (without a target tissue: not yet in any tissue) position and RCM; in the
+  /// target tissue every active objective.
+  tip_location,
+};
+
+/// The `virtual` method's own settings (control.virtual in the scenario; docs/scenario.md).
+struct VirtualMethodSpec {
+  /// The paper's unsigned angles θ₁, θ₂ (false, default: [15] as the paper describes it) or the
+  /// smooth signed components (true); independent of control.objectives.signed_angles.
+  bool signed_angles = false;
+  ObjectiveSubset objective_subset = ObjectiveSubset::tip_location;
+};
+
 struct ControlSpec {
   ControlMethod method = ControlMethod::none;
   ObjectiveSet objectives;       ///< which entries of T (paper eq. (7)) are active
+  VirtualMethodSpec virtual_method;  ///< settings of the `virtual` method only
+  /// Objectives by priority (control.priority; docs/inverse_control.md §8): the priority level of
+  /// each group of T (0 first; each level is solved in the null space of the higher ones). Empty:
+  /// one weighted least squares over every objective (the paper).
+  std::vector<std::pair<ObjectiveGroup, int>> priority;
   InverseParameters parameters;  ///< damping, perturbation sizes, weights (empty: defaults)
   /// Research diagnostic (not in the file format): also compute the objective Jacobian with this
   /// method on the same state every step (StepReport::cross_check_jacobian); none: off.

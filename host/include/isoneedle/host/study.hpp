@@ -31,7 +31,8 @@ struct StudyOptions {
   int end_steps = 25;
   /// mm, > 0: without a target tissue, the data-collection window starts at "alignment", the first
   /// step whose tip–target distance is at most this (the paper collects data from alignment to
-  /// arrival, §IV); with one, at the puncture of that tissue (collection_window).
+  /// arrival, §IV); with one, at the first such step after the puncture of that tissue
+  /// (collection_window).
   double alignment_mm = 1.0;
   /// Called (from worker threads, serialized) after each finished run: done, total.
   std::function<void(int done, int total)> on_progress;
@@ -55,9 +56,10 @@ nlohmann::json run_study(const StudyOptions& options);
 
 /// The data-collection window of one run (paper §IV: "from alignment to arrival"), in step indices
 /// [first, last] of `distance_mm` (per-step tip–target distance, mm; `time` s, same size, > 0 steps):
-/// first = `organ_entry` when ≥ 0 (the step at which the tip punctured the tissue carrying the target:
-/// before it, in the liver scenarios, the tip sits in the skin and cannot follow a target that
-/// respiration moves sideways), else the first step with distance ≤ alignment_mm (0 if none);
+/// first = the first step with distance ≤ alignment_mm ("alignment") at or after `organ_entry` when
+/// ≥ 0 (the step at which the tip punctured the tissue carrying the target: the paper measures the
+/// liver runs "from the entry of the liver to the tumor", and alignment inside it is the stricter
+/// of its two readings), else from step 0; never aligned: `organ_entry` (or 0);
 /// last = the last step with time ≤ arrival_s (the target reaches the end of its trajectory; +∞: the
 /// last step), never < first.
 std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>& time, const std::vector<double>& distance_mm,

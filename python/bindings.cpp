@@ -101,6 +101,7 @@ py::dict report_dict(const host::StepReport& r) {
   d["target"] = VectorX(r.target);
   d["tip_target_distance"] = r.tip_target_distance;
   d["tip_angle"] = r.tip_angle;
+  d["rcm_distance"] = r.rcm_distance;
   d["mean_von_mises"] = r.mean_von_mises;
   d["constraint_count"] = static_cast<long>(r.constraint_count);
   d["contact_rows"] = r.contact_rows;

@@ -2,7 +2,17 @@
 # Runs the paper's three experiments with `isoneedle study` and writes docs/RESULTS.md from them
 # (scripts/make_results.py). Usage: scripts/run_experiments.sh [ISONEEDLE_BINARY] [OUT_DIR] [TRIALS]
 #   ISONEEDLE_BINARY  default build/host/isoneedle;  OUT_DIR default out/experiments;  TRIALS (liver) default 2
-# Environment: JOBS (parallel runs, default 2), TIMING_SIZES (default "2000 5000"; add 10000 on a big machine).
+# Environment:
+#   JOBS          parallel runs (default 2)
+#   TIMING_SIZES  default "2000 5000"; add 10000 on a big machine
+#   STAGES        which studies, default "curve liver timing results":
+#                   curve   gel_curve: iso, virtual, linearized (the shipped controller, by priority)
+#                           and iso, virtual with --no-priority (the paper's single least squares)
+#                   liver   liver_500/1000/1500: iso, virtual, TRIALS trials, both controllers
+#                   timing  the timing scenarios, iso and virtual
+#                   results docs/RESULTS.md from whatever study folders exist
+#   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
+#                 scripts/plot_study.py FOLDER)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-build/host/isoneedle}
@@ -10,6 +20,9 @@ out=${2:-out/experiments}
 trials=${3:-2}
 jobs=${JOBS:-2}
 sizes=${TIMING_SIZES:-"2000 5000"}
+stages=${STAGES:-"curve liver timing results"}
+plots=()
+[[ ${PLOTS:-1} == 0 ]] && plots=(--no-plots)
 mkdir -p "$out"
 
 run() {  # run FOLDER COMMAND...: records the command beside its results
@@ -19,12 +32,31 @@ run() {  # run FOLDER COMMAND...: records the command beside its results
   "$@"
   mv "$folder.command" "$folder/command.txt"
 }
+has() { [[ " $stages " == *" $1 "* ]]; }
 
-run "$out/curve" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual --trials 1 --jobs "$jobs" --out "$out/curve"
-run "$out/liver" "$bin" study scenarios/liver_500.jsonc scenarios/liver_1000.jsonc scenarios/liver_1500.jsonc \
-  --methods iso,virtual --trials "$trials" --jobs "$jobs" --out "$out/liver"
-timing=()
-for n in $sizes; do timing+=("scenarios/liver_timing_$n.jsonc"); done
-run "$out/timing" "$bin" study "${timing[@]}" --methods iso,virtual --trials 1 --jobs "$jobs" --out "$out/timing"
-/usr/bin/python3 scripts/make_results.py --curve "$out/curve" --liver "$out/liver" --timing "$out/timing" \
-  --notes docs/results/notes.md --out docs/RESULTS.md
+if has curve; then
+  run "$out/curve" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual,linearized --trials 1 --jobs "$jobs" \
+    "${plots[@]}" --out "$out/curve"
+  run "$out/curve_paper" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual --trials 1 --jobs "$jobs" \
+    --no-priority "${plots[@]}" --out "$out/curve_paper"
+fi
+if has liver; then
+  livers=(scenarios/liver_500.jsonc scenarios/liver_1000.jsonc scenarios/liver_1500.jsonc)
+  run "$out/liver" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" --jobs "$jobs" "${plots[@]}" \
+    --out "$out/liver"
+  run "$out/liver_paper" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" --jobs "$jobs" \
+    --no-priority "${plots[@]}" --out "$out/liver_paper"
+fi
+if has timing; then
+  timing=()
+  for n in $sizes; do timing+=("scenarios/liver_timing_$n.jsonc"); done
+  run "$out/timing" "$bin" study "${timing[@]}" --methods iso,virtual --trials 1 --jobs "$jobs" "${plots[@]}" \
+    --out "$out/timing"
+fi
+if has results; then
+  args=()
+  for f in curve curve_paper liver liver_paper timing; do
+    [[ -f $out/$f/summary.json ]] && args+=("--${f//_/-}" "$out/$f")
+  done
+  /usr/bin/python3 scripts/make_results.py "${args[@]}" --notes docs/results/notes.md --out docs/RESULTS.md
+fi

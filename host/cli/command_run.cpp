@@ -42,7 +42,7 @@ void add_run_commands(CLI::App& app) {
   struct RunArgs {
     std::string scenario, out = "out/run", backend = "cpu", method, inverse_backend, factor_update;
     double duration = -1;
-    bool vtu = false, replica = false;
+    bool vtu = false, replica = false, no_priority = false;
   };
   auto run = std::make_shared<RunArgs>();
   CLI::App* cmd = app.add_subcommand("run", "Run a scenario (open-loop insertion) and write per-step results");
@@ -56,6 +56,8 @@ void add_run_commands(CLI::App& app) {
                   "Factor of the tissues: sync (refactorized in every step) | async (a background worker "
                   "refactorizes, the step uses the newest factor; default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
+  cmd->add_flag("--no-priority", run->no_priority,
+                "One weighted least squares over all objectives (the paper's controller) instead of the scenario's control.priority");
   cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|linearized|reprojection (default: the scenario's)");
   cmd->add_flag("--replica", run->replica,
                 "Run the controller in a replica of the world (direct/inverse simulation, paper §III) instead of inside its step");
@@ -67,6 +69,7 @@ void add_run_commands(CLI::App& app) {
     host::run_step_count(scenario, run->duration, "--duration");  // before the meshes load
     if (!run->factor_update.empty())
       scenario.factor_update.mode = host::factor_update_mode_from_string(run->factor_update, "--factor-update");
+    if (run->no_priority) scenario.control.priority.clear();
     if (!run->method.empty()) {
       scenario.control.method = host::control_method_from_string(run->method, "--method");
       if (scenario.control.method != host::ControlMethod::none && !scenario.trajectory)
@@ -122,7 +125,7 @@ void add_run_commands(CLI::App& app) {
     std::string methods = "iso,virtual", out = "out/study", backend = "cpu", factor_update;
     int trials = 1, jobs = 0, end_steps = 25;
     double duration = -1, alignment_mm = 1.0;
-    bool no_plots = false;
+    bool no_plots = false, no_priority = false;
   };
   auto study = std::make_shared<StudyArgs>();
   CLI::App* st = app.add_subcommand("study", "Trials x methods x scenarios, aggregated, with figures (the paper's experiments)");
@@ -136,6 +139,8 @@ void add_run_commands(CLI::App& app) {
   st->add_option("--out", study->out, "Output folder")->capture_default_str();
   st->add_option("--factor-update", study->factor_update, "sync|async for every run (default: each scenario's)");
   st->add_flag("--no-plots", study->no_plots, "Do not call the plotting script");
+  st->add_flag("--no-priority", study->no_priority,
+               "One weighted least squares over all objectives (the paper's controller) in every run, instead of control.priority");
   st->add_option("--end-steps", study->end_steps, "Steps at the end of each run for the end-of-insertion timing (Table I)")
       ->capture_default_str();
   st->add_option("--alignment-mm", study->alignment_mm, "Data collection starts when the tip is this close to the target (mm)")
@@ -155,6 +160,7 @@ void add_run_commands(CLI::App& app) {
       options.factor_update = host::factor_update_mode_from_string(study->factor_update, "--factor-update");
     options.out_dir = study->out;
     options.plots = !study->no_plots;
+    options.no_priority = study->no_priority;
     options.end_steps = study->end_steps;
     options.alignment_mm = study->alignment_mm;
     const auto start = std::chrono::steady_clock::now();

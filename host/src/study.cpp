@@ -38,6 +38,18 @@ void split(const PhaseTimes& t, double& mm, double& inv, double& fe) {
   fe = t.solve + t.correction;
 }
 
+/// The machine the study ran on, for its reader (timings count only with the machine named).
+nlohmann::json machine_description() {
+  std::string cpu = "unknown";
+  std::ifstream info("/proc/cpuinfo");
+  for (std::string line; std::getline(info, line);)
+    if (line.rfind("model name", 0) == 0 && line.find(':') != std::string::npos) {
+      cpu = line.substr(line.find(':') + 2);
+      break;
+    }
+  return {{"cpu", cpu}, {"logical_cores", std::thread::hardware_concurrency()}};
+}
+
 double median(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
@@ -111,6 +123,7 @@ nlohmann::json run_study(const StudyOptions& options) {
                                    s.name, it->second.string(), s.name, s.name));
     run_step_count(s, options.duration, "--duration");  // too short, too long or not a number: before any run
     if (options.factor_update) s.factor_update.mode = *options.factor_update;
+    if (options.no_priority) s.control.priority.clear();
     for (ControlMethod m : options.methods)
       if (m != ControlMethod::none && !s.trajectory)
         throw InputError(file.string(), std::string("method ") + to_string(m) + " needs a trajectory in the scenario");
@@ -218,6 +231,9 @@ nlohmann::json run_study(const StudyOptions& options) {
                             {"backend", options.backend},
                             {"end_steps", options.end_steps},
                             {"alignment_mm", options.alignment_mm},
+                            {"priority", !options.no_priority},
+                            {"jobs", threads},
+                            {"machine", machine_description()},
                             {"scenarios", nlohmann::json::array()}};
   for (std::size_t s = 0; s < scenarios.size(); ++s) {
     nlohmann::json methods = nlohmann::json::array();

@@ -83,6 +83,30 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
   EXPECT_GT(fs::file_size(out / "timing.png"), 1000u);
 }
 
+TEST(Study, NoPriorityRunsThePapersSingleLeastSquares) {
+  // --no-priority: the shipped gel_curve's control.priority is replaced by one weighted least
+  // squares; the summary says which controller ran, and the runs differ.
+  auto study = [](bool no_priority) {
+    const fs::path out = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / (no_priority ? "study_paper" : "study_priority");
+    fs::remove_all(out);
+    StudyOptions options;
+    options.scenarios = {fs::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "gel_curve.jsonc"};
+    options.methods = {ControlMethod::iso};
+    options.duration = 0.6;
+    options.out_dir = out;
+    options.plots = false;
+    options.no_priority = no_priority;
+    return run_study(options);
+  };
+  const nlohmann::json with = study(false), without = study(true);
+  EXPECT_TRUE(with["priority"].get<bool>());
+  EXPECT_FALSE(without["priority"].get<bool>());
+  const auto final_of = [](const nlohmann::json& s) {
+    return s["scenarios"][0]["methods"][0]["final_distance_mm"]["mean"].get<double>();
+  };
+  EXPECT_GT(std::abs(final_of(with) - final_of(without)), 1e-6) << final_of(with) << " mm both ways";
+}
+
 TEST(Study, CollectionWindowRunsFromAlignmentToArrival) {
   const std::vector<double> time{0.02, 0.04, 0.06, 0.08, 0.10, 0.12};
   const std::vector<double> distance{4.0, 2.0, 0.9, 0.5, 1.5, 0.7};

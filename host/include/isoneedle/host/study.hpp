@@ -24,6 +24,9 @@ struct StudyOptions {
   std::string backend = "cpu"; ///< compliance backend of every run
   /// If set, replaces every scenario's factor_update mode (the CLI's --factor-update).
   std::optional<FactorUpdateMode> factor_update;
+  /// Replaces every scenario's control.priority by one weighted least squares over all objectives
+  /// (the paper's controller; the CLI's --no-priority).
+  bool no_priority = false;
   std::filesystem::path out_dir;
   bool plots = true;           ///< call scripts/plot_study.py (Debian python3-matplotlib)
   /// Steps at the end of each run over which the "end of insertion" step time is taken (paper

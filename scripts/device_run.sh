@@ -2,7 +2,7 @@
 # Runs on the GPU machine (docs/gpu.md "Benchmark and the GPU machine"), in the repository root of the carried working tree,
 # with build-device/ (scripts/device_bench.sh) and .gl/ carried:
 #
-#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study]   (default: all)
+#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study] [experiments]   (default: all but experiments)
 #
 # Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
 # bench_factorization.json, runs.txt, results.tar.gz) and print a short table last. Only a few
@@ -90,7 +90,31 @@ for stage in "${stages[@]}"; do
         echo "study $b rc=$?"
         tail -n 6 "$T/study_$b.txt"
       done 2>&1 | tee -a "$OUT/runs.txt" ;;
-    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study)" >&2; exit 2 ;;
+    experiments)
+      # The paper's experiments on the machine's cores (scripts/run_experiments.sh): EXP_STAGES (default
+      # "liver"), EXP_TRIALS (default 50), EXP_JOBS (default: the cores). Each study folder comes back
+      # as <study>.tar.xz: summary.json, the aggregate CSVs, command.txt and every run's steps.csv
+      # reduced to the columns docs/RESULTS.md reads. Plot here afterwards (scripts/plot_study.py).
+      printf '#!/bin/bash\nexec %s "%s" "$@"\n' "${X[*]}" "$I" >"$T/isoneedle" && chmod +x "$T/isoneedle"
+      OPENBLAS_NUM_THREADS=1 JOBS=${EXP_JOBS:-$(nproc)} STAGES=${EXP_STAGES:-liver} PLOTS=0 \
+        bash scripts/run_experiments.sh "$T/isoneedle" "$T/exp" "${EXP_TRIALS:-50}" 2>&1 | tail -n 20 | tee -a "$OUT/experiments.txt"
+      for d in "$T"/exp/*/; do
+        n=$(basename "$d")
+        python3 - "$d" <<'PY'
+import csv, glob, os, sys
+keep = ["time_s", "distance_mm", "angle_rad", "rcm_mm", "mean_von_mises_Pa", "constraints", "command_dx_m", "command_dy_m",
+        "command_dz_m", "command_rx_rad", "command_ry_rad", "command_rz_rad", "command_saturated"]
+for path in glob.glob(os.path.join(sys.argv[1], "runs", "*", "*", "trial_*", "steps.csv")):
+    rows = list(csv.DictReader(open(path)))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keep, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+PY
+        (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
+      done
+      ls -la "$OUT" ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study experiments)" >&2; exit 2 ;;
   esac
 done
 (cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)

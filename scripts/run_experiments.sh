@@ -5,12 +5,13 @@
 # Environment:
 #   JOBS          parallel runs (default 2)
 #   TIMING_SIZES  default "2000 5000"; add 10000 on a big machine
-#   STAGES        which studies, default "curve liver timing results":
-#                   curve   gel_curve: iso, virtual, linearized (the shipped controller, by priority)
-#                           and iso, virtual with --no-priority (the paper's single least squares)
-#                   liver   liver_500/1000/1500: iso, virtual, TRIALS trials, both controllers
-#                   timing  the timing scenarios, iso and virtual
-#                   results docs/RESULTS.md from whatever study folders exist
+#   STAGES        which studies, default "curve curve_paper liver liver_paper timing results":
+#                   curve        gel_curve: iso, virtual, linearized (the shipped controller, by priority)
+#                   curve_paper  gel_curve: iso, virtual with --no-priority (the paper's single least squares)
+#                   liver        liver_500/1000/1500: iso, virtual, TRIALS trials (by priority)
+#                   liver_paper  the same with --no-priority
+#                   timing       the timing scenarios, iso and virtual
+#                   results      docs/RESULTS.md from whatever study folders exist
 #   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
 #                 scripts/plot_study.py FOLDER)
 set -euo pipefail
@@ -20,7 +21,7 @@ out=${2:-out/experiments}
 trials=${3:-2}
 jobs=${JOBS:-2}
 sizes=${TIMING_SIZES:-"2000 5000"}
-stages=${STAGES:-"curve liver timing results"}
+stages=${STAGES:-"curve curve_paper liver liver_paper timing results"}
 plots=()
 [[ ${PLOTS:-1} == 0 ]] && plots=(--no-plots)
 mkdir -p "$out"
@@ -34,19 +35,15 @@ run() {  # run FOLDER COMMAND...: records the command beside its results
 }
 has() { [[ " $stages " == *" $1 "* ]]; }
 
-if has curve; then
-  run "$out/curve" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual,linearized --trials 1 --jobs "$jobs" \
-    "${plots[@]}" --out "$out/curve"
-  run "$out/curve_paper" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual --trials 1 --jobs "$jobs" \
-    --no-priority "${plots[@]}" --out "$out/curve_paper"
-fi
-if has liver; then
-  livers=(scenarios/liver_500.jsonc scenarios/liver_1000.jsonc scenarios/liver_1500.jsonc)
-  run "$out/liver" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" --jobs "$jobs" "${plots[@]}" \
-    --out "$out/liver"
-  run "$out/liver_paper" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" --jobs "$jobs" \
-    --no-priority "${plots[@]}" --out "$out/liver_paper"
-fi
+has curve && run "$out/curve" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual,linearized --trials 1 \
+  --jobs "$jobs" "${plots[@]}" --out "$out/curve"
+has curve_paper && run "$out/curve_paper" "$bin" study scenarios/gel_curve.jsonc --methods iso,virtual --trials 1 \
+  --jobs "$jobs" --no-priority "${plots[@]}" --out "$out/curve_paper"
+livers=(scenarios/liver_500.jsonc scenarios/liver_1000.jsonc scenarios/liver_1500.jsonc)
+has liver && run "$out/liver" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" --jobs "$jobs" \
+  "${plots[@]}" --out "$out/liver"
+has liver_paper && run "$out/liver_paper" "$bin" study "${livers[@]}" --methods iso,virtual --trials "$trials" \
+  --jobs "$jobs" --no-priority "${plots[@]}" --out "$out/liver_paper"
 if has timing; then
   timing=()
   for n in $sizes; do timing+=("scenarios/liver_timing_$n.jsonc"); done

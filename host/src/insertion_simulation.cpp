@@ -72,6 +72,14 @@ void fill_objective_inputs(const Positions& needle_nodes, const PathPoint& targe
   in.entry_tissue_point.reset();
 }
 
+ConstraintSolverOptions solver_options(const ConstraintSolverSpec& spec) {
+  ConstraintSolverOptions options;
+  options.max_iterations = spec.max_iterations;
+  options.tolerance = spec.tolerance;
+  options.time_limit_ms = spec.time_limit_ms;
+  return options;
+}
+
 /// Weights for the rows of `set` taken group by group from `weights` given for the rows of `from`
 /// (the first weight of each group; an angle's one weight serves both signed components). Empty
 /// `weights`: default_objective_weights(set).
@@ -275,6 +283,29 @@ struct InsertionSimulation::Impl {
     const bool in_body = skin ? skin->punctured : any_tissue;
     const bool in_target = tumour ? tissues[static_cast<std::size_t>(tumour_object - 1)]->punctured : any_tissue;
     return in_target ? 2 : in_body ? 1 : 0;
+  }
+  /// The needle's free motion is linear in the base increment ΔX within the step (A does not
+  /// depend on it): dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ [∂b/∂u_k] (the base node's prescribed DOFs
+  /// 0..5), and the rows see it through HG = H_needle G (with the base columns: coupling rows see the
+  /// base move).
+  void compute_base_response() {
+    for (int k = 0; k < 6; ++k) {
+      needle->system().prescribed_response(k, scratch_r);
+      needle->factorization().solve(scratch_r, G.col(k));
+    }
+    rows.jacobian(0, H_needle_full);
+    HG.noalias() = H_needle_full * G;
+  }
+  /// Algorithm 1 line 14: the EE increment ΔX applied within the step (compute_base_response first):
+  /// dx_free += G ΔX, δ −= HG ΔX, the base's prescribed increment.
+  void apply_base_increment(const Vec6& command) {
+    inverse.dx.noalias() = G * command;
+    needle->adjust_free_motion(inverse.dx);
+    inverse.delta = rows.violations();
+    inverse.delta.noalias() -= HG * command;
+    for (Index r = 0; r < rows.size(); ++r) rows.set_violation(r, inverse.delta[r]);
+    for (int k = 0; k < 6; ++k) needle->system().set_prescribed_increment(k, command[k]);
+    inserted += command.head<3>().dot(insertion_axis);
   }
   int skin_object() const { return 1 + static_cast<int>(tissues.size()); }
   int object_count() const { return 1 + static_cast<int>(tissues.size()) + (skin ? 1 : 0); }
@@ -558,9 +589,15 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     const double advance = std::min(robot.insertion_speed * h, robot.insertion_depth - s.inserted);
     ee_translation = advance * s.insertion_axis;
   }
-  // Rate limits of the robot (paper: 50 mm/s, 0.2 rad/s): scale, never change direction.
-  if (ee_translation.norm() > robot.max_linear_speed * h) ee_translation *= robot.max_linear_speed * h / ee_translation.norm();
-  if (ee_rotation.norm() > robot.max_angular_speed * h) ee_rotation *= robot.max_angular_speed * h / ee_rotation.norm();
+  // Rate limits of the robot (paper: 50 mm/s, 0.2 rad/s): one saturation for every command
+  // (core saturate: scaled as a whole, never a change of direction).
+  const RateLimits limits{robot.max_linear_speed, robot.max_angular_speed};
+  if (!ee_translation.isZero() || !ee_rotation.isZero()) {
+    Vec6 ee;
+    ee << ee_translation, ee_rotation;
+    ee = saturate(ee, limits, h);
+    ee_translation = ee.head<3>(), ee_rotation = ee.tail<3>();
+  }
   if (s.measured) {
     // A measured pose is where the robot is: applied as is (no rate limit), composed with the command.
     ee_translation += s.measured->first;
@@ -741,21 +778,20 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
   if (s.in_step_command) {
     // A command received for this step (the direct simulation of DirectInverseSimulation): applied
     // exactly as Algorithm 1 line 14 applies the controller's command, see the header.
-    Vec6 command = *s.in_step_command;
+    // A command the controller already saturated is applied bit for bit (its limits met to rounding).
+    const Vec6& received = *s.in_step_command;
+    const bool within = received.head<3>().norm() <= limits.linear * h * (1 + 1e-12) &&
+                        received.tail<3>().norm() <= limits.angular * h * (1 + 1e-12);
+    const Vec6 command = within ? received : saturate(received, limits, h);
     s.in_step_command.reset();
-    const double lin = robot.max_linear_speed * h, ang = robot.max_angular_speed * h;
-    if (command.head<3>().norm() > lin * (1 + 1e-12)) command.head<3>() *= lin / command.head<3>().norm();
-    if (command.tail<3>().norm() > ang * (1 + 1e-12)) command.tail<3>() *= ang / command.tail<3>().norm();
-    apply_command_in_step(command);
+    s.compute_base_response();
+    s.apply_base_increment(command);
     report.command = command;
   }
 
   // ---- 4. Solve W λ = δ (line 16) ---------------------------------------------------------------------
   t0 = Clock::now();
-  ConstraintSolverOptions options;
-  options.max_iterations = m_scenario.solver.max_iterations;
-  options.tolerance = m_scenario.solver.tolerance;
-  options.time_limit_ms = m_scenario.solver.time_limit_ms;
+  const ConstraintSolverOptions options = solver_options(m_scenario.solver);
   if (m > 0) {
     s.solver.solve(W, s.rows.violations(), s.rows.kinds(), s.rows.normal_rows(), s.rows.friction_coefficients(),
                    options, nullptr, report.solution);
@@ -924,14 +960,7 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   const Index m = s.rows.size();
   const Index nodes = s.needle->state().node_count();
 
-  // The needle's free motion is linear in the base increment ΔX within the step:
-  // dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ [∂b/∂u_k] (prescribed DOFs 0..5 of the base node).
-  for (int k = 0; k < 6; ++k) {
-    s.needle->system().prescribed_response(k, s.scratch_r);
-    s.needle->factorization().solve(s.scratch_r, s.G.col(k));
-  }
-  s.rows.jacobian(0, s.H_needle_full);  // with the base columns: coupling rows see the base move
-  s.HG.noalias() = s.H_needle_full * s.G;
+  s.compute_base_response();
   ws.delta0 = s.rows.violations();
   const VectorX& delta0 = ws.delta0;
 
@@ -949,10 +978,7 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   inputs_from(x, tumour_now, ws.at_start);
   const ObjectiveInputs& at_start = ws.at_start;
 
-  ConstraintSolverOptions options;
-  options.max_iterations = m_scenario.solver.max_iterations;
-  options.tolerance = m_scenario.solver.tolerance;
-  options.time_limit_ms = m_scenario.solver.time_limit_ms;
+  const ConstraintSolverOptions options = solver_options(m_scenario.solver);
   ConstraintSolution& solution = ws.solution;
   Positions& needle_after = ws.needle_after;
   needle_after.resize(nodes, 3);
@@ -1071,29 +1097,7 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
   }
 
   // Line 14: send the pose; within the step its effect on the free motion and on δ is linear.
-  ws.dx.noalias() = s.G * report.command;
-  s.needle->adjust_free_motion(ws.dx);
-  delta.noalias() = delta0 - s.HG * report.command;
-  for (Index r = 0; r < m; ++r) s.rows.set_violation(r, delta[r]);
-  for (int k = 0; k < 6; ++k) s.needle->system().set_prescribed_increment(k, report.command[k]);
-  s.inserted += report.command.head<3>().dot(s.insertion_axis);
-}
-
-void InsertionSimulation::apply_command_in_step(const Vec6& command) {
-  Impl& s = *m_impl;
-  // dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ ∂b/∂u (the base's prescribed DOFs 0..5), exactly linear
-  // within the step since A does not depend on u.
-  for (int k = 0; k < 6; ++k) {
-    s.needle->system().prescribed_response(k, s.scratch_r);
-    s.needle->factorization().solve(s.scratch_r, s.G.col(k));
-  }
-  s.rows.jacobian(0, s.H_needle_full);  // with the base columns: coupling rows see the base move
-  s.HG = s.H_needle_full * s.G;
-  s.needle->adjust_free_motion(s.G * command);
-  const VectorX delta = s.rows.violations() - s.HG * command;
-  for (Index r = 0; r < s.rows.size(); ++r) s.rows.set_violation(r, delta[r]);
-  for (int k = 0; k < 6; ++k) s.needle->system().set_prescribed_increment(k, command[k]);
-  s.inserted += command.head<3>().dot(s.insertion_axis);
+  s.apply_base_increment(report.command);
 }
 
 const SimulatedObject& InsertionSimulation::needle() const { return *m_impl->needle; }

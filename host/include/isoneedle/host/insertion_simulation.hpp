@@ -107,8 +107,9 @@ public:
   const StepReport& step(StepSystem* system = nullptr);
 
   /// The end effector's pose increment for the next step (translation m, rotation vector rad),
-  /// saturated to the robot's rate limits. Replaces the open-loop insertion of the scenario
-  /// for that step. Throws InputError for a non-finite command (nothing is changed then).
+  /// saturated to the robot's rate limits (core saturate: scaled as a whole until both fit; the
+  /// controller's own commands are saturated the same way, or by priority). Replaces the open-loop
+  /// insertion of the scenario for that step. Throws InputError for a non-finite command (nothing is changed then).
   void command_end_effector(const Vec3& translation, const Vec3& rotation);
 
   /// The end effector's increment for the next step, applied the way Algorithm 1 line 14 applies
@@ -177,8 +178,6 @@ private:
   /// the needle's free motion and on δ.
   void run_inverse_loop(const MatrixX& W, StepReport& report);
   void build_virtual_rows();  // [15]'s objective rows H_E of this step (method virtual)
-  /// Algorithm 1 line 14 for a received command (command_end_effector_in_step).
-  void apply_command_in_step(const Vec6& command);
 
   struct Impl;
   std::unique_ptr<Impl> m_impl;

@@ -15,9 +15,6 @@ using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 }  // namespace
 
-const char* to_string(FactorUpdateMode mode) { return mode == FactorUpdateMode::sync ? "sync" : "async"; }
-const char* to_string(StaleSolve solve) { return solve == StaleSolve::direct ? "direct" : "cg"; }
-
 AsyncFactor::AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options)
     : m_object(std::move(object)),
       m_options(options),

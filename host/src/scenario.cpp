@@ -298,11 +298,12 @@ ControlSpec read_control(const Reader& r, const Json& j, const std::string& path
       }
     }
     const ObjectiveSet& o = control.objectives;
-    for (const auto& [name, group] : names) {
+    for (const auto& named : names) {
+      const ObjectiveGroup group = named.second;
       const bool active = group == ObjectiveGroup::position ? o.position : group == ObjectiveGroup::tip_angle ? o.tip_angle
                           : group == ObjectiveGroup::base_angle ? o.base_angle : o.rcm;
       const bool listed = std::any_of(control.priority.begin(), control.priority.end(), [&](const auto& p) { return p.first == group; });
-      if (active && !listed) r.fail(where, std::string("the active objective group '") + name + "' has no priority level");
+      if (active && !listed) r.fail(where, std::string("the active objective group '") + named.first + "' has no priority level");
     }
   }
   s.number("damping", control.parameters.damping, Range::at_least(0.0));
@@ -457,6 +458,9 @@ const char* to_string(ControlMethod method) {
   }
   return "?";
 }
+
+const char* to_string(FactorUpdateMode mode) { return mode == FactorUpdateMode::sync ? "sync" : "async"; }
+const char* to_string(StaleSolve solve) { return solve == StaleSolve::direct ? "direct" : "cg"; }
 
 FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where) {
   for (FactorUpdateMode m : {FactorUpdateMode::sync, FactorUpdateMode::async})

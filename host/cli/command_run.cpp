@@ -169,7 +169,16 @@ void add_run_commands(CLI::App& app) {
       std::fprintf(stderr, "%s[study] %d/%d runs done, ETA %.0f s%s", isatty(fileno(stderr)) ? "\r" : "", done, total,
                    elapsed / done * (total - done), isatty(fileno(stderr)) && done < total ? "" : "\n");
     };
+    // SIGINT/SIGTERM/SIGHUP: no new run starts, the runs in flight end after their step; no study
+    // summary is written, and the process ends by the signal (exit status 128 + n).
+    const StopOnSignals signals;
+    options.stop = StopOnSignals::flag();
     const nlohmann::json s = host::run_study(options);
+    if (s["status"] == "interrupted") {
+      std::fprintf(stderr, "isoneedle: study interrupted after %d of %d runs; no summary written, the runs are in %s/runs\n",
+                   s["runs_done"].get<int>(), s["runs"].get<int>(), study->out.c_str());
+      return;
+    }
     for (const auto& sc : s["scenarios"])
       for (const auto& m : sc["methods"])
         fmt::print("{:<20} {:<13} final distance {:.3f} mm, mean in window {:.3f} mm, final angle {:.4f} rad, "

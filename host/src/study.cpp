@@ -162,6 +162,7 @@ nlohmann::json run_study(const StudyOptions& options) {
   std::mutex progress_mutex;
   auto worker = [&] {
     for (std::size_t j = next++; j < jobs.size(); j = next++) {
+      if (options.stop && options.stop->load()) break;  // no new run once a stop is requested
       Job& job = jobs[j];
       try {
         Scenario scenario = scenarios[job.scenario];
@@ -177,6 +178,7 @@ nlohmann::json run_study(const StudyOptions& options) {
         run.out_dir = output_path_inside(options.out_dir, std::filesystem::path("runs") / scenario.name /
                                                               to_string(job.method) / fmt::format("trial_{}", job.trial));
         run.duration = options.duration;
+        run.stop = options.stop;
         const std::string entry_event =
             scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
         run.on_step = [&job, entry_event](const StepReport& r, int) {
@@ -196,6 +198,7 @@ nlohmann::json run_study(const StudyOptions& options) {
           job.series.constraints.push_back(static_cast<double>(r.constraint_count));
         };
         job.summary = run_insertion(simulation, run);
+        if (job.summary.value("status", "") == "interrupted") continue;  // not counted as done
         if (job.series.time.empty()) throw Error("the run made no step (duration too short?)");
       } catch (const InputError& e) {
         job.error = e.what();
@@ -220,6 +223,8 @@ nlohmann::json run_study(const StudyOptions& options) {
   std::vector<std::thread> pool;
   for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();
+  if (options.stop && options.stop->load() && done.load() < static_cast<int>(jobs.size()))
+    return {{"status", "interrupted"}, {"runs_done", done.load()}, {"runs", static_cast<int>(jobs.size())}};
   for (const Job& job : jobs)
     if (!job.error.empty()) {
       const std::string run = fmt::format("study run {} / {} / trial {}", scenarios[job.scenario].name, to_string(job.method), job.trial);
@@ -227,7 +232,8 @@ nlohmann::json run_study(const StudyOptions& options) {
       throw Error(fmt::format("{} failed: {}", run, job.error));
     }
 
-  nlohmann::json summary = {{"trials", options.trials},
+  nlohmann::json summary = {{"status", "complete"},
+                            {"trials", options.trials},
                             {"backend", options.backend},
                             {"end_steps", options.end_steps},
                             {"alignment_mm", options.alignment_mm},

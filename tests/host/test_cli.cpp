@@ -220,6 +220,33 @@ TEST(Cli, RunStoppedBySigtermWritesItsResultsMarkedInterrupted) {
   EXPECT_EQ(lines, steps + 1) << "steps.csv (header + one line per step) and summary.json disagree";
 }
 
+TEST(Cli, StudyStoppedBySigintWritesNoSummary) {
+  // A study of long runs, stopped once its run has made some steps: the run in flight ends after
+  // its step with its own interrupted summary, no further run starts, the study writes no summary
+  // and the CLI ends by SIGINT.
+  const fs::path dir = scratch("study_sigint");
+  const fs::path out = dir / "out";
+  const std::string scenario = (fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/minimal.jsonc").string();
+  const pid_t cli = spawn_cli({"study", scenario, "--methods", "none", "--trials", "3", "--jobs", "1", "--duration", "20000",
+                               "--no-plots", "--out", out.string()});
+  ASSERT_GT(cli, 0);
+  const fs::path first = out / "runs" / "minimal" / "none" / "trial_0";
+  using Clock = std::chrono::steady_clock;
+  for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
+    std::error_code ec;
+    if (fs::exists(first / "steps.csv") && fs::file_size(first / "steps.csv", ec) > 4096) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ::kill(cli, SIGINT);
+  int status = 0;
+  ASSERT_EQ(::waitpid(cli, &status, 0), cli);
+  EXPECT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGINT) << "status " << status;
+  EXPECT_FALSE(fs::exists(out / "summary.json")) << "an interrupted study must not report results";
+  ASSERT_TRUE(fs::exists(first / "summary.json"));
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(first / "summary.json"))["status"], "interrupted");
+  EXPECT_FALSE(fs::exists(out / "runs" / "minimal" / "none" / "trial_1")) << "no run may start after the stop";
+}
+
 TEST(Cli, MeshBoxStoppedBySigtermLeavesNoGmshAndNoWorkFolder) {
   const fs::path dir = scratch("mesh_box_sigterm");
   fs::create_directories(dir / "tmp");

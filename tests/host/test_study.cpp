@@ -2,6 +2,7 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -105,6 +106,37 @@ TEST(Study, NoPriorityRunsThePapersSingleLeastSquares) {
     return s["scenarios"][0]["methods"][0]["final_distance_mm"]["mean"].get<double>();
   };
   EXPECT_GT(std::abs(final_of(with) - final_of(without)), 1e-6) << final_of(with) << " mm both ways";
+}
+
+TEST(Study, AStopRequestEndsTheStudyWithoutASummary) {
+  // The flag is set when the first run has finished: no further run starts, and the study says it
+  // was interrupted instead of writing a summary of what it did not do.
+  const fs::path out = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "study_stop";
+  fs::remove_all(out);
+  std::atomic<bool> stop{false};
+  StudyOptions options;
+  options.scenarios = {fs::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "gel_curve.jsonc"};
+  options.methods = {ControlMethod::iso, ControlMethod::virtual_rows};
+  options.trials = 2;
+  options.duration = 0.1;
+  options.jobs = 1;
+  options.plots = false;
+  options.out_dir = out;
+  options.stop = &stop;
+  options.on_progress = [&](int, int) { stop = true; };
+  const nlohmann::json s = run_study(options);
+  EXPECT_EQ(s["status"], "interrupted");
+  EXPECT_EQ(s["runs_done"].get<int>(), 1);
+  EXPECT_EQ(s["runs"].get<int>(), 4);
+  EXPECT_FALSE(fs::exists(out / "summary.json"));
+  EXPECT_TRUE(fs::exists(out / "runs" / "gel_curve" / "iso" / "trial_0" / "summary.json"));
+  EXPECT_FALSE(fs::exists(out / "runs" / "gel_curve" / "iso" / "trial_1"));
+  // Without a stop the same study completes and says so.
+  stop = false;
+  options.stop = nullptr;
+  options.on_progress = nullptr;
+  EXPECT_EQ(run_study(options)["status"], "complete");
+  EXPECT_TRUE(fs::exists(out / "summary.json"));
 }
 
 TEST(Study, CollectionWindowRunsFromAlignmentToArrival) {

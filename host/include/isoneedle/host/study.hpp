@@ -1,6 +1,7 @@
 #pragma once
 /// Simulated insertion studies: scenarios × methods × trials (trials differ by respiration phase),
 /// run in parallel, aggregated per time step, plotted (the paper's experiments, §IV–V; docs/RESULTS.md).
+#include <atomic>
 #include <filesystem>
 #include <optional>
 #include <functional>
@@ -37,6 +38,11 @@ struct StudyOptions {
   /// arrival, §IV); with one, at the first such step after the puncture of that tissue
   /// (collection_window).
   double alignment_mm = 1.0;
+  /// Stop request, polled (e.g. set from a signal handler; the CLI's SIGINT/SIGTERM/SIGHUP): once
+  /// set, no further run starts, the runs in flight end after their current step (their folders
+  /// keep their steps.csv and a summary.json marked interrupted), and run_study returns
+  /// {"status": "interrupted", "runs_done", "runs"} without writing the study's summary.json.
+  const std::atomic<bool>* stop = nullptr;
   /// Called (from worker threads, serialized) after each finished run: done, total.
   std::function<void(int done, int total)> on_progress;
 };
@@ -54,7 +60,8 @@ struct StudyOptions {
 ///                               and p50 over the last `end_steps` steps: "end of insertion")
 ///   *.png                       distance / angle / stress vs time per method (Fig. 6, 8), end-of-
 ///                               insertion errors per mesh size (Fig. 7), timing split (Table I)
-/// Returns the summary. Throws InputError for bad options or scenarios (before any run starts).
+/// Returns the summary ("status": "complete"), or the interrupted marker above. Throws InputError
+/// for bad options or scenarios (before any run starts).
 nlohmann::json run_study(const StudyOptions& options);
 
 /// The data-collection window of one run (paper §IV: "from alignment to arrival"), in step indices

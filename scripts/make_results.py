@@ -32,7 +32,8 @@ PAPER_TIMING = {500: (4.88, 5.57), 1000: (9.09, 10.64), 2000: (21.07, 24.43)}
 # Our targets (the shipped controller, iso): stricter than the paper's own iso numbers.
 TARGET = {"curve_final_mm": 0.25, "curve_angle_rad": 0.05, "curve_stress_ratio": 0.6, "liver_window_mm": 0.75}
 
-CONTROLLER = {True: "shipped controller: by priority: position, then tip angle, then RCM and base angle",
+PRIORITY_TEXT = "position, then tip angle and RCM together, then base angle"
+CONTROLLER = {True: "shipped controller: by priority: " + PRIORITY_TEXT,
               False: "the paper's controller: the paper's single weighted least squares (`--no-priority`)"}
 CONTROLLER_SHORT = {True: "shipped controller (by priority)", False: "paper's controller (one weighted least squares)"}
 METHOD_LABEL = {"iso": "iso", "virtual": "virtual ([15])", "linearized": "linearized", "reprojection": "reprojection"}
@@ -255,7 +256,7 @@ def target_rows(curve, liver, label, with_verdict):
 
 def targets_section(curve, liver, curve_paper, liver_paper):
     out = ["## Targets", "",
-           "From the shipped controller's studies (by priority: position, then tip angle, then RCM and base angle): "
+           "From the shipped controller's studies (by priority: " + PRIORITY_TEXT + "): "
            "`--curve`, `--liver`. 'ours [15]' is the `virtual` method (a faithful Baksic et al. [15]); "
            "the paper's numbers are its own (docs/design.md §8). Means over trials (± std where there are several).",
            ""]
@@ -283,8 +284,8 @@ def curve_table(summary, command, figures, folder, default_priority):
     ms = methods_of(scenario)
     first = scenario["methods"][0]
     std = summary["trials"] > 1
-    out += ["Window (data collection, paper section IV: 'from alignment to arrival'): from %.2f s (the tip enters the "
-            "gel, or is within %.1f mm of the target) to the arrival of the target at the end of the path (%.2f s); "
+    out += ["Window (data collection, paper section IV: 'from alignment to arrival'): from %.2f s (the first step at or "
+            "after the gel's puncture with the tip within %.1f mm of the target) to the arrival of the target at the end of the path (%.2f s); "
             "'final' is the last step of the run (%d steps)." % (first["window_start_s"]["mean"],
                                                                 summary.get("alignment_mm", 1.0),
                                                                 scenario.get("arrival_s") or 0, first["steps"]), "",
@@ -415,9 +416,10 @@ def liver_table(summary, command, figures, folder, default_priority):
 
 def liver_section(studies):
     out = ["## Experiment 2: liver under the skin with respiration (paper Fig. 7-8)", "",
-           "Window: from the puncture of the liver capsule (before it the tip is held in the skin, 10 mm above the "
-           "liver, and cannot follow a target that respiration moves sideways) to the arrival of the target at the "
-           "tumour; 'end of insertion' is the last step. Box plots: one point per trial (its mean over the window), "
+           "Window (paper section IV: 'from alignment to arrival'; for the liver 'from the entry of the liver to the "
+           "tumor'): from the first step at or after the puncture of the liver capsule whose tip-target distance is "
+           "at most the alignment distance (1 mm) to the arrival of the target at the tumour; 'end of insertion' is "
+           "the last step. Box plots: one point per trial (its mean over the window), "
            "the box its quartiles. The targets are in the table at the top.", ""]
     for study in studies:
         out += liver_table(*study)

@@ -8,6 +8,7 @@
 
 #include <Eigen/LU>
 
+#include "isoneedle/core/collision/polyline.hpp"
 #include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
@@ -113,9 +114,17 @@ TEST(LiverControl, EachMethodSteersTheReplicaIntoTheBreathingLiver) {
     const StepReport& last = replica.last_report();
     EXPECT_TRUE(replica.direct().skin_punctured()) << to_string(method);
     EXPECT_TRUE(replica.direct().tissue_punctured(0)) << to_string(method);
-    EXPECT_LT(last.tip_target_distance, first - 0.015) << to_string(method) << ": the tip must approach the target";
-    std::printf("%s: tip-target %.2f mm -> %.2f mm in %d steps\n", to_string(method), 1e3 * first,
-                1e3 * last.tip_target_distance, last.step);
+    // Independent references: the robot can close at most v_max h per step, and an open-loop push
+    // at the scenario's insertion speed would close 5 mm/s × 0.44 s = 2.2 mm; the controller must use
+    // at least 80 % of the rate limit, and keep the tip on the breathing path (entry → tumour, as
+    // the world has it now) to within 0.5 mm.
+    const double steps = 22, max_close = steps * s.robot.max_linear_speed * h;
+    EXPECT_GT(first - last.tip_target_distance, 0.8 * max_close) << to_string(method);
+    const Positions path = replica.direct().current_path();
+    const double off_path = closest_point_on_polyline(path, last.tip).distance;
+    EXPECT_LT(off_path, 0.5e-3) << to_string(method) << ": the tip left the path";
+    std::printf("%s: tip-target %.2f mm -> %.2f mm in %d steps (at most %.1f mm), %.3f mm off the path\n", to_string(method),
+                1e3 * first, 1e3 * last.tip_target_distance, last.step, 1e3 * max_close, 1e3 * off_path);
   }
 }
 

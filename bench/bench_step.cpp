@@ -39,6 +39,7 @@ namespace {
 using namespace isoneedle;
 using bench::Clock;
 using bench::ms_since;
+using bench::percentile;
 
 struct Options {
   std::vector<std::string> scenarios;
@@ -93,15 +94,6 @@ Options parse(int argc, char** argv) {
   if (o.scenarios.empty()) throw InputError("bench_step", "no scenario given (see --help)");
   for (const std::string& m : o.modes) host::factor_update_mode_from_string(m, "--modes");
   return o;
-}
-
-double percentile(std::vector<double> v, double q) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  const double at = q * static_cast<double>(v.size() - 1);
-  const auto lo = static_cast<std::size_t>(std::floor(at));
-  const auto hi = std::min(lo + 1, v.size() - 1);
-  return v[lo] + (at - static_cast<double>(lo)) * (v[hi] - v[lo]);
 }
 
 nlohmann::json spread(const std::vector<double>& v) {

@@ -22,6 +22,17 @@ inline Stat stat(std::vector<double> v) {
   return {v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]), v.front()};
 }
 
+/// The q-quantile (q in [0, 1]) of a sample, linearly interpolated between order statistics (NaN
+/// when empty): 0.5 the median, 1 the maximum.
+inline double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const double at = q * static_cast<double>(v.size() - 1);
+  const auto lo = static_cast<std::size_t>(std::floor(at));
+  const auto hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (at - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
 inline double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }

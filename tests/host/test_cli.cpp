@@ -190,6 +190,16 @@ TEST(Cli, SpecialFileAsInputExitsTwoNamingIt) {
 }
 
 // `mesh box` with a stand-in gmsh that sleeps, stopped by SIGTERM: the CLI kills gmsh, removes
+/// Waits (at most 20 s) until a run's steps.csv has grown past its first few steps.
+void wait_until_steps_written(const fs::path& csv) {
+  using Clock = std::chrono::steady_clock;
+  for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
+    std::error_code ec;
+    if (fs::exists(csv) && fs::file_size(csv, ec) > 4096) return;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+}
+
 // gmsh's work folder and ends by SIGTERM (what the caller asked for), leaving nothing behind.
 TEST(Cli, RunStoppedBySigtermWritesItsResultsMarkedInterrupted) {
   const fs::path dir = scratch("run_sigterm");
@@ -197,13 +207,7 @@ TEST(Cli, RunStoppedBySigtermWritesItsResultsMarkedInterrupted) {
   const std::string scenario = (fs::path(ISONEEDLE_SOURCE_DIR) / "tests/data/scenarios/minimal.jsonc").string();
   const pid_t cli = spawn_cli({"run", scenario, "--duration", "20000", "--out", out.string()});
   ASSERT_GT(cli, 0);
-  // Wait until the run has made some steps (steps.csv grows), then stop it.
-  using Clock = std::chrono::steady_clock;
-  for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
-    std::error_code ec;
-    if (fs::exists(out / "steps.csv") && fs::file_size(out / "steps.csv", ec) > 4096) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
+  wait_until_steps_written(out / "steps.csv");  // the run has made some steps, then stop it
   ::kill(cli, SIGTERM);
   int status = 0;
   ASSERT_EQ(::waitpid(cli, &status, 0), cli);
@@ -231,12 +235,7 @@ TEST(Cli, StudyStoppedBySigintWritesNoSummary) {
                                "--no-plots", "--out", out.string()});
   ASSERT_GT(cli, 0);
   const fs::path first = out / "runs" / "minimal" / "none" / "trial_0";
-  using Clock = std::chrono::steady_clock;
-  for (const auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline;) {
-    std::error_code ec;
-    if (fs::exists(first / "steps.csv") && fs::file_size(first / "steps.csv", ec) > 4096) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
+  wait_until_steps_written(first / "steps.csv");
   ::kill(cli, SIGINT);
   int status = 0;
   ASSERT_EQ(::waitpid(cli, &status, 0), cli);

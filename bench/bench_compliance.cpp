@@ -38,9 +38,9 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_bandwidth.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 #include "bench_support.hpp"
 #include "support/liver_workload.hpp"
 
@@ -139,7 +139,7 @@ int run(const Options& o) {
     const double floor_ms = bytes_L / (bandwidth * 1e9) * 1e3;
 
     gpu::VulkanComplianceBackend gpu_backend(context);
-    host::CpuComplianceBackend cpu;
+    CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
     for (int m : o.rows) {
       const SparseMatrix H = coupling_rows(mesh.tetrahedra, n, m, rng);

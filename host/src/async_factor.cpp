@@ -15,9 +15,8 @@ using Clock = std::chrono::steady_clock;
 double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 }  // namespace
 
-AsyncFactor::AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options)
-    : m_object(std::move(object)),
-      m_options(options),
+AsyncFactor::AsyncFactor(CholmodOptions factor_options, FactorUpdateOptions options)
+    : m_options(options),
       m_current(std::make_unique<Slot>(factor_options)),
       m_work(std::make_unique<Slot>(factor_options)) {
   ISONEEDLE_ASSERT(options.mode == FactorUpdateMode::async, "AsyncFactor needs FactorUpdateMode::async");
@@ -81,7 +80,7 @@ void AsyncFactor::wait_and_take() {
     m_done = false;
   }
   if (!m_work->error.empty())
-    throw NumericalError("object '" + m_object + "': the background factorization of the system matrix of step " +
+    throw NumericalError("the background factorization of the system matrix of step " +
                          std::to_string(m_work->step + 1) + " failed: " + m_work->error);
   if (m_work->step > m_current->step) std::swap(m_current, m_work);
 }
@@ -92,7 +91,7 @@ void AsyncFactor::refactorize_here(const SparseMatrix& A) {
     c.factor.factorize(A);
   } catch (const NumericalError& e) {
     c.step = -1;
-    throw NumericalError("object '" + m_object + "': step " + std::to_string(m_step + 1) + ": " + e.what());
+    throw NumericalError("step " + std::to_string(m_step + 1) + ": " + e.what());
   }
   c.factor.factor_view(c.view);
   c.step = m_step;

@@ -24,8 +24,8 @@ namespace isoneedle::host {
 /// free_motion() is called once per step, from one thread at a time.
 class AsyncFactor {
 public:
-  /// `object`: the object's name, for errors. options.mode must be async.
-  AsyncFactor(std::string object, CholmodOptions factor_options, FactorUpdateOptions options);
+  /// options.mode must be async. Errors name the step, not the object (SimulatedObject adds it).
+  AsyncFactor(CholmodOptions factor_options, FactorUpdateOptions options);
   ~AsyncFactor();  // stops and joins the worker (waits for a factorization in progress)
   AsyncFactor(const AsyncFactor&) = delete;
   AsyncFactor& operator=(const AsyncFactor&) = delete;
@@ -33,8 +33,7 @@ public:
   /// One step: takes the newest factor due (FactorUpdateOptions::lag), hands `A` to the worker
   /// when the schedule says so, and solves A x = b (`#dofs`) by CG preconditioned with the factor
   /// (directly when the factor is of this very A). `A` must keep its pattern from step to step.
-  /// Throws NumericalError naming the object and the step whose matrix failed to factorize (in
-  /// the worker or here).
+  /// Throws NumericalError naming the step whose matrix failed to factorize (in the worker or here).
   void free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
 
   /// The factor the current step uses, and its view (extracted by the worker, off the step).
@@ -57,7 +56,6 @@ private:
   void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
   bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
 
-  std::string m_object;
   FactorUpdateOptions m_options;
   std::unique_ptr<Slot> m_current, m_work;
   SparseMatrix m_input;  // the worker's copy of A

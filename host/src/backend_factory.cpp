@@ -6,7 +6,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/checked_compliance_backend.hpp"
 #include "isoneedle/core/error.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #ifdef ISONEEDLE_HAVE_GPU
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/gpu/vulkan_context.hpp"

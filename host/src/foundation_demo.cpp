@@ -12,7 +12,7 @@
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/core/needle.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 #include "isoneedle/host/vtu_series.hpp"
 #include "output_files.hpp"
 
@@ -38,7 +38,7 @@ nlohmann::json run_foundation_demo(const std::filesystem::path& out_dir, const F
   ObjectState needle_rest = straight_needle_state(Vec3::Zero(), Vec3::UnitX(), needle_parameters);
   std::vector<std::unique_ptr<ForceField>> needle_fields;
   needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, needle_parameters)));
-  SimulatedObject needle("needle", needle_rest, std::move(needle_fields), integration);
+  SimulatedObject needle("needle", needle_rest, std::move(needle_fields), integration, std::make_unique<CholmodSystemSolver>());
   needle.system().fix_node(0);
 
   // Tissue: a 60 × 40 × 40 mm gel block (E = 10 kPa, ν = 0, ρ = 1000 kg/m³), base fixed.
@@ -51,7 +51,7 @@ nlohmann::json run_foundation_demo(const std::filesystem::path& out_dir, const F
   const CorotationalTetrahedra& tetrahedra = *tets;
   std::vector<std::unique_ptr<ForceField>> tissue_fields;
   tissue_fields.push_back(std::move(tets));
-  SimulatedObject tissue("tissue", tissue_rest, std::move(tissue_fields), integration);
+  SimulatedObject tissue("tissue", tissue_rest, std::move(tissue_fields), integration, std::make_unique<CholmodSystemSolver>());
   Index top_center = 0;
   for (Index v = 0; v < block.vertices.rows(); ++v) {
     if (block.vertices(v, 2) == 0.0) tissue.system().fix_node(v);

@@ -18,7 +18,7 @@
 #include "isoneedle/core/inverse_step.hpp"
 #include "isoneedle/core/moving_path.hpp"
 #include "isoneedle/core/objectives.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "worker_pool.hpp"
 
@@ -291,7 +291,7 @@ struct InsertionSimulation::Impl {
   void compute_base_response() {
     for (int k = 0; k < 6; ++k) {
       needle->system().prescribed_response(k, scratch_r);
-      needle->factorization().solve(scratch_r, G.col(k));
+      needle->solver().solve(scratch_r, G.col(k));
     }
     rows.jacobian(0, H_needle_full);
     HG.noalias() = H_needle_full * G;
@@ -335,7 +335,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
   std::vector<std::unique_ptr<ForceField>> needle_fields;
   needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, ns.parameters)));
   const CholmodOptions factor_options{.kind = scenario.factorization, .openmp = scenario.factorization_openmp};
-  s.needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration, factor_options);
+  s.needle = make_simulated_object("needle", needle_rest, std::move(needle_fields), integration, factor_options);
   s.needle->system().fix_node(0);
   s.needle_backend = backends("needle");
 
@@ -354,8 +354,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     t->tetrahedra = tets.get();
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::move(tets));
-    t->object = std::make_unique<SimulatedObject>(ts.name, rest, std::move(fields), integration, factor_options,
-                                                  scenario.factor_update);
+    t->object = make_simulated_object(ts.name, rest, std::move(fields), integration, factor_options, scenario.factor_update);
     const int assembly_threads = scenario.assembly_threads > 0 ? scenario.assembly_threads : free_motion_thread_count(0);
     if (assembly_threads > 1) {
       t->assembly = std::make_unique<WorkerPool>(assembly_threads);
@@ -387,7 +386,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     // The skin's factor is always refreshed in the step (docs/factorization.md "Asynchronous
     // factor update": a membrane has no stiffness normal to its plane, a stale factor is a poor
     // model of its A).
-    k->object = std::make_unique<SimulatedObject>("skin", rest, std::move(fields), integration, factor_options);
+    k->object = make_simulated_object("skin", rest, std::move(fields), integration, factor_options);
     for (Index n : select_nodes(ks.fixed, k->mesh.vertices, k->mesh, scenario.source.filename().string() + ":/skin/fixed"))
       k->object->system().fix_node(n);
     k->proximity = std::make_unique<SurfaceProximity>(k->mesh.vertices, k->mesh.triangles);
@@ -842,7 +841,7 @@ const StepReport& InsertionSimulation::step(StepSystem* system) {
     VectorX& correction = s.correction[static_cast<std::size_t>(o)];
     // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
     // the correction see one operator (docs/factorization.md "Asynchronous factor update").
-    object.factorization().solve(force, correction);
+    object.solver().solve(force, correction);
     object.finish_step(correction);
   }
   report.times.correction = ms_since(t0);
@@ -1011,7 +1010,7 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
       if (m > 0 && s.H[0].nonZeros() > 0) {
         ws.needle_force.noalias() = s.H[0].transpose() * lambda;
         ws.needle_correction.resize(dx.size());
-        s.needle->factorization().solve(ws.needle_force, ws.needle_correction);
+        s.needle->solver().solve(ws.needle_force, ws.needle_correction);
         needle_dx += ws.needle_correction;
       }
       for (Index i = 0; i < nodes; ++i) needle_after.row(i) = x.row(i) + needle_dx.segment<3>(6 * i).transpose();
@@ -1023,7 +1022,7 @@ void InsertionSimulation::run_inverse_loop(const MatrixX& W, StepReport& report)
         if (m > 0 && H.nonZeros() > 0) {
           ws.tissue_force.noalias() = H.transpose() * lambda;
           ws.tissue_correction.resize(tissue_dx.size());
-          t.factorization().solve(ws.tissue_force, ws.tissue_correction);
+          t.solver().solve(ws.tissue_force, ws.tissue_correction);
           tissue_dx += ws.tissue_correction;
         }
         Positions& moved = ws.tissue_positions;

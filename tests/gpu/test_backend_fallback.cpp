@@ -19,9 +19,9 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/host/backend_factory.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 #include "support/liver_workload.hpp"
 #include "support/seeded.hpp"
 
@@ -44,8 +44,8 @@ TEST(BackendFallback, DeviceLossMidSimulationContinuesOnCpu) {
   auto context = std::make_shared<VulkanContext>(o);
   auto vulkan = std::make_unique<VulkanComplianceBackend>(context);
   VulkanComplianceBackend* vk = vulkan.get();
-  FallbackComplianceBackend backend(std::move(vulkan), std::make_unique<host::CpuComplianceBackend>());
-  host::CpuComplianceBackend reference;
+  FallbackComplianceBackend backend(std::move(vulkan), std::make_unique<CpuComplianceBackend>());
+  CpuComplianceBackend reference;
 
   const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_500.msh");
   auto tested_object = liver_object(mesh);     // driven by the fallback backend's W
@@ -105,8 +105,8 @@ TEST(BackendFallback, FenceTimeoutFallsBackToo) {
   auto context = std::make_shared<VulkanContext>(o);
   auto vulkan = std::make_unique<VulkanComplianceBackend>(context);
   VulkanComplianceBackend* vk = vulkan.get();
-  FallbackComplianceBackend backend(std::move(vulkan), std::make_unique<host::CpuComplianceBackend>());
-  host::CpuComplianceBackend reference;
+  FallbackComplianceBackend backend(std::move(vulkan), std::make_unique<CpuComplianceBackend>());
+  CpuComplianceBackend reference;
   const Mesh mesh = host::read_mesh(std::string(ISONEEDLE_SOURCE_DIR) + "/data/meshes/liver_500.msh");
   auto object = liver_object(mesh);
   object->compute_free_motion();

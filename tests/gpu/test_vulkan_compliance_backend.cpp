@@ -15,7 +15,7 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/host/cholmod_factorization.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "support/seeded.hpp"
 
 namespace isoneedle::gpu {
@@ -402,7 +402,7 @@ TEST_P(VulkanBackendCholmod, MatchesCholmodSolve) {
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
 
   // The CPU reference backend (the oracle of docs/design.md §5.2) on the same factor.
-  host::CpuComplianceBackend cpu;
+  CpuComplianceBackend cpu;
   cpu.set_factor(chol.factor_view());
   MatrixX W_cpu, W_O_cpu;
   cpu.compute(H, H_O, W_cpu, W_O_cpu);

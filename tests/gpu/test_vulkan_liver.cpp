@@ -15,9 +15,9 @@
 
 #include "isoneedle/core/checked_compliance_backend.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 #include "support/liver_workload.hpp"
 #include "support/seeded.hpp"
 
@@ -77,7 +77,7 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
   VulkanComplianceBackend gpu(m_context, options);
   EXPECT_EQ(gpu.uses_staging(), c.staging == StagingMode::always || (c.staging == StagingMode::automatic &&
                                                                      m_context->device_info().type == "discrete"));
-  host::CpuComplianceBackend cpu;
+  CpuComplianceBackend cpu;
   MatrixX W_gpu, W_O_gpu, W_cpu, W_O_cpu;
   // Two steps: the second moves the tissue (new factor values, same pattern) and changes the
   // constraint set (new pattern), as an insertion does.

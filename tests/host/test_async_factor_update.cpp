@@ -11,7 +11,7 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 #include "support/insertion_scenarios.hpp"
 
 namespace isoneedle::host {
@@ -61,8 +61,8 @@ struct SwingingColumn {
     Index free_node = 0;
     while (m.vertices(free_node, 2) == 0.0 || m.vertices(free_node, 2) == 0.06) ++free_node;
     fields.push_back(std::make_unique<IndefiniteWhenArmed>(3 * free_node, &indefinite));
-    object = std::make_unique<SimulatedObject>("column", state, std::move(fields), ImplicitEulerParameters{},
-                                               CholmodOptions{.kind = kind}, update);
+    object = make_simulated_object("column", state, std::move(fields), ImplicitEulerParameters{},
+                                   CholmodOptions{.kind = kind}, update);
     for (Index v = 0; v < m.vertices.rows(); ++v) {
       if (m.vertices(v, 2) == 0.0) object->system().fix_node(v);
       if (m.vertices(v, 2) == 0.06) {

@@ -1,5 +1,5 @@
 // CpuComplianceBackend (reach-pruned W = H A⁻¹ Hᵀ, W_O = H_O A⁻¹ Hᵀ) against dense Eigen.
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 
 #include <gtest/gtest.h>
 
@@ -86,7 +86,7 @@ TEST(CpuComplianceBackend, MatchesDenseComplianceForLdltAndLlt) {
       for (FillOrdering ordering : {FillOrdering::amd, FillOrdering::metis, FillOrdering::natural}) {
         CholmodFactorization chol({.kind = kind, .ordering = ordering});
         chol.factorize(A);
-        CpuComplianceBackend backend(chol);
+        CpuComplianceBackend backend(chol.factor_view());
         ASSERT_TRUE(backend.has_factor());
         for (int m : {1, 2, 13, 50}) {
           for (int k : {0, 1, 8}) {
@@ -122,7 +122,7 @@ TEST(CpuComplianceBackend, ReachPruningSkipsWorkOnLargerProblems) {
   const SparseMatrix A = random_fe_spd(300, rng);
   CholmodFactorization chol({.kind = FactorKind::simplicial_ldlt, .ordering = FillOrdering::metis});
   chol.factorize(A);
-  CpuComplianceBackend backend(chol);
+  CpuComplianceBackend backend(chol.factor_view());
   const SparseMatrix H = random_rows(20, 900, rng);
   MatrixX W, W_O;
   backend.compute(H, SparseMatrix(0, 900), W, W_O);
@@ -172,7 +172,7 @@ TEST(CpuComplianceBackend, SamePatternFactorReusesStorageAndNewPatternWorks) {
   const int n = 150;
   CholmodFactorization chol({.kind = FactorKind::simplicial_ldlt, .ordering = FillOrdering::amd});
   chol.factorize(A);
-  CpuComplianceBackend backend(chol);
+  CpuComplianceBackend backend(chol.factor_view());
   const double* storage = backend.factor().values.data();
   const SparseMatrix H = random_rows(10, n, rng);
   const SparseMatrix H_O = random_rows(4, n, rng);
@@ -206,7 +206,7 @@ TEST(CpuComplianceBackend, EmptyConstraintSetsWork) {
   const SparseMatrix A = random_fe_spd(10, rng);
   CholmodFactorization chol;
   chol.factorize(A);
-  CpuComplianceBackend backend(chol);
+  CpuComplianceBackend backend(chol.factor_view());
   MatrixX W(3, 3), W_O(3, 3);
   backend.compute(SparseMatrix(0, 30), random_rows(5, 30, rng), W, W_O);  // m = 0
   EXPECT_EQ(W.rows(), 0);

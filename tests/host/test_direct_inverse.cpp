@@ -10,7 +10,7 @@
 #include "isoneedle/core/checked_compliance_backend.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/core/objectives.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "support/insertion_scenarios.hpp"

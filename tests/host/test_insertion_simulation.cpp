@@ -13,7 +13,7 @@
 
 #include "isoneedle/core/box_mesh.hpp"
 #include "isoneedle/core/collision/polyline.hpp"
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/mesh_writer.hpp"

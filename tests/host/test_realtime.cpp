@@ -375,8 +375,8 @@ TEST(Realtime, SupernodalStepMakesNoAllocationAfterWarmUp) {
   InsertionSimulation sim(closed_loop_scenario("realtime_supernodal", FactorKind::supernodal_llt));
   const auto counts = steady_step_counts([&] { sim.step(); }, [&] { return sim.last_report().constraint_count; }, 40, 6);
   ASSERT_FALSE(counts.empty());
-  ASSERT_TRUE(sim.tissue(0).factorization().is_supernodal());
-  EXPECT_GT(sim.tissue(0).factorization().inlined_parallel_regions(), 0);
+  ASSERT_TRUE(cholmod_factorization(sim.tissue(0)).is_supernodal());
+  EXPECT_GT(cholmod_factorization(sim.tissue(0)).inlined_parallel_regions(), 0);
   print_counts("InsertionSimulation::step (supernodal)", counts);
   for (const auto& c : counts) {
     EXPECT_EQ(c.heap, 0) << "run with ISONEEDLE_ALLOC_TRACE=1 for a backtrace of each allocation";
@@ -446,7 +446,7 @@ TEST(Realtime, OpenMPTeamsStepAllocationsAreReported) {
   InsertionSimulation sim(scenario);
   const auto counts = steady_step_counts([&] { sim.step(); }, [&] { return sim.last_report().constraint_count; }, 40, 6);
   ASSERT_FALSE(counts.empty());
-  EXPECT_EQ(sim.tissue(0).factorization().inlined_parallel_regions(), 0);
+  EXPECT_EQ(cholmod_factorization(sim.tissue(0)).inlined_parallel_regions(), 0);
   print_counts("InsertionSimulation::step (supernodal, OpenMP teams)", counts);
   for (const auto& c : counts) EXPECT_EQ(c.suitesparse, 0) << "the pool serves CHOLMOD's own temporaries either way";
 }

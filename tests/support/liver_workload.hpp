@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "isoneedle/core/corotational_tetrahedra.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 
 namespace isoneedle::test {
 
@@ -21,8 +21,7 @@ inline std::unique_ptr<host::SimulatedObject> liver_object(const Mesh& mesh, hos
   std::vector<std::unique_ptr<ForceField>> fields;
   fields.push_back(std::make_unique<CorotationalTetrahedra>(rest.positions, mesh.tetrahedra,
                                                             TetrahedronMaterial{8e3, 0.4, 1000.0}));
-  auto object = std::make_unique<host::SimulatedObject>("liver", rest, std::move(fields), ImplicitEulerParameters{},
-                                                        options);
+  auto object = host::make_simulated_object("liver", rest, std::move(fields), ImplicitEulerParameters{}, options);
   const double z_min = rest.positions.col(2).minCoeff();
   const double z_max = rest.positions.col(2).maxCoeff();
   for (Index v = 0; v < rest.positions.rows(); ++v)

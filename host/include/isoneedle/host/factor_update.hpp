@@ -3,6 +3,8 @@
 /// critical path every step (`sync`), or continuously by a background worker while the step uses
 /// the most recent finished factor (`async`). docs/factorization.md "Asynchronous factor update".
 
+#include "isoneedle/core/system_solver.hpp"
+
 namespace isoneedle::host {
 
 enum class FactorUpdateMode {
@@ -46,14 +48,9 @@ struct FactorUpdateOptions {
   int cg_max_iterations = 50;
 };
 
-/// What one object's factor update did in the last step.
-struct FactorUpdateReport {
-  int factor_age = 0;       ///< steps between the A that was factorized and this step's A (0: fresh)
-  int cg_iterations = 0;    ///< async: CG iterations of the free motion (0: the factor was exact)
-  double cg_residual = 0;   ///< async: ‖b − A dx_free‖ / ‖b‖ reached (0 for `sync`)
-  bool degraded = false;    ///< async: the step waited for, or made, a fresh factor on its own thread
-  double wait_ms = 0;       ///< time the step spent waiting for the worker or factorizing itself
-};
+/// The report of a step's factor update (core/system_solver.hpp).
+using isoneedle::FactorUpdateReport;
+
 
 /// "sync" / "async".
 const char* to_string(FactorUpdateMode mode);

@@ -13,7 +13,7 @@
 #include "isoneedle/core/constraint_solver.hpp"
 #include "isoneedle/core/mesh.hpp"
 #include "isoneedle/host/scenario.hpp"
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/host/cholmod_system_solver.hpp"
 
 namespace isoneedle::host {
 

@@ -10,9 +10,7 @@
 #include "isoneedle/core/sparse_factor.hpp"
 #include "isoneedle/core/types.hpp"
 
-namespace isoneedle::host {
-
-class CholmodFactorization;
+namespace isoneedle {
 
 /// Work counters of the last compute(), to compare the pruned solves with dense ones.
 struct ComplianceWork {
@@ -34,9 +32,8 @@ struct ComplianceWork {
 class CpuComplianceBackend final : public ComplianceBackend {
 public:
   CpuComplianceBackend() = default;
-  /// Takes the current factor of `factorization` (factor_view(), a copy). Requires
-  /// factorization.is_factorized().
-  explicit CpuComplianceBackend(const CholmodFactorization& factorization);
+  /// Takes `factor` (set_factor()).
+  explicit CpuComplianceBackend(const SparseFactor& factor) { set_factor(factor); }
 
   std::string name() const override { return "cpu (reach-pruned sparse solves, fp64)"; }
 
@@ -106,4 +103,4 @@ private:
 /// if A is not positive definite.
 MatrixX dense_compliance(const SparseMatrix& A, const SparseMatrix& H_left, const SparseMatrix& H_right);
 
-}  // namespace isoneedle::host
+}  // namespace isoneedle

@@ -1,10 +1,9 @@
-#include "isoneedle/host/simulated_object.hpp"
+#include "isoneedle/core/simulated_object.hpp"
 
-#include "async_factor.hpp"
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 
-namespace isoneedle::host {
+namespace isoneedle {
 namespace {
 std::vector<const ForceField*> borrow(const std::vector<std::unique_ptr<ForceField>>& owned) {
   std::vector<const ForceField*> raw;
@@ -16,24 +15,16 @@ std::vector<const ForceField*> borrow(const std::vector<std::unique_ptr<ForceFie
 
 SimulatedObject::SimulatedObject(std::string name, ObjectState state,
                                  std::vector<std::unique_ptr<ForceField>> force_fields,
-                                 const ImplicitEulerParameters& parameters, CholmodOptions factor_options,
-                                 FactorUpdateOptions factor_update)
+                                 const ImplicitEulerParameters& parameters, std::unique_ptr<SystemSolver> solver)
     : m_name(std::move(name)),
       m_state(std::move(state)),
       m_force_fields(std::move(force_fields)),
       m_system(borrow(m_force_fields), m_state.dof_count(), m_state.dofs_per_node(), parameters),
-      m_factor(factor_options),
-      m_factor_update(factor_update),
+      m_solver(solver ? std::move(solver) : std::make_unique<SimplicialSystemSolver>()),
       m_free_motion(VectorX::Zero(m_state.dof_count())),
       m_increment(m_state.dof_count()) {
   if (m_state.velocity.size() != m_state.dof_count()) m_state.velocity = VectorX::Zero(m_state.dof_count());
-  if (factor_update.mode == FactorUpdateMode::async)
-    m_async = std::make_unique<AsyncFactor>(m_name, factor_options, factor_update);
 }
-
-SimulatedObject::~SimulatedObject() = default;
-
-const CholmodFactorization& SimulatedObject::factorization() const { return m_async ? m_async->current() : m_factor; }
 
 void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& external_force) {
   try {
@@ -41,20 +32,12 @@ void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& exter
   } catch (const NumericalError& e) {
     throw NumericalError("object '" + m_name + "': " + e.what());
   }
-  if (m_async) {
-    m_async->free_motion(m_A, m_b, m_free_motion, m_factor_report);
-    m_free_motion_ready = true;
-    return;
-  }
-  if (!m_factor.is_analyzed()) m_factor.analyze(m_A);
   try {
-    m_factor.factorize(m_A);
+    m_solver->solve_free_motion(m_A, m_b, m_free_motion, m_factor_report);
   } catch (const NumericalError& e) {
     throw NumericalError("object '" + m_name + "': " + e.what());
   }
-  m_factor.solve(m_b, m_free_motion);
   m_free_motion_ready = true;
-  m_factor_view_ready = false;
 }
 
 void SimulatedObject::adjust_free_motion(const Eigen::Ref<const VectorX>& delta) {
@@ -62,18 +45,7 @@ void SimulatedObject::adjust_free_motion(const Eigen::Ref<const VectorX>& delta)
   m_free_motion += delta;
 }
 
-const SparseFactor& SimulatedObject::factor_view() {
-  if (m_async) {
-    ISONEEDLE_ASSERT(m_async->current().is_factorized(), "factor_view() before compute_free_motion()");
-    return m_async->current_view();
-  }
-  ISONEEDLE_ASSERT(m_factor.is_factorized(), "factor_view() before compute_free_motion()");
-  if (!m_factor_view_ready) {
-    m_factor.factor_view(m_factor_view);
-    m_factor_view_ready = true;
-  }
-  return m_factor_view;
-}
+const SparseFactor& SimulatedObject::factor_view() { return m_solver->factor_view(); }
 
 void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {
   ISONEEDLE_ASSERT(m_free_motion_ready, "finish_step() before compute_free_motion()");
@@ -86,4 +58,4 @@ void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {
   m_free_motion_ready = false;
 }
 
-}  // namespace isoneedle::host
+}  // namespace isoneedle

@@ -1,7 +1,7 @@
 // CPU reference compliance backend: see cpu_compliance_backend.hpp and docs/factorization.md.
 // The Vulkan backend's shaders mirror solve_columns() (one reach-pruned solve per column) and the
 // row-wise accumulation of Xᵀ D⁻¹ X in compute().
-#include "isoneedle/host/cpu_compliance_backend.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
 
 #include <Eigen/Dense>
 #include <algorithm>
@@ -10,13 +10,8 @@
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
-#include "isoneedle/host/cholmod_factorization.hpp"
 
-namespace isoneedle::host {
-
-CpuComplianceBackend::CpuComplianceBackend(const CholmodFactorization& factorization) {
-  set_factor(factorization.factor_view());
-}
+namespace isoneedle {
 
 void CpuComplianceBackend::set_factor(const SparseFactor& f) {
   const auto n = static_cast<size_t>(f.n);
@@ -267,4 +262,4 @@ MatrixX dense_compliance(const SparseMatrix& A, const SparseMatrix& H_left, cons
   return MatrixX(H_left) * ldlt.solve(MatrixX(H_right.transpose()));
 }
 
-}  // namespace isoneedle::host
+}  // namespace isoneedle

@@ -91,6 +91,21 @@ using Row3 = Eigen::Matrix<double, 1, 3>;
 
 }  // namespace
 
+void needle_objective_inputs(const Positions& needle_nodes, const Vec3& target, const Vec3& target_tangent,
+                             const Vec3& entry_point, ObjectiveInputs& in) {
+  const Index nodes = needle_nodes.rows();
+  ISONEEDLE_ASSERT(nodes >= 2 && needle_nodes.cols() == 3, "needle_objective_inputs: a needle of at least 2 nodes, #N by 3");
+  in.needle_nodes = needle_nodes;
+  in.tip = needle_nodes.row(nodes - 1).transpose();
+  in.tip_previous = needle_nodes.row(nodes - 2).transpose();
+  in.base = needle_nodes.row(0).transpose();
+  in.base_next = needle_nodes.row(1).transpose();
+  in.target = target;
+  in.target_tangent = target_tangent;
+  in.entry_point = entry_point;
+  in.entry_tissue_point.reset();
+}
+
 Index objective_count(const ObjectiveSet& set) {
   return (set.position ? 3 : 0) + (set.tip_angle ? angle_size(set) : 0) + (set.base_angle ? angle_size(set) : 0) +
          (set.rcm ? 3 : 0);

@@ -58,4 +58,10 @@ void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {
   m_free_motion_ready = false;
 }
 
+void free_positions(const SimulatedObject& object, Positions& out) {
+  const int d = object.state().dofs_per_node();
+  out = object.state().positions;
+  for (Index i = 0; i < out.rows(); ++i) out.row(i) += object.free_motion().segment<3>(i * d).transpose();
+}
+
 }  // namespace isoneedle

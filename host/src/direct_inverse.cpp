@@ -30,7 +30,7 @@ const StepReport& DirectInverseSimulation::step(StepSystem* system) {
   // The replica starts the step where the world is (paper §III: the tissue state is copied from
   // the direct to the inverse simulation every step), then computes the command.
   m_inverse->copy_state_from(*m_direct);
-  const StepReport& inverse = m_inverse->step();
+  const StepReport& inverse = m_inverse->compute_command();  // lines 1–14: the replica needs no more
   const Vec6 command = inverse.command;
   m_direct->command_end_effector_in_step(command.head<3>(), command.tail<3>());
   StepReport report = m_direct->step(system);

@@ -25,15 +25,7 @@ Vec3 random_vec(std::mt19937& rng, double scale = 1.0) {
 /// Inputs read from a needle polyline (base first) as the simulation provides them.
 ObjectiveInputs from_needle(const Positions& nodes, const Vec3& target, const Vec3& tangent, const Vec3& entry) {
   ObjectiveInputs in;
-  const Index n = nodes.rows();
-  in.needle_nodes = nodes;
-  in.tip = nodes.row(n - 1).transpose();
-  in.tip_previous = nodes.row(n - 2).transpose();
-  in.base = nodes.row(0).transpose();
-  in.base_next = nodes.row(1).transpose();
-  in.target = target;
-  in.target_tangent = tangent;
-  in.entry_point = entry;
+  needle_objective_inputs(nodes, target, tangent, entry, in);
   return in;
 }
 

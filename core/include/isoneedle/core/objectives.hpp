@@ -52,6 +52,12 @@ struct ObjectiveInputs {
   std::optional<Vec3> entry_tissue_point;  ///< current position of the tissue point that carried the entry point
 };
 
+/// The inputs of a needle configuration (`needle_nodes`, `#N by 3`, #N ≥ 2, base first), a target
+/// with its trajectory tangent, and the RCM point, into `in` (reusing in.needle_nodes' storage;
+/// no entry_tissue_point).
+void needle_objective_inputs(const Positions& needle_nodes, const Vec3& target, const Vec3& target_tangent,
+                             const Vec3& entry_point, ObjectiveInputs& in);
+
 /// Number of entries of T for `set` (0…10).
 Index objective_count(const ObjectiveSet& set);
 

@@ -70,4 +70,7 @@ private:
   bool m_free_motion_ready = false;
 };
 
+/// Free positions x + dx_free (translations only) of `object`, `#N by 3`, into `out`.
+void free_positions(const SimulatedObject& object, Positions& out);
+
 }  // namespace isoneedle

@@ -21,8 +21,8 @@ public:
   explicit DirectInverseSimulation(const Scenario& scenario, ComplianceBackendFactory direct_backends = {},
                                    ComplianceBackendFactory inverse_backends = {});
 
-  /// One control step: inverse.copy_state_from(direct); the inverse steps with its controller
-  /// (Algorithm 1 lines 1–14) and its report's command ΔX (m, rad, saturated) is the command;
+  /// One control step: inverse.copy_state_from(direct); the inverse runs its controller
+  /// (compute_command: Algorithm 1 lines 1–14, no solve or correction) and its report's command ΔX (m, rad, saturated) is the command;
   /// direct.command_end_effector_in_step(ΔX); the direct steps. Returns the direct's report with
   /// the inverse's objectives, objective Jacobian (`#objectives by 6`), cross-check Jacobian,
   /// command and saturation flag, and the inverse's whole step time in times.inverse (ms).

@@ -1,7 +1,10 @@
 #pragma once
-/// The direct simulation of a needle insertion: needle held by the end effector, tissues, skin, and
-/// their interaction solved per step by the four-step Lagrange-multiplier method (paper §II, eq. (1)–(2);
-/// docs/design.md §4). The laws, their parameters and the sign of λ: docs/constraints.md.
+/// The direct simulation of a needle insertion built from a scenario: needle held by the end
+/// effector, tissues, skin, and their interaction solved per step by the four-step
+/// Lagrange-multiplier method (paper §II, eq. (1)–(2); docs/design.md §4). This class assembles the
+/// scene from files (meshes, placement, node selectors, CHOLMOD solvers, compliance backends,
+/// threads); the step itself is core's CoupledStep. The laws, their parameters and the sign of λ:
+/// docs/constraints.md.
 #include <array>
 #include <functional>
 #include <memory>
@@ -9,85 +12,18 @@
 #include <vector>
 
 #include "isoneedle/core/compliance_backend.hpp"
-#include "isoneedle/core/constraint_rows.hpp"
-#include "isoneedle/core/constraint_solver.hpp"
+#include "isoneedle/core/coupled_step.hpp"
 #include "isoneedle/core/mesh.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "isoneedle/host/cholmod_system_solver.hpp"
 
 namespace isoneedle::host {
 
-/// Wall time of each phase of the last step, ms (steady_clock).
-struct PhaseTimes {
-  double free_motion = 0;  ///< assemble + factorize + solve, all objects (Algorithm 1 line 1)
-  double collision = 0;    ///< proximity queries and constraint rows (line 2)
-  double compliance = 0;   ///< W = Σ H A⁻¹ Hᵀ (line 3)
-  double solve = 0;        ///< W λ = δ (line 16)
-  double correction = 0;   ///< dx = dx_free + A⁻¹ Hᵀ λ and integration (line 17)
-  double inverse = 0;      ///< the inverse loop: W_O (line 4) and the 12 perturbations (lines 5–13)
-  double total() const { return free_motion + collision + compliance + inverse + solve + correction; }
-};
-
-/// What one step did and measured.
-struct StepReport {
-  int step = 0;
-  double time = 0;                 ///< s, at the end of the step
-  Vec3 tip = Vec3::Zero();         ///< needle tip position, m
-  Vec3 tip_direction = Vec3::Zero();
-  Vec3 target = Vec3::Zero();      ///< current target on the trajectory, m (tip if none)
-  double tip_target_distance = 0;  ///< m
-  double tip_angle = 0;            ///< rad, tip direction vs trajectory tangent at the target
-  /// m, distance from the RCM point (the trajectory's entry point) to the needle's centreline: how
-  /// far the shaft has left the remote centre of motion (before the tip reaches the entry, the
-  /// distance from the tip to it).
-  double rcm_distance = 0;
-  double mean_von_mises = 0;       ///< Pa, mean over all tetrahedra of all tissues
-  Index constraint_count = 0;
-  int contact_rows = 0, tip_rows = 0, shaft_rows = 0, skin_rows = 0;
-  double contact_force = 0;        ///< N, largest λ of the puncture-contact rows
-  ConstraintSolution solution;
-  double max_bilateral_violation = 0;  ///< m, |g| of bilateral rows after correction (linearized)
-  double insertion_depth = 0;      ///< m travelled by the end effector along the insertion axis
-  PhaseTimes times;
-  /// Inverse control (when the scenario has a controller): objective values ē at the start of the
-  /// step (paper eq. (7), active entries), the objective Jacobian J (`#objectives by 6`, eq. (5)),
-  /// and the end-effector command ΔX applied (m, rad), after saturation.
-  VectorX objectives;
-  MatrixX objective_jacobian;
-  MatrixX cross_check_jacobian;  ///< with ControlSpec::cross_check, the same J by that method
-  Eigen::Matrix<double, 6, 1> command = Eigen::Matrix<double, 6, 1>::Zero();
-  bool command_saturated = false;
-  std::vector<std::string> events;  ///< e.g. "puncture skin", "coupling point 3 in liver"
-  /// The factor update of the objects (Scenario::factor_update): the oldest factor age in steps,
-  /// the CG iterations summed over objects, and whether an object had to wait for (or make) a
-  /// fresh factor on the step's thread (`async`; zero / false with `sync`).
-  int factor_age = 0;
-  int cg_iterations = 0;
-  bool factor_degraded = false;
-};
-
-/// The matrices of one step, for export and inspection (paper eq. (1)–(2)).
-struct StepSystem {
-  std::vector<std::string> object_names;
-  std::vector<SparseMatrix> A;  ///< per object, `#dofs by #dofs`
-  std::vector<SparseMatrix> H;  ///< per object, `m by #dofs` (columns of fixed DOFs removed)
-  VectorX delta;                ///< `m`
-  MatrixX W;                    ///< `m by m`
-  VectorX lambda;               ///< `m`, N
-  /// Isolated objective constraints (paper §III-B, eq. (8)): per object, the selector H_O
-  /// (`#objective DOFs by #dofs`, 0 rows for an object no objective reads) and W_O = H_O A⁻¹ Hᵀ
-  /// (`#objective DOFs by m`, m/N). Filled whenever a system is requested, controller on or off.
-  std::vector<SparseMatrix> H_O;
-  std::vector<MatrixX> W_O;  ///< per object, H_O A⁻¹ Hᵀ
-};
-
-/// The pose of the end effector, which rigidly holds the needle base node (docs/design.md §4.4): the base
-/// node's position (m, world) and its frame's orientation (unit quaternion, world ← node frame;
-/// the node frame's x axis is the needle axis at the base, core/needle.hpp).
-struct EndEffectorPose {
-  Vec3 position = Vec3::Zero();
-  Quat orientation = Quat::Identity();
-};
+// What a step reports and exports, and the end-effector pose: core types (core/coupled_step.hpp).
+using isoneedle::EndEffectorPose;
+using isoneedle::PhaseTimes;
+using isoneedle::StepReport;
+using isoneedle::StepSystem;
 
 /// Creates a compliance backend for one object (the CPU reference by default).
 using ComplianceBackendFactory = std::function<std::unique_ptr<ComplianceBackend>(const std::string& object_name)>;
@@ -105,6 +41,9 @@ public:
   /// compliance, constraint solve, correction, puncture and coupling-point bookkeeping.
   /// If `system` is given, the step's matrices are copied into it.
   const StepReport& step(StepSystem* system = nullptr);
+  /// Algorithm 1 lines 1–14 only, up to the controller's command (CoupledStep::compute_command):
+  /// what the inverse replica of a DirectInverseSimulation runs. The state does not advance.
+  const StepReport& compute_command();
 
   /// The end effector's pose increment for the next step (translation m, rotation vector rad),
   /// saturated to the robot's rate limits (core saturate: scaled as a whole until both fit; the
@@ -148,8 +87,8 @@ public:
   /// (nothing is changed then).
   void copy_state_from(const InsertionSimulation& direct);
 
-  double time() const { return m_time; }
-  int step_count() const { return m_step; }
+  double time() const;
+  int step_count() const;
   const Scenario& scenario() const { return m_scenario; }
   const SimulatedObject& needle() const;
   std::size_t tissue_count() const;
@@ -169,22 +108,16 @@ public:
   /// tumour's material point (a measured target holds for its step only), one row per point; 0 rows
   /// without a trajectory.
   Positions current_path() const;
-  const StepReport& last_report() const { return m_report; }
+  const StepReport& last_report() const;
   std::string backend_name() const;
 
-private:
-  /// Algorithm 1 lines 5–14 inside the step, after W and W_O: the objective Jacobian by 12
-  /// perturbations of the end-effector pose, the damped least-squares command, and its effect on
-  /// the needle's free motion and on δ.
-  void run_inverse_loop(const MatrixX& W, StepReport& report);
-  void build_virtual_rows();  // [15]'s objective rows H_E of this step (method virtual)
+  /// The coupled step (core), e.g. for its interaction and controller.
+  const CoupledStep& coupled_step() const;
 
+private:
   struct Impl;
   std::unique_ptr<Impl> m_impl;
   Scenario m_scenario;
-  double m_time = 0;
-  int m_step = 0;
-  StepReport m_report;
 };
 
 /// Applies a placement (unit, scale, rotation, translation) to file-unit vertices: metres, world frame.

@@ -9,9 +9,12 @@
 #include <vector>
 
 #include "isoneedle/core/corotational_membrane.hpp"
+#include "isoneedle/core/coupled_step.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/implicit_euler.hpp"
+#include "isoneedle/core/inverse_controller.hpp"
 #include "isoneedle/core/inverse_step.hpp"
+#include "isoneedle/core/needle_tissue_interaction.hpp"
 #include "isoneedle/core/needle.hpp"
 #include "isoneedle/core/objectives.hpp"
 #include "isoneedle/core/types.hpp"
@@ -19,6 +22,17 @@
 #include "isoneedle/host/factor_update.hpp"
 
 namespace isoneedle::host {
+
+// The parts of a scenario that the coupled step reads are core types (core/coupled_step.hpp,
+// core/inverse_controller.hpp, core/needle_tissue_interaction.hpp).
+using isoneedle::ControlMethod;
+using isoneedle::ControlSpec;
+using isoneedle::ObjectiveSubset;
+using isoneedle::RobotSpec;
+using isoneedle::TrajectorySpec;
+using isoneedle::VirtualMethodSpec;
+/// Needle–tissue interaction laws (docs/design.md §4.4, docs/constraints.md).
+using InteractionSpec = isoneedle::InteractionLaw;
 
 /// Where a mesh comes from and how it is placed: world = rotation · (scale · unit · file) + translation.
 struct MeshPlacement {
@@ -72,94 +86,18 @@ struct NeedleSpec {
   Vec3 direction = Vec3::UnitZ();    ///< unit after normalisation
 };
 
-/// The robot's end effector: rate limits, and the open-loop motion used when no controller runs:
-/// insertion along the needle's initial axis at `insertion_speed` from `start_time` until
-/// `insertion_depth` has been travelled.
-struct RobotSpec {
-  double max_linear_speed = 0.05;   ///< m/s (paper: 50 mm/s)
-  double max_angular_speed = 0.2;   ///< rad/s (paper: 0.2 rad/s)
-  double insertion_speed = 0.005;   ///< m/s
-  double start_time = 0.0;          ///< s
-  double insertion_depth = 0.05;    ///< m
-};
-
-/// Needle–tissue interaction laws (docs/design.md §4.4, docs/constraints.md).
-struct InteractionSpec {
-  double constraint_spacing = 0.01;  ///< m of tip travel between shaft coupling points (paper: 10 mm)
-  double puncture_force = 1.0;       ///< N: the tip contact force at which the surface is punctured
-  double friction = 0.0;             ///< N: axial friction bound per coupling point (Tresca; 0: none)
-  double contact_distance = 0.002;   ///< m: tip–surface proximity that activates the contact row
-};
-
-/// The planned trajectory (polyline through `points`, m) and its moving target, which advances
-/// along it from the first point at `target_speed` (m/s); 0 keeps it at the last point.
-struct TrajectorySpec {
-  std::vector<Vec3> points;
-  double target_speed = 0.0;
-  /// Optional: the target is carried by a tissue (material point), e.g. a tumour.
-  std::string target_tissue;
-};
-
 struct ConstraintSolverSpec {
   int max_iterations = 200;
   double tolerance = 1e-10;
   double time_limit_ms = 5.0;
 };
 
-/// The inverse controller (paper §III, Algorithm 1; docs/inverse_control.md).
-enum class ControlMethod {
-  none,          ///< open-loop insertion (robot section)
-  iso,           ///< isolated objective constraints: x_iso = x_free,O + W_O λ, E non-linear (the paper)
-  /// Baksic et al. [15], faithfully: the objectives linearized at collision detection into fixed
-  /// constraint rows H_E (fixed-weight RCM), W_E = H_E A⁻¹ Hᵀ extends the compliance, E is read from
-  /// the constraint solve; the paper's unsigned angles and a subset of T by the tip's location
-  /// (VirtualMethodSpec).
-  virtual_rows,
-  /// An idealized [15]: iso's exact x_iso positions with the objectives expanded to first order at
-  /// the start of the step (re-projected RCM, the scenario's objective set at all times). It
-  /// isolates the linearization error of smooth objectives (second order in the step).
-  linearized,
-  reprojection,  ///< Adagolodjo et al. [16]: full correction over all DOFs per perturbation
-};
 /// "none", "iso", "virtual", "linearized", "reprojection".
 const char* to_string(ControlMethod method);
 /// Throws InputError (where = `where`) for any other name.
 ControlMethod control_method_from_string(const std::string& name, const std::string& where);
 /// "sync" / "async" → FactorUpdateMode; InputError naming `where` otherwise.
 FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where);
-
-/// Which entries of T the `virtual` method ([15]) uses at a step (control.virtual.objective_subset).
-enum class ObjectiveSubset {
-  all,           ///< every active objective, every step
-  /// By the tip's location relative to the organs (the paper: "[15] uses a subset of T based on the
-  /// tip's location relative to organs"; our rule, docs/inverse_control.md): before the tip enters
-  /// the body (the skin, or without a skin any tissue) the position only; in the body but not yet
-  /// in the target tissue (without a target tissue: not yet in any tissue) position and RCM; in the
-  /// target tissue every active objective.
-  tip_location,
-};
-
-/// The `virtual` method's own settings (control.virtual in the scenario; docs/scenario.md).
-struct VirtualMethodSpec {
-  /// The paper's unsigned angles θ₁, θ₂ (false, default: [15] as the paper describes it) or the
-  /// smooth signed components (true); independent of control.objectives.signed_angles.
-  bool signed_angles = false;
-  ObjectiveSubset objective_subset = ObjectiveSubset::tip_location;
-};
-
-struct ControlSpec {
-  ControlMethod method = ControlMethod::none;
-  ObjectiveSet objectives;       ///< which entries of T (paper eq. (7)) are active
-  VirtualMethodSpec virtual_method;  ///< settings of the `virtual` method only
-  /// Objectives by priority (control.priority; docs/inverse_control.md §8): the priority level of
-  /// each group of T (0 first; each level is solved in the null space of the higher ones). Empty:
-  /// one weighted least squares over every objective (the paper).
-  std::vector<std::pair<ObjectiveGroup, int>> priority;
-  InverseParameters parameters;  ///< damping, perturbation sizes, weights (empty: defaults)
-  /// Research diagnostic (not in the file format): also compute the objective Jacobian with this
-  /// method on the same state every step (StepReport::cross_check_jacobian); none: off.
-  ControlMethod cross_check = ControlMethod::none;
-};
 
 struct OutputSpec {
   bool vtu = false;      ///< write VTU/PVD frames

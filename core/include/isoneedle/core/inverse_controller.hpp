@@ -1,0 +1,223 @@
+#pragma once
+/// The inverse controller inside a step (paper §III, Algorithm 1 lines 4–14; docs/inverse_control.md):
+/// the objectives of the isolated DOFs after the constraint response (x_iso = x_free,O + W_O λ,
+/// eq. (8)), or one of its predecessors' ([15], [16]), their Jacobian in the end-effector pose by
+/// 12 perturbations, the damped (or prioritized) least-squares command, one rate saturation, and the
+/// command's effect within the step (line 14).
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "isoneedle/core/constraint_rows.hpp"
+#include "isoneedle/core/constraint_solver.hpp"
+#include "isoneedle/core/inverse_step.hpp"
+#include "isoneedle/core/moving_path.hpp"
+#include "isoneedle/core/objectives.hpp"
+#include "isoneedle/core/simulated_object.hpp"
+
+namespace isoneedle {
+
+/// The inverse controller (paper §III, Algorithm 1; docs/inverse_control.md).
+enum class ControlMethod {
+  none,          ///< open-loop insertion (robot section)
+  iso,           ///< isolated objective constraints: x_iso = x_free,O + W_O λ, E non-linear (the paper)
+  /// Baksic et al. [15], faithfully: the objectives linearized at collision detection into fixed
+  /// constraint rows H_E (fixed-weight RCM), W_E = H_E A⁻¹ Hᵀ extends the compliance, E is read from
+  /// the constraint solve; the paper's unsigned angles and a subset of T by the tip's location
+  /// (VirtualMethodSpec).
+  virtual_rows,
+  /// An idealized [15]: iso's exact x_iso positions with the objectives expanded to first order at
+  /// the start of the step (re-projected RCM, the scenario's objective set at all times). It
+  /// isolates the linearization error of smooth objectives (second order in the step).
+  linearized,
+  reprojection,  ///< Adagolodjo et al. [16]: full correction over all DOFs per perturbation
+};
+
+/// Which entries of T the `virtual` method ([15]) uses at a step (control.virtual.objective_subset).
+enum class ObjectiveSubset {
+  all,           ///< every active objective, every step
+  /// By the tip's location relative to the organs (the paper: "[15] uses a subset of T based on the
+  /// tip's location relative to organs"; our rule, docs/inverse_control.md): before the tip enters
+  /// the body (the skin, or without a skin any tissue) the position only; in the body but not yet
+  /// in the target tissue (without a target tissue: not yet in any tissue) position and RCM; in the
+  /// target tissue every active objective.
+  tip_location,
+};
+
+/// The `virtual` method's own settings (control.virtual in the scenario; docs/scenario.md).
+struct VirtualMethodSpec {
+  /// The paper's unsigned angles θ₁, θ₂ (false, default: [15] as the paper describes it) or the
+  /// smooth signed components (true); independent of control.objectives.signed_angles.
+  bool signed_angles = false;
+  ObjectiveSubset objective_subset = ObjectiveSubset::tip_location;
+};
+
+struct ControlSpec {
+  ControlMethod method = ControlMethod::none;
+  ObjectiveSet objectives;       ///< which entries of T (paper eq. (7)) are active
+  VirtualMethodSpec virtual_method;  ///< settings of the `virtual` method only
+  /// Objectives by priority (control.priority; docs/inverse_control.md §8): the priority level of
+  /// each group of T (0 first; each level is solved in the null space of the higher ones). Empty:
+  /// one weighted least squares over every objective (the paper).
+  std::vector<std::pair<ObjectiveGroup, int>> priority;
+  InverseParameters parameters;  ///< damping, perturbation sizes, weights (empty: defaults)
+  /// Research diagnostic (not in the file format): also compute the objective Jacobian with this
+  /// method on the same state every step (StepReport::cross_check_jacobian); none: off.
+  ControlMethod cross_check = ControlMethod::none;
+};
+
+/// The planned trajectory (polyline through `points`, m) and its moving target, which advances
+/// along it from the first point at `target_speed` (m/s); 0 keeps it at the last point.
+struct TrajectorySpec {
+  std::vector<Vec3> points;
+  double target_speed = 0.0;
+  /// Optional: the target is carried by a tissue (material point), e.g. a tumour.
+  std::string target_tissue;
+};
+
+/// The material point of a tissue that carries the trajectory's end (a tumour).
+struct TumourPoint {
+  int object = -1;            ///< the tissue's object index
+  int tissue = -1;            ///< the tissue's index among the tissues
+  PointInTetrahedron point;
+  /// The planned end − the material point's rest position (0 when the end is inside the tissue).
+  Vec3 offset = Vec3::Zero();
+};
+
+/// The needle's free motion is linear in the base increment ΔX within the step (A does not depend
+/// on it): dx_free(ΔX) = dx_free + G ΔX, G = A⁻¹ [∂b/∂u_k] (the base node's prescribed DOFs 0..5),
+/// and the rows see it through HG = H_needle G (with the base columns: coupling rows see the base
+/// move). docs/design.md §6.3.
+class BaseResponse {
+public:
+  /// G and HG for this step's free motion and rows (after the needle's compute_free_motion()).
+  void compute(SimulatedObject& needle, const ConstraintRows& rows);
+  /// Algorithm 1 line 14: dx_free += G ΔX, δ −= HG ΔX, the base's prescribed increment ΔX.
+  void apply(SimulatedObject& needle, ConstraintRows& rows, const Vec6& command);
+  const MatrixX& G() const { return m_G; }
+  const MatrixX& HG() const { return m_HG; }
+
+private:
+  MatrixX m_G, m_HG;              // `#needle dofs by 6`, `m by 6`
+  SparseMatrix m_H_needle;        // the needle's rows including the base DOFs
+  VectorX m_response, m_dx, m_delta;
+};
+
+/// What the controller reads of a step after its compliance phase (objects by index, the needle
+/// first): the rows and their W, each object's H (fixed DOFs removed) and W_O = H_O A⁻¹ Hᵀ.
+struct ControlStepInputs {
+  const std::vector<SimulatedObject*>* objects = nullptr;
+  ConstraintRows* rows = nullptr;
+  const MatrixX* W = nullptr;
+  const std::vector<SparseMatrix>* H = nullptr;
+  const std::vector<MatrixX>* W_O = nullptr;
+  double time = 0;       ///< s, at the start of the step
+  int tip_location = 0;  ///< NeedleTissueInteraction::tip_location (the `virtual` method's subset)
+};
+
+/// What the controller wrote: the objective values and Jacobian, the command and whether it was saturated.
+struct ControlStepOutputs {
+  VectorX* objectives = nullptr;
+  MatrixX* objective_jacobian = nullptr;
+  MatrixX* cross_check_jacobian = nullptr;
+  Vec6 command = Vec6::Zero();
+  bool saturated = false;
+};
+
+/// The controller of one scene. Built once; step() runs once per step, after the compliance phase.
+class InverseController {
+public:
+  /// `objects`: the needle (its tip element's rest length is θ₁'s path chord), tissues and skin;
+  /// `tumour`: the trajectory's carrier, if any. Throws InputError (naming `where`) for a trajectory
+  /// that is not a path.
+  InverseController(const ControlSpec& control, const TrajectorySpec& trajectory, const std::vector<SimulatedObject*>& objects,
+                    std::optional<TumourPoint> tumour, const RateLimits& limits, double time_step,
+                    const ConstraintSolverOptions& solver, const std::string& where);
+
+  const ControlSpec& control() const { return m_control; }
+  /// The per-object selector H_O of the isolated objective DOFs (paper §III-B): the translations
+  /// of every needle node (tip, base and the shaft for the RCM projection) and the tumour's
+  /// material point; `0 by #dofs` for the other objects.
+  static std::vector<SparseMatrix> objective_selectors(const std::vector<SimulatedObject*>& objects,
+                                                       const std::optional<TumourPoint>& tumour);
+
+  // ---- The moving path (core/moving_path.hpp) ------------------------------------------------------
+  /// A measured target for the next step (set by the caller, cleared by clear_measured_target()).
+  void set_measured_target(const Vec3& target);
+  void clear_measured_target() { m_measured_target.reset(); }
+  const std::optional<Vec3>& measured_target() const { return m_measured_target; }
+  /// The tumour's material point now (origin without a tumour).
+  Vec3 tumour_position(const std::vector<SimulatedObject*>& objects) const;
+  /// The path's end: the measured target, else the tumour's material point, else the planned end.
+  Vec3 path_end(const std::vector<SimulatedObject*>& objects) const;
+  /// The target at time `t` with its tangent, on the path as it is now.
+  PathPoint target_at(double t, const std::vector<SimulatedObject*>& objects) const;
+  /// The planned points moved as the path is now, one row per point.
+  Positions current_path(const std::vector<SimulatedObject*>& objects) const;
+  const MovingPath& path() const { return m_path; }
+  const Vec3& entry_point() const { return m_entry; }
+
+  // ---- [15]'s objective rows (method `virtual`) ---------------------------------------------------
+  /// True when the method or the cross-check is `virtual`: build_virtual_rows() every step, and the
+  /// compliance phase computes W_E = H_E A⁻¹ Hᵀ for every object with rows (virtual_rows()).
+  bool needs_virtual_rows() const { return m_virtual.needed; }
+  /// The objectives linearized at collision detection into rows H_E, from the needle at the start of
+  /// the step and the target of the step's end (`time`: start of the step).
+  void build_virtual_rows(const std::vector<SimulatedObject*>& objects, double time);
+  /// H_E of object o this step (0 rows: none).
+  const SparseMatrix& virtual_rows(int o) const { return m_virtual.H[static_cast<std::size_t>(o)]; }
+  /// W_E of object o (`#H_E rows by m`), written by the compliance phase.
+  MatrixX& virtual_compliance(int o) { return m_virtual.W[static_cast<std::size_t>(o)]; }
+
+  /// Algorithm 1 lines 5–14: E at ΔX = 0, J by central differences (12 perturbations), the
+  /// damped (or prioritized) least-squares command, its saturation, and its application within the
+  /// step through `base` (BaseResponse::apply). `base` is computed here.
+  void step(const ControlStepInputs& in, BaseResponse& base, ControlStepOutputs& out);
+
+private:
+  struct Workspace {
+    VectorX delta0, delta, lambda, dx, needle_iso, tumour_iso;
+    VectorX needle_dx, needle_force, needle_correction, tissue_dx, tissue_force, tissue_correction;
+    Positions needle_after, tissue_positions;
+    ObjectiveInputs at_start, moved;
+    ConstraintSolution solution;
+    InverseStepWorkspace step;
+    std::vector<Vec6> cumulative;  // by priority: the steps of levels 0…k
+    InverseParameters masked;      // by priority: the weights of levels ≤ k
+  };
+  // The faithful [15] (docs/inverse_control.md "The faithful [15] baseline").
+  struct VirtualObjectives {
+    bool needed = false;                 // the method or the cross-check is `virtual`
+    ObjectiveSet set;                    // the scenario's objectives, angles signed as control.virtual_method says
+    std::vector<ObjectiveGroup> groups;  // per entry of `set`
+    VectorX weights;                     // per entry of `set`, before this step's subset
+    InverseParameters parameters;        // with this step's weights (0 outside the subset)
+    std::vector<int> priority_levels;    // per entry of `set` (control.priority), or empty
+    std::vector<SparseMatrix> H;         // per object, this step's rows (0 rows: none)
+    std::vector<MatrixX> W;              // per object, H_E A⁻¹ Hᵀ
+    VectorX free;                        // E(at) + Σ_tissues H_E,o · dx_free,o
+    MatrixX W_total;                     // Σ_o W[o]
+    ObjectiveInputs at;
+  };
+  double target_arc(double t) const;
+
+  ControlSpec m_control;
+  TrajectorySpec m_trajectory;
+  MovingPath m_path;
+  Vec3 m_entry;
+  double m_path_chord = 0;  // m: θ₁'s path tangent is the chord of the needle's tip element length
+  std::optional<TumourPoint> m_tumour;
+  std::optional<Vec3> m_measured_target;
+  RateLimits m_limits;
+  double m_h;
+  ConstraintSolverOptions m_solver_options;
+  ConstraintSolver m_solver;
+  InverseParameters m_parameters;  // the scenario's, with default objective weights filled in
+  std::vector<int> m_priority_levels;  // per entry of T: its level (control.priority), or empty
+  SparseMatrix m_tumour_selector;      // H_O of the tumour's object (for [15]'s target rows)
+  VirtualObjectives m_virtual;
+  Workspace m_ws;
+};
+
+}  // namespace isoneedle

@@ -1,0 +1,132 @@
+// CoupledStep and NeedleTissueInteraction on a scene built in code, without files or CHOLMOD (the
+// core reference solver and the CPU compliance backend): an open-loop insertion punctures the gel
+// and lays coupling points at the law's spacing; the controller's command phase alone
+// (compute_command) gives the command of a full step and leaves the state where it was.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <string>
+
+#include "isoneedle/core/box_mesh.hpp"
+#include "isoneedle/core/coupled_step.hpp"
+#include "isoneedle/core/cpu_compliance_backend.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/core/needle.hpp"
+#include "isoneedle/core/timoshenko_beam.hpp"
+
+namespace isoneedle {
+namespace {
+
+/// A 40 × 40 × 40 mm gel block (top face at z = 0, bottom fixed) and the paper's needle above it,
+/// pointing down, its tip 5 mm above the top face.
+struct GelScene {
+  std::unique_ptr<SimulatedObject> needle, gel;
+  CpuComplianceBackend needle_backend, gel_backend;
+  std::unique_ptr<CoupledStep> step;
+
+  explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}) {
+    ImplicitEulerParameters integration;
+    integration.time_step = 0.02;
+    integration.rayleigh_mass = 0.1;
+    integration.rayleigh_stiffness = 0.01;
+    const NeedleParameters np;
+    ObjectState needle_rest = straight_needle_state(Vec3(0, 0, 0.155), Vec3(0, 0, -1), np);
+    std::vector<std::unique_ptr<ForceField>> needle_fields;
+    needle_fields.push_back(std::make_unique<CorotationalBeams>(needle_beams(needle_rest, np)));
+    needle = std::make_unique<SimulatedObject>("needle", needle_rest, std::move(needle_fields), integration);
+    needle->system().fix_node(0);
+
+    const Mesh block = box_tetrahedra(Vec3(-0.02, -0.02, -0.04), Vec3(0.02, 0.02, 0.0), 4, 4, 4);
+    ObjectState gel_rest;
+    gel_rest.positions = block.vertices;
+    auto tets = std::make_unique<CorotationalTetrahedra>(block.vertices, block.tetrahedra, TetrahedronMaterial{15e3, 0.45, 1030});
+    const CorotationalTetrahedra* tetrahedra = tets.get();
+    std::vector<std::unique_ptr<ForceField>> fields;
+    fields.push_back(std::move(tets));
+    gel = std::make_unique<SimulatedObject>("gel", gel_rest, std::move(fields), integration);
+    for (Index v = 0; v < block.vertices.rows(); ++v)
+      if (block.vertices(v, 2) < -0.04 + 1e-9) gel->system().fix_node(v);
+
+    InteractionLaw law;
+    law.puncture_force = 0.5;
+    auto interaction = std::make_unique<NeedleTissueInteraction>(law);
+    interaction->add_tissue("gel", 1, block.vertices, block.tetrahedra);
+    CoupledScene scene;
+    scene.objects = {needle.get(), gel.get()};
+    scene.backends = {&needle_backend, &gel_backend};
+    scene.tissue_elements = {tetrahedra};
+    scene.respiration = {std::nullopt};
+    scene.insertion_axis = Vec3(0, 0, -1);
+    CoupledStepSettings settings;
+    settings.time_step = integration.time_step;
+    settings.robot.insertion_speed = 0.01;
+    settings.robot.insertion_depth = 0.03;
+    settings.control.method = method;
+    settings.control.objectives.tip_angle = false;
+    settings.control.objectives.base_angle = false;
+    settings.control.objectives.rcm = false;
+    settings.trajectory = std::move(trajectory);
+    settings.where = "gel scene";
+    step = std::make_unique<CoupledStep>(std::move(scene), std::move(interaction), std::move(settings));
+  }
+};
+
+TEST(CoupledStep, OpenLoopInsertionPuncturesAndLaysCouplingPointsAtTheSpacing) {
+  GelScene s(ControlMethod::none);
+  std::vector<std::string> events;
+  int puncture_step = -1;
+  for (int k = 0; k < 175; ++k) {  // 3.5 s: 5 mm to the surface, then 30 mm of base travel
+    const StepReport& r = s.step->step();
+    for (const std::string& e : r.events) {
+      events.push_back(e);
+      if (e == "puncture gel" && puncture_step < 0) puncture_step = r.step;
+    }
+    ASSERT_TRUE(r.tip.allFinite());
+    if (r.constraint_count > 0 && r.solution.status == SolveStatus::converged && r.contact_rows == 0) {
+      EXPECT_LT(r.max_bilateral_violation, 1e-6) << "step " << r.step;
+    }
+  }
+  ASSERT_GT(puncture_step, 0) << "the gel was never punctured";
+  EXPECT_TRUE(s.step->interaction().tissue_punctured(0));
+  // The tip starts 5 mm above the surface and moves at 10 mm/s: no puncture before 0.5 s.
+  EXPECT_GE(puncture_step * 0.02, 0.5 - 1e-9);
+  const StepReport& last = s.step->last_report();
+  EXPECT_NEAR(last.insertion_depth, 0.03, 1e-12);
+  // Beyond the surface by most of the 25 mm the base travelled after the contact (the gel yields a little).
+  EXPECT_LT(last.tip.z(), -0.015);
+  // A coupling point at the puncture and one every 10 mm of tip travel after it: 2 or 3 for ≈ 20–25 mm.
+  const long couplings = std::count_if(events.begin(), events.end(),
+                                       [](const std::string& e) { return e.rfind("coupling point", 0) == 0; });
+  EXPECT_GE(couplings, 2);
+  EXPECT_LE(couplings, 3);
+  EXPECT_EQ(s.step->coupling_points().rows(), couplings);
+  EXPECT_GT(last.shaft_rows, 0);
+  EXPECT_EQ(last.tip_rows, 2);
+}
+
+TEST(CoupledStep, ComputeCommandGivesTheStepsCommandAndLeavesTheStateAsItWas) {
+  TrajectorySpec trajectory;
+  trajectory.points = {Vec3(0, 0, 0.0), Vec3(0.004, 0, -0.025)};
+  GelScene a(ControlMethod::iso, trajectory), b(ControlMethod::iso, trajectory);
+  for (int k = 0; k < 40; ++k) {
+    a.step->step();
+    b.step->step();
+  }
+  const double time = a.step->time();
+  const Positions tip_before = a.needle->state().positions;
+  const Vec6 command = a.step->compute_command().command;
+  EXPECT_EQ(a.step->time(), time);
+  EXPECT_EQ(a.step->step_count(), 40);
+  EXPECT_EQ((a.needle->state().positions - tip_before).norm(), 0.0);
+  EXPECT_EQ(a.step->last_report().times.solve, 0.0);
+  const Vec6 stepped = b.step->step().command;
+  EXPECT_GT(stepped.norm(), 0.0);
+  EXPECT_EQ((command - stepped).norm(), 0.0) << "compute_command " << command.transpose() << " vs step " << stepped.transpose();
+}
+
+TEST(CoupledStep, AControllerWithoutATrajectoryIsAnInputError) {
+  EXPECT_THROW(GelScene(ControlMethod::iso), InputError);
+}
+
+}  // namespace
+}  // namespace isoneedle

@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <numbers>
+#include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/collision/polyline.hpp"
@@ -34,6 +35,11 @@ void begin_report(StepReport& r) {
 void check_finite_command(const Vec3& translation, const Vec3& rotation) {
   if (!translation.allFinite()) throw InputError("end-effector command", "translation must be finite (m)");
   if (!rotation.allFinite()) throw InputError("end-effector command", "rotation vector must be finite (rad)");
+}
+
+/// "step 12 (t = 0.240000 s): ", the prefix of a step's NumericalErrors.
+std::string step_context(const StepReport& r) {
+  return "step " + std::to_string(r.step) + " (t = " + std::to_string(r.time) + " s): ";
 }
 
 bool uses_isolated(ControlMethod c) { return c == ControlMethod::iso || c == ControlMethod::linearized; }
@@ -148,9 +154,21 @@ void CoupledStep::copy_state_from(const CoupledStep& other) {
 
 const StepReport& CoupledStep::step(StepSystem* system) {
   StepReport& report = m_report;
-  lines_1_to_14(report, system != nullptr);
-  solve(report);
-  if (system) fill_system(*system, report);
+  // Until the correction no object's state changes: a step that throws before it (an object's A
+  // not SPD, CHOLMOD out of memory, a failed backend) leaves the pending commands and the insertion
+  // progress as they were, so the caller can step again.
+  const PendingCommands pending = pending_commands();
+  try {
+    lines_1_to_14(report, system != nullptr);
+    solve(report);
+    if (system) fill_system(*system, report);
+  } catch (const NumericalError& e) {
+    restore(pending);
+    throw NumericalError(step_context(report) + e.what());
+  } catch (...) {
+    restore(pending);
+    throw;
+  }
   correct(report);
   bookkeeping(report);
   m_time = report.time;
@@ -158,9 +176,29 @@ const StepReport& CoupledStep::step(StepSystem* system) {
   return m_report;
 }
 
+CoupledStep::PendingCommands CoupledStep::pending_commands() const {
+  return PendingCommands{m_inserted, m_command, m_in_step_command, m_measured};
+}
+
+void CoupledStep::restore(const PendingCommands& p) {
+  m_inserted = p.inserted;
+  m_command = p.command;
+  m_in_step_command = p.in_step_command;
+  m_measured = p.measured;
+}
+
 const StepReport& CoupledStep::compute_command() {
   StepReport& report = m_report;
-  lines_1_to_14(report, false);
+  const PendingCommands pending = pending_commands();
+  try {
+    lines_1_to_14(report, false);
+  } catch (const NumericalError& e) {
+    restore(pending);
+    throw NumericalError(step_context(report) + e.what());
+  } catch (...) {
+    restore(pending);
+    throw;
+  }
   if (m_controller) m_controller->clear_measured_target();  // a measurement holds for its step only
   return m_report;
 }
@@ -254,14 +292,10 @@ void CoupledStep::prescribe() {
 
 void CoupledStep::free_motion(StepReport& report) {
   auto task = [this](int k) { object(m_free_motion_order[static_cast<std::size_t>(k)]).compute_free_motion(); };
-  try {
-    if (m_scene.free_motion_runner && m_scene.free_motion_runner->threads() > 1)
-      m_scene.free_motion_runner->for_each(object_count(), task);
-    else
-      for (int k = 0; k < object_count(); ++k) task(k);
-  } catch (const NumericalError& e) {
-    throw NumericalError("step " + std::to_string(report.step) + " (t = " + std::to_string(report.time) + " s): " + e.what());
-  }
+  if (m_scene.free_motion_runner && m_scene.free_motion_runner->threads() > 1)
+    m_scene.free_motion_runner->for_each(object_count(), task);
+  else
+    for (int k = 0; k < object_count(); ++k) task(k);
   for (int o = 0; o < object_count(); ++o) {
     const FactorUpdateReport& u = object(o).factor_update_report();
     report.factor_age = std::max(report.factor_age, u.factor_age);
@@ -395,12 +429,11 @@ void CoupledStep::correct(StepReport& report) {
     if (x.allFinite()) continue;
     Index node = 0;
     while (node < x.rows() && x.row(node).allFinite()) ++node;
-    throw NumericalError("step " + std::to_string(report.step) + " (t = " + std::to_string(report.time) +
-                         " s): object '" + object(o).name() + "' has a non-finite position at node " +
+    throw NumericalError(step_context(report) + "object '" + object(o).name() + "' has a non-finite position at node " +
                          std::to_string(node) + " after the correction: the simulation diverged");
   }
   if (!report.solution.lambda.allFinite())
-    throw NumericalError("step " + std::to_string(report.step) + ": a constraint force (lambda) is not finite");
+    throw NumericalError(step_context(report) + "a constraint force (lambda) is not finite");
 }
 
 void CoupledStep::bookkeeping(StepReport& report) {

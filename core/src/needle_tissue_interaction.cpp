@@ -6,6 +6,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/collision/boundary_faces.hpp"
 #include "isoneedle/core/collision/polyline.hpp"
+#include "isoneedle/core/error.hpp"
 
 namespace isoneedle {
 namespace {
@@ -49,6 +50,15 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
   m_tip_axis = (x.row(tip_node) - x.row(tip_node - 1)).transpose().normalized();
   const Vec3 tip_axis = m_tip_axis;
   // Tip against a surface not yet punctured: unilateral contact g = n·(tip − q) ≥ 0.
+  // Free positions feed proximity queries and rows: a non-finite one (a diverging free motion)
+  // is named here, with its object and node, rather than deep in a query.
+  auto check_finite = [&](const Positions& free, const std::string& name) {
+    if (free.allFinite()) return;
+    Index node = 0;
+    while (node < free.rows() && free.row(node).allFinite()) ++node;
+    throw NumericalError("object '" + name + "' has a non-finite free position (x + dx_free) at node " + std::to_string(node));
+  };
+  check_finite(m_needle_free, needle.name());
   auto contact = [&](SurfaceProximity& proximity, const Positions& free, int object, int surface_id) {
     proximity.update(free);
     const auto q = proximity.closest_point(tip_free, m_law.contact_distance + 0.05);
@@ -68,12 +78,14 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
   };
   if (m_skin) {
     free_positions(*objects[static_cast<std::size_t>(m_skin->object)], m_skin->free);
+    check_finite(m_skin->free, objects[static_cast<std::size_t>(m_skin->object)]->name());
     if (!m_skin->punctured) contact(*m_skin->proximity, m_skin->free, m_skin->object, -1);
   }
   for (std::size_t i = 0; i < m_tissues.size(); ++i) {
     Tissue& t = *m_tissues[i];
     const SimulatedObject& tissue = *objects[static_cast<std::size_t>(t.object)];
     free_positions(tissue, t.free);
+    check_finite(t.free, tissue.name());
     if (!t.punctured) {
       if (!m_skin || m_skin->punctured) contact(*t.proximity, t.free, t.object, static_cast<int>(i));
       continue;

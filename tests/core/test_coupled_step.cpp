@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <limits>
 #include <string>
 
 #include "isoneedle/core/box_mesh.hpp"
@@ -17,6 +18,27 @@
 namespace isoneedle {
 namespace {
 
+/// A force field gone wrong on one DOF, on demand: `*fault` 1 adds NaN to its force (a bad
+/// material law, an uninitialized load), 2 adds −10¹² N/m to its stiffness (A indefinite). The
+/// stiffness entry is always there, so A keeps its pattern.
+enum Fault { no_fault = 0, nan_force = 1, indefinite = 2 };
+class FaultWhenArmed final : public ForceField {
+public:
+  FaultWhenArmed(Index dof, const int* fault) : m_dof(dof), m_fault(fault) {}
+  double potential_energy(const ObjectState&) const override { return 0; }
+  void add_force(const ObjectState&, Eigen::Ref<VectorX> f) const override {
+    if (*m_fault == nan_force) f[m_dof] += std::numeric_limits<double>::quiet_NaN();
+  }
+  void add_stiffness(const ObjectState&, double scale, Triplets& K) const override {
+    K.emplace_back(static_cast<int>(m_dof), static_cast<int>(m_dof), *m_fault == indefinite ? -1e12 * scale : 0.0);
+  }
+  void add_lumped_mass(Eigen::Ref<VectorX>) const override {}
+
+private:
+  Index m_dof;
+  const int* m_fault;
+};
+
 /// A 40 × 40 × 40 mm gel block (top face at z = 0, bottom fixed) and the paper's needle above it,
 /// pointing down, its tip 5 mm above the top face.
 struct GelScene {
@@ -24,7 +46,7 @@ struct GelScene {
   CpuComplianceBackend needle_backend, gel_backend;
   std::unique_ptr<CoupledStep> step;
 
-  explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}) {
+  explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}, const int* fault = nullptr) {
     ImplicitEulerParameters integration;
     integration.time_step = 0.02;
     integration.rayleigh_mass = 0.1;
@@ -43,6 +65,7 @@ struct GelScene {
     const CorotationalTetrahedra* tetrahedra = tets.get();
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::move(tets));
+    if (fault) fields.push_back(std::make_unique<FaultWhenArmed>(3 * (block.vertices.rows() - 1) + 2, fault));
     gel = std::make_unique<SimulatedObject>("gel", gel_rest, std::move(fields), integration);
     for (Index v = 0; v < block.vertices.rows(); ++v)
       if (block.vertices(v, 2) < -0.04 + 1e-9) gel->system().fix_node(v);
@@ -122,6 +145,40 @@ TEST(CoupledStep, ComputeCommandGivesTheStepsCommandAndLeavesTheStateAsItWas) {
   const Vec6 stepped = b.step->step().command;
   EXPECT_GT(stepped.norm(), 0.0);
   EXPECT_EQ((command - stepped).norm(), 0.0) << "compute_command " << command.transpose() << " vs step " << stepped.transpose();
+}
+
+TEST(CoupledStep, ANaNForceIsANumericalErrorNamingTheStepAndTheObject) {
+  int fault = no_fault;
+  GelScene s(ControlMethod::none, {}, &fault);
+  for (int k = 0; k < 10; ++k) s.step->step();
+  fault = nan_force;
+  try {
+    s.step->step();
+    FAIL() << "a NaN force was stepped through";
+  } catch (const NumericalError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("step 11"), std::string::npos) << what;
+    EXPECT_NE(what.find("'gel'"), std::string::npos) << what;
+  }
+}
+
+TEST(CoupledStep, AStepThatFailsBeforeTheCorrectionChangesNoState) {
+  // The gel's A made indefinite: the step throws in its free motion, before any state changes.
+  int fault = no_fault;
+  GelScene s(ControlMethod::none, {}, &fault);
+  for (int k = 0; k < 30; ++k) s.step->step();  // inserting: a pending open-loop advance every step
+  const double depth = s.step->last_report().insertion_depth;
+  const double time = s.step->time();
+  const Positions before = s.gel->state().positions;
+  fault = indefinite;
+  EXPECT_THROW(s.step->step(), NumericalError);
+  EXPECT_EQ(s.step->time(), time);
+  EXPECT_EQ(s.step->step_count(), 30);
+  EXPECT_EQ((s.gel->state().positions - before).norm(), 0.0);
+  fault = no_fault;
+  const StepReport& r = s.step->step();  // the failed step is retried as if it had not happened
+  EXPECT_EQ(r.step, 31);
+  EXPECT_NEAR(r.insertion_depth - depth, 0.01 * 0.02, 1e-15);
 }
 
 TEST(CoupledStep, AControllerWithoutATrajectoryIsAnInputError) {

@@ -155,6 +155,8 @@ public:
 
   /// One time step (the phases above). If `system` is given, the step's matrices are copied into it.
   /// Throws NumericalError (naming the step) if an object's system is not SPD or the step diverged.
+  /// A throw before the correction (anything but divergence) changes no state: the pending
+  /// commands and the insertion progress are restored, time and step count stay.
   const StepReport& step(StepSystem* system = nullptr);
   /// Only what the inverse replica of a direct/inverse pair needs (paper §III): Algorithm 1 lines
   /// 1–14, up to the command, whose report it returns (times.solve and times.correction 0). No
@@ -186,6 +188,14 @@ public:
   Positions current_path() const;
 
 private:
+  struct PendingCommands {
+    double inserted;
+    std::optional<std::pair<Vec3, Vec3>> command;
+    std::optional<Vec6> in_step_command;
+    std::optional<std::pair<Vec3, Vec3>> measured;
+  };
+  PendingCommands pending_commands() const;
+  void restore(const PendingCommands& pending);
   void lines_1_to_14(StepReport& report, bool export_system);
   void prescribe();
   void free_motion(StepReport& report);

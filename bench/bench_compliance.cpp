@@ -18,6 +18,21 @@
 //  3. nnz(L), bytes of L (values + row indices + column pointers) and the floor bytes(L) / bandwidth
 //     (bandwidth: --bandwidth-gbs, else measured by a device-local copy, gpu::measure_copy_bandwidth_gbs).
 // Writes JSON (--out) and prints a table naming the device last.
+//
+// --export DIR writes each case's workload, after its timings, into DIR/liver_<vertices>_m<m>/ for
+// programs outside this repository's build to run the same computation (bench/peers/
+// cusparse_compliance.py, docs/BENCHMARKS.md "GPU against NVIDIA's libraries"). Matrix Market files,
+// 1-based, values with 17 significant digits (fp64 round trip):
+//   L.mtx     the factor's L as SparseFactor stores it (n by n, lower, diagonal included; unit for LDLt)
+//   D.mtx     n by 1, only for an LDLt factor
+//   perm.txt  n integers, one a line: (P v)_k = v[perm[k]], A = Pt L D Lt P
+//   A.mtx     the system matrix (full symmetric storage)
+//   H.mtx, H_O.mtx   the m coupling rows and the k selector rows (by n)
+//   W.mtx, W_O.mtx   the CPU reference W (m by m) and W_O (k by m)
+//   case.json sizes, factor kind, and this case's Vulkan timings (gpu_ms, wall_resident_ms, ...)
+// L, D, perm and A are the same for every m of one mesh: they are written once and hard-linked (or
+// copied) into the other folders of that mesh. The export adds idle time before the next case, so
+// that case's gpu_first_ms follows a longer idle time than without it (the medians come after the warm-up).
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -41,6 +56,7 @@
 #include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/cholmod_system_solver.hpp"
+#include "isoneedle/host/insertion_run.hpp"
 #include "bench_support.hpp"
 #include "support/liver_workload.hpp"
 
@@ -64,6 +80,7 @@ struct Options {
   double warmup_ms = 500;
   double bandwidth_gbs = 0.0;  // 0: measure
   std::string out;
+  std::string export_dir;  // empty: no export
 };
 
 std::vector<int> parse_list(const std::string& s) {
@@ -92,14 +109,68 @@ Options parse(int argc, char** argv) {
     else if (a == "--warmup-ms") o.warmup_ms = std::max(0.0, std::stod(next()));
     else if (a == "--bandwidth-gbs") o.bandwidth_gbs = std::stod(next());
     else if (a == "--out") o.out = next();
-    else if (a == "--help" || a == "-h") {
+    else if (a == "--export") {
+      o.export_dir = next();
+      if (o.export_dir.empty()) throw InputError(a, "expects a folder");
+    } else if (a == "--help" || a == "-h") {
       std::puts("bench_compliance [--meshes DIR] [--sizes 500,1000,...] [--rows 20,100,300] [--k 10]\n"
-                "                 [--repeats 20] [--warmup 3] [--warmup-ms 500] [--bandwidth-gbs GBS] [--out FILE.json]");
+                "                 [--repeats 20] [--warmup 3] [--warmup-ms 500] [--bandwidth-gbs GBS] [--out FILE.json]\n"
+                "                 [--export DIR]\n"
+                "  --export DIR  also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt\n"
+                "                only), perm.txt, A.mtx, H.mtx, H_O.mtx, the CPU reference W.mtx and W_O.mtx\n"
+                "                (Matrix Market, 17 digits) and case.json with this case's Vulkan timings, for\n"
+                "                bench/peers/cusparse_compliance.py");
       std::exit(0);
     } else
       throw InputError(a, "unknown option (see --help)");
   }
   return o;
+}
+
+// ---- --export ---------------------------------------------------------------------------------
+
+/// `file` without a file of that name before it: a hard link left by an earlier export would
+/// otherwise be written through, changing every folder that shares it.
+std::filesystem::path fresh_output(const std::filesystem::path& file) {
+  std::error_code ec;
+  std::filesystem::remove(file, ec);
+  if (ec && ec != std::errc::no_such_file_or_directory)
+    throw InputError(file.string(), "cannot replace the file of an earlier export: " + ec.message());
+  return file;
+}
+
+/// L of `f` as a sparse matrix: the stored entries (explicit zeros included), nothing else.
+SparseMatrix factor_L(const SparseFactor& f) {
+  return Eigen::Map<const SparseMatrix>(f.n, f.n, f.nnz(), f.col_ptr.data(), f.row_index.data(), f.values.data());
+}
+
+/// The files that depend on the mesh only (the factor and A), written into `dir`.
+void write_factor_files(const std::filesystem::path& dir, const SparseFactor& f, const SparseMatrix& A) {
+  host::write_matrix_market(fresh_output(dir / "L.mtx"), factor_L(f));
+  if (f.is_ldlt())
+    host::write_matrix_market(fresh_output(dir / "D.mtx"),
+                              MatrixX(Eigen::Map<const VectorX>(f.diagonal.data(), f.n)));
+  else
+    fresh_output(dir / "D.mtx");  // an LLt factor has none: no D of an earlier export may stay
+  std::ofstream perm(fresh_output(dir / "perm.txt"));
+  for (int p : f.perm) perm << p << '\n';
+  perm.close();
+  if (!perm) throw InputError((dir / "perm.txt").string(), "writing failed");
+  host::write_matrix_market(fresh_output(dir / "A.mtx"), A);
+}
+
+/// The same files as links to (or, where the file system has no hard links, copies of) those in `from`.
+void link_factor_files(const std::filesystem::path& from, const std::filesystem::path& dir, bool ldlt) {
+  std::vector<std::string> names = {"L.mtx", "perm.txt", "A.mtx"};
+  if (ldlt) names.push_back("D.mtx");
+  else fresh_output(dir / "D.mtx");
+  for (const std::string& name : names) {
+    const std::filesystem::path target = fresh_output(dir / name);
+    std::error_code ec;
+    std::filesystem::create_hard_link(from / name, target, ec);
+    if (ec) std::filesystem::copy_file(from / name, target, ec);
+    if (ec) throw InputError(target.string(), "cannot link or copy " + (from / name).string() + ": " + ec.message());
+  }
 }
 
 int run(const Options& o) {
@@ -141,6 +212,7 @@ int run(const Options& o) {
     gpu::VulkanComplianceBackend gpu_backend(context);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
+    std::filesystem::path factor_files;  // the export folder of this mesh that holds L, D, perm, A
     for (int m : o.rows) {
       const SparseMatrix H = coupling_rows(mesh.tetrahedra, n, m, rng);
       const SparseMatrix H_O = selector(n, o.k, rng);
@@ -149,6 +221,11 @@ int run(const Options& o) {
       cpu.set_factor(f);
       gpu_backend.compute(H, H_O, W_g, W_O_g);
       cpu.compute(H, H_O, W_c, W_O_c);
+      MatrixX W_reference, W_O_reference;  // the CPU reference of this call, for --export
+      if (!o.export_dir.empty()) {
+        W_reference = W_c;
+        W_O_reference = W_O_c;
+      }
       const double diff_W = compare(W_g, W_c).max_relative;
       const double diff_W_O = compare(W_O_g, W_O_c).max_relative;
       const bool ok = diff_W <= 1e-10 && diff_W_O <= 1e-10;
@@ -214,6 +291,46 @@ int run(const Options& o) {
       j["speedup_wall_resident"] = c.median / wr.median;
       j["device_bytes"] = gpu_backend.device_bytes();
       out["cases"].push_back(j);
+      if (!o.export_dir.empty()) {
+        // The folder name is made of numbers only; output_path_inside() checks it stays in DIR.
+        const std::filesystem::path dir =
+            host::output_path_inside(o.export_dir, fmt::format("liver_{}_m{}", mesh.vertices.rows(), m));
+        std::error_code ec;
+        std::filesystem::create_directories(dir, ec);
+        if (ec) throw InputError(dir.string(), "cannot create the export folder: " + ec.message());
+        if (factor_files.empty() || factor_files == dir) {
+          write_factor_files(dir, f, object->system_matrix());
+          factor_files = dir;
+        } else {
+          link_factor_files(factor_files, dir, f.is_ldlt());
+        }
+        host::write_matrix_market(fresh_output(dir / "H.mtx"), H);
+        host::write_matrix_market(fresh_output(dir / "H_O.mtx"), H_O);
+        host::write_matrix_market(fresh_output(dir / "W.mtx"), W_reference);
+        host::write_matrix_market(fresh_output(dir / "W_O.mtx"), W_O_reference);
+        nlohmann::json meta;
+        meta["vertices"] = mesh.vertices.rows();
+        meta["vertices_nominal"] = size;
+        meta["n"] = n;
+        meta["m"] = m;
+        meta["k"] = o.k;
+        meta["nnz_L"] = f.nnz();
+        meta["factor"] = j["factor"];
+        meta["ldlt"] = f.is_ldlt();
+        meta["perm"] = "(P v)_k = v[perm[k]], A = P^T L D L^T P";
+        meta["device"] = device;
+        meta["device_type"] = context->device_info().type;
+        meta["repeats"] = o.repeats;
+        meta["verified"] = ok;
+        meta["max_rel_diff_W"] = diff_W;
+        meta["max_rel_diff_W_O"] = diff_W_O;
+        for (const char* key : {"gpu_ms", "gpu_solve_ms", "wall_resident_ms", "wall_full_ms", "cpu_ms"}) meta[key] = j[key];
+        meta["gpu_first_ms"] = gpu_first_ms;
+        std::ofstream file(fresh_output(dir / "case.json"));
+        file << meta.dump(2) << "\n";
+        file.close();
+        if (!file) throw InputError((dir / "case.json").string(), "writing failed");
+      }
       table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f}",
                                   mesh.vertices.rows(), n, m, nnz, std::max(diff_W, diff_W_O), gpu_first_ms, g.median, wr.median,
                                   wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,

@@ -2,11 +2,19 @@
 # Runs on the GPU machine (docs/gpu.md "Benchmark and the GPU machine"), in the repository root of the carried working tree,
 # with build-device/ (scripts/device_bench.sh) and .gl/ carried:
 #
-#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study] [experiments]   (default: all but experiments)
+#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study] [experiments] [peers]
+#   (default: all but experiments and peers)
 #
 # Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
 # bench_factorization.json, runs.txt, results.tar.gz) and print a short table last. Only a few
 # files come back, so the run folders go into results.tar.gz.
+#
+# peers (docs/BENCHMARKS.md "GPU against NVIDIA's libraries"): bench_compliance --export with
+# BENCH_SIZES (default 500,1000,2000,5000,10000), BENCH_ROWS (default 20,26,100,300: 26 = the
+# scenario's <= 16 constraint rows + 10 objective rows) and BENCH_REPEATS, then
+# bench/peers/cusparse_compliance.py with the machine's python3 (CuPy; PyTorch for cuDSS) on the
+# exported cases (PEERS_REPEATS timed calls, default 20). Writes peers.json, peers_table.txt and
+# peers_bench.json (the bench's own JSON of that run); the exported matrices stay on the machine.
 set -uo pipefail
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -21,6 +29,8 @@ if ! ldconfig -p | grep -q libvulkan.so.1; then
   for f in .gl/*.deb; do dpkg -x "$f" /; done
   ldconfig
 fi
+# The machine's own library path, for its python3 (CuPy, PyTorch) in the peers stage.
+HOST_LD_LIBRARY_PATH=${LD_LIBRARY_PATH-}
 export LD_LIBRARY_PATH=$B/lib OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-4} VK_LAYER_PATH=$B/layer
 # NVIDIA's libnvidia-tls needs static TLS that the carried libraries (OpenBLAS, libgomp) leave too
 # small once loaded: "cannot allocate memory in static TLS block" at vkCreateInstance otherwise.
@@ -90,6 +100,17 @@ for stage in "${stages[@]}"; do
         echo "study $b rc=$?"
         tail -n 6 "$T/study_$b.txt"
       done 2>&1 | tee -a "$OUT/runs.txt" ;;
+    peers)
+      rm -rf "$T/peers"  # cases of an earlier run on this machine must not join this run's table
+      "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+        --rows "${BENCH_ROWS:-20,26,100,300}" --repeats "${BENCH_REPEATS:-10}" --export "$T/peers" \
+        --out "$OUT/peers_bench.json" >"$T/peers_bench.txt" 2>&1
+      echo "peers bench rc=$?"
+      tail -n 30 "$T/peers_bench.txt"
+      # The carried libraries are for our binaries only: python3 runs with the machine's own.
+      LD_LIBRARY_PATH=$HOST_LD_LIBRARY_PATH python3 bench/peers/cusparse_compliance.py "$T/peers" \
+        --repeats "${PEERS_REPEATS:-20}" --out "$OUT/peers.json" 2>&1 | tee "$OUT/peers_table.txt"
+      echo "peers rc=${PIPESTATUS[0]}" ;;
     experiments)
       # The paper's experiments on the machine's cores (scripts/run_experiments.sh): EXP_STAGES (default
       # "liver"), EXP_TRIALS (default 50), EXP_JOBS (default: the cores). Each study folder comes back
@@ -114,7 +135,7 @@ PY
         (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
       done
       ls -la "$OUT" ;;
-    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study experiments)" >&2; exit 2 ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study experiments peers)" >&2; exit 2 ;;
   esac
 done
 (cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)

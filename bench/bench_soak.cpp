@@ -1,0 +1,177 @@
+// A long run of the embedding facade (host::ControlLoop) — the soak test of docs/BENCHMARKS.md
+// "Soak": what a robot program sees after an hour in its 50 Hz loop.
+//
+//   bench_soak [scenario.jsonc] [--minutes 60] [--method iso] [--window-s 60] [--out FILE.json]
+//
+// The loop runs as fast as the machine allows (no sleep between periods: an hour of wall time is
+// many hours of simulated breathing), its robot ideal (the measurement is the last command). Per
+// window of `window-s` seconds of wall time it records the updates, their wall time p50 / p99 /
+// max, the resident set size (VmRSS), the non-finite outputs and the degraded updates; at the end
+// the RSS growth from the first window to the last. Writes JSON (--out) and prints a table. Exit
+// status 1 if an output was non-finite or an update threw, 0 otherwise (RSS and timing are
+// reported, not judged).
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <exception>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "bench_support.hpp"
+#include "isoneedle/core/error.hpp"
+#include "isoneedle/host/control_loop.hpp"
+
+namespace {
+
+using namespace isoneedle;
+using Clock = std::chrono::steady_clock;
+
+/// The process's resident set size, MiB (Linux /proc/self/status VmRSS; 0 if unreadable).
+double rss_mib() {
+  std::ifstream status("/proc/self/status");
+  std::string key;
+  while (status >> key) {
+    if (key == "VmRSS:") {
+      double kib = 0;
+      status >> kib;
+      return kib / 1024.0;
+    }
+    status.ignore(4096, '\n');
+  }
+  return 0.0;
+}
+
+struct Options {
+  std::string scenario = ISONEEDLE_SOURCE_DIR "/scenarios/liver_500.jsonc";
+  double minutes = 60;
+  std::string method = "iso";
+  double window_s = 60;
+  std::string out;
+};
+
+Options parse(int argc, char** argv) {
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) throw InputError(a, "expected a value");
+      return argv[++i];
+    };
+    auto positive = [&](const std::string& v) {
+      const double x = std::stod(v);
+      if (!(x > 0) || !std::isfinite(x)) throw InputError(a, "expected a finite number > 0, got " + v);
+      return x;
+    };
+    if (a == "--minutes") o.minutes = positive(next());
+    else if (a == "--method") o.method = next();
+    else if (a == "--window-s") o.window_s = positive(next());
+    else if (a == "--out") o.out = next();
+    else if (a == "--help" || a == "-h") {
+      std::puts("bench_soak [scenario.jsonc] [--minutes 60] [--method iso] [--window-s 60] [--out FILE.json]");
+      std::exit(0);
+    } else if (!a.empty() && a[0] == '-') throw InputError(a, "unknown option (see --help)");
+    else o.scenario = a;
+  }
+  return o;
+}
+
+struct Window {
+  double end_s = 0;  // wall time since the start
+  std::vector<double> update_ms;
+  double rss = 0;
+  long non_finite = 0, degraded = 0;
+  double max_distance_mm = 0;
+};
+
+int run(const Options& o) {
+  host::ControlLoopOptions options;
+  options.method = host::control_method_from_string(o.method, "--method");
+  options.deadline_ms = 20.0;
+  host::ControlLoop loop(std::filesystem::path(o.scenario), options);
+  const double h = loop.simulation().scenario().integration.time_step;
+  const double rss_start = rss_mib();
+  std::vector<Window> windows;
+  Window w;
+  const auto t0 = Clock::now();
+  const double total_s = 60.0 * o.minutes;
+  long updates = 0, non_finite = 0;
+  std::string failure;
+  for (;;) {
+    const double now = std::chrono::duration<double>(Clock::now() - t0).count();
+    if (now >= (static_cast<double>(windows.size()) + 1) * o.window_s || now >= total_s) {
+      w.end_s = now;
+      w.rss = rss_mib();
+      windows.push_back(std::move(w));
+      w = Window{};
+      std::fprintf(stderr, "soak: %.0f s, %ld updates, RSS %.1f MiB\n", now, updates, windows.back().rss);
+      if (now >= total_s) break;
+    }
+    host::Measurement m;
+    m.time = static_cast<double>(updates + 1) * h;
+    m.end_effector = loop.last_output().command;  // an ideal robot
+    try {
+      const host::ControlOutput& out = loop.update(m);
+      ++updates;
+      w.update_ms.push_back(out.update_ms);
+      const bool finite = out.tip.allFinite() && std::isfinite(out.tip_target_distance) && out.increment.allFinite();
+      if (!finite) ++w.non_finite, ++non_finite;
+      w.degraded += out.degraded.any();
+      w.max_distance_mm = std::max(w.max_distance_mm, 1e3 * out.tip_target_distance);
+    } catch (const std::exception& e) {
+      failure = fmt::format("update {} (t = {:.2f} s) threw: {}", updates + 1, m.time, e.what());
+      break;
+    }
+  }
+  nlohmann::json j;
+  j["scenario"] = o.scenario;
+  j["method"] = o.method;
+  j["minutes"] = o.minutes;
+  j["updates"] = updates;
+  j["simulated_s"] = static_cast<double>(updates) * h;
+  j["rss_start_mib"] = rss_start;
+  j["non_finite_outputs"] = non_finite;
+  j["failure"] = failure;
+  j["windows"] = nlohmann::json::array();
+  std::printf("%8s %8s %8s %8s %8s %9s %6s %6s %8s\n", "wall_s", "updates", "p50_ms", "p99_ms", "max_ms", "RSS_MiB",
+              "nonfin", "degr", "dist_mm");
+  for (const Window& x : windows) {
+    std::vector<double> t = x.update_ms;
+    const double p50 = t.empty() ? 0 : bench::percentile(t, 0.5), p99 = t.empty() ? 0 : bench::percentile(t, 0.99);
+    const double max = t.empty() ? 0 : *std::max_element(t.begin(), t.end());
+    j["windows"].push_back({{"end_s", x.end_s}, {"updates", t.size()}, {"p50_ms", p50}, {"p99_ms", p99}, {"max_ms", max},
+                            {"rss_mib", x.rss}, {"non_finite", x.non_finite}, {"degraded", x.degraded},
+                            {"max_distance_mm", x.max_distance_mm}});
+    std::printf("%8.0f %8zu %8.2f %8.2f %8.2f %9.1f %6ld %6ld %8.3f\n", x.end_s, t.size(), p50, p99, max, x.rss,
+                x.non_finite, x.degraded, x.max_distance_mm);
+  }
+  if (!windows.empty()) {
+    j["rss_growth_mib"] = windows.back().rss - windows.front().rss;
+    std::printf("RSS %.1f MiB after the first window, %.1f MiB at the end (growth %.2f MiB); %ld updates (%.0f s simulated), "
+                "%ld non-finite\n",
+                windows.front().rss, windows.back().rss, windows.back().rss - windows.front().rss, updates,
+                static_cast<double>(updates) * h, non_finite);
+  }
+  if (!failure.empty()) std::printf("FAILED: %s\n", failure.c_str());
+  if (!o.out.empty()) {
+    std::ofstream file(o.out);
+    file << j.dump(2) << "\n";
+    if (!file.good()) throw InputError(o.out, "cannot write");
+  }
+  return failure.empty() && non_finite == 0 ? 0 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    return run(parse(argc, argv));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_soak: %s\n", e.what());
+    return 2;
+  }
+}

@@ -25,11 +25,6 @@
 namespace isoneedle::host {
 namespace {
 
-/// Per-step series of one run.
-struct Series {
-  std::vector<double> time, distance_mm, angle, rcm_mm, stress, mm, inv, fe, constraints;
-};
-
 /// Algorithm 1's split (paper Table I): MM = lines 1–4 (free motion, rows, W and W_O),
 /// Inv = lines 6–12 (the perturbation loop), FE = lines 15–17 (solve and correction).
 void split(const PhaseTimes& t, double& mm, double& inv, double& fe) {
@@ -100,7 +95,7 @@ std::pair<std::size_t, std::size_t> collection_window(const std::vector<double>&
   return {first, last};
 }
 
-nlohmann::json run_study(const StudyOptions& options) {
+std::vector<Scenario> load_study_scenarios(const StudyOptions& options) {
   if (options.scenarios.empty()) throw InputError("study", "expected at least one scenario");
   if (options.methods.empty()) throw InputError("--methods", "expected at least one method");
   if (options.trials < 1) throw InputError("--trials", "expected at least one trial");
@@ -130,32 +125,87 @@ nlohmann::json run_study(const StudyOptions& options) {
     scenarios.push_back(std::move(s));
   }
   make_compliance_backend(options.backend);  // a bad backend fails here, not in a worker
+  return scenarios;
+}
+
+std::filesystem::path study_trial_folder(const std::filesystem::path& root, const std::string& scenario, ControlMethod method, int trial) {
+  check_output_name(scenario, "scenario name");  // one plain path component (checked at loading, and here for other callers)
+  return output_path_inside(root, std::filesystem::path("runs") / scenario / to_string(method) / fmt::format("trial_{}", trial));
+}
+
+StudyTrial run_study_trial(const Scenario& prepared, std::size_t scenario_index, ControlMethod method, int trial,
+                           const StudyOptions& options, const std::filesystem::path& out_root, int parallel_runs) {
+  StudyTrial job;
+  job.scenario = scenario_index;
+  job.method = method;
+  job.trial = trial;
+  try {
+    Scenario scenario = prepared;
+    // Parallel runs share the cores: a run's automatic free-motion thread count gets its share.
+    if (parallel_runs > 1 && scenario.free_motion_threads == 0)
+      scenario.free_motion_threads = std::max(1, std::max(1, static_cast<int>(std::thread::hardware_concurrency())) / parallel_runs);
+    scenario.control.method = method;
+    for (TissueSpec& t : scenario.tissues)  // trials differ by the phase of respiration
+      if (t.respiration) t.respiration->phase += 2.0 * std::numbers::pi * trial / options.trials;
+    const std::string backend = options.backend;
+    InsertionSimulation simulation(scenario, [backend](const std::string&) { return make_compliance_backend(backend); });
+    for (std::size_t i = 0; i < scenario.tissues.size(); ++i)
+      if (i == 0 || (scenario.trajectory && scenario.tissues[i].name == scenario.trajectory->target_tissue))
+        job.vertices = simulation.tissue_mesh(i).vertices.rows();
+    RunOptions run;
+    run.out_dir = study_trial_folder(out_root, scenario.name, method, trial);
+    run.duration = options.duration;
+    run.stop = options.stop;
+    const std::string entry_event =
+        scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
+    run.on_step = [&job, entry_event](const StepReport& r, int) {
+      if (job.organ_entry < 0 && !entry_event.empty())
+        for (const std::string& e : r.events)
+          if (e == entry_event) job.organ_entry = static_cast<std::ptrdiff_t>(job.series.time.size());
+      double mm, inv, fe;
+      split(r.times, mm, inv, fe);
+      job.series.time.push_back(r.time);
+      job.series.distance_mm.push_back(1e3 * r.tip_target_distance);
+      job.series.angle.push_back(r.tip_angle);
+      job.series.rcm_mm.push_back(1e3 * r.rcm_distance);
+      job.series.stress.push_back(r.mean_von_mises);
+      job.series.mm.push_back(mm);
+      job.series.inv.push_back(inv);
+      job.series.fe.push_back(fe);
+      job.series.constraints.push_back(static_cast<double>(r.constraint_count));
+    };
+    job.summary = run_insertion(simulation, run);
+    if (job.summary.value("status", "") == "interrupted") {
+      job.interrupted = true;
+      return job;
+    }
+    if (job.series.time.empty()) throw Error("the run made no step (duration too short?)");
+  } catch (const InputError& e) {
+    job.error = e.what();
+    job.input_error = true;
+  } catch (const std::exception& e) {
+    job.error = e.what();
+  }
+  return job;
+}
+
+nlohmann::json run_study(const StudyOptions& options) {
+  const std::vector<Scenario> scenarios = load_study_scenarios(options);
   detail::create_output_folder(options.out_dir);
   const std::filesystem::path summary_path = options.out_dir / "summary.json";
   detail::remove_stale_output(summary_path);  // summary.json appears only when this study succeeded
 
-  struct Job {
-    std::size_t scenario;
-    ControlMethod method;
-    int trial;
-    Series series;
-    nlohmann::json summary;
-    std::string error;
-    bool input_error = false;  ///< the run failed for its input or an output it could not write
-    Index vertices = 0;  ///< of the tissue carrying the target (else the first tissue)
-    std::ptrdiff_t organ_entry = -1;  ///< series index of the step that punctured the target tissue
-  };
-  std::vector<Job> jobs;
+  std::vector<StudyTrial> jobs;
   for (std::size_t s = 0; s < scenarios.size(); ++s)
     for (ControlMethod m : options.methods)
-      for (int k = 0; k < options.trials; ++k) jobs.push_back({s, m, k, {}, {}, {}, false, 0, -1});
+      for (int k = 0; k < options.trials; ++k) {
+        StudyTrial job;
+        job.scenario = s, job.method = m, job.trial = k;
+        jobs.push_back(std::move(job));
+      }
 
   const int hardware = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   const int threads = std::clamp(options.jobs > 0 ? options.jobs : hardware, 1, static_cast<int>(jobs.size()));
-  // Parallel runs share the cores: a run's automatic free-motion thread count gets its share.
-  if (threads > 1)
-    for (Scenario& s : scenarios)
-      if (s.free_motion_threads == 0) s.free_motion_threads = std::max(1, hardware / threads);
 
   std::atomic<std::size_t> next{0};
   std::atomic<int> done{0};
@@ -163,49 +213,9 @@ nlohmann::json run_study(const StudyOptions& options) {
   auto worker = [&] {
     for (std::size_t j = next++; j < jobs.size(); j = next++) {
       if (options.stop && options.stop->load()) break;  // no new run once a stop is requested
-      Job& job = jobs[j];
-      try {
-        Scenario scenario = scenarios[job.scenario];
-        scenario.control.method = job.method;
-        for (TissueSpec& t : scenario.tissues)  // trials differ by the phase of respiration
-          if (t.respiration) t.respiration->phase += 2.0 * std::numbers::pi * job.trial / options.trials;
-        const std::string backend = options.backend;
-        InsertionSimulation simulation(scenario, [backend](const std::string&) { return make_compliance_backend(backend); });
-        for (std::size_t i = 0; i < scenario.tissues.size(); ++i)
-          if (i == 0 || (scenario.trajectory && scenario.tissues[i].name == scenario.trajectory->target_tissue))
-            job.vertices = simulation.tissue_mesh(i).vertices.rows();
-        RunOptions run;
-        run.out_dir = output_path_inside(options.out_dir, std::filesystem::path("runs") / scenario.name /
-                                                              to_string(job.method) / fmt::format("trial_{}", job.trial));
-        run.duration = options.duration;
-        run.stop = options.stop;
-        const std::string entry_event =
-            scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
-        run.on_step = [&job, entry_event](const StepReport& r, int) {
-          if (job.organ_entry < 0 && !entry_event.empty())
-            for (const std::string& e : r.events)
-              if (e == entry_event) job.organ_entry = static_cast<std::ptrdiff_t>(job.series.time.size());
-          double mm, inv, fe;
-          split(r.times, mm, inv, fe);
-          job.series.time.push_back(r.time);
-          job.series.distance_mm.push_back(1e3 * r.tip_target_distance);
-          job.series.angle.push_back(r.tip_angle);
-          job.series.rcm_mm.push_back(1e3 * r.rcm_distance);
-          job.series.stress.push_back(r.mean_von_mises);
-          job.series.mm.push_back(mm);
-          job.series.inv.push_back(inv);
-          job.series.fe.push_back(fe);
-          job.series.constraints.push_back(static_cast<double>(r.constraint_count));
-        };
-        job.summary = run_insertion(simulation, run);
-        if (job.summary.value("status", "") == "interrupted") continue;  // not counted as done
-        if (job.series.time.empty()) throw Error("the run made no step (duration too short?)");
-      } catch (const InputError& e) {
-        job.error = e.what();
-        job.input_error = true;
-      } catch (const std::exception& e) {
-        job.error = e.what();
-      }
+      StudyTrial& job = jobs[j];
+      job = run_study_trial(scenarios[job.scenario], job.scenario, job.method, job.trial, options, options.out_dir, threads);
+      if (job.interrupted) continue;  // not counted as done
       const int finished = ++done;
       if (options.on_progress) {
         std::lock_guard<std::mutex> lock(progress_mutex);
@@ -225,51 +235,92 @@ nlohmann::json run_study(const StudyOptions& options) {
   for (auto& t : pool) t.join();
   if (options.stop && options.stop->load() && done.load() < static_cast<int>(jobs.size()))
     return {{"status", "interrupted"}, {"runs_done", done.load()}, {"runs", static_cast<int>(jobs.size())}};
-  for (const Job& job : jobs)
+  for (const StudyTrial& job : jobs)
     if (!job.error.empty()) {
       const std::string run = fmt::format("study run {} / {} / trial {}", scenarios[job.scenario].name, to_string(job.method), job.trial);
       if (job.input_error) throw InputError(run, job.error);  // e.g. a file it could not write: exit 2, as for a single run
       throw Error(fmt::format("{} failed: {}", run, job.error));
     }
+  return aggregate_study(options, scenarios, jobs, threads);
+}
 
-  nlohmann::json summary = {{"status", "complete"},
+nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Scenario>& scenarios,
+                               const std::vector<StudyTrial>& all_trials, int jobs, const nlohmann::json& extra) {
+  ISONEEDLE_ASSERT(scenarios.size() == options.scenarios.size(), "aggregate_study: one scenario per file of the options");
+  if (!extra.is_null() && !extra.is_object()) throw InputError("aggregate_study: extra", "expected an object or null");
+  // Every trial exactly once; the aggregates take them per scenario and method in trial order
+  // (the sums over trials then add in the same order wherever the trials ran).
+  const auto method_index = [&](ControlMethod m) {
+    return static_cast<std::size_t>(std::find(options.methods.begin(), options.methods.end(), m) - options.methods.begin());
+  };
+  const std::size_t method_count = options.methods.size(), trial_count = static_cast<std::size_t>(options.trials);
+  std::vector<const StudyTrial*> slots(scenarios.size() * method_count * trial_count, nullptr);
+  for (const StudyTrial& t : all_trials) {
+    const std::size_t m = method_index(t.method);
+    if (t.scenario >= scenarios.size() || m >= method_count || t.trial < 0 || t.trial >= options.trials)
+      throw InputError("aggregate_study", fmt::format("trial {} of scenario {} with method {} is not one of the study's",
+                                                      t.trial, t.scenario, to_string(t.method)));
+    const StudyTrial*& slot = slots[(t.scenario * method_count + m) * trial_count + static_cast<std::size_t>(t.trial)];
+    if (slot)
+      throw InputError("aggregate_study", fmt::format("trial {} of {} with method {} is given twice", t.trial,
+                                                      scenarios[t.scenario].name, to_string(t.method)));
+    slot = &t;
+  }
+  nlohmann::json failed = nlohmann::json::array();
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    const std::size_t s = i / (method_count * trial_count), m = i / trial_count % method_count, k = i % trial_count;
+    if (!slots[i])
+      throw InputError("aggregate_study", fmt::format("trial {} of {} with method {} is missing", k, scenarios[s].name,
+                                                      to_string(options.methods[m])));
+    if (!slots[i]->error.empty())
+      failed.push_back({{"scenario", scenarios[s].name}, {"method", to_string(options.methods[m])}, {"trial", k}, {"error", slots[i]->error}});
+  }
+  const std::filesystem::path summary_path = options.out_dir / "summary.json";
+
+  nlohmann::json summary = {{"status", failed.empty() ? "complete" : "incomplete"},
                             {"trials", options.trials},
                             {"backend", options.backend},
                             {"end_steps", options.end_steps},
                             {"alignment_mm", options.alignment_mm},
                             {"priority", !options.no_priority},
-                            {"jobs", threads},
+                            {"jobs", jobs},
                             {"machine", machine_description()},
                             {"scenarios", nlohmann::json::array()}};
+  if (!failed.empty()) summary["failed_trials"] = failed;
+  if (extra.is_object())
+    for (const auto& [key, value] : extra.items()) summary[key] = value;
   for (std::size_t s = 0; s < scenarios.size(); ++s) {
     nlohmann::json methods = nlohmann::json::array();
     const double arrival = arrival_time(scenarios[s]);
     Index vertices = 0;
     for (ControlMethod m : options.methods) {
-      std::vector<const Job*> trials;
-      for (const Job& job : jobs)
-        if (job.scenario == s && job.method == m) trials.push_back(&job);
+      std::vector<const StudyTrial*> trials;
+      for (std::size_t k = 0; k < trial_count; ++k) {
+        const StudyTrial* t = slots[(s * method_count + method_index(m)) * trial_count + k];
+        if (t->error.empty()) trials.push_back(t);
+      }
+      if (trials.empty()) continue;  // every trial failed: listed in failed_trials
       vertices = trials.front()->vertices;
       // Every trial of a scenario runs the same number of steps (same duration and time step).
       std::size_t steps = trials.front()->series.time.size();
-      for (const Job* t : trials) steps = std::min(steps, t->series.time.size());
+      for (const StudyTrial* t : trials) steps = std::min(steps, t->series.time.size());
       const std::string csv_name = fmt::format("{}_{}.csv", scenarios[s].name, to_string(m));
       const std::filesystem::path csv_path = output_path_inside(options.out_dir, csv_name);
       std::ofstream csv = detail::open_output_file(csv_path);
       csv << "time_s,distance_mm_mean,distance_mm_std,angle_rad_mean,angle_rad_std,mean_von_mises_Pa_mean,"
              "mean_von_mises_Pa_std,MM_ms_mean,Inv_ms_mean,FE_ms_mean,constraints_mean\n";
-      auto stats = [&](std::vector<double> Series::*member, std::size_t k) {
+      auto stats = [&](std::vector<double> TrialSeries::*member, std::size_t k) {
         double mean = 0, sq = 0;
-        for (const Job* t : trials) mean += (t->series.*member)[k];
+        for (const StudyTrial* t : trials) mean += (t->series.*member)[k];
         mean /= static_cast<double>(trials.size());
-        for (const Job* t : trials) sq += std::pow((t->series.*member)[k] - mean, 2);
+        for (const StudyTrial* t : trials) sq += std::pow((t->series.*member)[k] - mean, 2);
         return std::pair<double, double>{mean, trials.size() > 1 ? std::sqrt(sq / static_cast<double>(trials.size() - 1)) : 0.0};
       };
       double distance_sum = 0;
       for (std::size_t k = 0; k < steps; ++k) {
-        const auto d = stats(&Series::distance_mm, k), a = stats(&Series::angle, k), v = stats(&Series::stress, k);
-        const auto mm = stats(&Series::mm, k), inv = stats(&Series::inv, k), fe = stats(&Series::fe, k);
-        const auto c = stats(&Series::constraints, k);
+        const auto d = stats(&TrialSeries::distance_mm, k), a = stats(&TrialSeries::angle, k), v = stats(&TrialSeries::stress, k);
+        const auto mm = stats(&TrialSeries::mm, k), inv = stats(&TrialSeries::inv, k), fe = stats(&TrialSeries::fe, k);
+        const auto c = stats(&TrialSeries::constraints, k);
         csv << fmt::format("{:.4f},{:.6f},{:.6f},{:.6f},{:.6f},{:.6e},{:.6e},{:.3f},{:.3f},{:.3f},{:.2f}\n", trials.front()->series.time[k],
                            d.first, d.second, a.first, a.second, v.first, v.second, mm.first, inv.first, fe.first, c.first);
         distance_sum += d.first;
@@ -279,8 +330,8 @@ nlohmann::json run_study(const StudyOptions& options) {
       std::vector<double> finals, final_angles, final_stresses, window_distance, window_angle, window_start, window_end;
       std::vector<double> final_rcm, window_rcm, window_rcm_max;
       nlohmann::json per_trial = nlohmann::json::array();
-      for (const Job* t : trials) {
-        const Series& x = t->series;
+      for (const StudyTrial* t : trials) {
+        const TrialSeries& x = t->series;
         all_mm.insert(all_mm.end(), x.mm.begin(), x.mm.begin() + static_cast<std::ptrdiff_t>(steps));
         all_inv.insert(all_inv.end(), x.inv.begin(), x.inv.begin() + static_cast<std::ptrdiff_t>(steps));
         all_fe.insert(all_fe.end(), x.fe.begin(), x.fe.begin() + static_cast<std::ptrdiff_t>(steps));
@@ -350,7 +401,13 @@ nlohmann::json run_study(const StudyOptions& options) {
   // figures, after the plotting script (which reads it) succeeded.
   detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
 
-  if (options.plots) {
+  // A scenario none of whose trials succeeded has no curves to plot (the script needs one method).
+  bool plottable = true;
+  for (const auto& scenario : summary["scenarios"]) plottable = plottable && !scenario["methods"].empty();
+  if (options.plots && !plottable) {
+    summary["figures"] = nlohmann::json::array();
+    detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
+  } else if (options.plots) {
     const auto script = options.out_dir / "plot_study.py";
     detail::write_file_atomically(script, detail::plot_study_script);
     const std::string command = fmt::format("/usr/bin/python3 {} {} > {} 2>&1", shell_quoted(script.string()),

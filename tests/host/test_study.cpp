@@ -305,5 +305,55 @@ TEST(Study, AFailedWriteIsAnInputErrorAndLeavesNoSummary) {
   EXPECT_TRUE(fs::exists(dir / "out" / "summary.json"));
 }
 
+TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {
+  // The pieces a distributed study calls (python/isoneedle/study.py): one trial into a folder of
+  // its own, then the aggregation of every trial exactly once, a failed one listed, not averaged.
+  const fs::path out = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "study_pieces";
+  fs::remove_all(out);
+  StudyOptions options;
+  options.scenarios = {fs::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "gel_curve.jsonc"};
+  options.methods = {ControlMethod::iso};
+  options.trials = 2;
+  options.duration = 0.1;
+  options.plots = false;
+  options.out_dir = out / "study";
+  const std::vector<Scenario> scenarios = load_study_scenarios(options);
+  ASSERT_EQ(scenarios.size(), 1u);
+  const StudyTrial ok = run_study_trial(scenarios[0], 0, ControlMethod::iso, 0, options, out / "worker");
+  ASSERT_TRUE(ok.error.empty()) << ok.error;
+  EXPECT_EQ(ok.series.time.size(), 5u);
+  EXPECT_EQ(ok.vertices, 2048);
+  EXPECT_TRUE(fs::exists(study_trial_folder(out / "worker", "gel_curve", ControlMethod::iso, 0) / "summary.json"));
+  EXPECT_EQ(study_trial_folder(out, "gel_curve", ControlMethod::iso, 1), out / "runs" / "gel_curve" / "iso" / "trial_1");
+  EXPECT_THROW(study_trial_folder(out, "..", ControlMethod::iso, 1), InputError);
+  EXPECT_THROW(study_trial_folder(out, "a/../../b", ControlMethod::iso, 1), InputError);
+  StudyTrial failed;
+  failed.scenario = 0, failed.method = ControlMethod::iso, failed.trial = 1, failed.error = "the worker was on fire";
+  fs::create_directories(options.out_dir);
+  const nlohmann::json s = aggregate_study(options, scenarios, {failed, ok}, 1, {{"cluster", "test"}});
+  EXPECT_EQ(s["status"], "incomplete");
+  ASSERT_EQ(s["failed_trials"].size(), 1u);
+  EXPECT_EQ(s["failed_trials"][0], (nlohmann::json{{"scenario", "gel_curve"}, {"method", "iso"}, {"trial", 1},
+                                                   {"error", "the worker was on fire"}}));
+  EXPECT_EQ(s["cluster"], "test");
+  const auto& method = s["scenarios"][0]["methods"][0];
+  ASSERT_EQ(method["per_trial"].size(), 1u);
+  EXPECT_EQ(method["per_trial"][0]["trial"], 0);
+  EXPECT_EQ(method["steps"], 5);
+  EXPECT_TRUE(fs::exists(options.out_dir / "gel_curve_iso.csv"));
+  // Every trial exactly once: a missing, a duplicate or a foreign one is an InputError.
+  EXPECT_THROW(aggregate_study(options, scenarios, {ok}, 1), InputError);
+  EXPECT_THROW(aggregate_study(options, scenarios, {ok, ok}, 1), InputError);
+  StudyTrial foreign = failed;
+  foreign.trial = 2;
+  EXPECT_THROW(aggregate_study(options, scenarios, {ok, failed, foreign}, 1), InputError);
+  // Every trial of the method failed: no aggregate for it, the study still summarized.
+  StudyTrial failed0 = failed;
+  failed0.trial = 0;
+  const nlohmann::json none = aggregate_study(options, scenarios, {failed0, failed}, 1);
+  EXPECT_EQ(none["failed_trials"].size(), 2u);
+  EXPECT_TRUE(none["scenarios"][0]["methods"].empty());
+}
+
 }  // namespace
 }  // namespace isoneedle::host

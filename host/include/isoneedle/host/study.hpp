@@ -64,6 +64,63 @@ struct StudyOptions {
 /// for bad options or scenarios (before any run starts).
 nlohmann::json run_study(const StudyOptions& options);
 
+/// Per-step series of one trial, as the aggregation reads them (the StepReports of its run).
+struct TrialSeries {
+  std::vector<double> time;         ///< s
+  std::vector<double> distance_mm;  ///< tip–target distance
+  std::vector<double> angle;        ///< tip angle, rad
+  std::vector<double> rcm_mm;       ///< distance of the shaft from the RCM point
+  std::vector<double> stress;       ///< mean von Mises stress, Pa
+  std::vector<double> mm, inv, fe;  ///< Algorithm 1's split of the step, ms (MM / Inv / FE)
+  std::vector<double> constraints;  ///< constraint count
+};
+
+/// One trial of a study: trial `trial` of scenario `scenario` (an index into StudyOptions::scenarios)
+/// with `method`, and what its run gave.
+struct StudyTrial {
+  std::size_t scenario = 0;
+  ControlMethod method = ControlMethod::iso;
+  int trial = 0;
+  TrialSeries series;
+  nlohmann::json summary;  ///< the run's summary.json (run_insertion)
+  std::string error;       ///< non-empty: the run failed, with this message
+  bool input_error = false;  ///< the run failed for its input or an output it could not write
+  bool interrupted = false;  ///< stopped by StudyOptions::stop before its end
+  Index vertices = 0;        ///< of the tissue carrying the target (else the first tissue)
+  std::ptrdiff_t organ_entry = -1;  ///< series index of the step that punctured the target tissue
+};
+
+/// The scenarios of a study, loaded and checked, in the order of options.scenarios, with the
+/// study's replacements applied (factor_update, no_priority). Checks the options, every scenario
+/// (name usable as an output path component and unique, duration, a trajectory for the methods
+/// that need one) and the backend. Throws InputError before anything is run or written.
+std::vector<Scenario> load_study_scenarios(const StudyOptions& options);
+
+/// The folder of one trial's run: `root`/runs/<scenario>/<method>/trial_<k>; InputError unless
+/// `scenario` is one plain path component (check_output_name) and the folder inside `root`.
+std::filesystem::path study_trial_folder(const std::filesystem::path& root, const std::string& scenario, ControlMethod method, int trial);
+
+/// Runs trial `trial` of `scenario` (one of load_study_scenarios(options)) with `method`: every
+/// respiration phase shifted by 2π·trial/options.trials, options.duration, options.backend,
+/// options.stop; steps.csv and summary.json written into study_trial_folder(out_root, …).
+/// `parallel_runs` (≥ 1): how many runs share this machine's cores; above 1 a scenario's automatic
+/// free-motion thread count becomes cores / parallel_runs (results do not depend on it). Never
+/// throws for a failed run: `error` (and `input_error`) say what failed; `interrupted` a stopped one.
+StudyTrial run_study_trial(const Scenario& scenario, std::size_t scenario_index, ControlMethod method, int trial,
+                           const StudyOptions& options, const std::filesystem::path& out_root, int parallel_runs = 1);
+
+/// Aggregates the trials of a study into options.out_dir (the files listed at run_study, except
+/// the runs' folders, which the trials wrote): `trials` holds every trial of every scenario and
+/// method exactly once, in any order (InputError for a missing, duplicate or unknown one); a trial
+/// with an `error` is left out of the aggregates and listed in the summary's "failed_trials"
+/// ({scenario, method, trial, error}), whose "status" is then "incomplete" (else "complete"); a
+/// scenario and method without any trial that succeeded has no CSV and no entry in "methods".
+/// `jobs`: the parallel runs, recorded as "jobs"; `extra`: an object whose keys are added to the
+/// summary (e.g. the cluster a distributed study ran on), none when null. Writes summary.json and,
+/// with options.plots, the figures; returns the summary.
+nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Scenario>& scenarios,
+                               const std::vector<StudyTrial>& trials, int jobs, const nlohmann::json& extra = nullptr);
+
 /// The data-collection window of one run (paper §IV: "from alignment to arrival"), in step indices
 /// [first, last] of `distance_mm` (per-step tip–target distance, mm; `time` s, same size, > 0 steps):
 /// first = the first step with distance ≤ alignment_mm ("alignment") at or after `organ_entry` when

@@ -14,13 +14,30 @@ if(NOT Python3_FOUND OR NOT pybind11_FOUND)
   return()
 endif()
 
+# The package `isoneedle` (python/isoneedle/): __init__.py re-exports the extension
+# `isoneedle._isoneedle`; study.py is `python3 -m isoneedle.study` (Dask, docs/studies.md). In the
+# build tree it is build/python/isoneedle/ (PYTHONPATH=build/python): the .py files are copied there
+# whenever they change, before the extension is linked.
+set(ISONEEDLE_PYTHON_PACKAGE_DIR ${PROJECT_BINARY_DIR}/python/isoneedle)
+set(ISONEEDLE_PYTHON_SOURCES __init__.py study.py)
+set(ISONEEDLE_PYTHON_COPIES)
+foreach(file IN LISTS ISONEEDLE_PYTHON_SOURCES)
+  add_custom_command(OUTPUT ${ISONEEDLE_PYTHON_PACKAGE_DIR}/${file}
+    COMMAND ${CMAKE_COMMAND} -E copy_if_different ${CMAKE_CURRENT_SOURCE_DIR}/isoneedle/${file} ${ISONEEDLE_PYTHON_PACKAGE_DIR}/${file}
+    DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/isoneedle/${file} COMMENT "Copying isoneedle/${file} into the build tree")
+  list(APPEND ISONEEDLE_PYTHON_COPIES ${ISONEEDLE_PYTHON_PACKAGE_DIR}/${file})
+endforeach()
+add_custom_target(isoneedle_python_package ALL DEPENDS ${ISONEEDLE_PYTHON_COPIES})
+
 pybind11_add_module(isoneedle_python MODULE bindings.cpp)
-set_target_properties(isoneedle_python PROPERTIES OUTPUT_NAME isoneedle
-  LIBRARY_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/python)
-target_link_libraries(isoneedle_python PRIVATE isoneedle::host $<BUILD_INTERFACE:isoneedle_warnings>)
+set_target_properties(isoneedle_python PROPERTIES OUTPUT_NAME _isoneedle
+  LIBRARY_OUTPUT_DIRECTORY ${ISONEEDLE_PYTHON_PACKAGE_DIR})
+add_dependencies(isoneedle_python isoneedle_python_package)
+target_link_libraries(isoneedle_python PRIVATE isoneedle::host nlohmann_json::nlohmann_json $<BUILD_INTERFACE:isoneedle_warnings>)
 target_compile_definitions(isoneedle_python PRIVATE ISONEEDLE_VERSION_STRING="${PROJECT_VERSION}")
 # OPTIONAL: `cmake --install` of a tree where the module was not built still succeeds.
-install(TARGETS isoneedle_python LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}/python3/dist-packages OPTIONAL)
+install(TARGETS isoneedle_python LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}/python3/dist-packages/isoneedle OPTIONAL)
+install(FILES ${ISONEEDLE_PYTHON_COPIES} DESTINATION ${CMAKE_INSTALL_LIBDIR}/python3/dist-packages/isoneedle OPTIONAL)
 
 if(ISONEEDLE_BUILD_TESTS)
   add_test(NAME python.bindings
@@ -41,4 +58,16 @@ if(ISONEEDLE_BUILD_TESTS)
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
   set_tests_properties(python.robustness PROPERTIES LABELS python TIMEOUT 300
     ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  # Distributed studies (python3 -m isoneedle.study, docs/studies.md): a dask-scheduler and two
+  # dask-worker processes on 127.0.0.1, a study equal to `isoneedle study` of the same inputs, a
+  # worker killed mid-study, the local cluster, a failed trial, bad options. Debian python3-dask,
+  # python3-distributed, python3-tqdm (scripts/bootstrap.sh). RUN_SERIAL: its worker processes
+  # would share the two cores with other tests.
+  if(TARGET isoneedle)
+    add_test(NAME python.study_dask
+             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_study_dask
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+    set_tests_properties(python.study_dask PROPERTIES LABELS python TIMEOUT 600 RUN_SERIAL ON
+      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  endif()
 endif()

@@ -1,4 +1,6 @@
-// Python bindings of the direct insertion simulation (module `isoneedle`; docs/api.md "Python API").
+// Python bindings of the direct insertion simulation (extension `isoneedle._isoneedle`, re-exported
+// by the package `isoneedle`; docs/api.md "Python API"), and the study's trial and aggregation
+// (run by `python3 -m isoneedle.study` on Dask workers and its client; docs/studies.md).
 //
 // Results are copied into Python objects (dicts, numpy arrays): nothing returned aliases the
 // simulation's memory, so stepping never invalidates an array the caller holds.
@@ -15,6 +17,7 @@
 
 #include <memory>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -22,9 +25,11 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/backend_factory.hpp"
+#include "isoneedle/host/blas.hpp"
 #include "isoneedle/host/control_loop.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/study.hpp"
 #include "isoneedle/host/version.hpp"
 
 namespace py = pybind11;
@@ -237,9 +242,91 @@ std::unique_ptr<LockedSimulation> make_simulation(const Scenario& scenario, cons
       scenario, [backend](const std::string&) { return host::make_compliance_backend(backend); });
 }
 
+// ---- studies: the options as a dict, JSON documents through Python's json -----------------------
+
+nlohmann::json json_from_python(const py::handle& value) {
+  return nlohmann::json::parse(py::module_::import("json").attr("dumps")(value).cast<std::string>());
+}
+
+py::object python_from_json(const nlohmann::json& value) {
+  return py::module_::import("json").attr("loads")(value.dump());
+}
+
+/// The series of one trial by name, in the order of TrialSeries (the keys of the "series" dict).
+const std::pair<const char*, std::vector<double> host::TrialSeries::*> trial_series_members[] = {
+    {"time", &host::TrialSeries::time},     {"distance_mm", &host::TrialSeries::distance_mm},
+    {"angle", &host::TrialSeries::angle},   {"rcm_mm", &host::TrialSeries::rcm_mm},
+    {"stress", &host::TrialSeries::stress}, {"mm", &host::TrialSeries::mm},
+    {"inv", &host::TrialSeries::inv},       {"fe", &host::TrialSeries::fe},
+    {"constraints", &host::TrialSeries::constraints}};
+
+/// StudyOptions from a dict with the keys of `isoneedle study`'s options: scenarios (list of
+/// paths), methods (list of names), trials, duration, jobs, backend, factor_update (None or
+/// sync|async), no_priority, out_dir, plots, end_steps, alignment_mm; missing keys keep the
+/// defaults, an unknown one is an InputError.
+host::StudyOptions study_options_from(const py::dict& d) {
+  host::StudyOptions o;
+  for (const auto& [key_handle, value] : d) {
+    const std::string key = py::str(key_handle);
+    const std::string where = "study options: " + key;
+    if (key == "scenarios") {
+      o.scenarios.clear();
+      for (const auto& f : value.cast<std::vector<std::string>>()) o.scenarios.emplace_back(f);
+    } else if (key == "methods") {
+      o.methods.clear();
+      for (const auto& name : value.cast<std::vector<std::string>>()) o.methods.push_back(host::control_method_from_string(name, "--methods"));
+    } else if (key == "trials") o.trials = value.cast<int>();
+    else if (key == "duration") o.duration = value.cast<double>();
+    else if (key == "jobs") o.jobs = value.cast<int>();
+    else if (key == "backend") o.backend = value.cast<std::string>();
+    else if (key == "factor_update") {
+      if (!value.is_none()) o.factor_update = host::factor_update_mode_from_string(value.cast<std::string>(), "--factor-update");
+    } else if (key == "no_priority") o.no_priority = value.cast<bool>();
+    else if (key == "out_dir") o.out_dir = value.cast<std::string>();
+    else if (key == "plots") o.plots = value.cast<bool>();
+    else if (key == "end_steps") o.end_steps = value.cast<int>();
+    else if (key == "alignment_mm") o.alignment_mm = value.cast<double>();
+    else throw InputError(where, "unknown study option");
+  }
+  return o;
+}
+
+py::dict trial_dict(const host::StudyTrial& t) {
+  py::dict d, series;
+  d["scenario"] = t.scenario;
+  d["method"] = std::string(host::to_string(t.method));
+  d["trial"] = t.trial;
+  for (const auto& [name, member] : trial_series_members) series[name] = t.series.*member;
+  d["series"] = series;
+  d["summary"] = python_from_json(t.summary);
+  d["error"] = t.error;
+  d["input_error"] = t.input_error;
+  d["interrupted"] = t.interrupted;
+  d["vertices"] = static_cast<long>(t.vertices);
+  d["organ_entry"] = static_cast<long>(t.organ_entry);
+  return d;
+}
+
+/// A trial from the dict of trial_dict; a failed one needs only scenario, method, trial and error.
+host::StudyTrial trial_from(const py::handle& handle) {
+  const py::dict d = py::reinterpret_borrow<py::dict>(handle);
+  host::StudyTrial t;
+  t.scenario = d["scenario"].cast<std::size_t>();
+  t.method = host::control_method_from_string(d["method"].cast<std::string>(), "trial method");
+  t.trial = d["trial"].cast<int>();
+  if (d.contains("error")) t.error = d["error"].cast<std::string>();
+  if (d.contains("vertices")) t.vertices = d["vertices"].cast<long>();
+  if (d.contains("organ_entry")) t.organ_entry = d["organ_entry"].cast<long>();
+  if (d.contains("series"))
+    for (const auto& [name, member] : trial_series_members) t.series.*member = d["series"][name].cast<std::vector<double>>();
+  if (t.error.empty() && t.series.time.empty())
+    throw InputError("aggregate_study", "trial " + std::to_string(t.trial) + " has neither steps nor an error");
+  return t;
+}
+
 }  // namespace
 
-PYBIND11_MODULE(isoneedle, m) {
+PYBIND11_MODULE(_isoneedle, m) {
   m.doc() = "isoneedle: real-time flexible needle insertion by FE simulation (direct simulation API)";
   m.attr("__version__") = host::version();
 
@@ -444,4 +531,81 @@ PYBIND11_MODULE(isoneedle, m) {
              return locked(loop, [&] { return Positions(loop.simulation().tissue(i).state().positions); });
            },
            py::arg("i"), "Node positions of tissue i, (N, 3), m. IndexError for i out of range.");
+
+  // ---- studies (docs/studies.md): the C++ study's trial and aggregation, for distributed studies ----
+  m.def(
+      "load_study",
+      [](const py::dict& options) {
+        const host::StudyOptions o = study_options_from(options);
+        std::vector<std::string> names;
+        {
+          py::gil_scoped_release release;
+          for (const Scenario& s : host::load_study_scenarios(o)) names.push_back(s.name);
+        }
+        return names;
+      },
+      py::arg("options"),
+      "Checks a study's options (a dict: scenarios, methods, trials, duration, backend, factor_update, "
+      "no_priority, out_dir, plots, end_steps, alignment_mm, jobs) and loads its scenarios, as "
+      "`isoneedle study` does before any run; returns the scenario names. Raises InputError.");
+  m.def(
+      "study_trial_folder",
+      [](const std::string& root, const std::string& scenario, const std::string& method, int trial) {
+        return host::study_trial_folder(root, scenario, host::control_method_from_string(method, "method"), trial).string();
+      },
+      py::arg("root"), py::arg("scenario"), py::arg("method"), py::arg("trial"),
+      "root/runs/<scenario>/<method>/trial_<k>; InputError unless scenario is one plain path component "
+      "and the folder stays inside root.");
+  m.def(
+      "run_study_trial",
+      [](const py::dict& options, std::size_t scenario, const std::string& method, int trial, const std::string& out_root,
+         int parallel_runs) {
+        host::StudyOptions o = study_options_from(options);
+        if (scenario >= o.scenarios.size())
+          throw py::index_error("scenario index " + std::to_string(scenario) + " out of range: the study has " +
+                                std::to_string(o.scenarios.size()) + " scenarios");
+        if (parallel_runs < 1) throw InputError("parallel_runs", "expected at least 1");
+        const host::ControlMethod m = host::control_method_from_string(method, "method");
+        if (trial < 0 || trial >= o.trials)
+          throw InputError("trial", "expected 0 to " + std::to_string(o.trials - 1) + ", got " + std::to_string(trial));
+        o.scenarios = {o.scenarios[scenario]};  // this trial's scenario alone, loaded and checked as in the study
+        o.methods = {m};
+        host::StudyTrial t;
+        {
+          py::gil_scoped_release release;
+          // Runs sharing the cores: OpenBLAS single-threaded, as in run_study (kept: a worker
+          // process runs trials only).
+          if (parallel_runs > 1) host::set_blas_threads(1);
+          const std::vector<Scenario> loaded = host::load_study_scenarios(o);
+          t = host::run_study_trial(loaded.front(), scenario, m, trial, o, out_root, parallel_runs);
+        }
+        return trial_dict(t);
+      },
+      py::arg("options"), py::arg("scenario"), py::arg("method"), py::arg("trial"), py::arg("out_root"),
+      py::arg("parallel_runs") = 1,
+      "Runs trial `trial` of the study's scenario number `scenario` with `method`, writing "
+      "out_root/runs/<scenario>/<method>/trial_<k>/{steps.csv, summary.json}; releases the GIL. "
+      "Returns {scenario, method, trial, series {time, distance_mm, angle, rcm_mm, stress, mm, inv, fe, "
+      "constraints}, summary, error, input_error, interrupted, vertices, organ_entry}; a failed run has "
+      "a non-empty error (nothing is raised for it). Raises InputError for bad options.");
+  m.def(
+      "aggregate_study",
+      [](const py::dict& options, const py::list& trials, int jobs, const py::object& extra) {
+        const host::StudyOptions o = study_options_from(options);
+        std::vector<host::StudyTrial> all;
+        for (const auto& t : trials) all.push_back(trial_from(t));
+        const nlohmann::json more = extra.is_none() ? nlohmann::json(nullptr) : json_from_python(extra);
+        nlohmann::json summary;
+        {
+          py::gil_scoped_release release;
+          const std::vector<Scenario> scenarios = host::load_study_scenarios(o);
+          summary = host::aggregate_study(o, scenarios, all, jobs, more);
+        }
+        return python_from_json(summary);
+      },
+      py::arg("options"), py::arg("trials"), py::arg("jobs"), py::arg("extra") = py::none(),
+      "Writes the study's aggregates into options['out_dir'] (<scenario>_<method>.csv, summary.json, the "
+      "figures with plots) from every trial exactly once (dicts of run_study_trial; a failed one needs "
+      "scenario, method, trial and error), as `isoneedle study` does; returns the summary. extra: keys "
+      "added to the summary.");
 }

@@ -1,0 +1,13 @@
+"""isoneedle: real-time flexible needle insertion by FE simulation (docs/api.md, "Python API").
+
+The package re-exports the compiled extension `isoneedle._isoneedle` (python/bindings.cpp): scenario
+loading, the direct simulation, the control loop, and the study's trial and aggregation. Its
+submodule `isoneedle.study` runs studies on a Dask cluster (`python3 -m isoneedle.study`,
+docs/studies.md); it is imported only when asked for, so `import isoneedle` needs no Dask.
+"""
+from . import _isoneedle
+from ._isoneedle import *  # noqa: F401,F403  (the extension's API is the package's)
+from ._isoneedle import __doc__ as _extension_doc  # noqa: F401
+
+__version__ = _isoneedle.__version__
+__all__ = [name for name in dir(_isoneedle) if not name.startswith("_")]

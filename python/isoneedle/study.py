@@ -124,7 +124,8 @@ def run_trial(options, scenario, scenario_name, method, trial, runs_per_host):
     state = getattr(worker, "state", None)  # Worker.state.nthreads since distributed 2022.8
     threads = state.nthreads if state is not None and hasattr(state, "nthreads") else worker.nthreads
     parallel_runs = max(1, int(runs_per_host.get(get_address_host(worker.address), threads)))
-    with tempfile.TemporaryDirectory(prefix="isoneedle-trial-") as root:
+    # In the worker's own folder (Dask removes it, and those of killed workers, itself).
+    with tempfile.TemporaryDirectory(prefix="isoneedle-trial-", dir=getattr(worker, "local_directory", None)) as root:
         result = isoneedle.run_study_trial(options, scenario, method, trial, root, parallel_runs)
         if result["error"]:
             raise TrialFailed("scenario %s, method %s, trial %d: %s" % (scenario_name, method, trial, result["error"]))

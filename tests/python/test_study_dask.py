@@ -91,6 +91,7 @@ class DaskCluster:
         for k in range(workers):
             worker = self._start("worker%d" % k, ["dask-worker", "--scheduler-file", str(scheduler_file), "--host", "127.0.0.1",
                                                   "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name", "worker%d" % k,
+                                                  "--local-directory", str(self.directory / "workers"),
                                                   "--death-timeout", "60"])
             self.processes.append(worker)
             self.workers.append(worker)
@@ -99,7 +100,10 @@ class DaskCluster:
     def _start(self, name, command):
         log = open(self.directory / (name + ".log"), "w")
         self.logs.append(log)
-        return subprocess.Popen(command, cwd=self.directory, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        # TMPDIR and the workers' folders inside the test's folder: a killed worker's leftovers go with it.
+        environment = dict(os.environ, TMPDIR=str(self.directory))
+        return subprocess.Popen(command, cwd=self.directory, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                env=environment)
 
     def _wait_for_address(self, scheduler_file, timeout=60):
         deadline = time.monotonic() + timeout
@@ -251,7 +255,8 @@ class LocalClusterTest(unittest.TestCase):
     def test_without_a_scheduler_a_local_cluster_runs_the_study(self):
         with tempfile.TemporaryDirectory(prefix="isoneedle-study-local-") as scratch:
             out = Path(scratch) / "out"
-            r = run(study_command(out, GEL, "--methods", "iso", "--trials", "2", "--duration", "0.2", "--jobs", "2"))
+            r = run(study_command(out, GEL, "--methods", "iso", "--trials", "2", "--duration", "0.2", "--jobs", "2"),
+                    env=dict(os.environ, TMPDIR=scratch))  # the local cluster's worker folders in the test's
             self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
             summary = json.loads((out / "summary.json").read_text())
             self.assertEqual(summary["status"], "complete")
@@ -304,7 +309,8 @@ class FailedTrialTest(unittest.TestCase):
             FLAKY_REAL_TRIAL[:] = [original]
             stderr = io.StringIO()
             try:
-                with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, \
+                with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                  local_directory=scratch) as cluster, \
                         Client(cluster) as client, contextlib.redirect_stderr(stderr):
                     summary, failures = study.run_distributed_study(client, args, options, names,
                                                                     study._cluster_description(client, None))

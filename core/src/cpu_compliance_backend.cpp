@@ -15,19 +15,13 @@ namespace isoneedle {
 
 void CpuComplianceBackend::set_factor(const SparseFactor& f) {
   const auto n = static_cast<size_t>(f.n);
-  ISONEEDLE_ASSERT(f.n >= 0, "set_factor: negative n");
-  ISONEEDLE_ASSERT(f.perm.size() == n && f.parent.size() == n && f.col_ptr.size() == n + 1,
-                   "set_factor: perm/parent must have n entries and col_ptr n+1");
-  ISONEEDLE_ASSERT(f.row_index.size() == f.values.size() && f.col_ptr[n] == static_cast<int>(f.values.size()),
-                   "set_factor: row_index/values must have col_ptr[n] entries");
-  ISONEEDLE_ASSERT(f.diagonal.empty() || f.diagonal.size() == n, "set_factor: diagonal must be empty or have n entries");
-
   // The factor held (same epochs, docs/factorization.md "Asynchronous factor update"): nothing to do.
   if (m_has_factor && f.values_epoch != 0 && f.values_epoch == m_factor.values_epoch &&
       f.pattern_epoch == m_factor.pattern_epoch)
     return;
   const bool same_pattern =
-      m_has_factor && m_factor.n == f.n && m_factor.is_ldlt() == f.is_ldlt() &&
+      m_has_factor && m_factor.n == f.n && m_factor.is_ldlt() == f.is_ldlt() && f.values.size() == m_factor.values.size() &&
+      f.diagonal.size() == m_factor.diagonal.size() &&
       (f.pattern_epoch != 0 && f.pattern_epoch == m_factor.pattern_epoch
            ? true
            : m_factor.perm == f.perm && m_factor.col_ptr == f.col_ptr && m_factor.row_index == f.row_index &&
@@ -41,47 +35,10 @@ void CpuComplianceBackend::set_factor(const SparseFactor& f) {
   }
 
   m_has_factor = false;
-  // New pattern: validate what the pruned solves rely on before accepting it.
-  //  (1) diagonal first in each column, rows ascending below it;
-  //  (2) parent[j] = first off-diagonal row of column j (−1 if none);
-  //  (3) rows(j) \ {j, parent(j)} ⊆ rows(parent(j)); by induction from the last column this makes
-  //      every row i of column j an ancestor of j, so x = L⁻¹ b is zero off Reach(b).
-  const int nn = f.n;
-  for (int j = 0; j < nn; ++j) {
-    const int b = f.col_ptr[j], e = f.col_ptr[j + 1];
-    ISONEEDLE_ASSERT(e > b && f.row_index[b] == j, "set_factor: column of L without its diagonal first");
-    for (int p = b + 1; p < e; ++p)
-      ISONEEDLE_ASSERT(f.row_index[p] > f.row_index[p - 1] && f.row_index[p] < nn,
-                       "set_factor: rows of a column of L must ascend below the diagonal and be < n");
-    ISONEEDLE_ASSERT(f.parent[j] == (e - b > 1 ? f.row_index[b + 1] : -1),
-                     "set_factor: parent[j] must be the first off-diagonal row of column j of L");
-  }
-  {
-    std::vector<int> child_ptr(n + 1, 0), children(n), mark(n, -1);
-    for (int j = 0; j < nn; ++j)
-      if (f.parent[j] >= 0) ++child_ptr[f.parent[j] + 1];
-    for (size_t p = 0; p < n; ++p) child_ptr[p + 1] += child_ptr[p];
-    std::vector<int> fill(child_ptr.begin(), child_ptr.end() - 1);
-    for (int j = 0; j < nn; ++j)
-      if (f.parent[j] >= 0) children[fill[f.parent[j]]++] = j;
-    for (int p = 0; p < nn; ++p) {
-      for (int q = f.col_ptr[p]; q < f.col_ptr[p + 1]; ++q) mark[f.row_index[q]] = p;
-      for (int c = child_ptr[p]; c < child_ptr[p + 1]; ++c) {
-        const int j = children[c];
-        for (int q = f.col_ptr[j] + 2; q < f.col_ptr[j + 1]; ++q)
-          ISONEEDLE_ASSERT(mark[f.row_index[q]] == p,
-                           "set_factor: pattern of L violates the elimination-tree property (a row of a "
-                           "column is missing from its parent column)");
-      }
-    }
-  }
+  // New pattern: validate what the pruned solves rely on before accepting it (the elimination-tree
+  // property above all: x = L⁻¹ b is zero off Reach(b)).
+  m_inverse_perm = validate_factor_pattern(f);
   m_factor = f;
-  m_inverse_perm.assign(n, -1);
-  for (int k = 0; k < nn; ++k) {
-    ISONEEDLE_ASSERT(f.perm[k] >= 0 && f.perm[k] < nn && m_inverse_perm[f.perm[k]] == -1,
-                     "set_factor: perm is not a permutation");
-    m_inverse_perm[f.perm[k]] = k;
-  }
   m_mark.assign(n, -1);
   m_stamp = 0;
   m_stack.assign(n, 0);

@@ -197,13 +197,10 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   s.finish_in_flight();
   const int n = f.n;
   const std::size_t nnz = f.values.size();
-  auto bad = [](const std::string& what) { throw InputError("SparseFactor", what); };
-  if (n <= 0) bad("n = " + std::to_string(n) + ", expected > 0");
-  if (f.col_ptr.size() != static_cast<std::size_t>(n) + 1) bad("col_ptr has " + std::to_string(f.col_ptr.size()) + " entries, expected n+1");
-  if (f.perm.size() != static_cast<std::size_t>(n)) bad("perm has " + std::to_string(f.perm.size()) + " entries, expected n");
-  if (f.row_index.size() != nnz) bad("row_index and values differ in length");
-  if (!f.diagonal.empty() && f.diagonal.size() != static_cast<std::size_t>(n)) bad("diagonal must be empty (LLᵀ) or have n entries");
-  if (f.col_ptr.front() != 0 || static_cast<std::size_t>(f.col_ptr.back()) != nnz) bad("col_ptr must start at 0 and end at nnz");
+  if (n <= 0) throw InputError("SparseFactor", "n = " + std::to_string(n) + ", expected > 0");
+  if (f.values.size() != f.row_index.size() || f.col_ptr.size() != static_cast<std::size_t>(n) + 1 ||
+      (!f.diagonal.empty() && f.diagonal.size() != static_cast<std::size_t>(n)))
+    validate_factor_pattern(f);  // names what is wrong
 
   // The factor held: nothing to upload (a resident factor, e.g. a step of an asynchronous factor
   // update that found no new factor).
@@ -213,25 +210,10 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
                          ? true
                          : s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm);
   if (!same) {
-    // New pattern: validate it, derive P⁻¹ and the elimination tree of L, upload the structure.
-    std::vector<int> inv(n, -1);
-    for (int k = 0; k < n; ++k) {
-      const int p = f.perm[k];
-      if (p < 0 || p >= n || inv[p] != -1) bad("perm is not a permutation of 0..n-1 (entry " + std::to_string(k) + ")");
-      inv[p] = k;
-    }
-    std::vector<int> parent(n, -1);
-    for (int j = 0; j < n; ++j) {
-      const int b = f.col_ptr[j], e = f.col_ptr[j + 1];
-      if (e <= b || f.row_index[b] != j) bad("column " + std::to_string(j) + " of L does not start with its diagonal");
-      for (int p = b + 1; p < e; ++p) {
-        const int r = f.row_index[p];
-        if (r <= j || r >= n) bad("L(" + std::to_string(r) + ", " + std::to_string(j) + ") is not strictly lower");
-        // The first off-diagonal row of column j is its parent in the elimination tree of L
-        // (Liu 1990); it also covers CHOLMOD's amalgamated supernodal pattern.
-        if (parent[j] < 0 || r < parent[j]) parent[j] = r;
-      }
-    }
+    // New pattern: the shared validation (core/sparse_factor.hpp) gives P⁻¹; the elimination tree
+    // is the factor's own parent array. Then the panels and the structure upload.
+    std::vector<int> inv = validate_factor_pattern(f);
+    std::vector<int> parent = f.parent;
     // Panels (supernodes): column j+1 joins j's panel if parent(j) = j+1 and the pattern of column
     // j below its diagonal equals the pattern of column j+1 (Ng & Peyton 1993; Davis 2006 §4.8),
     // up to panel_cap columns; the solve shader relies on exactly this nesting.
@@ -267,7 +249,8 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
         offset += std::size_t{bs} * bs;
       }
     }
-    if (offset > std::numeric_limits<std::uint32_t>::max()) bad("the factor's diagonal blocks exceed 2^32 entries");
+    if (offset > std::numeric_limits<std::uint32_t>::max())
+      throw InputError("SparseFactor", "the factor's diagonal blocks exceed 2^32 entries");
     s.ensure(s.blocks, sizeof(std::uint32_t) * table.size());
     std::memcpy(s.blocks.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
     s.ensure(s.inv, sizeof(double) * offset, detail::BufferMemory::device);

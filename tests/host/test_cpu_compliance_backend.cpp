@@ -235,7 +235,7 @@ TEST(CpuComplianceBackend, ContractsAreChecked) {
   bad.values = {1.0, 0.5, 0.5, 1.0, 1.0};
   bad.diagonal = {1.0, 1.0, 1.0};
   bad.parent = {1, -1, -1};
-  EXPECT_THROW(backend.set_factor(bad), ContractViolation);
+  EXPECT_THROW(backend.set_factor(bad), InputError);
   EXPECT_FALSE(backend.has_factor());
   SparseFactor good = bad;  // add L(2,1): now parent(1) = 2 and the property holds
   good.col_ptr = {0, 3, 5, 6};
@@ -246,7 +246,7 @@ TEST(CpuComplianceBackend, ContractsAreChecked) {
   EXPECT_THROW(backend.compute(SparseMatrix(2, 4), SparseMatrix(0, 3), W, W_O), ContractViolation);
   SparseFactor wrong_parent = good;
   wrong_parent.parent = {2, 2, -1};
-  EXPECT_THROW(backend.set_factor(wrong_parent), ContractViolation);
+  EXPECT_THROW(backend.set_factor(wrong_parent), InputError);
 }
 
 TEST(CpuComplianceBackend, HandBuiltFactorGivesTheExactCompliance) {

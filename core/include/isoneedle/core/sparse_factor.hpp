@@ -34,4 +34,14 @@ struct SparseFactor {
   Index nnz() const { return static_cast<Index>(values.size()); }
 };
 
+/// The one validation of a factor's pattern, shared by every backend: sizes (perm and parent `n`,
+/// col_ptr `n+1` from 0 to nnz, row_index and values nnz, diagonal empty or `n`), each column of L
+/// starting with its diagonal with rows ascending below it and < n, parent[j] its first
+/// off-diagonal row (or −1), the elimination-tree property (the rows of column j below parent(j)
+/// are rows of column parent(j): every row of a column is an ancestor of it, so x = L⁻¹ b is zero
+/// off the tree reach of b), and perm a permutation of 0..n−1. Returns P⁻¹ (inverse[perm[k]] = k).
+/// Throws InputError (where "SparseFactor") naming the first violation and its column or entry.
+/// O(nnz): call it when the pattern is new (SparseFactor::pattern_epoch), not every step.
+std::vector<int> validate_factor_pattern(const SparseFactor& factor);
+
 }  // namespace isoneedle

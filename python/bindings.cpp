@@ -122,7 +122,9 @@ py::dict report_dict(const host::StepReport& r) {
   d["max_bilateral_violation"] = r.max_bilateral_violation;
   d["insertion_depth"] = r.insertion_depth;
   d["times_ms"] = times_dict(r.times);
-  d["events"] = r.events;
+  py::list events;
+  for (const StepEvent& e : r.events) events.append(e.text());
+  d["events"] = events;
   d["objectives"] = r.objectives;
   d["objective_jacobian"] = r.objective_jacobian;
   d["command"] = VectorX(r.command);

@@ -18,6 +18,10 @@ std::array<Vec3, 2> lateral(const Vec3& axis) {
 
 }  // namespace
 
+std::string StepEvent::text() const {
+  return kind == Kind::puncture ? "puncture " + object : "coupling point " + std::to_string(count) + " in " + object;
+}
+
 NeedleTissueInteraction::NeedleTissueInteraction(const InteractionLaw& law, std::optional<double> skin_puncture_force)
     : m_law(law), m_skin_puncture_force(skin_puncture_force) {}
 
@@ -130,8 +134,8 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
 
 void NeedleTissueInteraction::update(const std::vector<SimulatedObject*>& objects, const VectorX& lambda,
                                      InteractionUpdate& out) {
-  auto event = [&](std::string text) {
-    if (out.events) out.events->push_back(std::move(text));
+  auto event = [&](StepEvent::Kind kind, const std::string& object, int count = 0) {
+    if (out.events) out.events->push_back(StepEvent{kind, object, count});
   };
   for (const auto& c : m_contacts) {
     const double force = lambda.size() > c.row ? lambda[c.row] : 0.0;
@@ -141,10 +145,10 @@ void NeedleTissueInteraction::update(const std::vector<SimulatedObject*>& object
     if (c.surface < 0) {
       m_skin->punctured = true;
       m_skin->entry = c.point;
-      event("puncture skin");
+      event(StepEvent::Kind::puncture, "skin");
     } else {
       m_tissues[static_cast<std::size_t>(c.surface)]->punctured = true;
-      event("puncture " + m_tissues[static_cast<std::size_t>(c.surface)]->name);
+      event(StepEvent::Kind::puncture, m_tissues[static_cast<std::size_t>(c.surface)]->name);
     }
   }
   const Positions& needle = objects[0]->state().positions;
@@ -166,7 +170,7 @@ void NeedleTissueInteraction::update(const std::vector<SimulatedObject*>& object
     if (t.couplings.empty() || t.travel_since_coupling >= m_law.constraint_spacing) {
       t.couplings.push_back(anchor);
       t.travel_since_coupling = 0.0;
-      event("coupling point " + std::to_string(t.couplings.size()) + " in " + t.name);
+      event(StepEvent::Kind::coupling_point, t.name, static_cast<int>(t.couplings.size()));
     }
     t.tip_anchor = anchor;
   }

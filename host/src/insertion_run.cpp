@@ -148,7 +148,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
                        r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0,
                        r.factor_age, r.cg_iterations, 1e3 * r.rcm_distance);
     detail::check_output_file(csv, csv_path);  // a full disk stops the run at once, not at its end
-    for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e}});
+    for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e.text()}});
     totals.push_back(t.total());
     distance_sum += r.tip_target_distance;
     degraded += r.constraint_count > 0 && r.solution.degraded();

@@ -156,12 +156,12 @@ StudyTrial run_study_trial(const Scenario& prepared, std::size_t scenario_index,
     run.out_dir = study_trial_folder(out_root, scenario.name, method, trial);
     run.duration = options.duration;
     run.stop = options.stop;
-    const std::string entry_event =
-        scenario.trajectory && !scenario.trajectory->target_tissue.empty() ? "puncture " + scenario.trajectory->target_tissue : "";
-    run.on_step = [&job, entry_event](const StepReport& r, int) {
-      if (job.organ_entry < 0 && !entry_event.empty())
-        for (const std::string& e : r.events)
-          if (e == entry_event) job.organ_entry = static_cast<std::ptrdiff_t>(job.series.time.size());
+    const std::string target_tissue = scenario.trajectory ? scenario.trajectory->target_tissue : "";
+    run.on_step = [&job, target_tissue](const StepReport& r, int) {
+      if (job.organ_entry < 0 && !target_tissue.empty())
+        for (const StepEvent& e : r.events)
+          if (e.kind == StepEvent::Kind::puncture && e.object == target_tissue)
+            job.organ_entry = static_cast<std::ptrdiff_t>(job.series.time.size());
       double mm, inv, fe;
       split(r.times, mm, inv, fe);
       job.series.time.push_back(r.time);

@@ -100,9 +100,9 @@ TEST(CoupledStep, OpenLoopInsertionPuncturesAndLaysCouplingPointsAtTheSpacing) {
   int puncture_step = -1;
   for (int k = 0; k < 175; ++k) {  // 3.5 s: 5 mm to the surface, then 30 mm of base travel
     const StepReport& r = s.step->step();
-    for (const std::string& e : r.events) {
-      events.push_back(e);
-      if (e == "puncture gel" && puncture_step < 0) puncture_step = r.step;
+    for (const StepEvent& e : r.events) {
+      events.push_back(e.text());
+      if (e.kind == StepEvent::Kind::puncture && e.object == "gel" && puncture_step < 0) puncture_step = r.step;
     }
     ASSERT_TRUE(r.tip.allFinite());
     if (r.constraint_count > 0 && r.solution.status == SolveStatus::converged && r.contact_rows == 0) {

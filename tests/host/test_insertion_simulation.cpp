@@ -39,7 +39,7 @@ TEST(InsertionSimulation, PunctureHappensOnlyOnceTheContactForcePassesTheThresho
       ++contact_steps;
       const double force = r.solution.lambda[0];
       EXPECT_GE(force, -1e-12) << "a unilateral contact pulls, step " << r.step;
-      const bool punctured = std::find(r.events.begin(), r.events.end(), "puncture gel") != r.events.end();
+      const bool punctured = std::find(r.events.begin(), r.events.end(), StepEvent{StepEvent::Kind::puncture, "gel", 0}) != r.events.end();
       if (punctured) {
         EXPECT_GE(force, s.interaction.puncture_force);
         puncture_step = r.step;

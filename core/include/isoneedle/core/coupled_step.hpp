@@ -70,7 +70,7 @@ struct StepReport {
   MatrixX cross_check_jacobian;  ///< with ControlSpec::cross_check, the same J by that method
   Eigen::Matrix<double, 6, 1> command = Eigen::Matrix<double, 6, 1>::Zero();
   bool command_saturated = false;
-  std::vector<std::string> events;  ///< e.g. "puncture skin", "coupling point 3 in liver"
+  std::vector<StepEvent> events;  ///< e.g. puncture of the skin, coupling point 3 in the liver
   /// The factor update of the objects (Scenario::factor_update): the oldest factor age in steps,
   /// the CG iterations summed over objects, and whether an object had to wait for (or make) a
   /// fresh factor on the step's thread (`async`; zero / false with `sync`).

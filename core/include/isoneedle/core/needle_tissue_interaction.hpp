@@ -30,10 +30,24 @@ struct InteractionRowCounts {
   int contact_rows = 0, tip_rows = 0, shaft_rows = 0, skin_rows = 0;
 };
 
+/// Something that happened to the needle's interaction in a step.
+struct StepEvent {
+  enum class Kind {
+    puncture,        ///< the tip punctured `object`'s surface ("skin" or a tissue's name)
+    coupling_point,  ///< coupling point number `count` (1-based) was laid in tissue `object`
+  };
+  Kind kind = Kind::puncture;
+  std::string object;
+  int count = 0;
+  /// "puncture skin", "coupling point 3 in liver": the text of logs, steps' JSON and Python.
+  std::string text() const;
+  bool operator==(const StepEvent&) const = default;
+};
+
 /// What the interaction did after a constraint solve.
 struct InteractionUpdate {
-  double contact_force = 0;         ///< N, largest λ of the puncture-contact rows
-  std::vector<std::string>* events = nullptr;  ///< appended to: "puncture skin", "coupling point 3 in liver"
+  double contact_force = 0;                ///< N, largest λ of the puncture-contact rows
+  std::vector<StepEvent>* events = nullptr;  ///< appended to
 };
 
 /// The interaction of one needle (object 0) with tissues and an optional skin, by object index.

@@ -22,6 +22,7 @@ namespace isoneedle::host {
 // What a step reports and exports, and the end-effector pose: core types (core/coupled_step.hpp).
 using isoneedle::EndEffectorPose;
 using isoneedle::PhaseTimes;
+using isoneedle::StepEvent;
 using isoneedle::StepReport;
 using isoneedle::StepSystem;
 

@@ -18,10 +18,18 @@
 
 // ---- allocation counter: interposes malloc/calloc/realloc (glibc exports __libc_*), so it sees
 // both operator new and Eigen's aligned_malloc. Counts only while g_count_allocations is set.
+// Not under AddressSanitizer (scripts/sanitize.sh), which owns malloc itself: there the count
+// test is skipped and every other test of this file runs.
+#if defined(__SANITIZE_ADDRESS__)
+#define ISONEEDLE_COUNT_ALLOCATIONS 0
+#else
+#define ISONEEDLE_COUNT_ALLOCATIONS 1
+#endif
 namespace {
 std::atomic<bool> g_count_allocations{false};
 std::atomic<long> g_allocations{0};
 }  // namespace
+#if ISONEEDLE_COUNT_ALLOCATIONS
 extern "C" {
 void* __libc_malloc(std::size_t);
 void* __libc_calloc(std::size_t, std::size_t);
@@ -39,6 +47,7 @@ void* realloc(void* p, std::size_t n) {
   return __libc_realloc(p, n);
 }
 }
+#endif
 
 namespace isoneedle {
 namespace {
@@ -640,6 +649,7 @@ TEST(CorotationalMembrane, LumpedMassIsOneThirdPerNode) {
 }
 
 TEST(CorotationalMembrane, HotPathAllocatesNothingAndPatternIsFixed) {
+  if (!ISONEEDLE_COUNT_ALLOCATIONS) GTEST_SKIP() << "allocations are not counted under AddressSanitizer";
   SEEDED_RNG(rng);
   Positions X;
   Triangles F;

@@ -166,7 +166,7 @@ TEST(DirectInverse, AMeasuredPoseReplacesTheSimulatedOneWithoutRateLimit) {
 }
 
 /// The objectives (paper eq. (7)) of a simulation's state at the end of its last step, as the
-/// controller evaluates them on x_iso (InsertionSimulation::run_inverse_loop).
+/// controller evaluates them on x_iso (InverseController::step).
 VectorX objectives_of(const InsertionSimulation& sim) {
   const Scenario& s = sim.scenario();
   const Positions& x = sim.needle().state().positions;

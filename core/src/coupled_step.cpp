@@ -154,21 +154,11 @@ void CoupledStep::copy_state_from(const CoupledStep& other) {
 
 const StepReport& CoupledStep::step(StepSystem* system) {
   StepReport& report = m_report;
-  // Until the correction no object's state changes: a step that throws before it (an object's A
-  // not SPD, CHOLMOD out of memory, a failed backend) leaves the pending commands and the insertion
-  // progress as they were, so the caller can step again.
-  const PendingCommands pending = pending_commands();
-  try {
+  before_correction(report, [&] {
     lines_1_to_14(report, system != nullptr);
     solve(report);
     if (system) fill_system(*system, report);
-  } catch (const NumericalError& e) {
-    restore(pending);
-    throw NumericalError(step_context(report) + e.what());
-  } catch (...) {
-    restore(pending);
-    throw;
-  }
+  });
   correct(report);
   bookkeeping(report);
   m_time = report.time;
@@ -176,29 +166,32 @@ const StepReport& CoupledStep::step(StepSystem* system) {
   return m_report;
 }
 
-CoupledStep::PendingCommands CoupledStep::pending_commands() const {
-  return PendingCommands{m_inserted, m_command, m_in_step_command, m_measured};
-}
-
-void CoupledStep::restore(const PendingCommands& p) {
-  m_inserted = p.inserted;
-  m_command = p.command;
-  m_in_step_command = p.in_step_command;
-  m_measured = p.measured;
+template <class Phases>
+void CoupledStep::before_correction(const StepReport& report, Phases&& phases) {
+  // Until the correction no object's state changes: phases that throw (an object's A not SPD,
+  // CHOLMOD out of memory, a failed backend) leave the pending commands and the insertion progress
+  // as they were, so the caller can step again; a NumericalError is given the step's name.
+  const PendingCommands pending{m_inserted, m_command, m_in_step_command, m_measured};
+  auto restore = [&] {
+    m_inserted = pending.inserted;
+    m_command = pending.command;
+    m_in_step_command = pending.in_step_command;
+    m_measured = pending.measured;
+  };
+  try {
+    phases();
+  } catch (const NumericalError& e) {
+    restore();
+    throw NumericalError(step_context(report) + e.what());
+  } catch (...) {
+    restore();
+    throw;
+  }
 }
 
 const StepReport& CoupledStep::compute_command() {
   StepReport& report = m_report;
-  const PendingCommands pending = pending_commands();
-  try {
-    lines_1_to_14(report, false);
-  } catch (const NumericalError& e) {
-    restore(pending);
-    throw NumericalError(step_context(report) + e.what());
-  } catch (...) {
-    restore(pending);
-    throw;
-  }
+  before_correction(report, [&] { lines_1_to_14(report, false); });
   if (m_controller) m_controller->clear_measured_target();  // a measurement holds for its step only
   return m_report;
 }

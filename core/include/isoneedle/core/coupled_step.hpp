@@ -194,8 +194,9 @@ private:
     std::optional<Vec6> in_step_command;
     std::optional<std::pair<Vec3, Vec3>> measured;
   };
-  PendingCommands pending_commands() const;
-  void restore(const PendingCommands& pending);
+  /// Runs `phases` (those before the correction) so that a throw changes no state.
+  template <class Phases>
+  void before_correction(const StepReport& report, Phases&& phases);
   void lines_1_to_14(StepReport& report, bool export_system);
   void prescribe();
   void free_motion(StepReport& report);

@@ -210,6 +210,7 @@ VectorX objective_positions(const ObjectiveInputs& in, const ObjectiveSet& set, 
   y.segment<3>(block_offset(ObjectiveBlock::target)) = in.target;
   if (!set.rcm_follows_tissue) y.segment<3>(block_offset(ObjectiveBlock::rcm_point)) = in.entry_point;
   else if (in.entry_tissue_point) y.segment<3>(block_offset(ObjectiveBlock::rcm_point)) = *in.entry_tissue_point;
+  y.segment<3>(block_offset(ObjectiveBlock::target_tangent)) = in.target_tangent;
   return y;
 }
 
@@ -220,6 +221,7 @@ MatrixX linearized_objective_jacobian(const ObjectiveInputs& in, const Objective
   const Index base = block_offset(ObjectiveBlock::base), base_next = block_offset(ObjectiveBlock::base_next);
   const Index ra = block_offset(ObjectiveBlock::rcm_a), rb = block_offset(ObjectiveBlock::rcm_b);
   const Index target = block_offset(ObjectiveBlock::target), rp = block_offset(ObjectiveBlock::rcm_point);
+  const Index tangent = block_offset(ObjectiveBlock::target_tangent);
   Index row = 0;
   if (set.position) {
     J.block<3, 3>(row, tip) = -Mat3::Identity();
@@ -230,12 +232,16 @@ MatrixX linearized_objective_jacobian(const ObjectiveInputs& in, const Objective
   if (set.tip_angle) {
     const Vec3 d = in.tip - in.tip_previous;
     if (set.signed_angles) {
-      // Central differences of the smooth signed components w.r.t. d (o is fixed within a step).
-      const double step = 1e-7 * d.norm();
+      // Central differences of the smooth signed components w.r.t. d and w.r.t. the raw tangent
+      // (reference and axes both follow o; the discrete helper axis is held at this o's).
+      const Vec3 t = d.normalized(), raw_o = in.target_tangent;
+      const double step = 1e-7 * d.norm(), step_o = 1e-7 * raw_o.norm();
       Eigen::Matrix<double, 2, 3> G;
       for (int k = 0; k < 3; ++k) {
         const Vec3 dk = step * Vec3::Unit(k);
         G.col(k) = (signed_angle(o, (d + dk).normalized(), o) - signed_angle(o, (d - dk).normalized(), o)) / (2 * step);
+        const Vec3 op = (raw_o + step_o * Vec3::Unit(k)).normalized(), om = (raw_o - step_o * Vec3::Unit(k)).normalized();
+        J.block<2, 1>(row, tangent + k) = (signed_angle(op, t, o) - signed_angle(om, t, o)) / (2 * step_o);
       }
       J.block<2, 3>(row, tip) = G;
       J.block<2, 3>(row, tip_prev) = -G;
@@ -246,6 +252,7 @@ MatrixX linearized_objective_jacobian(const ObjectiveInputs& in, const Objective
       const Row3 g = gb.transpose() * normalize_jacobian(d);
       J.block<1, 3>(row, tip) = g;
       J.block<1, 3>(row, tip_prev) = -g;
+      J.block<1, 3>(row, tangent) = ga.transpose() * normalize_jacobian(in.target_tangent);
       row += 1;
     }
   }
@@ -339,7 +346,8 @@ VirtualObjectiveRows virtual_objective_rows(const ObjectiveInputs& at, const Obj
   const MatrixX J = linearized_objective_jacobian(at, set, RcmLinearization::fixed_parameter);
   const Index segment = set.rcm ? rcm_projection(at, set).segment : 0;
   // Needle node of each position block (−1: not a needle node).
-  const Index node_of[objective_block_count] = {nodes - 1, nodes - 2, 0, 1, set.rcm ? segment : -1, set.rcm ? segment + 1 : -1, -1, -1};
+  // The tangent block has no DOF: a row over positions cannot carry the path's turn (see the header).
+  const Index node_of[objective_block_count] = {nodes - 1, nodes - 2, 0, 1, set.rcm ? segment : -1, set.rcm ? segment + 1 : -1, -1, -1, -1};
   Triplets t;
   for (Index b = 0; b < objective_block_count; ++b) {
     if (node_of[b] < 0) continue;

@@ -247,8 +247,8 @@ TEST(Objectives, RigidMotionInvariance) {
   }
 }
 
-/// Central differences of evaluate_objectives over the 24 position coordinates of y (the RCM nodes
-/// moved as needle nodes, tip/base blocks independently).
+/// Central differences of evaluate_objectives over the 27 coordinates of y (the RCM nodes moved as
+/// needle nodes, tip/base blocks independently, the raw target tangent last).
 MatrixX numeric_position_jacobian(const ObjectiveInputs& in, const ObjectiveSet& set, Index segment) {
   const double h = 1e-7;
   MatrixX J(objective_count(set), objective_position_size);
@@ -269,6 +269,7 @@ MatrixX numeric_position_jacobian(const ObjectiveInputs& in, const ObjectiveSet&
           if (set.rcm_follows_tissue) (*x.entry_tissue_point)[k] += d;
           else x.entry_point[k] += d;
           break;
+        case ObjectiveBlock::target_tangent: x.target_tangent[k] += d; break;
       }
       return evaluate_objectives(x, set);
     };
@@ -291,7 +292,9 @@ TEST(Objectives, LinearizedJacobianMatchesFiniteDifferences) {
         const MatrixX J = linearized_objective_jacobian(in, set);
         const MatrixX N = numeric_position_jacobian(in, set, segment);
         ASSERT_EQ(J.rows(), objective_count(set));
-        ASSERT_EQ(J.cols(), 24);
+        ASSERT_EQ(J.cols(), 27);
+        EXPECT_GT(J.middleCols<3>(block_offset(ObjectiveBlock::target_tangent)).norm(), 1e-3)
+            << "θ₁ depends on the target tangent";
         EXPECT_LT((J - N).norm(), 1e-6 * N.norm()) << "trial " << trial << " signed " << signed_angles << "\n"
                                                      << J << "\n--\n" << N;
       }

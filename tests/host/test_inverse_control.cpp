@@ -2,6 +2,7 @@
 // a closed loop on a static target, saturation at the robot's rate limits.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/SparseCholesky>
@@ -44,22 +45,39 @@ TEST(InverseControl, IsolatedObjectivesGiveTheReprojectionJacobian) {
   EXPECT_GT(compared, 20) << "the comparison must include steps with tissue constraints";
 }
 
+/// Over 1.2 s of the controlled block insertion at time step h (scenario default 0.02 s), `iso`
+/// against its `linearized` cross-check: the largest difference of the position rows relative to
+/// their norm, and the median over the steps of the angle rows' relative difference.
 TEST(InverseControl, LinearizedObjectivesDifferOnlyByTheirLinearization) {
+  // `linearized` evaluates iso's exact x_iso through the objectives' first-order expansion at the
+  // start of the step (positions and the target tangent, which turns with the gel-carried target).
+  // Independent references: e_p is linear in its inputs, so its rows are equal to rounding; when
+  // the needle is at rest, x_iso is the expansion point and the angle rows must be equal to the
+  // Jacobians' own accuracy (central differences); while it moves they must differ (the
+  // expansion is in effect). A term left out of the expansion (such as the tangent's turn, which
+  // once made the tip-angle rows differ by a factor 2.7 at rest) shows at rest.
   Scenario s = controlled("linearized", ControlMethod::iso);
   s.control.cross_check = ControlMethod::linearized;
+  s.control.objectives.signed_angles = true;  // smooth at 0, so a relative difference is meaningful
   InsertionSimulation sim(s);
-  double angle_difference = 0;
+  double at_rest = 0, moving = 0;
+  int rest_steps = 0, moving_steps = 0;
+  Vec3 tip_before = Vec3::Constant(std::nan(""));
   for (int k = 0; k < 60; ++k) {
     const StepReport& r = sim.step();
     const MatrixX& Ja = r.objective_jacobian;
     const MatrixX& Jb = r.cross_check_jacobian;
-    // e_p is linear in the positions: equal to rounding.
     EXPECT_LT((Ja.topRows(3) - Jb.topRows(3)).norm(), 1e-9 * Ja.topRows(3).norm()) << "step " << r.step;
-    angle_difference = std::max(angle_difference, (Ja.middleRows(3, 2) - Jb.middleRows(3, 2)).norm() /
-                                                      Ja.middleRows(3, 2).norm());
+    const double gap = (Ja.middleRows(3, 4) - Jb.middleRows(3, 4)).norm() / Ja.middleRows(3, 4).norm();
+    const double travel = (r.tip - tip_before).norm();
+    tip_before = r.tip;
+    if (travel < 1e-9) at_rest = std::max(at_rest, gap), ++rest_steps;
+    if (travel > 1e-5) moving = std::max(moving, gap), ++moving_steps;
   }
-  // The angles are linearized: their Jacobian carries the linearization error.
-  EXPECT_GT(angle_difference, 1e-6);
+  ASSERT_GT(rest_steps, 10) << "the block run must come to rest (the target reached)";
+  ASSERT_GT(moving_steps, 10);
+  EXPECT_LT(at_rest, 1e-6) << "at rest the expansion point is x_iso: the angle rows must agree";
+  EXPECT_GT(moving, 10 * at_rest) << "while the needle moves the angles' linearization must show";
 }
 
 TEST(InverseControl, VirtualRowsReadFromTheConstraintSolveEqualTheLinearizedObjectives) {
@@ -68,7 +86,10 @@ TEST(InverseControl, VirtualRowsReadFromTheConstraintSolveEqualTheLinearizedObje
   // evaluated on iso's x_iso positions (evaluate_linearized), perturbation by perturbation. The RCM
   // is off: there the two formulations differ by design (fixed weights vs re-projected).
   Scenario s = controlled("virtual_rows", ControlMethod::virtual_rows);
+  // Nor θ₁: iso and linearized turn the target tangent with the gel-carried target within the
+  // step, a row over positions cannot (objectives.hpp, virtual_objective_rows).
   s.control.objectives.rcm = false;
+  s.control.objectives.tip_angle = false;
   s.control.virtual_method.objective_subset = ObjectiveSubset::all;
   s.control.cross_check = ControlMethod::linearized;
   InsertionSimulation sim(s);
@@ -77,8 +98,8 @@ TEST(InverseControl, VirtualRowsReadFromTheConstraintSolveEqualTheLinearizedObje
     const StepReport& r = sim.step();
     const MatrixX& rows = r.objective_jacobian;
     const MatrixX& positions = r.cross_check_jacobian;
-    ASSERT_EQ(rows.rows(), 5);
-    ASSERT_EQ(positions.rows(), 5);
+    ASSERT_EQ(rows.rows(), 4);
+    ASSERT_EQ(positions.rows(), 4);
     EXPECT_LT((rows - positions).norm(), 1e-10 * positions.norm()) << "step " << r.step;
     with_tissue += r.constraint_count > 2 && sim.tissue_punctured(0);
   }

@@ -107,15 +107,16 @@ VectorX evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set);
 /// Same, into `e` (resized only when its size differs: no allocation per step).
 void evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set, VectorX& e);
 
-/// Layout of the position vector y of linearized_objective_jacobian: 8 blocks of 3 (x, y, z), 24 in all.
-///   [tip | tip_previous | base | base_next | rcm_a | rcm_b | target | rcm_point]
+/// Layout of the input vector y of linearized_objective_jacobian: 9 blocks of 3 (x, y, z), 27 in all.
+///   [tip | tip_previous | base | base_next | rcm_a | rcm_b | target | rcm_point | target_tangent]
 /// rcm_a, rcm_b are the needle nodes (segment, segment + 1) of the current RCM projection
 /// (rcm_projection); rcm_point is p_entry (entry_point, or entry_tissue_point when the RCM follows
-/// the tissue). The blocks are treated as independent variables: where two blocks are the same
+/// the tissue); target_tangent is o as given (not normalised): where the planned path follows a
+/// moving target, o turns with it within the step, and θ₁ depends on it. The blocks are treated as independent variables: where two blocks are the same
 /// node (e.g. base = needle_nodes[0] = rcm_a) the caller adds their columns (chain rule).
-enum class ObjectiveBlock : Index { tip = 0, tip_previous, base, base_next, rcm_a, rcm_b, target, rcm_point };
-inline constexpr Index objective_block_count = 8;
-inline constexpr Index objective_position_size = 3 * objective_block_count;  // 24
+enum class ObjectiveBlock : Index { tip = 0, tip_previous, base, base_next, rcm_a, rcm_b, target, rcm_point, target_tangent };
+inline constexpr Index objective_block_count = 9;
+inline constexpr Index objective_position_size = 3 * objective_block_count;  // 27
 /// First column of `block` in y.
 constexpr Index block_offset(ObjectiveBlock block) { return 3 * static_cast<Index>(block); }
 
@@ -132,31 +133,33 @@ enum class RcmLinearization {
   fixed_parameter,
 };
 
-/// First-order expansion of E at the current state, ∂E/∂y (`objective_count(set) by 24`) over the
-/// position layout above (ObjectiveBlock), for the `virtual` method (Baksic et al. [15]: objectives
+/// First-order expansion of E at the current state, ∂E/∂y (`objective_count(set) by 27`) over the
+/// input layout above (ObjectiveBlock), for the `virtual` method (Baksic et al. [15]: objectives
 /// linearized and read from constraint space).
 ///  - e_p: −I on tip, +I on target (exact, E is linear).
 ///  - θ = ∠(a, b) with unit a, b: ∂θ/∂b = −(a − (a·b) b)ᵀ / sin θ, ∂θ/∂a = −(b − (a·b) a)ᵀ / sin θ,
 ///    chained through ∂(d/‖d‖)/∂d = (I − d̂d̂ᵀ)/‖d‖. At θ = 0 or π (|sin θ| < 1e-12) the unsigned angle
 ///    has no derivative (a cone); these rows are 0 there (the subgradient at the minimum),
 ///    documented in docs/inverse_control.md. Signed angles: rows by central differences of the
-///    exact function (step 1e-7·‖d‖ per coordinate, relative accuracy ~1e-8).
+///    exact function (step 1e-7·‖d‖ per coordinate, relative accuracy ~1e-8). θ₁ depends on o
+///    (target_tangent): its reference direction and, signed, the axes ⟂ o; θ₂'s signed axes depend
+///    on o only through a discrete choice (angle_axes), so its o columns are 0.
 ///  - e_rcm: see RcmLinearization. At a clamped projection (s = 0 or 1: the closest point is a node)
 ///    e_rcm = p − node, so I on rcm_point and −I on that node.
 /// Throws as evaluate_objectives.
 MatrixX linearized_objective_jacobian(const ObjectiveInputs& in, const ObjectiveSet& set,
                                       RcmLinearization rcm = RcmLinearization::projected);
 
-/// The position vector y (24, m) of `in` in the layout of ObjectiveBlock, with the RCM segment
+/// The input vector y (27: positions in m, then the tangent) of `in` in the layout of ObjectiveBlock, with the RCM segment
 /// `segment` (nodes segment, segment + 1 of in.needle_nodes; ContractViolation if out of range).
 /// Without the RCM (set.rcm false, or fewer than 2 nodes) the rcm_a/rcm_b blocks are 0.
 VectorX objective_positions(const ObjectiveInputs& in, const ObjectiveSet& set, Index segment);
 
 /// E(at) + J(at)·(y(moved) − y(at)) (`objective_count(set)`): the linearized objectives of the
-/// `virtual` method evaluated on moved positions, with the RCM segment fixed to that of `at`
-/// (`moved.needle_nodes` must have the same number of rows). Equals evaluate_objectives(moved) for
-/// e_p exactly, for e_rcm to O(‖Δ‖²) (RcmLinearization::projected, same segment), and differs for
-/// the angles by O(‖Δ‖²).
+/// `linearized` method evaluated on moved inputs (positions and the target tangent), with the RCM
+/// segment fixed to that of `at` (`moved.needle_nodes` must have the same number of rows). Equals
+/// evaluate_objectives(moved) for e_p exactly, for e_rcm to O(‖Δ‖²) (RcmLinearization::projected,
+/// same segment), and differs for the angles by O(‖Δ‖²).
 VectorX evaluate_linearized(const ObjectiveInputs& at, const ObjectiveInputs& moved, const ObjectiveSet& set,
                             RcmLinearization rcm = RcmLinearization::projected);
 
@@ -165,8 +168,9 @@ VectorX evaluate_linearized(const ObjectiveInputs& at, const ObjectiveInputs& mo
 /// compliance [W, W_Eᵀ; W_E, ·] then carries through the constraint solve (docs/inverse_control.md
 /// "The faithful [15] baseline"). For positions moved by Δ from the linearization point:
 ///   E ≈ value + needle · Δx_needle + target · Δq_target,
-/// equal to evaluate_linearized(at, moved, set, RcmLinearization::fixed_parameter) — a fixed H row
-/// keeps the RCM's interpolation weights fixed, which is what [15] can represent.
+/// equal to evaluate_linearized(at, moved, set, RcmLinearization::fixed_parameter) for moved inputs
+/// with at's target tangent — a fixed H row keeps the RCM's interpolation weights fixed and carries
+/// positions, not the turn of a path that follows the target, which is what [15] can represent.
 struct VirtualObjectiveRows {
   VectorX value;        ///< E(at), `objective_count(set)`
   /// ∂E/∂x over the needle DOFs, `objective_count(set) by dofs_per_node·#N`: the translation of

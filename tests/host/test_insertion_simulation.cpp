@@ -228,6 +228,25 @@ TEST(InsertionSimulation, ADivergedStepIsANumericalErrorNamingStepAndObject) {
   }
 }
 
+TEST(InsertionSimulation, ATargetOutsideItsTissueIsRejectedBeyondOneMillimetre) {
+  // The gel's top face is z = 0. 0.5 mm above it the target rides on the nearest material point
+  // (with its offset); 5 mm above it is an InputError naming the field and the tissue.
+  Scenario near = test::controlled_block_scenario(scratch_dir("target_near"), ControlMethod::iso);
+  near.trajectory->points.back() = Vec3(0.002, 0, 0.0005);
+  near.integration.gravity = Vec3::Zero();  // the gel stays at rest until the needle touches it
+  InsertionSimulation sim(near);
+  EXPECT_LT((sim.step().target - Vec3(0.002, 0, 0.0005)).norm(), 1e-9) << "the target keeps its planned place";
+  Scenario far = test::controlled_block_scenario(scratch_dir("target_far"), ControlMethod::iso);
+  far.trajectory->points.back() = Vec3(0.002, 0, 0.005);
+  try {
+    InsertionSimulation rejected(far);
+    FAIL() << "a target 5 mm outside the gel was accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(e.where().find("/trajectory/points"), std::string::npos) << e.where();
+    EXPECT_NE(std::string(e.what()).find("not inside tissue 'gel'"), std::string::npos) << e.what();
+  }
+}
+
 TEST(InsertionSimulation, ExportedSystemReproducesTheComplianceMatrix) {
   const fs::path dir = scratch_dir("export");
   const Scenario s = block_scenario(dir);

@@ -45,7 +45,6 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -83,47 +82,25 @@ struct Options {
   std::string export_dir;  // empty: no export
 };
 
-std::vector<int> parse_list(const std::string& s) {
-  std::vector<int> v;
-  std::stringstream in(s);
-  std::string item;
-  while (std::getline(in, item, ','))
-    if (!item.empty()) v.push_back(std::stoi(item));
-  return v;
-}
-
 Options parse(int argc, char** argv) {
   Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) throw InputError(a, "expects a value");
-      return argv[++i];
-    };
-    if (a == "--meshes") o.meshes = next();
-    else if (a == "--sizes") o.sizes = parse_list(next());
-    else if (a == "--rows") o.rows = parse_list(next());
-    else if (a == "--k") o.k = std::stoi(next());
-    else if (a == "--repeats") o.repeats = std::max(1, std::stoi(next()));
-    else if (a == "--warmup") o.warmup = std::max(0, std::stoi(next()));
-    else if (a == "--warmup-ms") o.warmup_ms = std::max(0.0, std::stod(next()));
-    else if (a == "--bandwidth-gbs") o.bandwidth_gbs = std::stod(next());
-    else if (a == "--out") o.out = next();
-    else if (a == "--export") {
-      o.export_dir = next();
-      if (o.export_dir.empty()) throw InputError(a, "expects a folder");
-    } else if (a == "--help" || a == "-h") {
-      std::puts("bench_compliance [--meshes DIR] [--sizes 500,1000,...] [--rows 20,100,300] [--k 10]\n"
-                "                 [--repeats 20] [--warmup 3] [--warmup-ms 500] [--bandwidth-gbs GBS] [--out FILE.json]\n"
-                "                 [--export DIR]\n"
-                "  --export DIR  also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt\n"
-                "                only), perm.txt, A.mtx, H.mtx, H_O.mtx, the CPU reference W.mtx and W_O.mtx\n"
-                "                (Matrix Market, 17 digits) and case.json with this case's Vulkan timings, for\n"
-                "                bench/peers/cusparse_compliance.py");
-      std::exit(0);
-    } else
-      throw InputError(a, "unknown option (see --help)");
-  }
+  CLI::App app("bench_compliance: W + W_O on the Vulkan backend against the CPU reference (docs/BENCHMARKS.md)",
+               "bench_compliance");
+  app.add_option("--meshes", o.meshes, "folder of the liver meshes (liver_<N>.msh)")->capture_default_str();
+  app.add_option("--sizes", o.sizes, "mesh sizes (vertices), comma-separated")->delimiter(',')->check(CLI::Range(1, 10000000))->capture_default_str();
+  app.add_option("--rows", o.rows, "constraint row counts m, comma-separated")->delimiter(',')->check(CLI::Range(1, 10000000))->capture_default_str();
+  app.add_option("--k", o.k, "objective rows of H_O")->check(CLI::Range(0, 100000))->capture_default_str();
+  app.add_option("--repeats", o.repeats, "timed calls per case")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--warmup", o.warmup, "untimed calls before them")->check(CLI::Range(0, 100000))->capture_default_str();
+  app.add_option("--warmup-ms", o.warmup_ms, "GPU warm-up, ms")->check(CLI::Range(0.0, 1e6))->capture_default_str();
+  app.add_option("--bandwidth-gbs", o.bandwidth_gbs, "copy bandwidth for the floor, GB/s (0: measure)")->check(CLI::Range(0.0, 1e5));
+  app.add_option("--out", o.out, "JSON output file");
+  app.add_option("--export", o.export_dir,
+                 "also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt only), perm.txt, "
+                 "A.mtx, H.mtx, H_O.mtx, the CPU reference W.mtx and W_O.mtx (Matrix Market, 17 digits) and case.json "
+                 "with this case's Vulkan timings, for bench/peers/cusparse_compliance.py")
+      ->check([](const std::string& v) { return v.empty() ? std::string("expects a folder") : std::string(); });
+  bench::parse_command_line(app, argc, argv);
   return o;
 }
 

@@ -46,25 +46,12 @@ struct Options {
 
 Options parse(int argc, char** argv) {
   Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) throw InputError(a, "missing value");
-      return argv[++i];
-    };
-    if (a == "--steps") o.steps = std::max(1, std::stoi(next()));
-    else if (a == "--repeats") o.repeats = std::max(1, std::stoi(next()));
-    else if (a == "--out") o.out = next();
-    else if (a == "--help" || a == "-h") {
-      std::puts("bench_factorization SCENARIO.jsonc... [--steps 3] [--repeats 30] [--out FILE.json]");
-      std::exit(0);
-    } else if (!a.empty() && a[0] == '-') {
-      throw InputError(a, "unknown option (see --help)");
-    } else {
-      o.scenarios.push_back(a);
-    }
-  }
-  if (o.scenarios.empty()) throw InputError("bench_factorization", "no scenario given (see --help)");
+  CLI::App app("bench_factorization: CHOLMOD's numeric factorization of the scenarios' tissues", "bench_factorization");
+  app.add_option("scenarios", o.scenarios, "scenario files (.jsonc)")->required()->check(CLI::ExistingFile);
+  app.add_option("--steps", o.steps, "steps simulated before the matrix is taken")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--repeats", o.repeats, "timed factorizations per configuration")->check(CLI::Range(1, 100000))->capture_default_str();
+  app.add_option("--out", o.out, "JSON output file");
+  bench::parse_command_line(app, argc, argv);
   return o;
 }
 

@@ -66,27 +66,13 @@ struct Options {
 
 Options parse(int argc, char** argv) {
   Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) throw InputError(a, "expected a value");
-      return argv[++i];
-    };
-    auto positive = [&](const std::string& v) {
-      const double x = std::stod(v);
-      if (!(x > 0) || !std::isfinite(x)) throw InputError(a, "expected a finite number > 0, got " + v);
-      return x;
-    };
-    if (a == "--minutes") o.minutes = positive(next());
-    else if (a == "--method") o.method = next();
-    else if (a == "--window-s") o.window_s = positive(next());
-    else if (a == "--out") o.out = next();
-    else if (a == "--help" || a == "-h") {
-      std::puts("bench_soak [scenario.jsonc] [--minutes 60] [--method iso] [--window-s 60] [--out FILE.json]");
-      std::exit(0);
-    } else if (!a.empty() && a[0] == '-') throw InputError(a, "unknown option (see --help)");
-    else o.scenario = a;
-  }
+  CLI::App app("bench_soak: a long run of host::ControlLoop (docs/BENCHMARKS.md \"Soak\")", "bench_soak");
+  app.add_option("scenario", o.scenario, "scenario file (.jsonc)")->check(CLI::ExistingFile)->capture_default_str();
+  app.add_option("--minutes", o.minutes, "wall time")->check(CLI::Range(1e-3, 1e5))->capture_default_str();
+  app.add_option("--method", o.method, "control method")->capture_default_str();
+  app.add_option("--window-s", o.window_s, "seconds of wall time per reported window")->check(CLI::Range(1e-3, 1e7))->capture_default_str();
+  app.add_option("--out", o.out, "JSON output file");
+  bench::parse_command_line(app, argc, argv);
   return o;
 }
 

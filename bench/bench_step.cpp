@@ -21,7 +21,6 @@
 #include <cstdio>
 #include <fstream>
 #include <nlohmann/json.hpp>
-#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -55,44 +54,26 @@ struct Options {
   std::string out;
 };
 
-std::vector<std::string> split(const std::string& list) {
-  std::vector<std::string> out;
-  std::stringstream in(list);
-  for (std::string item; std::getline(in, item, ',');)
-    if (!item.empty()) out.push_back(item);
-  return out;
-}
-
 Options parse(int argc, char** argv) {
   Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) throw InputError(a, "missing value");
-      return argv[++i];
-    };
-    if (a == "--modes") o.modes = split(next());
-    else if (a == "--backends") o.backends = split(next());
-    else if (a == "--end-steps") o.end_steps = std::max(1, std::stoi(next()));
-    else if (a == "--duration") o.duration = std::stod(next());
-    else if (a == "--idle-ms") o.idle_ms = std::max(0.0, std::stod(next()));
-    else if (a == "--out") o.out = next();
-    else if (a == "--lag") o.lag = std::stoi(next());
-    else if (a == "--cg-tolerance") o.cg_tolerance = std::stod(next());
-    else if (a == "--solve") o.solve = next();
-    else if (a == "--assembly-threads") o.assembly_threads = std::stoi(next());
-    else if (a == "--help" || a == "-h") {
-      std::puts("bench_step SCENARIO.jsonc... [--modes sync,async] [--backends cpu,vulkan] [--end-steps 25] "
-                "[--duration S] [--idle-ms 0] [--lag K] [--solve direct|cg] [--cg-tolerance T] [--assembly-threads N] [--out FILE.json]");
-      std::exit(0);
-    } else if (!a.empty() && a[0] == '-') {
-      throw InputError(a, "unknown option (see --help)");
-    } else {
-      o.scenarios.push_back(a);
-    }
-  }
-  if (o.scenarios.empty()) throw InputError("bench_step", "no scenario given (see --help)");
-  for (const std::string& m : o.modes) host::factor_update_mode_from_string(m, "--modes");
+  CLI::App app("bench_step: the step under factor update modes x backends (docs/BENCHMARKS.md)", "bench_step");
+  app.add_option("scenarios", o.scenarios, "scenario files (.jsonc)")->required()->check(CLI::ExistingFile);
+  app.add_option("--modes", o.modes, "factor update modes, comma-separated")
+      ->delimiter(',')
+      ->check(CLI::IsMember({"sync", "async"}))
+      ->capture_default_str();
+  app.add_option("--backends", o.backends, "backends, comma-separated (cpu, vulkan, auto, checked)")
+      ->delimiter(',')
+      ->capture_default_str();
+  app.add_option("--end-steps", o.end_steps, "steps at the end of the run to report")->check(CLI::Range(1, 1000000))->capture_default_str();
+  app.add_option("--duration", o.duration, "simulated seconds (default: the scenario's)")->check(CLI::PositiveNumber);
+  app.add_option("--idle-ms", o.idle_ms, "sleep between steps, ms (a 50 Hz loop's idle time)")->check(CLI::Range(0.0, 1e4))->capture_default_str();
+  app.add_option("--lag", o.lag, "a factor exactly K steps old (default: the scenario's)")->check(CLI::Range(-1, 1000));
+  app.add_option("--solve", o.solve, "stale free-motion solve (default: the scenario's)")->check(CLI::IsMember({"direct", "cg"}));
+  app.add_option("--cg-tolerance", o.cg_tolerance, "CG tolerance (default: the scenario's)")->check(CLI::PositiveNumber);
+  app.add_option("--assembly-threads", o.assembly_threads, "assembly threads (default: the scenario's)")->check(CLI::Range(0, 1024));
+  app.add_option("--out", o.out, "JSON output file");
+  bench::parse_command_line(app, argc, argv);
   return o;
 }
 

@@ -1,8 +1,11 @@
 #pragma once
 // Small helpers shared by the benchmark programs (bench/bench_*.cpp).
+#include <CLI/CLI.hpp>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <vector>
 
 namespace isoneedle::bench {
@@ -31,6 +34,19 @@ inline double percentile(std::vector<double> v, double q) {
   const auto lo = static_cast<std::size_t>(std::floor(at));
   const auto hi = std::min(lo + 1, v.size() - 1);
   return v[lo] + (at - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
+/// Parses the command line into `app`'s options (CLI11, as the isoneedle CLI): --help prints the
+/// usage and exits 0; a bad or unknown option prints CLI11's message and exits 2 (bad input).
+inline void parse_command_line(CLI::App& app, int argc, char** argv) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    std::exit(app.exit(e));
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    std::exit(2);
+  }
 }
 
 inline double ms_since(Clock::time_point t0) {

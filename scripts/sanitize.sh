@@ -45,7 +45,7 @@ cmake --build "$dir" -j"$(nproc)" "${targets[@]}"
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:abort_on_error=1:strict_string_checks=1}
 export LSAN_OPTIONS=${LSAN_OPTIONS:-suppressions=$PWD/scripts/sanitizer_suppressions/lsan.txt:print_suppressions=0}
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
-export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:second_deadlock_stack=1}
+export TSAN_OPTIONS=${TSAN_OPTIONS:-halt_on_error=1:second_deadlock_stack=1:suppressions=$PWD/scripts/sanitizer_suppressions/tsan.txt:print_suppressions=1}
 if ((${#targets[@]} == 0)); then
   ctest --test-dir "$dir" --output-on-failure -j"$(nproc)" --timeout 1800 "${tests[@]}" "$@"
   exit

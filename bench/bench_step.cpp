@@ -153,6 +153,9 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
 }
 
 int run(const Options& o) {
+  // Every backend is checked before the first run: one that is missing (a machine without its
+  // Vulkan device) fails now, not after the runs of the others, whose results would be lost.
+  for (const std::string& backend : o.backends) host::BackendSet check(backend);
   nlohmann::json out;
   out["end_steps"] = o.end_steps;
   out["idle_ms"] = o.idle_ms;

@@ -112,9 +112,12 @@ void evaluate_objectives(const ObjectiveInputs& in, const ObjectiveSet& set, Vec
 /// rcm_a, rcm_b are the needle nodes (segment, segment + 1) of the current RCM projection
 /// (rcm_projection); rcm_point is p_entry (entry_point, or entry_tissue_point when the RCM follows
 /// the tissue); target_tangent is o as given (not normalised): where the planned path follows a
-/// moving target, o turns with it within the step, and θ₁ depends on it. The blocks are treated as independent variables: where two blocks are the same
-/// node (e.g. base = needle_nodes[0] = rcm_a) the caller adds their columns (chain rule).
-enum class ObjectiveBlock : Index { tip = 0, tip_previous, base, base_next, rcm_a, rcm_b, target, rcm_point, target_tangent };
+/// moving target, o turns with it within the step, and θ₁ depends on it. The blocks are treated
+/// as independent variables: where two blocks are the same node (e.g. base = needle_nodes[0] =
+/// rcm_a) the caller adds their columns (chain rule).
+enum class ObjectiveBlock : Index {
+  tip = 0, tip_previous, base, base_next, rcm_a, rcm_b, target, rcm_point, target_tangent
+};
 inline constexpr Index objective_block_count = 9;
 inline constexpr Index objective_position_size = 3 * objective_block_count;  // 27
 /// First column of `block` in y.
@@ -150,8 +153,9 @@ enum class RcmLinearization {
 MatrixX linearized_objective_jacobian(const ObjectiveInputs& in, const ObjectiveSet& set,
                                       RcmLinearization rcm = RcmLinearization::projected);
 
-/// The input vector y (27: positions in m, then the tangent) of `in` in the layout of ObjectiveBlock, with the RCM segment
-/// `segment` (nodes segment, segment + 1 of in.needle_nodes; ContractViolation if out of range).
+/// The input vector y (27: positions in m, then the tangent) of `in` in the layout of
+/// ObjectiveBlock, with the RCM segment `segment` (nodes segment, segment + 1 of in.needle_nodes;
+/// ContractViolation if out of range).
 /// Without the RCM (set.rcm false, or fewer than 2 nodes) the rcm_a/rcm_b blocks are 0.
 VectorX objective_positions(const ObjectiveInputs& in, const ObjectiveSet& set, Index segment);
 

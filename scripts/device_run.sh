@@ -45,15 +45,18 @@ X=()
 "$B/bin/isoneedle" --help >/dev/null 2>&1 || X=("$B/libc/ld-linux-x86-64.so.2" --library-path "$B/lib:$B/libc")
 I=$B/bin/isoneedle
 "${X[@]}" "$I" info >"$T/info.txt" 2>&1
+no_vulkan() { grep -q "Vulkan: no device" "$T/info.txt"; }
 # NVIDIA's ICD: where the machine has it; its driver libraries may sit outside the carried path.
-for N in /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json /usr/share/vulkan/icd.d/nvidia_icd.json /etc/vulkan/icd.d/nvidia_icd.json; do
-  grep -q "Vulkan: no device" "$T/info.txt" || break
-  [[ -f $N ]] || continue
-  export VK_DRIVER_FILES=$N
+if no_vulkan; then
   for d in /usr/local/nvidia/lib64 /usr/local/nvidia/lib; do [[ -d $d ]] && LD_LIBRARY_PATH=$LD_LIBRARY_PATH:$d; done
-  "${X[@]}" "$I" info >"$T/info.txt" 2>&1
-  grep -q "Vulkan: no device" "$T/info.txt" && VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"
-done
+  for N in /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json /usr/share/vulkan/icd.d/nvidia_icd.json /etc/vulkan/icd.d/nvidia_icd.json; do
+    [[ -f $N ]] || continue
+    export VK_DRIVER_FILES=$N
+    "${X[@]}" "$I" info >"$T/info.txt" 2>&1
+    no_vulkan || break
+    VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"  # the loader's reason, for device.txt
+  done
+fi
 
 for stage in "${stages[@]}"; do
   case $stage in
@@ -83,9 +86,9 @@ for stage in "${stages[@]}"; do
       # bench_step (docs/BENCHMARKS.md "The real-time step"): STEP_SIZES, STEP_BACKENDS, STEP_MODES,
       # STEP_IDLE_MS, STEP_ASSEMBLY (assembly threads).
       backends=${STEP_BACKENDS:-cpu,vulkan,auto}
-      if grep -q "Vulkan: no device" "$T/info.txt" && [[ -z ${STEP_BACKENDS:-} ]]; then
+      if no_vulkan && [[ -z ${STEP_BACKENDS:-} ]]; then
         backends=cpu
-        echo "step: no Vulkan device on this machine (device.txt), the CPU backend only" | tee -a "$OUT/step_table.txt"
+        echo "step: no Vulkan device on this machine (the probe stage's device.txt says why), the CPU backend only" | tee -a "$OUT/step_table.txt"
       fi
       for n in ${STEP_SIZES:-500 1000 2000}; do
         OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" scenarios/liver_timing_$n.jsonc --modes "${STEP_MODES:-sync,async}" \

@@ -23,7 +23,13 @@ std::string StepEvent::text() const {
 }
 
 NeedleTissueInteraction::NeedleTissueInteraction(const InteractionLaw& law, std::optional<double> skin_puncture_force)
-    : m_law(law), m_skin_puncture_force(skin_puncture_force) {}
+    : m_law(law), m_skin_puncture_force(skin_puncture_force) {
+  const double offset = law.coupling_offset_or_default();
+  if (!(offset >= 0 && offset <= law.constraint_spacing))
+    throw InputError("interaction.coupling_offset", "expected a value in [0, constraint_spacing = " +
+                                                        std::to_string(law.constraint_spacing) + "] m, got " +
+                                                        std::to_string(offset));
+}
 
 void NeedleTissueInteraction::add_tissue(std::string name, int object, const Positions& positions, const Tetrahedra& tetrahedra) {
   auto t = std::make_unique<Tissue>();
@@ -163,13 +169,27 @@ void NeedleTissueInteraction::update(const std::vector<SimulatedObject*>& object
       t.tip_anchor.reset();
       continue;
     }
-    PointInTetrahedron anchor{at_tip->tetrahedron, at_tip->barycentric, {}};
-    for (int c = 0; c < 4; ++c) anchor.nodes[static_cast<std::size_t>(c)] = t.tetrahedra(at_tip->tetrahedron, c);
+    auto material_point = [&](const auto& located) {
+      PointInTetrahedron p{located.tetrahedron, located.barycentric, {}};
+      for (int c = 0; c < 4; ++c) p.nodes[static_cast<std::size_t>(c)] = t.tetrahedra(located.tetrahedron, c);
+      return p;
+    };
+    const PointInTetrahedron anchor = material_point(*at_tip);
     const double travel = t.tip_anchor ? (tip - tetrahedron_point_position(positions, *t.tip_anchor)).dot(m_tip_axis) : 0.0;
     t.travel_since_coupling += std::max(0.0, travel);
     if (t.couplings.empty() || t.travel_since_coupling >= m_law.constraint_spacing) {
-      t.couplings.push_back(anchor);
-      t.travel_since_coupling = 0.0;
+      // The first point at the tip (entry); the next ones on the shaft, coupling_offset behind the
+      // tip: a point at the tip would duplicate the tip rows (docs/constraints.md "Coupling offset").
+      const double offset = m_law.coupling_offset_or_default();
+      PointInTetrahedron placed = anchor;
+      if (!t.couplings.empty() && offset > 0) {
+        const Vec3 behind = point_at_arc_length(needle, polyline_length(needle) - offset).point;
+        if (const auto at = t.locator->locate(behind, 1e-9)) placed = material_point(*at);  // else outside: at the tip
+      }
+      // Behind the tip by `offset`: the next point is due once the tip is `spacing` + `offset` past
+      // this one's location, so that consecutive points stay `spacing` apart along the path.
+      t.travel_since_coupling = t.couplings.empty() ? -offset : 0.0;
+      t.couplings.push_back(placed);
       event(StepEvent::Kind::coupling_point, t.name, static_cast<int>(t.couplings.size()));
     }
     t.tip_anchor = anchor;

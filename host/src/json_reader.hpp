@@ -45,6 +45,7 @@ struct Range {
   static Range greater(double v) { return {v, std::numeric_limits<double>::infinity(), true, true}; }
   static Range at_least(double v) { return {v, std::numeric_limits<double>::infinity(), false, true}; }
   static Range open(double a, double b) { return {a, b, true, true}; }
+  static Range closed(double a, double b) { return {a, b, false, false}; }
 
   bool contains(double v) const {
     const bool lo_ok = lo_open ? v > lo : v >= lo;

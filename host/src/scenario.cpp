@@ -214,9 +214,14 @@ RobotSpec read_robot(const Reader& r, const Json& j, const std::string& path) {
 }
 
 InteractionSpec read_interaction(const Reader& r, const Json& j, const std::string& path) {
-  const Section s(r, j, path, {"constraint_spacing", "puncture_force", "friction", "contact_distance"});
+  const Section s(r, j, path, {"constraint_spacing", "coupling_offset", "puncture_force", "friction", "contact_distance"});
   InteractionSpec interaction;
   s.number("constraint_spacing", interaction.constraint_spacing, Range::greater(0.0), "m");
+  if (s.has("coupling_offset")) {
+    double offset = 0;
+    s.number("coupling_offset", offset, Range::closed(0.0, interaction.constraint_spacing), "m");
+    interaction.coupling_offset = offset;
+  }
   s.number("puncture_force", interaction.puncture_force, Range::at_least(0.0), "N");
   s.number("friction", interaction.friction, Range::at_least(0.0));
   s.number("contact_distance", interaction.contact_distance, Range::greater(0.0), "m");

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <nlohmann/json.hpp>
 
 #include "isoneedle/core/box_mesh.hpp"
@@ -97,6 +98,63 @@ TEST(InsertionSimulation, NeedleSlidesAxiallyThroughCouplingPointsButNotLaterall
   const Positions& needle = sim.needle().state().positions;
   const double arc_now = arc_length_of(needle, closest_point_on_polyline(needle, points.row(0).transpose()));
   EXPECT_LT(arc_now, first_arc[0] - 0.01) << "the needle should have slid ~15 mm through the first coupling point";
+}
+
+/// Runs the block scenario with `offset` (empty: the default) and returns, for every coupling point
+/// after the first, its arc length behind the tip when it was laid and its distance along the
+/// needle from the point before, and the smallest ratio of the least to the largest eigenvalue of W
+/// over the steps after the second point was laid (the first, at entry, is laid at the tip).
+struct CouplingRun {
+  std::vector<double> behind_tip, apart;
+  double worst_conditioning = 1;
+};
+CouplingRun run_coupling(double spacing, std::optional<double> offset, const std::string& name) {
+  Scenario s = block_scenario(scratch_dir(name));
+  s.interaction.constraint_spacing = spacing;
+  s.interaction.coupling_offset = offset;
+  InsertionSimulation sim(s);
+  StepSystem system;
+  CouplingRun out;
+  Index laid = 0;
+  for (int k = 0; k < steps_of(s); ++k) {
+    const StepReport& r = sim.step(&system);
+    if (laid >= 2) {
+      const Eigen::SelfAdjointEigenSolver<MatrixX> eig(system.W);
+      out.worst_conditioning = std::min(out.worst_conditioning, eig.eigenvalues()[0] / eig.eigenvalues().maxCoeff());
+    }
+    const Positions points = sim.coupling_points();
+    const Positions& needle = sim.needle().state().positions;
+    for (; laid < points.rows(); ++laid) {
+      const PolylinePoint q = closest_point_on_polyline(needle, points.row(laid).transpose());
+      EXPECT_LT(q.distance, 1e-9) << "coupling point " << laid << " is laid on the needle";
+      if (laid == 0) continue;
+      out.behind_tip.push_back(polyline_length(needle) - arc_length_of(needle, q));
+      out.apart.push_back(arc_length_of(needle, q) -
+                          arc_length_of(needle, closest_point_on_polyline(needle, points.row(laid - 1).transpose())));
+    }
+  }
+  return out;
+}
+
+// A coupling point at the tip duplicates the tip rows: two lateral pairs a fraction of a millimetre
+// apart on a steel needle lock its tip direction, W's least eigenvalue collapses and λ grows to
+// newtons of opposite sign (measured on gel_curve: 4.7e-7 against 4.5e-4 on the other steps). Laid
+// on the shaft, coupling_offset behind the tip, the point is where the needle is, W stays well
+// conditioned (docs/constraints.md "Coupling offset").
+TEST(InsertionSimulation, CouplingPointsAfterTheFirstAreLaidOnTheShaftBehindTheTip) {
+  // 8 mm apart in the block's 5 mm cells: points a cell apart, as on gel_curve (10 mm, ~5 mm cells).
+  const double spacing = 0.008;
+  const CouplingRun by_default = run_coupling(spacing, {}, "coupling_default");
+  const CouplingRun at_tip = run_coupling(spacing, 0.0, "coupling_at_tip");
+  ASSERT_GE(by_default.behind_tip.size(), 1u);
+  for (double b : by_default.behind_tip) EXPECT_NEAR(b, spacing / 2, 1e-9) << "m behind the tip";
+  ASSERT_GE(at_tip.behind_tip.size(), 1u);
+  for (double b : at_tip.behind_tip) EXPECT_LT(b, 1e-9) << "m behind the tip";
+  // Both keep the points about `spacing` apart (the tip's travel in a step is 0.2 mm here).
+  for (const CouplingRun* run : {&by_default, &at_tip})
+    for (double a : run->apart) EXPECT_NEAR(a, spacing, 0.5e-3) << "m between consecutive points";
+  EXPECT_GT(by_default.worst_conditioning, 30 * at_tip.worst_conditioning)
+      << "default " << by_default.worst_conditioning << ", at the tip " << at_tip.worst_conditioning;
 }
 
 TEST(InsertionSimulation, AxialFrictionAtCouplingPointsStopsTheSliding) {

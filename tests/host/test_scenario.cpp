@@ -222,6 +222,8 @@ TEST(Scenario, MinimalScenarioGetsAllDefaults) {
   EXPECT_DOUBLE_EQ(s.robot.insertion_speed, d.robot.insertion_speed);
   EXPECT_DOUBLE_EQ(s.robot.insertion_depth, d.robot.insertion_depth);
   EXPECT_DOUBLE_EQ(s.interaction.constraint_spacing, d.interaction.constraint_spacing);
+  EXPECT_FALSE(s.interaction.coupling_offset.has_value());
+  EXPECT_DOUBLE_EQ(s.interaction.coupling_offset_or_default(), d.interaction.constraint_spacing / 2);
   EXPECT_DOUBLE_EQ(s.interaction.puncture_force, d.interaction.puncture_force);
   EXPECT_DOUBLE_EQ(s.interaction.contact_distance, d.interaction.contact_distance);
   EXPECT_EQ(s.solver.max_iterations, d.solver.max_iterations);
@@ -429,6 +431,18 @@ TEST(ScenarioMalformed, RobotLimitsAreConsistent) {
                         "expected an insertion speed <= max_linear_speed (0.05 m/s), got 0.1");
   expect_document_error([](Json& d) { d["robot"]["insertion_depth"] = 0.2; }, "/robot/insertion_depth",
                         "expected an insertion depth <= the needle length (0.1 m), got 0.2");
+}
+
+TEST(ScenarioMalformed, CouplingOffsetWithinTheSpacing) {
+  Json document = valid_document();
+  document["interaction"] = {{"constraint_spacing", 0.008}, {"coupling_offset", 0.003}};
+  EXPECT_DOUBLE_EQ(parse(document).interaction.coupling_offset.value_or(-1), 0.003);
+  document["interaction"]["coupling_offset"] = 0;  // at the tip, allowed
+  EXPECT_DOUBLE_EQ(parse(document).interaction.coupling_offset.value_or(-1), 0.0);
+  expect_document_error([](Json& d) { d["interaction"] = {{"constraint_spacing", 0.008}, {"coupling_offset", 0.009}}; },
+                        "/interaction/coupling_offset", "expected a number in [0, 0.008] m, got 0.009");
+  expect_document_error([](Json& d) { d["interaction"] = {{"coupling_offset", -0.001}}; }, "/interaction/coupling_offset",
+                        "expected a number in [0, 0.01] m, got -0.001");
 }
 
 TEST(ScenarioMalformed, SkinMaterialAndSolver) {

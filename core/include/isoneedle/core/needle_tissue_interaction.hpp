@@ -20,6 +20,11 @@ namespace isoneedle {
 /// Needle–tissue interaction laws (docs/design.md §4.4, docs/constraints.md).
 struct InteractionLaw {
   double constraint_spacing = 0.01;  ///< m of tip travel between shaft coupling points (paper: 10 mm)
+  /// m behind the tip, along the needle, where a coupling point after the first is laid (in
+  /// [0, constraint_spacing]; 0: at the tip; empty: constraint_spacing / 2). A point at the tip
+  /// would duplicate the tip rows (docs/constraints.md "Coupling offset").
+  std::optional<double> coupling_offset;
+  double coupling_offset_or_default() const { return coupling_offset.value_or(constraint_spacing / 2); }
   double puncture_force = 1.0;       ///< N: the tip contact force at which the surface is punctured
   double friction = 0.0;             ///< N: axial friction bound per coupling point (Tresca; 0: none)
   double contact_distance = 0.002;   ///< m: tip–surface proximity that activates the contact row
@@ -55,7 +60,8 @@ struct InteractionUpdate {
 /// scene's state that is not in the objects (copy_state_from).
 class NeedleTissueInteraction {
 public:
-  /// `skin_puncture_force`: N for the skin's contact (empty: law.puncture_force).
+  /// `skin_puncture_force`: N for the skin's contact (empty: law.puncture_force). InputError for a
+  /// coupling_offset outside [0, constraint_spacing].
   explicit NeedleTissueInteraction(const InteractionLaw& law, std::optional<double> skin_puncture_force = {});
 
   /// A tissue (object index `object`, tetrahedra `tetrahedra` over its rest `positions`, m):
@@ -70,7 +76,8 @@ public:
   void build_rows(const std::vector<SimulatedObject*>& objects, ConstraintRows& rows, InteractionRowCounts& counts);
   /// After the solve (`lambda`, `m`) and the correction: puncture of the surfaces whose contact
   /// force reached the law's threshold, the tip's anchor in each punctured tissue, a new coupling
-  /// point every constraint_spacing of tip travel.
+  /// point every constraint_spacing of tip travel (the first at the tip, the next ones on the shaft,
+  /// coupling_offset behind the tip).
   void update(const std::vector<SimulatedObject*>& objects, const VectorX& lambda, InteractionUpdate& out);
 
   /// Where the tip is: 0 outside the body (skin, or without a skin every tissue, unpunctured), 1

@@ -1,5 +1,9 @@
 // A 50 Hz robot control loop embedding isoneedle's inverse controller (docs/api.md, "Control loop").
-// Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|linearized|reprojection]
+// Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|linearized|reprojection] [factor update: async|sync]
+//
+// The factor update defaults to `async` (docs/factorization.md): the tissue's refactorization runs
+// beside the loop, off its critical path; its accuracy against `sync` is in docs/BENCHMARKS.md
+// ("Accuracy guard").
 //
 // Each 20 ms period: the simulated robot reports its measured end-effector (EE) pose, the solver
 // computes the pose to command (isolated objective constraints, paper Algorithm 1), and the command
@@ -14,6 +18,7 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/control_loop.hpp"
+#include "isoneedle/host/scenario.hpp"
 
 namespace {
 
@@ -58,7 +63,8 @@ private:
 int main(int argc, char** argv) {
   using namespace isoneedle;
   try {
-    const host::Scenario scenario = host::load_scenario(argc > 1 ? argv[1] : EMBED_DEFAULT_SCENARIO);
+    host::Scenario scenario = host::load_scenario(argc > 1 ? argv[1] : EMBED_DEFAULT_SCENARIO);
+    scenario.factor_update.mode = host::factor_update_mode_from_string(argc > 4 ? argv[4] : "async", "factor update");
     const double period = scenario.integration.time_step;  // s (0.02: 50 Hz)
     const int periods = argc > 2 ? std::stoi(argv[2]) : static_cast<int>(scenario.duration / period);
 
@@ -68,6 +74,7 @@ int main(int argc, char** argv) {
     options.deadline_ms = 1e3 * period;  // the control period
     options.workspace.max_distance = 0.15;  // m around the initial EE position
     host::ControlLoop loop(scenario, options);
+    std::printf("factor update: %s\n", scenario.factor_update.mode == host::FactorUpdateMode::async ? "async" : "sync");
 
     // The arm: one period of latency, 80 % of the speed the solver plans with.
     SimulatedRobot robot(loop.last_output().command, 1, 0.8 * scenario.robot.max_linear_speed,

@@ -63,6 +63,10 @@ if(NOT step_output MATCHES "tip advanced ([0-9.]+) mm in ${PERIODS} periods")
   message(FATAL_ERROR "unexpected output of embed:\n${step_output}")
 endif()
 set(advanced ${CMAKE_MATCH_1})
+# The example's default is the asynchronous factor update (docs/BENCHMARKS.md "Accuracy guard").
+if(NOT step_output MATCHES "factor update: async")
+  message(FATAL_ERROR "embed did not run with the asynchronous factor update by default:\n${step_output}")
+endif()
 # The timing statistics of the facade are printed, with every update counted.
 if(NOT step_output MATCHES "update time p50 [0-9.]+ ms, p99 [0-9.]+ ms, max [0-9.]+ ms; [0-9]+ of ${PERIODS} over")
   message(FATAL_ERROR "embed printed no timing statistics over ${PERIODS} updates:\n${step_output}")

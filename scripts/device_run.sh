@@ -57,6 +57,18 @@ if no_vulkan; then
     VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"  # the loader's reason, for device.txt
   done
 fi
+# The same driver through its EGL library: the GLX entry fails on some headless hosts.
+if no_vulkan; then
+  for d in ${LD_LIBRARY_PATH//:/ } /usr/lib/x86_64-linux-gnu; do
+    [[ -e $d/libEGL_nvidia.so.0 ]] || continue
+    printf '{"file_format_version": "1.0.1", "ICD": {"library_path": "%s", "api_version": "1.3.239"}}\n' \
+      "$d/libEGL_nvidia.so.0" >"$T/nvidia_egl_icd.json"
+    export VK_DRIVER_FILES=$T/nvidia_egl_icd.json
+    "${X[@]}" "$I" info >"$T/info.txt" 2>&1
+    no_vulkan || break
+    VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"
+  done
+fi
 
 for stage in "${stages[@]}"; do
   case $stage in

@@ -46,15 +46,18 @@ X=()
 I=$B/bin/isoneedle
 "${X[@]}" "$I" info >"$T/info.txt" 2>&1
 no_vulkan() { grep -q "Vulkan: no device" "$T/info.txt"; }
+# try_icd FILE: the probe with that ICD file; without a device, the loader's reason joins device.txt.
+try_icd() {
+  export VK_DRIVER_FILES=$1
+  "${X[@]}" "$I" info >"$T/info.txt" 2>&1
+  no_vulkan && VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"
+  ! no_vulkan
+}
 # NVIDIA's ICD: where the machine has it; its driver libraries may sit outside the carried path.
 if no_vulkan; then
   for d in /usr/local/nvidia/lib64 /usr/local/nvidia/lib; do [[ -d $d ]] && LD_LIBRARY_PATH=$LD_LIBRARY_PATH:$d; done
   for N in /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json /usr/share/vulkan/icd.d/nvidia_icd.json /etc/vulkan/icd.d/nvidia_icd.json; do
-    [[ -f $N ]] || continue
-    export VK_DRIVER_FILES=$N
-    "${X[@]}" "$I" info >"$T/info.txt" 2>&1
-    no_vulkan || break
-    VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"  # the loader's reason, for device.txt
+    [[ -f $N ]] && try_icd "$N" && break
   done
 fi
 # The same driver through its EGL library: the GLX entry fails on some headless hosts.
@@ -63,10 +66,7 @@ if no_vulkan; then
     [[ -e $d/libEGL_nvidia.so.0 ]] || continue
     printf '{"file_format_version": "1.0.1", "ICD": {"library_path": "%s", "api_version": "1.3.239"}}\n' \
       "$d/libEGL_nvidia.so.0" >"$T/nvidia_egl_icd.json"
-    export VK_DRIVER_FILES=$T/nvidia_egl_icd.json
-    "${X[@]}" "$I" info >"$T/info.txt" 2>&1
-    no_vulkan || break
-    VK_LOADER_DEBUG=error "${X[@]}" "$I" info 2>&1 | head -n 20 >>"$T/info.txt"
+    try_icd "$T/nvidia_egl_icd.json" && break
   done
 fi
 

@@ -78,6 +78,7 @@ struct Options {
   int warmup = 3;
   double warmup_ms = 500;
   double bandwidth_gbs = 0.0;  // 0: measure
+  int task_columns = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_columns);
   std::string out;
   std::string export_dir;  // empty: no export
 };
@@ -94,6 +95,8 @@ Options parse(int argc, char** argv) {
   app.add_option("--warmup", o.warmup, "untimed calls before them")->check(CLI::Range(0, 100000))->capture_default_str();
   app.add_option("--warmup-ms", o.warmup_ms, "GPU warm-up, ms")->check(CLI::Range(0.0, 1e6))->capture_default_str();
   app.add_option("--bandwidth-gbs", o.bandwidth_gbs, "copy bandwidth for the floor, GB/s (0: measure)")->check(CLI::Range(0.0, 1e5));
+  app.add_option("--task-columns", o.task_columns, "columns per solve task (VulkanBackendOptions::solve_task_columns)")
+      ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--out", o.out, "JSON output file");
   app.add_option("--export", o.export_dir,
                  "also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt only), perm.txt, "
@@ -186,7 +189,9 @@ int run(const Options& o) {
                            (f.is_ldlt() ? n * sizeof(double) : 0.0);
     const double floor_ms = bytes_L / (bandwidth * 1e9) * 1e3;
 
-    gpu::VulkanComplianceBackend gpu_backend(context);
+    gpu::VulkanBackendOptions backend_options;
+    backend_options.solve_task_columns = static_cast<std::uint32_t>(o.task_columns);
+    gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
     std::filesystem::path factor_files;  // the export folder of this mesh that holds L, D, perm, A
@@ -246,6 +251,10 @@ int run(const Options& o) {
       j["nnz_L"] = f.nnz();
       j["bytes_L"] = bytes_L;
       j["panels"] = gpu_backend.panel_count();
+      j["active_panels"] = gpu_backend.active_panel_count();
+      j["solve_levels"] = gpu_backend.solve_level_count();
+      j["solve_tasks"] = gpu_backend.solve_task_count();
+      j["solve_task_columns"] = gpu_backend.solve_task_columns();
       j["staging"] = gpu_backend.uses_staging();
       j["assemble_factor_ms"] = assemble_factor_ms;
       j["max_rel_diff_W"] = diff_W;
@@ -264,6 +273,7 @@ int run(const Options& o) {
       put("cpu_ms", c);
       j["floor_ms"] = floor_ms;
       j["gpu_over_floor"] = g.median / floor_ms;
+      j["solve_over_floor"] = s.median / floor_ms;
       j["speedup_gpu_ts"] = c.median / g.median;
       j["speedup_wall_resident"] = c.median / wr.median;
       j["device_bytes"] = gpu_backend.device_bytes();
@@ -308,10 +318,10 @@ int run(const Options& o) {
         file.close();
         if (!file) throw InputError((dir / "case.json").string(), "writing failed");
       }
-      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f}",
-                                  mesh.vertices.rows(), n, m, nnz, std::max(diff_W, diff_W_O), gpu_first_ms, g.median, wr.median,
-                                  wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
-                                  g.median / floor_ms));
+      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>6} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f}",
+                                  mesh.vertices.rows(), n, m, nnz, gpu_backend.solve_level_count(), std::max(diff_W, diff_W_O),
+                                  gpu_first_ms, g.median, s.median, wr.median, wf.median, c.median, floor_ms,
+                                  c.median / g.median, c.median / wr.median, s.median / floor_ms));
       std::fflush(stdout);
     }
   }
@@ -324,8 +334,9 @@ int run(const Options& o) {
   std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up calls and %.0f ms\n",
               device.c_str(), context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats,
               o.warmup, o.warmup_ms);
-  std::printf("%6s %6s %4s %9s %8s %9s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "reldiff",
-              "gpu_1st", "gpu_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal", "gpu/flr");
+  std::printf("%6s %6s %4s %9s %6s %8s %9s %9s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "levels",
+              "reldiff", "gpu_1st", "gpu_ms", "solve_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal",
+              "slv/flr");
   for (const auto& line : table) std::printf("%s\n", line.c_str());
   std::printf("all verified (rel diff <= 1e-10): %s\n", all_ok ? "yes" : "NO");
   return all_ok ? 0 : 1;

@@ -7,6 +7,10 @@
 # Environment:
 #   ISONEEDLE_DEVICE_BUILD_DIR  object build tree (default build-device/_build, deleted afterwards;
 #                               point it at an existing Release tree, e.g. build-gpubench, to reuse it)
+#   ISONEEDLE_DEVICE_BASELINE   a git revision: also carry bench_compliance built at that revision (a
+#                               git worktree) as bench_compliance_baseline; device_run.sh's bench stage
+#                               then runs it right after ours with the same arguments (same run, same card)
+#   ISONEEDLE_DEVICE_BASELINE_BUILD_DIR  its build tree (default build-device/_baseline, deleted afterwards)
 # The command it prints is `bash scripts/device_run.sh [stages]` (that script runs there; BENCH_SIZES,
 # BENCH_ROWS, BENCH_REPEATS set bench_compliance's arguments).
 #
@@ -44,6 +48,19 @@ for b in "${bins[@]}"; do
   [[ -x "$b" ]] || { echo "device_bench.sh: missing binary $b" >&2; exit 1; }
   cp "$b" "$STAGE/bin/"
 done
+if [[ -n ${ISONEEDLE_DEVICE_BASELINE:-} ]]; then
+  rev=$(git rev-parse --verify "${ISONEEDLE_DEVICE_BASELINE}^{commit}")
+  BASE_BUILD=${ISONEEDLE_DEVICE_BASELINE_BUILD_DIR:-$DEV/_baseline}
+  WT=$(mktemp -d)
+  git worktree add --detach "$WT/src" "$rev" >/dev/null
+  cmake -S "$WT/src" -B "$BASE_BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release -DISONEEDLE_BUILD_TESTS=OFF \
+    -DISONEEDLE_BUILD_BENCH=ON -DISONEEDLE_BUILD_GPU=ON -DISONEEDLE_BUILD_PYTHON=OFF >/dev/null
+  cmake --build "$BASE_BUILD" --target bench_compliance -j"${JOBS:-2}"
+  cp "$BASE_BUILD/bench/bench_compliance" "$STAGE/bin/bench_compliance_baseline"
+  git worktree remove --force "$WT/src"
+  rm -rf "$WT"
+  printf '%s\n' "$rev" >"$STAGE/baseline.txt"
+fi
 strip "$STAGE"/bin/*
 LAYER_SO=$(ldconfig -p | awk '/libVkLayer_khronos_validation.so/{print $NF; exit}')
 LAYER_JSON=/usr/share/vulkan/explicit_layer.d/VkLayer_khronos_validation.json
@@ -58,8 +75,8 @@ for l in /lib64/ld-linux-x86-64.so.2 $(ldd "$STAGE/bin/bench_compliance" | awk '
 done
 rm -rf "$DEV"
 mkdir -p "$DEV"
-tar -C "$STAGE" -czf "$DEV/payload.tar.gz" bin lib layer libc
-[[ "$BUILD" == "$DEV"/* ]] && rm -rf "$BUILD"  # (build tree inside build-device/: already gone)
+tar -C "$STAGE" -czf "$DEV/payload.tar.gz" bin lib layer libc $( [[ -f $STAGE/baseline.txt ]] && echo baseline.txt)
+[[ "$BUILD" == "$DEV"/* ]] && rm -rf "$BUILD"  # (build trees inside build-device/: already gone)
 raw=$(du -sb "$STAGE" | cut -f1)
 packed=$(du -sb "$DEV" | cut -f1)
 echo "build-device/: $(numfmt --to=iec "$packed") carried ($(numfmt --to=iec "$raw") unpacked)"

@@ -89,7 +89,16 @@ for stage in "${stages[@]}"; do
         --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_compliance.json" \
         >"$OUT/bench_table.txt" 2>&1
       echo "bench rc=$?"
-      cat "$OUT/bench_table.txt" ;;
+      cat "$OUT/bench_table.txt"
+      # The baseline revision's bench (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), same arguments.
+      if [[ -x $B/bin/bench_compliance_baseline ]]; then
+        "${X[@]}" "$B/bin/bench_compliance_baseline" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+          --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_baseline.json" \
+          >"$OUT/bench_baseline_table.txt" 2>&1
+        r=$?
+        echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
+        cat "$OUT/bench_baseline_table.txt"
+      fi ;;
     factor)
       OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
         scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \

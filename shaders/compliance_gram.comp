@@ -1,15 +1,26 @@
 #version 460
 // W = Xᵀ D⁻¹ X (m by m) and W_O = X_Oᵀ D⁻¹ X (k by m): docs/design.md §5.1, paper eq. (2) and §III-C.
-// Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), second dispatch.
+// Mirrors VulkanComplianceBackend::compute() (gpu/src/vulkan_compliance_backend.cpp), the last dispatch.
 // One workgroup per output entry (r, c) of the stacked (m+k) by m matrix [W; W_O]
 // (dispatch (m+k) × m). X column a is zero outside reach(a), so the dot product runs over the
 // shorter of the two reaches, strided over the invocations, then a fixed-order tree reduction in
 // shared memory (deterministic). W is symmetric: the workgroup with r <= c writes both W(r,c)
 // and W(c,r) (bitwise symmetric result); workgroups with r > c exit at once.
 #extension GL_GOOGLE_include_directive : require
-#include "compliance_push_constants.glsl"
+#include "compliance_buffers.glsl"
 
 layout(local_size_x_id = 0, local_size_y = 1, local_size_z = 1) in;  // size: specialization constant 0
+
+layout(push_constant, std430) uniform GramPush {
+  UintArray reach_ptr;      // m+k+1: starts of each column's elimination-tree reach
+  UintArray reach;          // the DOFs of each reach (X column a is zero outside reach(a))
+  DoubleArray x;            // n*(m+k): X = L⁻¹ P [Hᵀ H_Oᵀ], column-major
+  DoubleArray diagonal;     // n: D of LDLᵀ, or ones for LLᵀ
+  OutDoubleArray result;    // (m+k)*m: [W; W_O], column-major
+  uint n;                   // DOFs
+  uint m;                   // constraint rows of H
+  uint num_columns;         // m + k
+} pc;
 
 shared double partial[gl_WorkGroupSize.x];
 

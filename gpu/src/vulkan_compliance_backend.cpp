@@ -12,38 +12,73 @@
 #include "vulkan_context_impl.hpp"
 #include "vulkan_raii.hpp"
 
-#include "isoneedle/shaders/compliance_block_inverse.spv.h"
 #include "isoneedle/shaders/compliance_forward_solve.spv.h"
 #include "isoneedle/shaders/compliance_gram.spv.h"
+#include "isoneedle/shaders/compliance_partitioned_inverse.spv.h"
+#include "isoneedle/shaders/compliance_scatter.spv.h"
 
 namespace isoneedle::gpu {
 namespace detail {
 
-/// Mirrors `CompliancePushConstants` in shaders/common/compliance_push_constants.glsl (std430:
-/// fourteen 8-byte buffer device addresses, then four uint: 128 bytes, the minimum every device
-/// supports).
-struct CompliancePushConstants {
-  VkDeviceAddress col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
-      result, inv;
-  std::uint32_t n, m, num_columns, is_ldlt;
-};
-static_assert(sizeof(CompliancePushConstants) == 128, "must match the GLSL push-constant block");
+// Push constants of each shader (std430, mirrored field by field; buffer device addresses first).
+// Every push writes the pipeline layout's whole 128-byte range (push_constants()).
 
-/// Columns per diagonal block of a panel (compliance_block_inverse.comp's workgroup size).
-constexpr std::uint32_t k_block = 32;
+/// shaders/compliance_partitioned_inverse.comp
+struct PartitionedInversePush {
+  VkDeviceAddress col_ptr, values, q, table;
+  std::uint32_t count, is_ldlt;
+};
+/// shaders/compliance_scatter.comp
+struct ScatterPush {
+  VkDeviceAddress h_ptr, h_index, h_value, active_rows, y, x;
+  std::uint32_t n, num_columns, active_row_count;
+};
+/// shaders/compliance_forward_solve.comp
+struct SolvePush {
+  VkDeviceAddress col_ptr, row_index, q, tasks, pairs, y, x;
+  std::uint32_t n, task_base;
+};
+/// shaders/compliance_gram.comp
+struct GramPush {
+  VkDeviceAddress reach_ptr, reach, x, diagonal, result;
+  std::uint32_t n, m, num_columns;
+};
+constexpr std::uint32_t k_push_bytes = 128;  // the layout's range: the minimum of maxPushConstantsSize
+static_assert(sizeof(PartitionedInversePush) <= k_push_bytes && sizeof(ScatterPush) <= k_push_bytes &&
+              sizeof(SolvePush) <= k_push_bytes && sizeof(GramPush) <= k_push_bytes);
+
+
+template <class T>
+void push_constants(VkCommandBuffer c, VkPipelineLayout layout, const T& value) {
+  std::uint8_t bytes[k_push_bytes] = {};
+  std::memcpy(bytes, &value, sizeof(T));
+  vkCmdPushConstants(c, layout, VK_SHADER_STAGE_COMPUTE_BIT, 0, k_push_bytes, bytes);
+}
 
 }  // namespace detail
 
 namespace {
 constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
-constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies, after solve, after Gram
+constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
+
+/// A panel of L (docs/gpu.md "The algorithm"): columns first..first+size-1.
+struct Panel {
+  std::uint32_t first = 0, size = 0;
+};
+/// Rows a..b-1 (in the source panel's local rows, ≥ its size) of a panel's below rows that fall
+/// into the target panel.
+struct PanelUpdate {
+  std::uint32_t target = 0;  // panel ordinal
+  std::uint32_t a = 0, b = 0;
+};
 }  // namespace
 
 struct VulkanComplianceBackend::Impl {
   VulkanContext::Impl* ctx = nullptr;
   VkDevice device = VK_NULL_HANDLE;
   detail::UniquePipelineLayout layout;
-  detail::ComputePipeline block_inverse;
+  detail::ComputePipeline partitioned_inverse;
+  detail::ComputePipeline scatter;
   detail::ComputePipeline solve;
   detail::ComputePipeline gram;
   detail::UniqueCommandPool pool;
@@ -55,34 +90,39 @@ struct VulkanComplianceBackend::Impl {
   // Device arrays (grow-only, addressed by buffer device address). With `staging` (discrete GPUs)
   // the factor arrays live in device-only memory and are filled from mapped staging twins by
   // copies recorded at the start of the next compute(); otherwise they are mapped directly.
-  // x is always device-only (the host never touches it); the rest is mapped.
-  detail::DeviceBuffer col_ptr, row_index, values, diagonal, h_ptr, h_index, h_value, reach_ptr, reach, seg_ptr, seg, x,
-      result, inv, blocks;
+  // q, y and x are always device-only (the host never touches them); the rest is mapped.
+  detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
+      reach, tasks, pairs, y, x, result;
   detail::DeviceBuffer col_ptr_stage, row_index_stage, values_stage, diagonal_stage;
   bool staging = false;
   bool pattern_dirty = false;  // col_ptr/row_index staged, not yet copied
   bool values_dirty = false;   // values/diagonal staged, not yet copied
-  bool inverses_stale = false; // new factor values: the block-inverse pass runs before the next solve
+  bool q_stale = false;        // new factor values: the partitioned-inverse pass runs before the next solve
   std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
+  std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
 
-  // Factor pattern (host copies for the equality test and the reach computation).
+  // Factor pattern (host copies for the equality test and the analyses).
   bool has_factor = false;
   std::uint64_t pattern_epoch = 0, values_epoch = 0;  // of the held factor (0: unknown)
   bool ldlt = false;
   int n = 0;
   std::vector<int> f_col_ptr, f_row_index, f_perm, inv_perm, parent;
-  std::vector<int> panel_end;  // per column j of L: one past the last column of j's panel
-  std::vector<int> panel_begin;                // per column j of L: the first column of j's panel
-  std::vector<std::uint32_t> panel_inv;        // per first column f of a panel: offset of its inverses in `inv`
-  std::uint32_t block_count = 0;               // diagonal blocks of all panels
+  std::vector<Panel> panels;
+  std::vector<std::uint32_t> panel_of;        // per column of L: its panel's ordinal
+  std::vector<std::int32_t> panel_parent;     // per panel: the panel of its last column's parent, or -1
+  std::vector<std::uint32_t> update_ptr;      // per panel: its PanelUpdates in `updates`
+  std::vector<PanelUpdate> updates;
+  std::uint32_t q_runs = 0;                   // entries of q_table
 
   // Pattern of [H; H_O] and what was derived from it.
   bool h_valid = false;
   Index hm = -1, hk = -1;
   std::vector<int> h_outer, h_inner, ho_outer, ho_inner;
-  std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, host_seg_ptr, host_seg, value_slot;
+  std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, value_slot;
+  std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
+  std::uint32_t active_panels = 0, active_row_count = 0;
   std::vector<int> mark;
 
   bool in_flight = false;
@@ -149,12 +189,12 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   s.ctx = &m_context->impl();
   s.device = s.ctx->device.get();
   const auto& limits = s.ctx->limits;
-  if (limits.maxPushConstantsSize < sizeof(detail::CompliancePushConstants))
+  if (limits.maxPushConstantsSize < detail::k_push_bytes)
     throw VulkanError("vkGetPhysicalDeviceProperties", VK_ERROR_FEATURE_NOT_PRESENT,
                       "maxPushConstantsSize " + std::to_string(limits.maxPushConstantsSize) + " < " +
-                          std::to_string(sizeof(detail::CompliancePushConstants)));
+                          std::to_string(detail::k_push_bytes));
 
-  VkPushConstantRange range{VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(detail::CompliancePushConstants)};
+  VkPushConstantRange range{VK_SHADER_STAGE_COMPUTE_BIT, 0, detail::k_push_bytes};
   VkPipelineLayoutCreateInfo layout_info{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
   layout_info.pushConstantRangeCount = 1;
   layout_info.pPushConstantRanges = &range;
@@ -164,10 +204,18 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
 
   const std::uint32_t max_wg = std::min(limits.maxComputeWorkGroupSize[0], limits.maxComputeWorkGroupInvocations);
   auto clamp_wg = [&](std::uint32_t w) { return std::clamp<std::uint32_t>(w, 1u, max_wg); };
-  s.block_inverse = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_block_inverse,
-                                            sizeof(isoneedle_spv_compliance_block_inverse), detail::k_block);
+  // The solve and the partitioned-inverse pass share the width: one invocation per panel column.
+  const std::uint32_t solve_wg = clamp_wg(options.solve_workgroup_size);
+  s.partitioned_inverse =
+      detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_partitioned_inverse,
+                              sizeof(isoneedle_spv_compliance_partitioned_inverse), solve_wg);
+  s.scatter = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_scatter,
+                                      sizeof(isoneedle_spv_compliance_scatter), solve_wg);
+  // The solve's shared memory holds y of a panel for its columns: solve_wg × (8 · task_columns + 4) bytes.
+  const std::uint32_t fit = (limits.maxComputeSharedMemorySize / solve_wg - 4u) / 8u;
+  s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
-                                    sizeof(isoneedle_spv_compliance_forward_solve), clamp_wg(options.solve_workgroup_size));
+                                    sizeof(isoneedle_spv_compliance_forward_solve), solve_wg, {s.task_columns});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.panel_cap = s.solve.workgroup_size();
@@ -211,61 +259,66 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
                          : s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm);
   if (!same) {
     // New pattern: the shared validation (core/sparse_factor.hpp) gives P⁻¹; the elimination tree
-    // is the factor's own parent array. Then the panels and the structure upload.
+    // is the factor's own parent array. Then the panels, their updates and the structure upload.
     std::vector<int> inv = validate_factor_pattern(f);
-    std::vector<int> parent = f.parent;
     // Panels (supernodes): column j+1 joins j's panel if parent(j) = j+1 and the pattern of column
     // j below its diagonal equals the pattern of column j+1 (Ng & Peyton 1993; Davis 2006 §4.8),
-    // up to panel_cap columns; the solve shader relies on exactly this nesting.
-    std::vector<int> panel_end(n, n);
-    {
-      int first = 0;
-      for (int j = 0; j < n; ++j) {
-        bool join = j + 1 < n && static_cast<std::uint32_t>(j + 1 - first) < s.panel_cap;
-        if (join) {
-          const int b = f.col_ptr[j], e = f.col_ptr[j + 1], b1 = f.col_ptr[j + 1], e1 = f.col_ptr[j + 2];
-          join = e - b == e1 - b1 + 1 && e - b >= 2 && f.row_index[b + 1] == j + 1 &&
-                 std::equal(f.row_index.begin() + b + 1, f.row_index.begin() + e, f.row_index.begin() + b1);
-        }
-        if (!join) {
-          for (int t = first; t <= j; ++t) panel_end[t] = j + 1;
-          first = j + 1;
-        }
+    // up to panel_cap columns; the shaders rely on exactly this nesting.
+    std::vector<Panel> panels;
+    std::vector<std::uint32_t> panel_of(n, 0);
+    for (int first = 0, j = 0; j < n; ++j) {
+      bool join = j + 1 < n && static_cast<std::uint32_t>(j + 1 - first) < s.panel_cap;
+      if (join) {
+        const int b = f.col_ptr[j], e = f.col_ptr[j + 1], b1 = f.col_ptr[j + 1], e1 = f.col_ptr[j + 2];
+        join = e - b == e1 - b1 + 1 && e - b >= 2 && f.row_index[b + 1] == j + 1 &&
+               std::equal(f.row_index.begin() + b + 1, f.row_index.begin() + e, f.row_index.begin() + b1);
+      }
+      if (!join) {
+        for (int t = first; t <= j; ++t) panel_of[t] = static_cast<std::uint32_t>(panels.size());
+        panels.push_back({static_cast<std::uint32_t>(first), static_cast<std::uint32_t>(j + 1 - first)});
+        first = j + 1;
       }
     }
-    // Diagonal blocks of k_block columns from each panel's first column, their inverses packed
-    // panel by panel (every block but a panel's last is full, so block t of the panel starting at
-    // f sits at panel_inv[f] + t·k_block²: compliance_forward_solve.comp relies on it).
-    std::vector<int> panel_begin(n, 0);
-    std::vector<std::uint32_t> panel_inv(n, 0), table;
-    std::size_t offset = 0;
-    for (int f0 = 0; f0 < n; f0 = panel_end[f0]) {
-      const int l = panel_end[f0];
-      for (int t = f0; t < l; ++t) panel_begin[t] = f0;
-      panel_inv[f0] = static_cast<std::uint32_t>(offset);
-      for (int b0 = f0; b0 < l; b0 += static_cast<int>(detail::k_block)) {
-        const auto bs = static_cast<std::uint32_t>(std::min(l - b0, static_cast<int>(detail::k_block)));
-        table.insert(table.end(), {static_cast<std::uint32_t>(b0), bs, static_cast<std::uint32_t>(offset)});
-        offset += std::size_t{bs} * bs;
+    // Per panel: its parent panel, the runs of its below rows that fall into one ancestor panel
+    // (the solve's update pairs), and the runs of at most panel_cap of its rows (the
+    // partitioned-inverse table: (first, size, row_begin, row_end)).
+    std::vector<std::int32_t> panel_parent(panels.size(), -1);
+    std::vector<std::uint32_t> update_ptr(panels.size() + 1, 0);
+    std::vector<PanelUpdate> updates;
+    std::vector<std::uint32_t> table;
+    for (std::size_t k = 0; k < panels.size(); ++k) {
+      const auto [first, size] = panels[k];
+      const int last = static_cast<int>(first + size) - 1;
+      if (f.parent[last] >= 0) panel_parent[k] = static_cast<std::int32_t>(panel_of[f.parent[last]]);
+      const auto rows = static_cast<std::uint32_t>(f.col_ptr[first + 1] - f.col_ptr[first]);  // size + |B|
+      for (std::uint32_t r = size; r < rows;) {
+        const std::uint32_t target = panel_of[f.row_index[f.col_ptr[first] + r]];
+        std::uint32_t e = r + 1;
+        while (e < rows && panel_of[f.row_index[f.col_ptr[first] + e]] == target) ++e;
+        updates.push_back({target, r, e});
+        r = e;
       }
+      update_ptr[k + 1] = static_cast<std::uint32_t>(updates.size());
+      for (std::uint32_t r = 0; r < rows; r += s.panel_cap)
+        table.insert(table.end(), {first, size, r, std::min(r + s.panel_cap, rows)});
     }
-    if (offset > std::numeric_limits<std::uint32_t>::max())
-      throw InputError("SparseFactor", "the factor's diagonal blocks exceed 2^32 entries");
-    s.ensure(s.blocks, sizeof(std::uint32_t) * table.size());
-    std::memcpy(s.blocks.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
-    s.ensure(s.inv, sizeof(double) * offset, detail::BufferMemory::device);
-    s.block_count = static_cast<std::uint32_t>(table.size() / 3);
-    s.panel_end = std::move(panel_end);
-    s.panel_begin = std::move(panel_begin);
-    s.panel_inv = std::move(panel_inv);
+    s.ensure(s.q_table, sizeof(std::uint32_t) * table.size());
+    std::memcpy(s.q_table.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
+    s.ensure(s.q, sizeof(double) * nnz, detail::BufferMemory::device);
+    s.q_runs = static_cast<std::uint32_t>(table.size() / 4);
+    s.panels = std::move(panels);
+    s.panel_of = std::move(panel_of);
+    s.panel_parent = std::move(panel_parent);
+    s.update_ptr = std::move(update_ptr);
+    s.updates = std::move(updates);
     s.f_col_ptr = f.col_ptr;
     s.f_row_index = f.row_index;
     s.f_perm = f.perm;
     s.inv_perm = std::move(inv);
-    s.parent = std::move(parent);
+    s.parent = f.parent;
     s.n = n;
     s.mark.assign(n, -1);
-    s.h_valid = false;  // reaches depend on the factor pattern
+    s.h_valid = false;  // reaches and levels depend on the factor pattern
     std::memcpy(s.ensure_factor(s.col_ptr, s.col_ptr_stage, sizeof(std::uint32_t) * (n + 1)), f.col_ptr.data(),
                 sizeof(std::uint32_t) * (n + 1));
     std::memcpy(s.ensure_factor(s.row_index, s.row_index_stage, sizeof(std::uint32_t) * nnz), f.row_index.data(),
@@ -276,7 +329,7 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   s.ldlt = f.is_ldlt();
   double* d = static_cast<double*>(s.ensure_factor(s.diagonal, s.diagonal_stage, sizeof(double) * n));
   s.values_dirty = s.staging;
-  s.inverses_stale = true;
+  s.q_stale = true;
   if (s.ldlt)
     std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
   else
@@ -311,7 +364,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   place(H_O, m, nnz_h);
 
   // Elimination-tree reach of each column: union of the tree paths from its nonzeros to the root
-  // (Gilbert 1994; Davis 2006 §4.1), sorted ascending = a topological order of the solve.
+  // (Gilbert 1994; Davis 2006 §4.1), sorted ascending (the Gram pass reads X along it).
   std::fill(mark.begin(), mark.end(), -1);
   host_reach_ptr.assign(cols + 1, 0);
   host_reach.clear();
@@ -325,35 +378,89 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     std::sort(host_reach.begin() + static_cast<std::ptrdiff_t>(begin), host_reach.end());
     host_reach_ptr[c + 1] = static_cast<std::uint32_t>(host_reach.size());
   }
-  // Panel segments of each reach: a reach node in panel [f, l) has l-1 as an ancestor through
-  // the chain t → t+1 inside the panel, so the reach holds j..l-1 from its first node j there.
-  host_seg_ptr.assign(cols + 1, 0);
-  host_seg.clear();
-  for (std::size_t c = 0; c < cols; ++c) {
-    for (std::uint32_t t = host_reach_ptr[c]; t < host_reach_ptr[c + 1];) {
-      const std::uint32_t j = host_reach[t];
-      const std::uint32_t l = static_cast<std::uint32_t>(panel_end[j]);
-      ISONEEDLE_ASSERT(t + (l - j) <= host_reach_ptr[c + 1] && host_reach[t + (l - j) - 1] == l - 1,
-                       "reach must contain the rest of every panel it enters");
-      const int f0 = panel_begin[j];
-      host_seg.insert(host_seg.end(), {j, l, static_cast<std::uint32_t>(f0), panel_inv[static_cast<std::size_t>(f0)]});
-      t += l - j;
+  // The active panels (those holding a reach node: every column's reach is a union of root paths,
+  // so the set is closed under parents) and their heights in the tree they form: a panel's
+  // height exceeds its children's, so the panels of one height are independent (docs/gpu.md).
+  std::vector<std::int32_t> height(panels.size(), -1);
+  for (const std::uint32_t i : host_reach) height[panel_of[i]] = 0;
+  std::uint32_t levels = 0;
+  active_panels = active_row_count = 0;
+  std::vector<std::uint32_t> rows;
+  for (std::size_t p = 0; p < panels.size(); ++p) {  // ascending: children before parents
+    if (height[p] < 0) continue;
+    ++active_panels;
+    for (std::uint32_t t = 0; t < panels[p].size; ++t) rows.push_back(panels[p].first + t);
+    levels = std::max(levels, static_cast<std::uint32_t>(height[p]) + 1);
+    const std::int32_t up = panel_parent[p];
+    if (up >= 0) height[up] = std::max(height[up], height[p] + 1);
+  }
+  active_row_count = static_cast<std::uint32_t>(rows.size());
+  // Tasks per level, each a column chunk of at most task_columns columns: the level's diagonal
+  // pairs (one task each), then its update pairs grouped by target panel (one task per target,
+  // its sources in ascending order; a task's pairs run one after the other: no two tasks of a
+  // level write the same entries). A chunk none of whose columns reaches a panel skips it: its
+  // y there is zero (every reach is closed under ancestors), and no Gram entry reads its x there.
+  const auto columns = static_cast<std::uint32_t>(cols);
+  const std::uint32_t chunks = (columns + task_columns - 1) / task_columns;
+  std::vector<std::uint8_t> touched(panels.size() * chunks, 0);  // touched[panel * chunks + chunk]
+  for (std::uint32_t c = 0; c < columns; ++c)
+    for (std::uint32_t t = host_reach_ptr[c]; t < host_reach_ptr[c + 1]; ++t)
+      touched[std::size_t{panel_of[host_reach[t]]} * chunks + c / task_columns] = 1;
+  auto chunk_touches = [&](std::uint32_t panel, std::uint32_t chunk) { return touched[std::size_t{panel} * chunks + chunk] != 0; };
+
+  std::vector<std::vector<std::uint32_t>> by_height(levels);
+  for (std::size_t p = 0; p < panels.size(); ++p)
+    if (height[p] >= 0) by_height[height[p]].push_back(static_cast<std::uint32_t>(p));
+  std::vector<std::uint32_t> host_pairs, host_tasks;
+  auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / 4); };
+  auto add_task = [&](std::uint32_t pair_begin, std::uint32_t chunk) {
+    const std::uint32_t c0 = chunk * task_columns;
+    host_tasks.insert(host_tasks.end(), {pair_begin, pair_count(), c0, std::min(c0 + task_columns, columns)});
+  };
+  level_begin.assign(1, 0);
+  struct Hit {
+    std::uint32_t target, source, update;
+  };
+  std::vector<Hit> hits;
+  for (const auto& level : by_height) {
+    hits.clear();
+    for (const std::uint32_t p : level) {
+      const std::uint32_t diagonal = pair_count();
+      host_pairs.insert(host_pairs.end(), {panels[p].first, panels[p].size, 0u, panels[p].size});
+      for (std::uint32_t k = 0; k < chunks; ++k)
+        if (chunk_touches(p, k)) add_task(diagonal, k);
+      for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u});
     }
-    host_seg_ptr[c + 1] = static_cast<std::uint32_t>(host_seg.size() / 4);
+    std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
+    for (std::size_t g = 0; g < hits.size();) {
+      std::size_t e = g;
+      while (e < hits.size() && hits[e].target == hits[g].target) ++e;
+      for (std::uint32_t k = 0; k < chunks; ++k) {
+        const std::uint32_t pair_begin = pair_count();
+        for (std::size_t h = g; h < e; ++h) {
+          if (!chunk_touches(hits[h].source, k)) continue;
+          const Panel& source = panels[hits[h].source];
+          const PanelUpdate& u = updates[hits[h].update];
+          host_pairs.insert(host_pairs.end(), {source.first, source.size, u.a, u.b});
+        }
+        if (pair_count() > pair_begin) add_task(pair_begin, k);
+      }
+      g = e;
+    }
+    level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
   }
 
-  ensure(h_ptr, sizeof(std::uint32_t) * (cols + 1));
-  ensure(h_index, sizeof(std::uint32_t) * host_h_index.size());
-  ensure(reach_ptr, sizeof(std::uint32_t) * (cols + 1));
-  ensure(reach, sizeof(std::uint32_t) * host_reach.size());
-  std::memcpy(h_ptr.mapped(), host_h_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
-  std::memcpy(h_index.mapped(), host_h_index.data(), sizeof(std::uint32_t) * host_h_index.size());
-  std::memcpy(reach_ptr.mapped(), host_reach_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
-  std::memcpy(reach.mapped(), host_reach.data(), sizeof(std::uint32_t) * host_reach.size());
-  ensure(seg_ptr, sizeof(std::uint32_t) * (cols + 1));
-  ensure(seg, sizeof(std::uint32_t) * host_seg.size());
-  std::memcpy(seg_ptr.mapped(), host_seg_ptr.data(), sizeof(std::uint32_t) * (cols + 1));
-  std::memcpy(seg.mapped(), host_seg.data(), sizeof(std::uint32_t) * host_seg.size());
+  auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
+    ensure(b, sizeof(std::uint32_t) * v.size());
+    std::memcpy(b.mapped(), v.data(), sizeof(std::uint32_t) * v.size());
+  };
+  upload(h_ptr, host_h_ptr);
+  upload(h_index, host_h_index);
+  upload(reach_ptr, host_reach_ptr);
+  upload(reach, host_reach);
+  upload(active_rows, rows);
+  upload(pairs, host_pairs);
+  upload(tasks, host_tasks);
 
   hm = m;
   hk = k;
@@ -366,42 +473,31 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
 }
 
 void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint32_t num_columns) {
-  detail::CompliancePushConstants pc{};
-  pc.col_ptr = col_ptr.address();
-  pc.row_index = row_index.address();
-  pc.values = values.address();
-  pc.diagonal = diagonal.address();
-  pc.h_ptr = h_ptr.address();
-  pc.h_index = h_index.address();
-  pc.h_value = h_value.address();
-  pc.reach_ptr = reach_ptr.address();
-  pc.reach = reach.address();
-  pc.seg_ptr = seg_ptr.address();
-  pc.seg = seg.address();
-  pc.x = x.address();
-  pc.result = result.address();
-  pc.inv = inv.address();
-  pc.n = static_cast<std::uint32_t>(n);
-  pc.m = m;
-  pc.num_columns = num_columns;
-  pc.is_ldlt = ldlt ? 1u : 0u;
-
   const std::uint32_t max_groups = std::min(ctx->limits.maxComputeWorkGroupCount[0], ctx->limits.maxComputeWorkGroupCount[1]);
   if (num_columns > max_groups)
     throw InputError("VulkanComplianceBackend", "m+k = " + std::to_string(num_columns) +
                                                     " exceeds maxComputeWorkGroupCount = " + std::to_string(max_groups));
+  const auto dofs = static_cast<std::uint32_t>(n);
 
   VkCommandBuffer c = cb.get();
   detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
   VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
   begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
   detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
+  // Every pass reads what the one before it wrote.
+  auto shader_barrier = [&] {
+    VkMemoryBarrier written{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    written.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+    written.dstAccessMask = VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT;
+    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &written, 0,
+                         nullptr, 0, nullptr);
+  };
   if (timestamps) {
     vkCmdResetQueryPool(c, queries.get(), 0, k_query_count);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries.get(), 0);
   }
   if (pattern_dirty || values_dirty) {
-    // Staged factor arrays → device-only buffers, then visible to the solve shader.
+    // Staged factor arrays → device-only buffers, then visible to the shaders.
     auto copy = [&](const detail::DeviceBuffer& from, const detail::DeviceBuffer& to, std::size_t bytes) {
       const VkBufferCopy region{0, 0, bytes};
       vkCmdCopyBuffer(c, from.buffer(), to.buffer(), 1, &region);
@@ -422,35 +518,44 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &uploaded, 0,
                          nullptr, 0, nullptr);
   }
-  if (inverses_stale) {
-    // Diagonal-block inverses of the new factor (compliance_block_inverse.comp: `seg` = the block
-    // table, `num_columns` = the block count), then visible to the solve.
-    detail::CompliancePushConstants bpc = pc;
-    bpc.seg = blocks.address();
-    bpc.num_columns = block_count;
-    vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(bpc), &bpc);
-    vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, block_inverse.get());
-    vkCmdDispatch(c, std::min(block_count, ctx->limits.maxComputeWorkGroupCount[0]), 1, 1);
-    VkMemoryBarrier inverted{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-    inverted.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-    inverted.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
-    // Reason: the solve reads the block inverses this pass wrote.
-    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &inverted, 0,
-                         nullptr, 0, nullptr);
+  if (q_stale) {
+    // Q = [I; L_BS] L_SS⁻¹ of every panel of the new factor (compliance_partitioned_inverse.comp).
+    detail::push_constants(c, layout.get(),
+                           detail::PartitionedInversePush{col_ptr.address(), values.address(), q.address(),
+                                                          q_table.address(), q_runs, ldlt ? 1u : 0u});
+    vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, partitioned_inverse.get());
+    vkCmdDispatch(c, std::min(q_runs, ctx->limits.maxComputeWorkGroupCount[0]), 1, 1);
+    shader_barrier();  // Reason: the solve reads Q
   }
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 1);
-  vkCmdPushConstants(c, layout.get(), VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(pc), &pc);
-  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
+
+  // Y = P [Hᵀ H_Oᵀ] and X = 0 on the active rows (compliance_scatter.comp).
+  detail::push_constants(c, layout.get(),
+                         detail::ScatterPush{h_ptr.address(), h_index.address(), h_value.address(), active_rows.address(),
+                                             y.address(), x.address(), dofs, num_columns, active_row_count});
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, scatter.get());
   vkCmdDispatch(c, num_columns, 1, 1);
+  shader_barrier();  // Reason: the first level reads Y
+
+  // The levels of the solve (compliance_forward_solve.comp), each reading what the levels below
+  // it wrote; a level with more tasks than one dispatch may hold is split.
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
+  detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
+                        y.address(), x.address(), dofs, 0};
+  const std::uint32_t max_x = ctx->limits.maxComputeWorkGroupCount[0];
+  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
+    for (std::uint32_t t = level_begin[h]; t < level_begin[h + 1]; t += max_x) {
+      spc.task_base = t;
+      detail::push_constants(c, layout.get(), spc);
+      vkCmdDispatch(c, std::min(level_begin[h + 1] - t, max_x), 1, 1);
+    }
+    shader_barrier();  // Reason: the next level (or the Gram pass) reads this level's Y and X
+  }
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
 
-  VkMemoryBarrier x_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-  x_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-  x_ready.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
-  // Reason: the Gram pass reads the columns of X that the solve dispatch wrote.
-  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &x_ready, 0,
-                       nullptr, 0, nullptr);
-
+  detail::push_constants(c, layout.get(),
+                         detail::GramPush{reach_ptr.address(), reach.address(), x.address(), diagonal.address(),
+                                          result.address(), dofs, m, num_columns});
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, gram.get());
   vkCmdDispatch(c, num_columns, m, 1);
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 3);
@@ -481,7 +586,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   const VkResult wr = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
   if (wr != VK_SUCCESS) fail_wait(wr, "W/W_O assembly");
   in_flight = false;
-  pattern_dirty = values_dirty = inverses_stale = false;  // the copies and the block inverses have run
+  pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
   const InjectedFault injected = fault;
   fault = InjectedFault::none;
   if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
@@ -552,6 +657,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   for (std::size_t p = 0; p < nnz_h; ++p) hv[s.value_slot[p]] = H.valuePtr()[p];
   for (std::size_t p = 0; p < nnz_o; ++p) hv[s.value_slot[nnz_h + p]] = H_O.valuePtr()[p];
   s.ensure(s.x, sizeof(double) * cols * static_cast<std::size_t>(s.n), detail::BufferMemory::device);
+  s.ensure(s.y, sizeof(double) * cols * static_cast<std::size_t>(s.n), detail::BufferMemory::device);
   s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m), detail::BufferMemory::readback);
 
   s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
@@ -567,21 +673,23 @@ double VulkanComplianceBackend::last_gpu_time_ms() const { return m_impl->last_t
 double VulkanComplianceBackend::last_solve_time_ms() const { return m_impl->last_solve_ms; }
 double VulkanComplianceBackend::last_upload_time_ms() const { return m_impl->last_upload_ms; }
 bool VulkanComplianceBackend::uses_staging() const { return m_impl->staging; }
-std::size_t VulkanComplianceBackend::panel_count() const {
-  const Impl& s = *m_impl;
-  std::size_t count = 0;
-  for (std::size_t j = 0; j < s.panel_end.size(); ++j) count += (j + 1 == static_cast<std::size_t>(s.panel_end[j])) ? 1 : 0;
-  return count;
+std::size_t VulkanComplianceBackend::panel_count() const { return m_impl->panels.size(); }
+std::size_t VulkanComplianceBackend::active_panel_count() const { return m_impl->active_panels; }
+std::size_t VulkanComplianceBackend::solve_level_count() const {
+  return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.size() - 1;
 }
-std::size_t VulkanComplianceBackend::diagonal_block_count() const { return m_impl->block_count; }
+std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
+std::size_t VulkanComplianceBackend::solve_task_count() const {
+  return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();
+}
 std::size_t VulkanComplianceBackend::buffer_allocation_count() const { return m_impl->allocations; }
 std::size_t VulkanComplianceBackend::pattern_analysis_count() const { return m_impl->pattern_analyses; }
 std::size_t VulkanComplianceBackend::device_bytes() const {
   const Impl& s = *m_impl;
   std::size_t total = 0;
   for (const auto* b : {&s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
-                        &s.reach_ptr, &s.reach, &s.seg_ptr, &s.seg, &s.x, &s.result, &s.col_ptr_stage,
-                        &s.row_index_stage, &s.values_stage, &s.diagonal_stage, &s.inv, &s.blocks})
+                        &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.y, &s.x, &s.result, &s.q,
+                        &s.q_table, &s.col_ptr_stage, &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
     total += b->size();
   return total;
 }

@@ -117,7 +117,8 @@ DeviceBuffer::DeviceBuffer(VkPhysicalDevice physical, VkDevice device, VkDeviceS
 }
 
 ComputePipeline::ComputePipeline(VkDevice device, VkPipelineLayout layout, const std::uint32_t* spirv,
-                                 std::size_t spirv_bytes, std::uint32_t workgroup_size)
+                                 std::size_t spirv_bytes, std::uint32_t workgroup_size,
+                                 std::initializer_list<std::uint32_t> more)
     : m_workgroup_size(workgroup_size) {
   VkShaderModuleCreateInfo module_info{VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO};
   module_info.codeSize = spirv_bytes;
@@ -126,12 +127,16 @@ ComputePipeline::ComputePipeline(VkDevice device, VkPipelineLayout layout, const
   check(vkCreateShaderModule(device, &module_info, nullptr, &module), "vkCreateShaderModule");
   m_module = UniqueShaderModule(module, {device});
 
-  const VkSpecializationMapEntry entry{0, 0, sizeof(std::uint32_t)};
+  std::vector<std::uint32_t> constants = {workgroup_size};
+  constants.insert(constants.end(), more.begin(), more.end());
+  std::vector<VkSpecializationMapEntry> entries;
+  for (std::uint32_t id = 0; id < constants.size(); ++id)
+    entries.push_back({id, static_cast<std::uint32_t>(id * sizeof(std::uint32_t)), sizeof(std::uint32_t)});
   VkSpecializationInfo spec{};
-  spec.mapEntryCount = 1;
-  spec.pMapEntries = &entry;
-  spec.dataSize = sizeof(std::uint32_t);
-  spec.pData = &m_workgroup_size;
+  spec.mapEntryCount = static_cast<std::uint32_t>(entries.size());
+  spec.pMapEntries = entries.data();
+  spec.dataSize = constants.size() * sizeof(std::uint32_t);
+  spec.pData = constants.data();
 
   VkComputePipelineCreateInfo info{VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO};
   info.stage.sType = VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO;

@@ -4,6 +4,8 @@
 #include <vulkan/vulkan.h>
 
 #include <cstddef>
+#include <cstdint>
+#include <initializer_list>
 #include <memory>
 #include <string>
 #include <type_traits>
@@ -122,12 +124,12 @@ private:
 };
 
 /// A compute pipeline with its shader module (kept for its lifetime) and specialization constant
-/// 0 = workgroup size x. Layout is shared (owned by the caller).
+/// 0 = workgroup size x, then `more` as constants 1, 2, .... Layout is shared (owned by the caller).
 class ComputePipeline {
 public:
   ComputePipeline() = default;
   ComputePipeline(VkDevice device, VkPipelineLayout layout, const std::uint32_t* spirv, std::size_t spirv_bytes,
-                  std::uint32_t workgroup_size);
+                  std::uint32_t workgroup_size, std::initializer_list<std::uint32_t> more = {});
   VkPipeline get() const { return m_pipeline.get(); }
   std::uint32_t workgroup_size() const { return m_workgroup_size; }
 

@@ -269,14 +269,111 @@ TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
   EXPECT_EQ(m_backend->buffer_allocation_count(), allocations) << "equal sizes must allocate nothing";
   EXPECT_EQ(m_backend->pattern_analysis_count(), analyses);
 
-  // A new constraint set (pattern change, fewer rows): analysed again, still no allocation.
+  // A new constraint set (pattern change, fewer rows): analysed again. Its solve schedule may need
+  // longer task tables than the first (they grow); going back to the first pattern then
+  // allocates nothing, since buffers only grow.
   const SparseMatrix H3 = random_constraints(8, n, rng);
   m_backend->compute(H3, H_O, W, W_O);
   reference(A2, H3, H_O, W_ref, W_O_ref);
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
   EXPECT_EQ(m_backend->pattern_analysis_count(), analyses + 1);
-  EXPECT_EQ(m_backend->buffer_allocation_count(), allocations);
+  const std::size_t grown = m_backend->buffer_allocation_count();
+  m_backend->compute(H, H_O, W, W_O);
+  reference(A2, H, H_O, W_ref, W_O_ref);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_EQ(m_backend->pattern_analysis_count(), analyses + 2);
+  EXPECT_EQ(m_backend->buffer_allocation_count(), grown) << "a pattern that fitted before must allocate nothing";
+}
+
+/// Many independent 3-DOF blocks, each coupled to one last block (an arrow matrix): with the
+/// natural ordering every block is a leaf panel of the elimination tree, and all their updates land
+/// on the rows of the root panel. The solve has two levels; the leaves' updates form ONE task per
+/// column chunk, which applies them one after the other (docs/gpu.md "The algorithm").
+TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
+  SEEDED_RNG(rng);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const int leaves = 40;
+  const int n = 3 * (leaves + 1);
+  const int root = 3 * leaves;
+  Triplets t;
+  VectorX row_sum = VectorX::Zero(n);
+  auto couple = [&](int a, int b) {
+    const double v = u(rng);
+    t.emplace_back(a, b, v);
+    t.emplace_back(b, a, v);
+    row_sum[a] += std::abs(v);
+    row_sum[b] += std::abs(v);
+  };
+  for (int block = 0; block <= leaves; ++block)
+    for (int r = 0; r < 3; ++r) {
+      for (int c = r + 1; c < 3; ++c) couple(3 * block + r, 3 * block + c);
+      if (block < leaves)
+        for (int c = 0; c < 3; ++c) couple(3 * block + r, root + c);
+    }
+  for (int i = 0; i < n; ++i) t.emplace_back(i, i, row_sum[i] + 1.0);
+  SparseMatrix A(n, n);
+  A.setFromTriplets(t.begin(), t.end());
+  std::vector<int> identity(n);
+  std::iota(identity.begin(), identity.end(), 0);
+  const SparseMatrix H = random_constraints(30, n, rng);
+  const SparseMatrix H_O = random_selector(5, n, rng);
+  for (const bool ldlt : {true, false}) {
+    m_backend->set_factor(eigen_factor(A, identity, ldlt));
+    MatrixX W, W_O, W_ref, W_O_ref;
+    m_backend->compute(H, H_O, W, W_O);
+    reference(A, H, H_O, W_ref, W_O_ref);
+    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
+    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
+    // The last block's pattern nests into the root's: the two form one panel (a supernode).
+    EXPECT_EQ(m_backend->panel_count(), static_cast<std::size_t>(leaves));
+    EXPECT_EQ(m_backend->solve_level_count(), 2u);
+    ASSERT_GT(m_backend->active_panel_count(), 10u);
+    // 35 columns = 5 chunks of 8 (rows of [H; H_O]). Per chunk, level 0: one diagonal task per
+    // leaf panel its rows touch and ONE update task (those leaves → the root); level 1: the
+    // root's diagonal task. Leaf panel b holds the DOFs of block b (b < leaves - 1).
+    std::size_t expected = 0;
+    for (int chunk = 0; chunk < 5; ++chunk) {
+      std::vector<bool> leaf(leaves - 1, false);
+      for (int row = 8 * chunk; row < std::min(8 * chunk + 8, 35); ++row) {
+        const SparseMatrix& M = row < 30 ? H : H_O;
+        const int r = row < 30 ? row : row - 30;
+        for (int dof = 0; dof < n; ++dof)
+          if (M.coeff(r, dof) != 0.0 && dof / 3 < leaves - 1) leaf[dof / 3] = true;
+      }
+      const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
+      expected += touched + (touched > 0 ? 1 : 0) + 1;
+    }
+    EXPECT_EQ(m_backend->solve_task_count(), expected);
+  }
+}
+
+/// The column chunk of a solve task changes how the work is cut, not the result: 1 column, an
+/// odd 3, and 32 (clamped to what the device's shared memory holds).
+TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(6, 5, 5, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(23, n, rng);
+  const SparseMatrix H_O = random_selector(4, n, rng);
+  const SparseFactor f = eigen_factor(A, amd_permutation(A), false);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  std::size_t tasks_of_one = 0;
+  for (const std::uint32_t columns : {1u, 3u, 32u}) {
+    VulkanBackendOptions o;
+    o.solve_task_columns = columns;
+    VulkanComplianceBackend gpu(m_context, o);
+    EXPECT_GE(gpu.solve_task_columns(), 1u);
+    EXPECT_LE(gpu.solve_task_columns(), columns);
+    gpu.set_factor(f);
+    MatrixX W, W_O;
+    gpu.compute(H, H_O, W, W_O);
+    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << columns << " columns per task";
+    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << columns << " columns per task";
+    if (columns == 1u) tasks_of_one = gpu.solve_task_count();
+    else EXPECT_LT(gpu.solve_task_count(), tasks_of_one) << "wider chunks must mean fewer tasks";
+  }
 }
 
 TEST_F(VulkanBackendTest, HandlesNoObjectivesAndEmptyConstraintRows) {

@@ -96,11 +96,13 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
     cpu.set_factor(f);
     if (c.kind == host::FactorKind::supernodal_llt) {
       EXPECT_LT(gpu.panel_count(), static_cast<std::size_t>(f.n) / 2) << "supernodes must be detected as panels";
-      // Panels wider than 32 columns are solved in several inverted diagonal blocks: covered here.
-      EXPECT_GT(gpu.diagonal_block_count(), gpu.panel_count()) << "no panel spans two diagonal blocks";
     }
     gpu.compute(H, H_O, W_gpu, W_O_gpu);
     cpu.compute(H, H_O, W_cpu, W_O_cpu);
+    // The level schedule: fewer levels than active panels (panels of one level run together).
+    EXPECT_GT(gpu.solve_level_count(), 1u);
+    EXPECT_LT(gpu.solve_level_count(), gpu.active_panel_count());
+    EXPECT_LE(gpu.active_panel_count(), gpu.panel_count());
     ASSERT_EQ(W_gpu.rows(), c.rows + 7 * step);
     ASSERT_EQ(W_O_gpu.rows(), 10);
     const PrecisionReport pw = compare(W_gpu, W_cpu);

@@ -21,8 +21,13 @@ enum class StagingMode {
 /// Tuning of the kernels. Workgroup sizes reach the shaders as specialization constants and are
 /// clamped to the device limits; nothing depends on the subgroup size.
 struct VulkanBackendOptions {
-  /// Invocations per constraint column in the solve; also the widest panel (supernode slice) of L.
+  /// Invocations per task of the solve and of the partitioned-inverse pass (one per panel row);
+  /// also the widest panel (supernode slice) of L.
   std::uint32_t solve_workgroup_size = 128;
+  /// Columns of [Hᵀ H_Oᵀ] per solve task (1–32, and as many as the device's shared memory holds
+  /// for a panel): each panel of L is read once per chunk of this many columns; each invocation
+  /// keeps as many sums in registers.
+  std::uint32_t solve_task_columns = 8;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   StagingMode staging = StagingMode::automatic;
 };
@@ -40,9 +45,11 @@ enum class InjectedFault {
 /// set_factor() uploads L (CSC, diagonal first), D and the permutation; compute() analyses the
 /// pattern of P [Hᵀ H_Oᵀ] (elimination-tree reach of every column, cached while the pattern of H,
 /// H_O and the factor stay the same), uploads the values of H and H_O, and records ONE command
-/// buffer with two dispatches — X = L⁻¹ P [Hᵀ H_Oᵀ] (shaders/compliance_forward_solve.comp) and
-/// [W; W_O] = [X; X_O]ᵀ D⁻¹ X (shaders/compliance_gram.comp) — submitted with ONE fence waited
-/// with the context's deadline. Buffers grow only; equal sizes allocate nothing.
+/// buffer — the partitioned inverse of a new factor (shaders/compliance_partitioned_inverse.comp),
+/// X = L⁻¹ P [Hᵀ H_Oᵀ] level by level over the tree of L's panels (shaders/compliance_scatter.comp,
+/// shaders/compliance_forward_solve.comp) and [W; W_O] = [X; X_O]ᵀ D⁻¹ X
+/// (shaders/compliance_gram.comp) — submitted with ONE fence waited with the context's deadline.
+/// Buffers grow only; equal sizes allocate nothing.
 /// Errors: VulkanError (device lost, out of memory, fence timeout); InputError for a factor whose
 /// arrays are inconsistent; ContractViolation for size mismatches and compute() before set_factor().
 class VulkanComplianceBackend final : public isoneedle::ComplianceBackend {
@@ -77,9 +84,14 @@ public:
   bool uses_staging() const;
   /// Number of panels (supernode slices of at most solve_workgroup_size columns) of the factor.
   std::size_t panel_count() const;
-  /// Number of diagonal blocks (≤ 32 columns, from each panel's first column) whose inverses the
-  /// solve uses; more than panel_count() when a panel is wider than 32 columns.
-  std::size_t diagonal_block_count() const;
+  /// Of the last compute()'s pattern: the panels holding a node of some column's reach (the ones
+  /// the solve touches), the levels of the tree they form (one dispatch each) and the solve's
+  /// tasks (workgroups) over all levels. docs/gpu.md "The algorithm".
+  std::size_t active_panel_count() const;
+  std::size_t solve_level_count() const;
+  std::size_t solve_task_count() const;
+  /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
+  std::uint32_t solve_task_columns() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

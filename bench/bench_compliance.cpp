@@ -54,6 +54,7 @@
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/cholmod_system_solver.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "bench_support.hpp"
@@ -233,6 +234,27 @@ int run(const Options& o) {
         gpu_full_ms.push_back(gpu_backend.last_gpu_time_ms());
         upload_ms.push_back(gpu_backend.last_upload_time_ms());
       }
+      // The correction dx = A⁻¹ Hᵀ λ (docs/gpu.md): on the device from the X just computed, against
+      // CHOLMOD's solve of Hᵀ λ with the same factor (the CPU's correction phase).
+      VectorX lambda(m), dx_g, dx_c(n);
+      for (int i = 0; i < m; ++i) lambda[i] = std::sin(1.0 + i);
+      const host::CholmodFactorization& chol = host::cholmod_factorization(*object);
+      gpu_backend.correction(lambda, dx_g);
+      chol.solve(VectorX(H.transpose() * lambda), dx_c);
+      const double diff_dx = (dx_g - dx_c).cwiseAbs().maxCoeff() / dx_c.cwiseAbs().maxCoeff();
+      all_ok = all_ok && diff_dx <= 1e-10;
+      std::vector<double> corr_gpu, corr_wall, corr_cpu;
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        gpu_backend.correction(lambda, dx_g);
+        corr_wall.push_back(ms_since(t0));
+        corr_gpu.push_back(gpu_backend.last_correction_time_ms());
+      }
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        chol.solve(VectorX(H.transpose() * lambda), dx_c);
+        corr_cpu.push_back(ms_since(t0));
+      }
       for (int w = 0; w < o.warmup; ++w) cpu.compute(H, H_O, W_c, W_O_c);
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
@@ -259,7 +281,8 @@ int run(const Options& o) {
       j["assemble_factor_ms"] = assemble_factor_ms;
       j["max_rel_diff_W"] = diff_W;
       j["max_rel_diff_W_O"] = diff_W_O;
-      j["verified"] = ok;
+      j["verified"] = ok && diff_dx <= 1e-10;
+      j["max_rel_diff_correction"] = diff_dx;
       auto put = [&](const char* key, const Stat& st) {
         j[key] = {{"median", st.median}, {"min", st.min}};
       };
@@ -271,6 +294,9 @@ int run(const Options& o) {
       put("gpu_upload_ms", up);
       put("wall_full_ms", wf);
       put("cpu_ms", c);
+      put("correction_gpu_ms", stat(corr_gpu));
+      put("correction_wall_ms", stat(corr_wall));
+      put("correction_cpu_ms", stat(corr_cpu));
       j["floor_ms"] = floor_ms;
       j["gpu_over_floor"] = g.median / floor_ms;
       j["solve_over_floor"] = s.median / floor_ms;
@@ -318,10 +344,11 @@ int run(const Options& o) {
         file.close();
         if (!file) throw InputError((dir / "case.json").string(), "writing failed");
       }
-      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>6} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f}",
-                                  mesh.vertices.rows(), n, m, nnz, gpu_backend.solve_level_count(), std::max(diff_W, diff_W_O),
-                                  gpu_first_ms, g.median, s.median, wr.median, wf.median, c.median, floor_ms,
-                                  c.median / g.median, c.median / wr.median, s.median / floor_ms));
+      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>6} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f} {:>9.3f} {:>9.3f}",
+                                  mesh.vertices.rows(), n, m, nnz, gpu_backend.solve_level_count(),
+                                  std::max({diff_W, diff_W_O, diff_dx}), gpu_first_ms, g.median, s.median, wr.median,
+                                  wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
+                                  s.median / floor_ms, stat(corr_wall).median, stat(corr_cpu).median));
       std::fflush(stdout);
     }
   }
@@ -334,9 +361,9 @@ int run(const Options& o) {
   std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up calls and %.0f ms\n",
               device.c_str(), context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats,
               o.warmup, o.warmup_ms);
-  std::printf("%6s %6s %4s %9s %6s %8s %9s %9s %9s %9s %9s %9s %9s %7s %7s %8s\n", "verts", "n", "m", "nnz(L)", "levels",
-              "reldiff", "gpu_1st", "gpu_ms", "solve_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu", "cpu/wal",
-              "slv/flr");
+  std::printf("%6s %6s %4s %9s %6s %8s %9s %9s %9s %9s %9s %9s %9s %7s %7s %8s %9s %9s\n", "verts", "n", "m", "nnz(L)",
+              "levels", "reldiff", "gpu_1st", "gpu_ms", "solve_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu",
+              "cpu/wal", "slv/flr", "corr_wal", "corr_cpu");
   for (const auto& line : table) std::printf("%s\n", line.c_str());
   std::printf("all verified (rel diff <= 1e-10): %s\n", all_ok ? "yes" : "NO");
   return all_ok ? 0 : 1;

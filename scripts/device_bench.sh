@@ -10,7 +10,8 @@
 #   ISONEEDLE_DEVICE_BASELINE   a git revision: also carry bench_compliance built at that revision (a
 #                               git worktree) as bench_compliance_baseline; device_run.sh's bench stage
 #                               then runs it right after ours with the same arguments (same run, same card)
-#   ISONEEDLE_DEVICE_BASELINE_BUILD_DIR  its build tree (default build-device/_baseline, deleted afterwards)
+#   ISONEEDLE_DEVICE_BASELINE_BUILD_DIR  its worktree (src/) and build tree (build/) (default
+#                               build-device/_baseline, deleted afterwards; elsewhere kept and reused)
 # The command it prints is `bash scripts/device_run.sh [stages]` (that script runs there; BENCH_SIZES,
 # BENCH_ROWS, BENCH_REPEATS set bench_compliance's arguments).
 #
@@ -49,16 +50,21 @@ for b in "${bins[@]}"; do
   cp "$b" "$STAGE/bin/"
 done
 if [[ -n ${ISONEEDLE_DEVICE_BASELINE:-} ]]; then
+  # The baseline's sources (a git worktree) and build live under BASE: kept and reused when BASE is
+  # given and already holds that revision, deleted with build-device/ otherwise.
   rev=$(git rev-parse --verify "${ISONEEDLE_DEVICE_BASELINE}^{commit}")
-  BASE_BUILD=${ISONEEDLE_DEVICE_BASELINE_BUILD_DIR:-$DEV/_baseline}
-  WT=$(mktemp -d)
-  git worktree add --detach "$WT/src" "$rev" >/dev/null
-  cmake -S "$WT/src" -B "$BASE_BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release -DISONEEDLE_BUILD_TESTS=OFF \
+  BASE=${ISONEEDLE_DEVICE_BASELINE_BUILD_DIR:-$DEV/_baseline}
+  if [[ ! -d $BASE/src ]] || [[ $(git -C "$BASE/src" rev-parse HEAD 2>/dev/null) != "$rev" ]]; then
+    [[ -d $BASE/src ]] && git worktree remove --force "$BASE/src"
+    rm -rf "$BASE/build"
+    mkdir -p "$BASE"
+    git worktree add --detach "$BASE/src" "$rev" >/dev/null
+  fi
+  cmake -S "$BASE/src" -B "$BASE/build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DISONEEDLE_BUILD_TESTS=OFF \
     -DISONEEDLE_BUILD_BENCH=ON -DISONEEDLE_BUILD_GPU=ON -DISONEEDLE_BUILD_PYTHON=OFF >/dev/null
-  cmake --build "$BASE_BUILD" --target bench_compliance -j"${JOBS:-2}"
-  cp "$BASE_BUILD/bench/bench_compliance" "$STAGE/bin/bench_compliance_baseline"
-  git worktree remove --force "$WT/src"
-  rm -rf "$WT"
+  cmake --build "$BASE/build" --target bench_compliance -j"${JOBS:-2}"
+  cp "$BASE/build/bench/bench_compliance" "$STAGE/bin/bench_compliance_baseline"
+  [[ "$BASE" == "$DEV"/* ]] && git worktree remove --force "$BASE/src"
   printf '%s\n' "$rev" >"$STAGE/baseline.txt"
 fi
 strip "$STAGE"/bin/*

@@ -12,6 +12,8 @@
 #include "vulkan_context_impl.hpp"
 #include "vulkan_raii.hpp"
 
+#include "isoneedle/shaders/compliance_backward_solve.spv.h"
+#include "isoneedle/shaders/compliance_correction_rhs.spv.h"
 #include "isoneedle/shaders/compliance_forward_solve.spv.h"
 #include "isoneedle/shaders/compliance_gram.spv.h"
 #include "isoneedle/shaders/compliance_partitioned_inverse.spv.h"
@@ -43,9 +45,20 @@ struct GramPush {
   VkDeviceAddress reach_ptr, reach, x, diagonal, result;
   std::uint32_t n, m, num_columns;
 };
+/// shaders/compliance_correction_rhs.comp
+struct CorrectionRhsPush {
+  VkDeviceAddress active_rows, x, diagonal, lambda, z;
+  std::uint32_t n, m, active_row_count;
+};
+/// shaders/compliance_backward_solve.comp
+struct BackwardSolvePush {
+  VkDeviceAddress col_ptr, row_index, q, panels, perm, z, w, dx;
+  std::uint32_t panel_base;
+};
 constexpr std::uint32_t k_push_bytes = 128;  // the layout's range: the minimum of maxPushConstantsSize
 static_assert(sizeof(PartitionedInversePush) <= k_push_bytes && sizeof(ScatterPush) <= k_push_bytes &&
-              sizeof(SolvePush) <= k_push_bytes && sizeof(GramPush) <= k_push_bytes);
+              sizeof(SolvePush) <= k_push_bytes && sizeof(GramPush) <= k_push_bytes &&
+              sizeof(CorrectionRhsPush) <= k_push_bytes && sizeof(BackwardSolvePush) <= k_push_bytes);
 
 
 template <class T>
@@ -81,6 +94,8 @@ struct VulkanComplianceBackend::Impl {
   detail::ComputePipeline scatter;
   detail::ComputePipeline solve;
   detail::ComputePipeline gram;
+  detail::ComputePipeline correction_rhs;
+  detail::ComputePipeline backward_solve;
   detail::UniqueCommandPool pool;
   detail::UniqueCommandBuffer cb;
   detail::UniqueFence fence;
@@ -93,6 +108,9 @@ struct VulkanComplianceBackend::Impl {
   // q, y and x are always device-only (the host never touches them); the rest is mapped.
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
       reach, tasks, pairs, y, x, result;
+  // The correction (correction()): perm and the panels level by level from the root (per factor
+  // pattern), λ (host-written), z and w (device-only), dx (read back).
+  detail::DeviceBuffer perm, backward_panels, lambda, z, w, dx;
   detail::DeviceBuffer col_ptr_stage, row_index_stage, values_stage, diagonal_stage;
   bool staging = false;
   bool pattern_dirty = false;  // col_ptr/row_index staged, not yet copied
@@ -115,6 +133,7 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> update_ptr;      // per panel: its PanelUpdates in `updates`
   std::vector<PanelUpdate> updates;
   std::uint32_t q_runs = 0;                   // entries of q_table
+  std::vector<std::uint32_t> backward_level_begin;  // panels of the backward solve's level h (from the root)
 
   // Pattern of [H; H_O] and what was derived from it.
   bool h_valid = false;
@@ -125,12 +144,14 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::vector<int> mark;
 
+  bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
   bool lost = false;
   InjectedFault fault = InjectedFault::none;
   double last_total_ms = k_nan;
   double last_solve_ms = k_nan;
   double last_upload_ms = k_nan;
+  double last_correction_ms = k_nan;
 
   void ensure(detail::DeviceBuffer& b, std::size_t bytes, detail::BufferMemory use = detail::BufferMemory::upload) {
     if (!b.empty() && b.size() >= bytes) return;
@@ -175,6 +196,10 @@ struct VulkanComplianceBackend::Impl {
 
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
   void record_and_submit(std::uint32_t m, std::uint32_t num_columns);
+  void submit_and_wait(VkCommandBuffer c, const char* what);
+  /// Timestamps 0..count-1 of the last submission; false where the queue has none or not yet.
+  bool read_timestamps(std::uint64_t* t, std::uint32_t count);
+  double ticks_ms(std::uint64_t ticks) const;
 };
 
 VulkanComplianceBackend::VulkanComplianceBackend(const ContextOptions& context_options,
@@ -218,6 +243,10 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                                     sizeof(isoneedle_spv_compliance_forward_solve), solve_wg, {s.task_columns});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
+  s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
+                                             sizeof(isoneedle_spv_compliance_correction_rhs), solve_wg);
+  s.backward_solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_backward_solve,
+                                             sizeof(isoneedle_spv_compliance_backward_solve), solve_wg);
   s.panel_cap = s.solve.workgroup_size();
   // Discrete GPUs: L in VRAM through staging copies (host-visible memory there is either a small
   // BAR window or system memory read over PCIe on every use). Others: mapped memory is local.
@@ -302,6 +331,24 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
       for (std::uint32_t r = 0; r < rows; r += s.panel_cap)
         table.insert(table.end(), {first, size, r, std::min(r + s.panel_cap, rows)});
     }
+    // The backward solve of the correction: every panel, by height (leaves 0), from the root down.
+    std::vector<std::uint32_t> height(panels.size(), 0);
+    std::uint32_t levels = 0;
+    for (std::size_t k = 0; k < panels.size(); ++k) {
+      levels = std::max(levels, height[k] + 1);
+      if (panel_parent[k] >= 0) height[panel_parent[k]] = std::max(height[panel_parent[k]], height[k] + 1);
+    }
+    std::vector<std::uint32_t> backward, backward_begin(1, 0);
+    for (std::uint32_t h = levels; h-- > 0;) {
+      for (std::size_t k = 0; k < panels.size(); ++k)
+        if (height[k] == h) backward.insert(backward.end(), {panels[k].first, panels[k].size, 0u, 0u});
+      backward_begin.push_back(static_cast<std::uint32_t>(backward.size() / 4));
+    }
+    s.ensure(s.backward_panels, sizeof(std::uint32_t) * backward.size());
+    std::memcpy(s.backward_panels.mapped(), backward.data(), sizeof(std::uint32_t) * backward.size());
+    s.backward_level_begin = std::move(backward_begin);
+    s.ensure(s.perm, sizeof(std::uint32_t) * static_cast<std::size_t>(n));
+    std::memcpy(s.perm.mapped(), f.perm.data(), sizeof(std::uint32_t) * static_cast<std::size_t>(n));
     s.ensure(s.q_table, sizeof(std::uint32_t) * table.size());
     std::memcpy(s.q_table.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
     s.ensure(s.q, sizeof(double) * nnz, detail::BufferMemory::device);
@@ -330,6 +377,7 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   double* d = static_cast<double*>(s.ensure_factor(s.diagonal, s.diagonal_stage, sizeof(double) * n));
   s.values_dirty = s.staging;
   s.q_stale = true;
+  s.x_valid = false;
   if (s.ldlt)
     std::memcpy(d, f.diagonal.data(), sizeof(double) * n);
   else
@@ -566,8 +614,24 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   // Reason: the host reads W and W_O through the mapped result buffer after the fence.
   vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &w_ready, 0, nullptr,
                        0, nullptr);
-  detail::check(vkEndCommandBuffer(c), "vkEndCommandBuffer");
+  submit_and_wait(c, "W/W_O assembly");
+  pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
+  const InjectedFault injected = fault;
+  fault = InjectedFault::none;
+  if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
+  if (injected == InjectedFault::device_lost) fail_wait(VK_ERROR_DEVICE_LOST, "injected device loss (test hook)");
 
+  last_total_ms = last_solve_ms = last_upload_ms = k_nan;
+  std::uint64_t t[k_query_count] = {};
+  if (read_timestamps(t, k_query_count)) {
+    last_upload_ms = ticks_ms(t[1] - t[0]);
+    last_solve_ms = ticks_ms(t[2] - t[1]);
+    last_total_ms = ticks_ms(t[3] - t[0]);
+  }
+}
+
+void VulkanComplianceBackend::Impl::submit_and_wait(VkCommandBuffer c, const char* what) {
+  detail::check(vkEndCommandBuffer(c), "vkEndCommandBuffer");
   const VkFence f = fence.get();
   detail::check(vkResetFences(device, 1, &f), "vkResetFences");
   VkSubmitInfo submit{VK_STRUCTURE_TYPE_SUBMIT_INFO};
@@ -582,32 +646,24 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   if (sr == VK_ERROR_DEVICE_LOST) lost = true;
   detail::check(sr, "vkQueueSubmit");
   in_flight = true;
-
   const VkResult wr = vkWaitForFences(device, 1, &f, VK_TRUE, timeout_ns());
-  if (wr != VK_SUCCESS) fail_wait(wr, "W/W_O assembly");
+  if (wr != VK_SUCCESS) fail_wait(wr, what);
   in_flight = false;
-  pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
-  const InjectedFault injected = fault;
-  fault = InjectedFault::none;
-  if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
-  if (injected == InjectedFault::device_lost) fail_wait(VK_ERROR_DEVICE_LOST, "injected device loss (test hook)");
+}
 
-  last_total_ms = last_solve_ms = last_upload_ms = k_nan;
-  if (timestamps) {
-    std::uint64_t t[k_query_count] = {};
-    const VkResult qr = vkGetQueryPoolResults(device, queries.get(), 0, k_query_count, sizeof(t), t, sizeof(std::uint64_t),
-                                              VK_QUERY_RESULT_64_BIT);
-    if (qr == VK_SUCCESS) {
-      const std::uint32_t bits = ctx->timestamp_valid_bits;
-      const std::uint64_t mask = bits >= 64 ? ~0ull : ((1ull << bits) - 1);
-      const double tick_ms = static_cast<double>(ctx->limits.timestampPeriod) * 1e-6;
-      last_upload_ms = static_cast<double>((t[1] - t[0]) & mask) * tick_ms;
-      last_solve_ms = static_cast<double>((t[2] - t[1]) & mask) * tick_ms;
-      last_total_ms = static_cast<double>((t[3] - t[0]) & mask) * tick_ms;
-    } else if (qr != VK_NOT_READY) {
-      detail::check(qr, "vkGetQueryPoolResults");
-    }  // VK_NOT_READY: no time for this step (NaN), the results themselves are complete
-  }
+bool VulkanComplianceBackend::Impl::read_timestamps(std::uint64_t* t, std::uint32_t count) {
+  if (!timestamps) return false;
+  const VkResult qr = vkGetQueryPoolResults(device, queries.get(), 0, count, sizeof(std::uint64_t) * count, t,
+                                            sizeof(std::uint64_t), VK_QUERY_RESULT_64_BIT);
+  if (qr == VK_NOT_READY) return false;  // no time for this call (NaN); the results themselves are complete
+  detail::check(qr, "vkGetQueryPoolResults");
+  return true;
+}
+
+double VulkanComplianceBackend::Impl::ticks_ms(std::uint64_t ticks) const {
+  const std::uint32_t bits = ctx->timestamp_valid_bits;
+  const std::uint64_t mask = bits >= 64 ? ~0ull : ((1ull << bits) - 1);
+  return static_cast<double>(ticks & mask) * static_cast<double>(ctx->limits.timestampPeriod) * 1e-6;
 }
 
 void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatrix& H_O_in, MatrixX& W, MatrixX& W_O) {
@@ -620,6 +676,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   W.resize(m, m);
   W_O.resize(k, m);
   s.last_total_ms = s.last_solve_ms = s.last_upload_ms = k_nan;
+  s.x_valid = false;
   if (m == 0) return;
 
   // Compressed storage is what the pattern cache compares; copy only if the caller's is not.
@@ -661,6 +718,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m), detail::BufferMemory::readback);
 
   s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
+  s.x_valid = true;
 
   const double* out = s.result.data<double>();
   for (Index c = 0; c < m; ++c) {
@@ -669,9 +727,83 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   }
 }
 
+void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
+  Impl& s = *m_impl;
+  ISONEEDLE_ASSERT(s.x_valid, "VulkanComplianceBackend::correction() needs a compute() with rows on the held factor");
+  ISONEEDLE_ASSERT(lambda.size() == s.hm, "lambda must have one entry per row of the last compute()'s H");
+  s.finish_in_flight();
+  s.last_correction_ms = k_nan;
+  const auto dofs = static_cast<std::uint32_t>(s.n);
+  const auto m = static_cast<std::uint32_t>(s.hm);
+  s.ensure(s.lambda, sizeof(double) * m);
+  std::memcpy(s.lambda.mapped(), lambda.data(), sizeof(double) * m);
+  s.ensure(s.z, sizeof(double) * dofs, detail::BufferMemory::device);
+  s.ensure(s.w, sizeof(double) * dofs, detail::BufferMemory::device);
+  s.ensure(s.dx, sizeof(double) * dofs, detail::BufferMemory::readback);
+
+  VkCommandBuffer c = s.cb.get();
+  detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
+  VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+  begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
+  detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
+  if (s.timestamps) {
+    vkCmdResetQueryPool(c, s.queries.get(), 0, 2);
+    vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, s.queries.get(), 0);
+  }
+  // z = 0, then D⁻¹ X λ on the active rows (X is zero elsewhere).
+  vkCmdFillBuffer(c, s.z.buffer(), 0, VK_WHOLE_SIZE, 0);
+  VkMemoryBarrier filled{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+  filled.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
+  filled.dstAccessMask = VK_ACCESS_SHADER_WRITE_BIT | VK_ACCESS_SHADER_READ_BIT;
+  // Reason: the right-hand side pass writes into the zeroed z, which the backward solve reads.
+  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &filled, 0, nullptr,
+                       0, nullptr);
+  auto shader_barrier = [&] {
+    VkMemoryBarrier written{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    written.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+    written.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
+    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &written, 0,
+                         nullptr, 0, nullptr);
+  };
+  if (s.active_row_count > 0) {
+    detail::push_constants(c, s.layout.get(),
+                           detail::CorrectionRhsPush{s.active_rows.address(), s.x.address(), s.diagonal.address(),
+                                                     s.lambda.address(), s.z.address(), dofs, m, s.active_row_count});
+    vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, s.correction_rhs.get());
+    const std::uint32_t wg = s.correction_rhs.workgroup_size();
+    vkCmdDispatch(c, (s.active_row_count + wg - 1) / wg, 1, 1);
+  }
+  shader_barrier();  // Reason: the backward solve reads z
+  // Lᵀ w = z level by level from the root; dx = Pᵀ w.
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, s.backward_solve.get());
+  detail::BackwardSolvePush bpc{s.col_ptr.address(), s.row_index.address(), s.q.address(), s.backward_panels.address(),
+                                s.perm.address(), s.z.address(), s.w.address(), s.dx.address(), 0};
+  const std::uint32_t max_x = s.ctx->limits.maxComputeWorkGroupCount[0];
+  for (std::size_t h = 0; h + 1 < s.backward_level_begin.size(); ++h) {
+    for (std::uint32_t p = s.backward_level_begin[h]; p < s.backward_level_begin[h + 1]; p += max_x) {
+      bpc.panel_base = p;
+      detail::push_constants(c, s.layout.get(), bpc);
+      vkCmdDispatch(c, std::min(s.backward_level_begin[h + 1] - p, max_x), 1, 1);
+    }
+    shader_barrier();  // Reason: the next level reads this level's w
+  }
+  if (s.timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, s.queries.get(), 1);
+  VkMemoryBarrier done{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+  done.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+  done.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
+  // Reason: the host reads dx through the mapped buffer after the fence.
+  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &done, 0, nullptr, 0,
+                       nullptr);
+  s.submit_and_wait(c, "correction");
+  std::uint64_t t[2] = {};
+  if (s.read_timestamps(t, 2)) s.last_correction_ms = s.ticks_ms(t[1] - t[0]);
+  dx = Eigen::Map<const VectorX>(s.dx.data<double>(), s.n);
+}
+
 double VulkanComplianceBackend::last_gpu_time_ms() const { return m_impl->last_total_ms; }
 double VulkanComplianceBackend::last_solve_time_ms() const { return m_impl->last_solve_ms; }
 double VulkanComplianceBackend::last_upload_time_ms() const { return m_impl->last_upload_ms; }
+double VulkanComplianceBackend::last_correction_time_ms() const { return m_impl->last_correction_ms; }
 bool VulkanComplianceBackend::uses_staging() const { return m_impl->staging; }
 std::size_t VulkanComplianceBackend::panel_count() const { return m_impl->panels.size(); }
 std::size_t VulkanComplianceBackend::active_panel_count() const { return m_impl->active_panels; }
@@ -687,7 +819,7 @@ std::size_t VulkanComplianceBackend::pattern_analysis_count() const { return m_i
 std::size_t VulkanComplianceBackend::device_bytes() const {
   const Impl& s = *m_impl;
   std::size_t total = 0;
-  for (const auto* b : {&s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
+  for (const auto* b : {&s.perm, &s.backward_panels, &s.lambda, &s.z, &s.w, &s.dx, &s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
                         &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.y, &s.x, &s.result, &s.q,
                         &s.q_table, &s.col_ptr_stage, &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
     total += b->size();

@@ -376,6 +376,36 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
   }
 }
 
+/// The correction dx = A⁻¹ Hᵀ λ (Algorithm 1 lines 15–17) from the X that compute() left on the
+/// device, against an independent sparse solve, for both factor kinds; and its call order.
+TEST_F(VulkanBackendTest, CorrectionMatchesTheFullSolve) {
+  SEEDED_RNG(rng);
+  const SparseMatrix A = random_spd(6, 6, 5, rng);
+  const int n = static_cast<int>(A.rows());
+  const SparseMatrix H = random_constraints(30, n, rng);
+  const SparseMatrix H_O = random_selector(6, n, rng);
+  std::normal_distribution<double> g;
+  VectorX lambda(30);
+  for (Index i = 0; i < lambda.size(); ++i) lambda[i] = g(rng);
+  Eigen::SimplicialLLT<SparseMatrix> llt(A);
+  ASSERT_EQ(llt.info(), Eigen::Success);
+  const VectorX expected = llt.solve(VectorX(H.transpose() * lambda));
+  VectorX dx;
+  EXPECT_THROW(m_backend->correction(lambda, dx), ContractViolation) << "no compute() yet";
+  for (const bool ldlt : {true, false}) {
+    m_backend->set_factor(eigen_factor(A, amd_permutation(A), ldlt));
+    EXPECT_THROW(m_backend->correction(lambda, dx), ContractViolation) << "a new factor without compute()";
+    MatrixX W, W_O;
+    m_backend->compute(H, H_O, W, W_O);
+    m_backend->correction(lambda, dx);
+    ASSERT_EQ(dx.size(), n);
+    EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << (ldlt ? "LDLt" : "LLt");
+    EXPECT_GT((dx.array() != 0.0).count(), n / 2) << "the correction reaches the whole object";
+    EXPECT_TRUE(std::isfinite(m_backend->last_correction_time_ms()));
+    EXPECT_THROW(m_backend->correction(VectorX::Ones(29), dx), ContractViolation) << "one λ per row of H";
+  }
+}
+
 TEST_F(VulkanBackendTest, HandlesNoObjectivesAndEmptyConstraintRows) {
   SEEDED_RNG(rng);
   const SparseMatrix A = random_spd(4, 3, 3, rng);

@@ -17,6 +17,7 @@
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
+#include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/cholmod_system_solver.hpp"
 #include "support/liver_workload.hpp"
 #include "support/seeded.hpp"
@@ -111,6 +112,16 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
     EXPECT_LE(po.max_relative, 1e-10) << "step " << step;
     EXPECT_GT(W_cpu.diagonal().minCoeff(), 0.0);  // SPD compliance: a meaningful comparison
     EXPECT_EQ((W_gpu - W_gpu.transpose()).cwiseAbs().maxCoeff(), 0.0);
+
+    // The correction A⁻¹ Hᵀ λ on the device, against CHOLMOD's own solve with the same factor.
+    {
+      VectorX lambda(H.rows());
+      for (Index i = 0; i < lambda.size(); ++i) lambda[i] = std::sin(1.0 + static_cast<double>(i));
+      VectorX dx, expected(n);
+      gpu.correction(lambda, dx);
+      host::cholmod_factorization(*object).solve(VectorX(H.transpose() * lambda), expected);
+      EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
+    }
 
     // Same pattern and values again: no reanalysis, identical result.
     const std::size_t analyses = gpu.pattern_analysis_count();

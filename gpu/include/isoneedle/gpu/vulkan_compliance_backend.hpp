@@ -72,6 +72,14 @@ public:
   /// W = H A⁻¹ Hᵀ, W_O = H_O A⁻¹ Hᵀ (paper eq. (2), Algorithm 1 lines 3–4).
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
 
+  /// dx = A⁻¹ Hᵀ λ (Algorithm 1 lines 15–17: the correction) with the factor and the H of the
+  /// last compute(), from its X left on the device: Pᵀ L⁻ᵀ D⁻¹ X λ, a backward solve level by level
+  /// over the tree of L's panels (shaders/compliance_correction_rhs.comp,
+  /// shaders/compliance_backward_solve.comp; docs/gpu.md). `lambda`: m (the rows of that H).
+  /// ContractViolation without such a compute() since the last set_factor() with a new factor.
+  void correction(const VectorX& lambda, VectorX& dx);
+  /// GPU time of the last correction() (ms; NaN as below).
+  double last_correction_time_ms() const;
   /// GPU time of the last compute() between its first and last timestamp (ms; NaN if the queue
   /// has no timestamps or nothing ran).
   double last_gpu_time_ms() const;

@@ -8,8 +8,8 @@
 #   ISONEEDLE_DEVICE_BUILD_DIR  object build tree (default build-device/_build, deleted afterwards;
 #                               point it at an existing Release tree, e.g. build-gpubench, to reuse it)
 #   ISONEEDLE_DEVICE_BASELINE   a git revision: also carry bench_compliance built at that revision (a
-#                               git worktree) as bench_compliance_baseline; device_run.sh's bench stage
-#                               then runs it right after ours with the same arguments (same run, same card)
+#                               git worktree) as bench_compliance_baseline, which device_run.sh's
+#                               baseline stage runs with the bench stage's arguments (same call, same card)
 #   ISONEEDLE_DEVICE_BASELINE_BUILD_DIR  its worktree (src/) and build tree (build/) (default
 #                               build-device/_baseline, deleted afterwards; elsewhere kept and reused)
 # The command it prints is `bash scripts/device_run.sh [stages]` (that script runs there; BENCH_SIZES,
@@ -91,7 +91,7 @@ if ((packed > 64 * 1024 * 1024)); then echo "device_bench.sh: build-device/ exce
 # (b) the command for `run` (carry: [".gl", "build-device"]): scripts/device_run.sh, with its stages.
 CMD='bash scripts/device_run.sh'
 echo
-echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [factor] [step] [runs] [study]"
+echo "run with carry [\".gl\", \"build-device\"]: $CMD [probe] [tests] [bench] [baseline] [factor] [step] [runs] [study] [peers]"
 printf '%s\n' "$CMD" >"$DEV/command.txt"
 # The tests open data files through the source path compiled into them (ISONEEDLE_SOURCE_DIR).
 printf '%s\n' "$ROOT" >"$DEV/source_dir.txt"

@@ -2,8 +2,8 @@
 # Runs on the GPU machine (docs/gpu.md "Benchmark and the GPU machine"), in the repository root of the carried working tree,
 # with build-device/ (scripts/device_bench.sh) and .gl/ carried:
 #
-#   bash scripts/device_run.sh [probe] [tests] [bench] [factor] [step] [runs] [study] [experiments] [peers]
-#   (default: all but experiments and peers)
+#   bash scripts/device_run.sh [probe] [tests] [bench] [baseline] [factor] [step] [runs] [study] [experiments] [peers]
+#   (default: all but baseline, experiments and peers)
 #
 # Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
 # bench_factorization.json, runs.txt, results.tar.gz) and print a short table last. Only a few
@@ -89,16 +89,17 @@ for stage in "${stages[@]}"; do
         --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_compliance.json" \
         >"$OUT/bench_table.txt" 2>&1
       echo "bench rc=$?"
-      cat "$OUT/bench_table.txt"
-      # The baseline revision's bench (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), same arguments.
-      if [[ -x $B/bin/bench_compliance_baseline ]]; then
-        "${X[@]}" "$B/bin/bench_compliance_baseline" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-          --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_baseline.json" \
-          >"$OUT/bench_baseline_table.txt" 2>&1
-        r=$?
-        echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
-        cat "$OUT/bench_baseline_table.txt"
-      fi ;;
+      cat "$OUT/bench_table.txt" ;;
+    baseline)
+      # bench_compliance of the baseline revision (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), with
+      # the bench stage's arguments: run it in the same call as `bench` or `peers` (same card).
+      [[ -x $B/bin/bench_compliance_baseline ]] || { echo "baseline: no bench_compliance_baseline in build-device/" >&2; continue; }
+      "${X[@]}" "$B/bin/bench_compliance_baseline" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_baseline.json" \
+        >"$OUT/bench_baseline_table.txt" 2>&1
+      r=$?
+      echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
+      cat "$OUT/bench_baseline_table.txt" ;;
     factor)
       OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
         scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \
@@ -168,7 +169,7 @@ PY
         (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
       done
       ls -la "$OUT" ;;
-    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench factor step runs study experiments peers)" >&2; exit 2 ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench baseline factor step runs study experiments peers)" >&2; exit 2 ;;
   esac
 done
 (cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)

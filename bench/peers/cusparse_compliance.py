@@ -588,6 +588,11 @@ def main(argv):
             except Exception as e:  # a peer library's failure is reported, not fatal
                 entry["cudss"] = {"error": f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"}
         results.append(entry)
+        # One line per case as it finishes (the table follows at the end): a run cut short keeps these.
+        ratio = f"{entry['ratio_peer_over_ours']:.1f}x" if entry["ratio_peer_over_ours"] else "-"
+        ours_text = f"{ours:.3f}" if ours is not None else "-"
+        print(f"case {case.label()}: peer {run['ms']['median']:.3f} ms, ours {ours_text} ms, "
+              f"peer/ours {ratio}, max rel diff {max(diff_W, diff_W_O):.2g}", flush=True)
         if not ok:
             why = []
             if diff_W > opts.tolerance or diff_W_O > opts.tolerance:

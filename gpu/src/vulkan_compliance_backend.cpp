@@ -60,12 +60,37 @@ static_assert(sizeof(PartitionedInversePush) <= k_push_bytes && sizeof(ScatterPu
               sizeof(SolvePush) <= k_push_bytes && sizeof(GramPush) <= k_push_bytes &&
               sizeof(CorrectionRhsPush) <= k_push_bytes && sizeof(BackwardSolvePush) <= k_push_bytes);
 
-
 template <class T>
 void push_constants(VkCommandBuffer c, VkPipelineLayout layout, const T& value) {
   std::uint8_t bytes[k_push_bytes] = {};
   std::memcpy(bytes, &value, sizeof(T));
   vkCmdPushConstants(c, layout, VK_SHADER_STAGE_COMPUTE_BIT, 0, k_push_bytes, bytes);
+}
+
+/// `c` reset and begun for one submission.
+void begin_commands(VkCommandBuffer c) {
+  detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
+  VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+  begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
+  detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
+}
+
+/// A memory barrier from the stages/accesses before to those after (every pass reads what the one
+/// before it wrote; the host reads the results after the fence).
+void barrier(VkCommandBuffer c, VkPipelineStageFlags from_stage, VkAccessFlags from, VkPipelineStageFlags to_stage,
+             VkAccessFlags to) {
+  VkMemoryBarrier b{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+  b.srcAccessMask = from;
+  b.dstAccessMask = to;
+  vkCmdPipelineBarrier(c, from_stage, to_stage, 0, 1, &b, 0, nullptr, 0, nullptr);
+}
+void shader_to_shader(VkCommandBuffer c) {
+  barrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+          VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT);
+}
+void shader_to_host(VkCommandBuffer c) {
+  barrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_PIPELINE_STAGE_HOST_BIT,
+          VK_ACCESS_HOST_READ_BIT);
 }
 
 }  // namespace detail
@@ -528,18 +553,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   const auto dofs = static_cast<std::uint32_t>(n);
 
   VkCommandBuffer c = cb.get();
-  detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
-  VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
-  begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
-  detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
-  // Every pass reads what the one before it wrote.
-  auto shader_barrier = [&] {
-    VkMemoryBarrier written{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-    written.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-    written.dstAccessMask = VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT;
-    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &written, 0,
-                         nullptr, 0, nullptr);
-  };
+  detail::begin_commands(c);
   if (timestamps) {
     vkCmdResetQueryPool(c, queries.get(), 0, k_query_count);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, queries.get(), 0);
@@ -559,12 +573,9 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
       copy(values_stage, values, sizeof(double) * nnz);
       copy(diagonal_stage, diagonal, sizeof(double) * static_cast<std::size_t>(n));
     }
-    VkMemoryBarrier uploaded{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-    uploaded.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
-    uploaded.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
     // Reason: the shaders read L, D and col_ptr that the copies just wrote.
-    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &uploaded, 0,
-                         nullptr, 0, nullptr);
+    detail::barrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                    VK_ACCESS_SHADER_READ_BIT);
   }
   if (q_stale) {
     // Q = [I; L_BS] L_SS⁻¹ of every panel of the new factor (compliance_partitioned_inverse.comp).
@@ -573,7 +584,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
                                                           q_table.address(), q_runs, ldlt ? 1u : 0u});
     vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, partitioned_inverse.get());
     vkCmdDispatch(c, std::min(q_runs, ctx->limits.maxComputeWorkGroupCount[0]), 1, 1);
-    shader_barrier();  // Reason: the solve reads Q
+    detail::shader_to_shader(c);  // Reason: the solve reads Q
   }
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 1);
 
@@ -583,7 +594,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
                                              y.address(), x.address(), dofs, num_columns, active_row_count});
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, scatter.get());
   vkCmdDispatch(c, num_columns, 1, 1);
-  shader_barrier();  // Reason: the first level reads Y
+  detail::shader_to_shader(c);  // Reason: the first level reads Y
 
   // The levels of the solve (compliance_forward_solve.comp), each reading what the levels below
   // it wrote; a level with more tasks than one dispatch may hold is split.
@@ -597,7 +608,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
       detail::push_constants(c, layout.get(), spc);
       vkCmdDispatch(c, std::min(level_begin[h + 1] - t, max_x), 1, 1);
     }
-    shader_barrier();  // Reason: the next level (or the Gram pass) reads this level's Y and X
+    detail::shader_to_shader(c);  // Reason: the next level (or the Gram pass) reads this level's Y and X
   }
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
 
@@ -608,12 +619,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   vkCmdDispatch(c, num_columns, m, 1);
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 3);
 
-  VkMemoryBarrier w_ready{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-  w_ready.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-  w_ready.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
-  // Reason: the host reads W and W_O through the mapped result buffer after the fence.
-  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &w_ready, 0, nullptr,
-                       0, nullptr);
+  detail::shader_to_host(c);  // Reason: the host reads W and W_O through the mapped result buffer
   submit_and_wait(c, "W/W_O assembly");
   pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
   const InjectedFault injected = fault;
@@ -742,29 +748,16 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
   s.ensure(s.dx, sizeof(double) * dofs, detail::BufferMemory::readback);
 
   VkCommandBuffer c = s.cb.get();
-  detail::check(vkResetCommandBuffer(c, 0), "vkResetCommandBuffer");
-  VkCommandBufferBeginInfo begin{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
-  begin.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
-  detail::check(vkBeginCommandBuffer(c, &begin), "vkBeginCommandBuffer");
+  detail::begin_commands(c);
   if (s.timestamps) {
     vkCmdResetQueryPool(c, s.queries.get(), 0, 2);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_TOP_OF_PIPE_BIT, s.queries.get(), 0);
   }
   // z = 0, then D⁻¹ X λ on the active rows (X is zero elsewhere).
   vkCmdFillBuffer(c, s.z.buffer(), 0, VK_WHOLE_SIZE, 0);
-  VkMemoryBarrier filled{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-  filled.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
-  filled.dstAccessMask = VK_ACCESS_SHADER_WRITE_BIT | VK_ACCESS_SHADER_READ_BIT;
   // Reason: the right-hand side pass writes into the zeroed z, which the backward solve reads.
-  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &filled, 0, nullptr,
-                       0, nullptr);
-  auto shader_barrier = [&] {
-    VkMemoryBarrier written{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-    written.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-    written.dstAccessMask = VK_ACCESS_SHADER_READ_BIT;
-    vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &written, 0,
-                         nullptr, 0, nullptr);
-  };
+  detail::barrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                  VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT);
   if (s.active_row_count > 0) {
     detail::push_constants(c, s.layout.get(),
                            detail::CorrectionRhsPush{s.active_rows.address(), s.x.address(), s.diagonal.address(),
@@ -773,7 +766,7 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
     const std::uint32_t wg = s.correction_rhs.workgroup_size();
     vkCmdDispatch(c, (s.active_row_count + wg - 1) / wg, 1, 1);
   }
-  shader_barrier();  // Reason: the backward solve reads z
+  detail::shader_to_shader(c);  // Reason: the backward solve reads z
   // Lᵀ w = z level by level from the root; dx = Pᵀ w.
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, s.backward_solve.get());
   detail::BackwardSolvePush bpc{s.col_ptr.address(), s.row_index.address(), s.q.address(), s.backward_panels.address(),
@@ -785,15 +778,10 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
       detail::push_constants(c, s.layout.get(), bpc);
       vkCmdDispatch(c, std::min(s.backward_level_begin[h + 1] - p, max_x), 1, 1);
     }
-    shader_barrier();  // Reason: the next level reads this level's w
+    detail::shader_to_shader(c);  // Reason: the next level reads this level's w
   }
   if (s.timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, s.queries.get(), 1);
-  VkMemoryBarrier done{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
-  done.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-  done.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
-  // Reason: the host reads dx through the mapped buffer after the fence.
-  vkCmdPipelineBarrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &done, 0, nullptr, 0,
-                       nullptr);
+  detail::shader_to_host(c);  // Reason: the host reads dx through the mapped buffer after the fence
   s.submit_and_wait(c, "correction");
   std::uint64_t t[2] = {};
   if (s.read_timestamps(t, 2)) s.last_correction_ms = s.ticks_ms(t[1] - t[0]);

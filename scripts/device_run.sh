@@ -77,7 +77,10 @@ for stage in "${stages[@]}"; do
         nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv; nproc; } >"$OUT/device.txt" 2>&1
       tail -n 25 "$OUT/device.txt" ;;
     tests)
-      for t in "$B"/bin/test_gpu_*; do
+      # GPU_TESTS: the test binaries to run, space-separated, in that order (default: all).
+      bins=("$B"/bin/test_gpu_*)
+      if [[ -n ${GPU_TESTS:-} ]]; then bins=(); for n in $GPU_TESTS; do bins+=("$B/bin/$n"); done; fi
+      for t in "${bins[@]}"; do
         n=$(basename "$t")
         ISONEEDLE_VK_VALIDATION=1 "${X[@]}" "$t" --gtest_brief=1 >"$T/$n.txt" 2>&1
         r=$?

@@ -219,6 +219,7 @@ struct VulkanComplianceBackend::Impl {
     in_flight = false;
   }
 
+  void analyse_factor_pattern(const SparseFactor& f);
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
   void record_and_submit(std::uint32_t m, std::uint32_t num_columns);
   void submit_and_wait(VkCommandBuffer c, const char* what);
@@ -294,6 +295,92 @@ VulkanComplianceBackend::~VulkanComplianceBackend() {
 
 std::string VulkanComplianceBackend::name() const { return "vulkan (" + m_context->device_info().name + ")"; }
 
+/// A new factor pattern: panels, their parents and updates, the partitioned-inverse table and the
+/// correction's level schedule (docs/gpu.md "The algorithm").
+void VulkanComplianceBackend::Impl::analyse_factor_pattern(const SparseFactor& f) {
+  // The shared validation (core/sparse_factor.hpp) gives P⁻¹; the elimination tree is the
+  // factor's own parent array.
+  std::vector<int> inv = validate_factor_pattern(f);
+  const int n = f.n;
+  // Panels (supernodes): column j+1 joins j's panel if parent(j) = j+1 and the pattern of column
+  // j below its diagonal equals the pattern of column j+1 (Ng & Peyton 1993; Davis 2006 §4.8),
+  // up to panel_cap columns; the shaders rely on exactly this nesting.
+  std::vector<Panel> panels;
+  std::vector<std::uint32_t> panel_of(n, 0);
+  for (int first = 0, j = 0; j < n; ++j) {
+    bool join = j + 1 < n && static_cast<std::uint32_t>(j + 1 - first) < panel_cap;
+    if (join) {
+      const int b = f.col_ptr[j], e = f.col_ptr[j + 1], b1 = f.col_ptr[j + 1], e1 = f.col_ptr[j + 2];
+      join = e - b == e1 - b1 + 1 && e - b >= 2 && f.row_index[b + 1] == j + 1 &&
+             std::equal(f.row_index.begin() + b + 1, f.row_index.begin() + e, f.row_index.begin() + b1);
+    }
+    if (!join) {
+      for (int t = first; t <= j; ++t) panel_of[t] = static_cast<std::uint32_t>(panels.size());
+      panels.push_back({static_cast<std::uint32_t>(first), static_cast<std::uint32_t>(j + 1 - first)});
+      first = j + 1;
+    }
+  }
+  // Per panel: its parent panel, the runs of its below rows that fall into one ancestor panel
+  // (the solve's update pairs), and the runs of at most panel_cap of its rows (the
+  // partitioned-inverse table: (first, size, row_begin, row_end)).
+  std::vector<std::int32_t> panel_parent(panels.size(), -1);
+  std::vector<std::uint32_t> update_ptr(panels.size() + 1, 0);
+  std::vector<PanelUpdate> updates;
+  std::vector<std::uint32_t> table;
+  for (std::size_t k = 0; k < panels.size(); ++k) {
+    const auto [first, size] = panels[k];
+    const int last = static_cast<int>(first + size) - 1;
+    if (f.parent[last] >= 0) panel_parent[k] = static_cast<std::int32_t>(panel_of[f.parent[last]]);
+    const auto rows = static_cast<std::uint32_t>(f.col_ptr[first + 1] - f.col_ptr[first]);  // size + |B|
+    for (std::uint32_t r = size; r < rows;) {
+      const std::uint32_t target = panel_of[f.row_index[f.col_ptr[first] + r]];
+      std::uint32_t e = r + 1;
+      while (e < rows && panel_of[f.row_index[f.col_ptr[first] + e]] == target) ++e;
+      updates.push_back({target, r, e});
+      r = e;
+    }
+    update_ptr[k + 1] = static_cast<std::uint32_t>(updates.size());
+    for (std::uint32_t r = 0; r < rows; r += panel_cap)
+      table.insert(table.end(), {first, size, r, std::min(r + panel_cap, rows)});
+  }
+  // The backward solve of the correction: every panel, by height (leaves 0), from the root down.
+  std::vector<std::uint32_t> height(panels.size(), 0);
+  std::uint32_t levels = 0;
+  for (std::size_t k = 0; k < panels.size(); ++k) {
+    levels = std::max(levels, height[k] + 1);
+    if (panel_parent[k] >= 0) height[panel_parent[k]] = std::max(height[panel_parent[k]], height[k] + 1);
+  }
+  std::vector<std::vector<std::uint32_t>> by_height(levels);
+  for (std::size_t k = 0; k < panels.size(); ++k) by_height[height[k]].push_back(static_cast<std::uint32_t>(k));
+  std::vector<std::uint32_t> backward, backward_begin(1, 0);
+  for (std::uint32_t h = levels; h-- > 0;) {
+    for (const std::uint32_t k : by_height[h]) backward.insert(backward.end(), {panels[k].first, panels[k].size, 0u, 0u});
+    backward_begin.push_back(static_cast<std::uint32_t>(backward.size() / 4));
+  }
+  ensure(backward_panels, sizeof(std::uint32_t) * backward.size());
+  std::memcpy(backward_panels.mapped(), backward.data(), sizeof(std::uint32_t) * backward.size());
+  backward_level_begin = std::move(backward_begin);
+  ensure(perm, sizeof(std::uint32_t) * static_cast<std::size_t>(n));
+  std::memcpy(perm.mapped(), f.perm.data(), sizeof(std::uint32_t) * static_cast<std::size_t>(n));
+  ensure(q_table, sizeof(std::uint32_t) * table.size());
+  std::memcpy(q_table.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
+  ensure(q, sizeof(double) * f.values.size(), detail::BufferMemory::device);
+  q_runs = static_cast<std::uint32_t>(table.size() / 4);
+  this->panels = std::move(panels);
+  this->panel_of = std::move(panel_of);
+  this->panel_parent = std::move(panel_parent);
+  this->update_ptr = std::move(update_ptr);
+  this->updates = std::move(updates);
+  f_col_ptr = f.col_ptr;
+  f_row_index = f.row_index;
+  f_perm = f.perm;
+  inv_perm = std::move(inv);
+  parent = f.parent;
+  this->n = n;
+  mark.assign(n, -1);
+  h_valid = false;  // reaches and levels depend on the factor pattern
+}
+
 void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   Impl& s = *m_impl;
   s.finish_in_flight();
@@ -312,85 +399,7 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
                          ? true
                          : s.f_col_ptr == f.col_ptr && s.f_row_index == f.row_index && s.f_perm == f.perm);
   if (!same) {
-    // New pattern: the shared validation (core/sparse_factor.hpp) gives P⁻¹; the elimination tree
-    // is the factor's own parent array. Then the panels, their updates and the structure upload.
-    std::vector<int> inv = validate_factor_pattern(f);
-    // Panels (supernodes): column j+1 joins j's panel if parent(j) = j+1 and the pattern of column
-    // j below its diagonal equals the pattern of column j+1 (Ng & Peyton 1993; Davis 2006 §4.8),
-    // up to panel_cap columns; the shaders rely on exactly this nesting.
-    std::vector<Panel> panels;
-    std::vector<std::uint32_t> panel_of(n, 0);
-    for (int first = 0, j = 0; j < n; ++j) {
-      bool join = j + 1 < n && static_cast<std::uint32_t>(j + 1 - first) < s.panel_cap;
-      if (join) {
-        const int b = f.col_ptr[j], e = f.col_ptr[j + 1], b1 = f.col_ptr[j + 1], e1 = f.col_ptr[j + 2];
-        join = e - b == e1 - b1 + 1 && e - b >= 2 && f.row_index[b + 1] == j + 1 &&
-               std::equal(f.row_index.begin() + b + 1, f.row_index.begin() + e, f.row_index.begin() + b1);
-      }
-      if (!join) {
-        for (int t = first; t <= j; ++t) panel_of[t] = static_cast<std::uint32_t>(panels.size());
-        panels.push_back({static_cast<std::uint32_t>(first), static_cast<std::uint32_t>(j + 1 - first)});
-        first = j + 1;
-      }
-    }
-    // Per panel: its parent panel, the runs of its below rows that fall into one ancestor panel
-    // (the solve's update pairs), and the runs of at most panel_cap of its rows (the
-    // partitioned-inverse table: (first, size, row_begin, row_end)).
-    std::vector<std::int32_t> panel_parent(panels.size(), -1);
-    std::vector<std::uint32_t> update_ptr(panels.size() + 1, 0);
-    std::vector<PanelUpdate> updates;
-    std::vector<std::uint32_t> table;
-    for (std::size_t k = 0; k < panels.size(); ++k) {
-      const auto [first, size] = panels[k];
-      const int last = static_cast<int>(first + size) - 1;
-      if (f.parent[last] >= 0) panel_parent[k] = static_cast<std::int32_t>(panel_of[f.parent[last]]);
-      const auto rows = static_cast<std::uint32_t>(f.col_ptr[first + 1] - f.col_ptr[first]);  // size + |B|
-      for (std::uint32_t r = size; r < rows;) {
-        const std::uint32_t target = panel_of[f.row_index[f.col_ptr[first] + r]];
-        std::uint32_t e = r + 1;
-        while (e < rows && panel_of[f.row_index[f.col_ptr[first] + e]] == target) ++e;
-        updates.push_back({target, r, e});
-        r = e;
-      }
-      update_ptr[k + 1] = static_cast<std::uint32_t>(updates.size());
-      for (std::uint32_t r = 0; r < rows; r += s.panel_cap)
-        table.insert(table.end(), {first, size, r, std::min(r + s.panel_cap, rows)});
-    }
-    // The backward solve of the correction: every panel, by height (leaves 0), from the root down.
-    std::vector<std::uint32_t> height(panels.size(), 0);
-    std::uint32_t levels = 0;
-    for (std::size_t k = 0; k < panels.size(); ++k) {
-      levels = std::max(levels, height[k] + 1);
-      if (panel_parent[k] >= 0) height[panel_parent[k]] = std::max(height[panel_parent[k]], height[k] + 1);
-    }
-    std::vector<std::uint32_t> backward, backward_begin(1, 0);
-    for (std::uint32_t h = levels; h-- > 0;) {
-      for (std::size_t k = 0; k < panels.size(); ++k)
-        if (height[k] == h) backward.insert(backward.end(), {panels[k].first, panels[k].size, 0u, 0u});
-      backward_begin.push_back(static_cast<std::uint32_t>(backward.size() / 4));
-    }
-    s.ensure(s.backward_panels, sizeof(std::uint32_t) * backward.size());
-    std::memcpy(s.backward_panels.mapped(), backward.data(), sizeof(std::uint32_t) * backward.size());
-    s.backward_level_begin = std::move(backward_begin);
-    s.ensure(s.perm, sizeof(std::uint32_t) * static_cast<std::size_t>(n));
-    std::memcpy(s.perm.mapped(), f.perm.data(), sizeof(std::uint32_t) * static_cast<std::size_t>(n));
-    s.ensure(s.q_table, sizeof(std::uint32_t) * table.size());
-    std::memcpy(s.q_table.mapped(), table.data(), sizeof(std::uint32_t) * table.size());
-    s.ensure(s.q, sizeof(double) * nnz, detail::BufferMemory::device);
-    s.q_runs = static_cast<std::uint32_t>(table.size() / 4);
-    s.panels = std::move(panels);
-    s.panel_of = std::move(panel_of);
-    s.panel_parent = std::move(panel_parent);
-    s.update_ptr = std::move(update_ptr);
-    s.updates = std::move(updates);
-    s.f_col_ptr = f.col_ptr;
-    s.f_row_index = f.row_index;
-    s.f_perm = f.perm;
-    s.inv_perm = std::move(inv);
-    s.parent = f.parent;
-    s.n = n;
-    s.mark.assign(n, -1);
-    s.h_valid = false;  // reaches and levels depend on the factor pattern
+    s.analyse_factor_pattern(f);
     std::memcpy(s.ensure_factor(s.col_ptr, s.col_ptr_stage, sizeof(std::uint32_t) * (n + 1)), f.col_ptr.data(),
                 sizeof(std::uint32_t) * (n + 1));
     std::memcpy(s.ensure_factor(s.row_index, s.row_index_stage, sizeof(std::uint32_t) * nnz), f.row_index.data(),

@@ -277,6 +277,8 @@ int run(const Options& o) {
       j["solve_levels"] = gpu_backend.solve_level_count();
       j["solve_tasks"] = gpu_backend.solve_task_count();
       j["solve_task_columns"] = gpu_backend.solve_task_columns();
+      j["solve_bytes"] = gpu_backend.solve_bytes();
+      j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["staging"] = gpu_backend.uses_staging();
       j["assemble_factor_ms"] = assemble_factor_ms;
       j["max_rel_diff_W"] = diff_W;

@@ -88,11 +88,13 @@ for stage in "${stages[@]}"; do
         [[ $r == 0 ]] || tail -n 30 "$T/$n.txt" | tee -a "$OUT/tests.txt"
       done ;;
     bench)
+      # BENCH_TASK_COLUMNS: VulkanBackendOptions::solve_task_columns (default 8); files get a _tc<N> suffix.
+      tc=${BENCH_TASK_COLUMNS:+_tc$BENCH_TASK_COLUMNS}
       "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_compliance.json" \
-        >"$OUT/bench_table.txt" 2>&1
+        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --task-columns "${BENCH_TASK_COLUMNS:-8}" \
+        --out "$OUT/bench_compliance$tc.json" >"$OUT/bench_table$tc.txt" 2>&1
       echo "bench rc=$?"
-      cat "$OUT/bench_table.txt" ;;
+      cat "$OUT/bench_table$tc.txt" ;;
     baseline)
       # bench_compliance of the baseline revision (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), with
       # the bench stage's arguments: run it in the same call as `bench` or `peers` (same card).

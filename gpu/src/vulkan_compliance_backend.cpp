@@ -167,6 +167,7 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, value_slot;
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
+  std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
   std::vector<int> mark;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
@@ -531,6 +532,19 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     }
     level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
   }
+  // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
+  // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
+  solve_bytes = 0;
+  for (std::size_t t = 0; t < host_tasks.size(); t += 4) {
+    const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
+    for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
+      const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
+      const bool diagonal = a < ps;
+      const std::uint64_t q_entries = diagonal ? ps * (ps + 1) / 2 : (b - a) * ps;
+      const std::uint64_t rows = b - a;
+      solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
+    }
+  }
 
   auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
     ensure(b, sizeof(std::uint32_t) * v.size());
@@ -808,6 +822,7 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.size() - 1;
 }
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
+std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();
 }

@@ -333,6 +333,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
     // leaf panel its rows touch and ONE update task (those leaves → the root); level 1: the
     // root's diagonal task. Leaf panel b holds the DOFs of block b (b < leaves - 1).
     std::size_t expected = 0;
+    std::uint64_t expected_bytes = 0;
     for (int chunk = 0; chunk < 5; ++chunk) {
       std::vector<bool> leaf(leaves - 1, false);
       for (int row = 8 * chunk; row < std::min(8 * chunk + 8, 35); ++row) {
@@ -343,8 +344,18 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       }
       const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
       expected += touched + (touched > 0 ? 1 : 0) + 1;
+      // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, 3 column pointers
+      // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads and
+      // writes y on the root panel's 3 rows it hits (with their indices); the root panel (the last
+      // block and the root, 6 columns) reads 21 entries.
+      const std::uint64_t nc = std::min(8, 35 - 8 * chunk);
+      const std::uint64_t leaf_diagonal = 8 * 6 + 4 * 3 + 8 * 3 * nc + 8 * 3 * nc;
+      const std::uint64_t leaf_update = 8 * 9 + 4 * 3 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
+      const std::uint64_t root_diagonal = 8 * 21 + 4 * 6 + 8 * 6 * nc + 8 * 6 * nc;
+      expected_bytes += touched * (leaf_diagonal + leaf_update) + root_diagonal;
     }
     EXPECT_EQ(m_backend->solve_task_count(), expected);
+    EXPECT_EQ(m_backend->solve_bytes(), expected_bytes);
   }
 }
 
@@ -360,6 +371,7 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
   std::size_t tasks_of_one = 0;
+  std::uint64_t bytes_of_one = 0;
   for (const std::uint32_t columns : {1u, 3u, 32u}) {
     VulkanBackendOptions o;
     o.solve_task_columns = columns;
@@ -371,8 +383,13 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
     gpu.compute(H, H_O, W, W_O);
     EXPECT_LE(relative_difference(W, W_ref), 1e-10) << columns << " columns per task";
     EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << columns << " columns per task";
-    if (columns == 1u) tasks_of_one = gpu.solve_task_count();
-    else EXPECT_LT(gpu.solve_task_count(), tasks_of_one) << "wider chunks must mean fewer tasks";
+    if (columns == 1u) {
+      tasks_of_one = gpu.solve_task_count();
+      bytes_of_one = gpu.solve_bytes();
+    } else {
+      EXPECT_LT(gpu.solve_task_count(), tasks_of_one) << "wider chunks must mean fewer tasks";
+      EXPECT_LT(gpu.solve_bytes(), bytes_of_one) << "and each panel read for fewer chunks";
+    }
   }
 }
 

@@ -98,6 +98,11 @@ public:
   std::size_t active_panel_count() const;
   std::size_t solve_level_count() const;
   std::size_t solve_task_count() const;
+  /// Bytes the solve's levels move for the last pattern, counted from its schedule: per pair its
+  /// rows of Q, the source's y and column pointers, its rows' indices and y or x (no cache reuse
+  /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how
+  /// close to the bandwidth floor the solve can come.
+  std::uint64_t solve_bytes() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).

@@ -85,7 +85,7 @@ public:
   double last_gpu_time_ms() const;
   /// GPU time of the solve dispatch alone (ms), NaN as above.
   double last_solve_time_ms() const;
-  /// GPU time of the staging copies of L and of the diagonal-block inverses of a new factor,
+  /// GPU time of the staging copies of L and of the partitioned inverse of a new factor,
   /// recorded before the solve (ms; ~0 when L was resident).
   double last_upload_time_ms() const;
   /// True if L lives in device-only memory filled through staging copies (StagingMode).

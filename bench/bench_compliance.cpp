@@ -15,6 +15,8 @@
 //     wall_resident_ms  steady_clock around compute() alone (L resident, same pattern);
 //     wall_full_ms      steady_clock around set_factor()+compute() (upload of L + readback);
 //     cpu_ms            steady_clock around CpuComplianceBackend::compute();
+//     correction_*_ms   VulkanComplianceBackend::correction() (A⁻¹ Hᵀ λ from the resident X: GPU
+//                       timestamps and wall) against CHOLMOD's solve of Hᵀ λ (verified, ≤ 1e-10);
 //  3. nnz(L), bytes of L (values + row indices + column pointers) and the floor bytes(L) / bandwidth
 //     (bandwidth: --bandwidth-gbs, else measured by a device-local copy, gpu::measure_copy_bandwidth_gbs).
 // Writes JSON (--out) and prints a table naming the device last.
@@ -262,7 +264,8 @@ int run(const Options& o) {
         cpu_ms.push_back(ms_since(t0));
       }
       const Stat g = stat(gpu_ms), s = stat(solve_ms), wr = stat(wall_resident), gf = stat(gpu_full_ms),
-                 up = stat(upload_ms), wf = stat(wall_full), c = stat(cpu_ms);
+                 up = stat(upload_ms), wf = stat(wall_full), c = stat(cpu_ms), cg = stat(corr_gpu), cw = stat(corr_wall),
+                 cc = stat(corr_cpu);
       nlohmann::json j;
       j["vertices_nominal"] = size;
       j["vertices"] = mesh.vertices.rows();
@@ -296,9 +299,9 @@ int run(const Options& o) {
       put("gpu_upload_ms", up);
       put("wall_full_ms", wf);
       put("cpu_ms", c);
-      put("correction_gpu_ms", stat(corr_gpu));
-      put("correction_wall_ms", stat(corr_wall));
-      put("correction_cpu_ms", stat(corr_cpu));
+      put("correction_gpu_ms", cg);
+      put("correction_wall_ms", cw);
+      put("correction_cpu_ms", cc);
       j["floor_ms"] = floor_ms;
       j["gpu_over_floor"] = g.median / floor_ms;
       j["solve_over_floor"] = s.median / floor_ms;
@@ -350,7 +353,7 @@ int run(const Options& o) {
                                   mesh.vertices.rows(), n, m, nnz, gpu_backend.solve_level_count(),
                                   std::max({diff_W, diff_W_O, diff_dx}), gpu_first_ms, g.median, s.median, wr.median,
                                   wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
-                                  s.median / floor_ms, stat(corr_wall).median, stat(corr_cpu).median));
+                                  s.median / floor_ms, cw.median, cc.median));
       std::fflush(stdout);
     }
   }

@@ -70,6 +70,15 @@ if no_vulkan; then
   done
 fi
 
+# run_bench BINARY JSON TABLE [ARGS...]: bench_compliance (or the baseline's) with BENCH_SIZES, BENCH_ROWS
+# and BENCH_REPEATS, writing $OUT/JSON.json and $OUT/TABLE.txt; returns its exit code.
+run_bench() {
+  local bin=$1 json=$2 table=$3
+  shift 3
+  "${X[@]}" "$B/bin/$bin" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+    --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" "$@" --out "$OUT/$json.json" >"$OUT/$table.txt" 2>&1
+}
+
 for stage in "${stages[@]}"; do
   case $stage in
     probe)
@@ -90,18 +99,14 @@ for stage in "${stages[@]}"; do
     bench)
       # BENCH_TASK_COLUMNS: VulkanBackendOptions::solve_task_columns (default 8); files get a _tc<N> suffix.
       tc=${BENCH_TASK_COLUMNS:+_tc$BENCH_TASK_COLUMNS}
-      "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --task-columns "${BENCH_TASK_COLUMNS:-8}" \
-        --out "$OUT/bench_compliance$tc.json" >"$OUT/bench_table$tc.txt" 2>&1
+      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" --task-columns "${BENCH_TASK_COLUMNS:-8}"
       echo "bench rc=$?"
       cat "$OUT/bench_table$tc.txt" ;;
     baseline)
       # bench_compliance of the baseline revision (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), with
       # the bench stage's arguments: run it in the same call as `bench` or `peers` (same card).
       [[ -x $B/bin/bench_compliance_baseline ]] || { echo "baseline: no bench_compliance_baseline in build-device/" >&2; continue; }
-      "${X[@]}" "$B/bin/bench_compliance_baseline" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-        --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" --out "$OUT/bench_baseline.json" \
-        >"$OUT/bench_baseline_table.txt" 2>&1
+      run_bench bench_compliance_baseline bench_baseline bench_baseline_table
       r=$?
       echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
       cat "$OUT/bench_baseline_table.txt" ;;

@@ -92,6 +92,21 @@ SparseMatrix random_selector(int rows, int n, std::mt19937& rng) {
   return H;
 }
 
+/// A seeded random problem, drawn in this order: A (random_spd), m constraint rows, k selector rows.
+struct RandomProblem {
+  SparseMatrix A;
+  int n;
+  SparseMatrix H, H_O;
+};
+RandomProblem random_problem(int nx, int ny, int nz, int m, int k, std::mt19937& rng) {
+  RandomProblem p;
+  p.A = random_spd(nx, ny, nz, rng);
+  p.n = static_cast<int>(p.A.rows());
+  p.H = random_constraints(m, p.n, rng);
+  p.H_O = random_selector(k, p.n, rng);
+  return p;
+}
+
 /// SparseFactor of A with the given permutation (B = P A Pᵀ, B(k,l) = A(perm[k], perm[l])),
 /// factorized by Eigen's simplicial LDLᵀ / LLᵀ without further ordering.
 SparseFactor eigen_factor(const SparseMatrix& A, const std::vector<int>& perm, bool ldlt) {
@@ -210,10 +225,7 @@ class VulkanBackendCases : public VulkanBackendTest, public ::testing::WithParam
 TEST_P(VulkanBackendCases, MatchesIndependentSparseReference) {
   const Case c = GetParam();
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(c.nx, c.ny, c.nz, rng);
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(c.m, n, rng);
-  const SparseMatrix H_O = random_selector(c.k, n, rng);
+  const auto [A, n, H, H_O] = random_problem(c.nx, c.ny, c.nz, c.m, c.k, rng);
   const auto perm = c.amd ? amd_permutation(A) : random_permutation(n, rng);
   m_backend->set_factor(eigen_factor(A, perm, c.ldlt));
   MatrixX W, W_O, W_ref, W_O_ref;
@@ -363,10 +375,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
 /// odd 3, and 32 (clamped to what the device's shared memory holds).
 TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(6, 5, 5, rng);
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(23, n, rng);
-  const SparseMatrix H_O = random_selector(4, n, rng);
+  const auto [A, n, H, H_O] = random_problem(6, 5, 5, 23, 4, rng);
   const SparseFactor f = eigen_factor(A, amd_permutation(A), false);
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
@@ -397,10 +406,7 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
 /// device, against an independent sparse solve, for both factor kinds; and its call order.
 TEST_F(VulkanBackendTest, CorrectionMatchesTheFullSolve) {
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(6, 6, 5, rng);
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(30, n, rng);
-  const SparseMatrix H_O = random_selector(6, n, rng);
+  const auto [A, n, H, H_O] = random_problem(6, 6, 5, 30, 6, rng);
   std::normal_distribution<double> g;
   VectorX lambda(30);
   for (Index i = 0; i < lambda.size(); ++i) lambda[i] = g(rng);
@@ -459,10 +465,7 @@ TEST_F(VulkanBackendTest, RejectsMalformedFactorAndCallOrder) {
 
 TEST_F(VulkanBackendTest, InjectedFenceTimeoutThrowsAndTheNextStepRecovers) {
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(4, 4, 3, rng);
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(10, n, rng);
-  const SparseMatrix H_O = random_selector(2, n, rng);
+  const auto [A, n, H, H_O] = random_problem(4, 4, 3, 10, 2, rng);
   m_backend->set_factor(eigen_factor(A, amd_permutation(A), true));
   MatrixX W, W_O, W_ref, W_O_ref;
   m_backend->inject_fault_for_test(InjectedFault::fence_timeout);
@@ -480,10 +483,7 @@ TEST_F(VulkanBackendTest, InjectedFenceTimeoutThrowsAndTheNextStepRecovers) {
 
 TEST_F(VulkanBackendTest, ZeroDeadlineTimesOutOrCompletesButNeverReturnsStaleData) {
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(6, 6, 5, rng);
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(40, n, rng);
-  const SparseMatrix H_O = random_selector(4, n, rng);
+  const auto [A, n, H, H_O] = random_problem(6, 6, 5, 40, 4, rng);
   m_backend->set_factor(eigen_factor(A, amd_permutation(A), true));
   MatrixX W, W_O, W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
@@ -530,10 +530,7 @@ class VulkanBackendCholmod : public VulkanBackendTest, public ::testing::WithPar
 
 TEST_P(VulkanBackendCholmod, MatchesCholmodSolve) {
   SEEDED_RNG(rng);
-  const SparseMatrix A = random_spd(8, 8, 8, rng);  // 1536 DOFs
-  const int n = static_cast<int>(A.rows());
-  const SparseMatrix H = random_constraints(60, n, rng);
-  const SparseMatrix H_O = random_selector(10, n, rng);
+  const auto [A, n, H, H_O] = random_problem(8, 8, 8, 60, 10, rng);  // 1536 DOFs
   host::CholmodFactorization chol({.kind = GetParam()});
   chol.factorize(A);
   m_backend->set_factor(chol.factor_view());

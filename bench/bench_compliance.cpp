@@ -43,6 +43,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -82,6 +83,7 @@ struct Options {
   double warmup_ms = 500;
   double bandwidth_gbs = 0.0;  // 0: measure
   int task_columns = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_columns);
+  gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
   std::string export_dir;  // empty: no export
 };
@@ -100,6 +102,10 @@ Options parse(int argc, char** argv) {
   app.add_option("--bandwidth-gbs", o.bandwidth_gbs, "copy bandwidth for the floor, GB/s (0: measure)")->check(CLI::Range(0.0, 1e5));
   app.add_option("--task-columns", o.task_columns, "columns per solve task (VulkanBackendOptions::solve_task_columns)")
       ->check(CLI::Range(1, 32))->capture_default_str();
+  app.add_option("--column-order", o.column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
+      ->transform(CLI::CheckedTransformer(std::map<std::string, gpu::SolveColumnOrder>{
+          {"tree", gpu::SolveColumnOrder::tree}, {"given", gpu::SolveColumnOrder::given}}))
+      ->default_str("tree");
   app.add_option("--out", o.out, "JSON output file");
   app.add_option("--export", o.export_dir,
                  "also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt only), perm.txt, "
@@ -194,6 +200,7 @@ int run(const Options& o) {
 
     gpu::VulkanBackendOptions backend_options;
     backend_options.solve_task_columns = static_cast<std::uint32_t>(o.task_columns);
+    backend_options.column_order = o.column_order;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
@@ -280,6 +287,7 @@ int run(const Options& o) {
       j["solve_levels"] = gpu_backend.solve_level_count();
       j["solve_tasks"] = gpu_backend.solve_task_count();
       j["solve_task_columns"] = gpu_backend.solve_task_columns();
+      j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["staging"] = gpu_backend.uses_staging();

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <numeric>
 #include <vector>
 
 #include "isoneedle/core/assert.hpp"
@@ -143,6 +144,7 @@ struct VulkanComplianceBackend::Impl {
   bool q_stale = false;        // new factor values: the partitioned-inverse pass runs before the next solve
   std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
   std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
+  SolveColumnOrder column_order = SolveColumnOrder::tree;
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
 
@@ -165,6 +167,7 @@ struct VulkanComplianceBackend::Impl {
   Index hm = -1, hk = -1;
   std::vector<int> h_outer, h_inner, ho_outer, ho_inner;
   std::vector<std::uint32_t> host_h_ptr, host_h_index, host_reach_ptr, host_reach, value_slot;
+  std::vector<std::uint32_t> column_of_row;   // row of [H; H_O] → its column of Y, X and the Gram pass
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
@@ -266,6 +269,7 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   // The solve's shared memory holds y of a panel for its columns: solve_wg × (8 · task_columns + 4) bytes.
   const std::uint32_t fit = (limits.maxComputeSharedMemorySize / solve_wg - 4u) / 8u;
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
+  s.column_order = options.column_order;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), solve_wg, {s.task_columns});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
@@ -427,10 +431,35 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   const std::size_t cols = static_cast<std::size_t>(m + k);
   const std::size_t nnz_h = static_cast<std::size_t>(H.nonZeros());
   const std::size_t nnz_o = static_cast<std::size_t>(H_O.nonZeros());
-  // Rows of [H; H_O] as columns of P [Hᵀ H_Oᵀ] (counting sort by row).
+  // The column of each row (docs/gpu.md "Column order"): with the tree order, the rows of H and
+  // then those of H_O, each stably sorted by their lowest column of L (every column's reach is the
+  // union of root paths from its nonzeros, and L is postordered: rows whose lowest columns are
+  // close lie in one small subtree and share most of their reach). The rows of H stay the first m
+  // columns, so the Gram pass still tells W from W_O.
+  column_of_row.resize(cols);
+  std::iota(column_of_row.begin(), column_of_row.end(), 0u);
+  if (column_order == SolveColumnOrder::tree) {
+    std::vector<std::uint32_t> lowest(cols, static_cast<std::uint32_t>(n));  // a row without nonzeros: last
+    auto lowest_of = [&](const SparseMatrix& M, Index row_offset) {
+      for (Index j = 0; j < M.outerSize(); ++j)
+        for (int p = M.outerIndexPtr()[j]; p < M.outerIndexPtr()[j + 1]; ++p) {
+          std::uint32_t& l = lowest[row_offset + M.innerIndexPtr()[p]];
+          l = std::min(l, static_cast<std::uint32_t>(inv_perm[j]));
+        }
+    };
+    lowest_of(H, 0);
+    lowest_of(H_O, m);
+    std::vector<std::uint32_t> row_at(cols);  // column → row
+    std::iota(row_at.begin(), row_at.end(), 0u);
+    auto by_lowest = [&](std::uint32_t a, std::uint32_t b) { return lowest[a] < lowest[b]; };
+    std::stable_sort(row_at.begin(), row_at.begin() + m, by_lowest);
+    std::stable_sort(row_at.begin() + m, row_at.end(), by_lowest);
+    for (std::size_t c = 0; c < cols; ++c) column_of_row[row_at[c]] = static_cast<std::uint32_t>(c);
+  }
+  // Rows of [H; H_O] as columns of P [Hᵀ H_Oᵀ] (counting sort by column).
   host_h_ptr.assign(cols + 1, 0);
-  for (std::size_t p = 0; p < nnz_h; ++p) ++host_h_ptr[H.innerIndexPtr()[p] + 1];
-  for (std::size_t p = 0; p < nnz_o; ++p) ++host_h_ptr[m + H_O.innerIndexPtr()[p] + 1];
+  for (std::size_t p = 0; p < nnz_h; ++p) ++host_h_ptr[column_of_row[H.innerIndexPtr()[p]] + 1];
+  for (std::size_t p = 0; p < nnz_o; ++p) ++host_h_ptr[column_of_row[m + H_O.innerIndexPtr()[p]] + 1];
   for (std::size_t c = 0; c < cols; ++c) host_h_ptr[c + 1] += host_h_ptr[c];
   host_h_index.resize(nnz_h + nnz_o);
   value_slot.resize(nnz_h + nnz_o);
@@ -438,7 +467,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   auto place = [&](const SparseMatrix& M, Index row_offset, std::size_t slot_offset) {
     for (Index j = 0; j < M.outerSize(); ++j)
       for (int p = M.outerIndexPtr()[j]; p < M.outerIndexPtr()[j + 1]; ++p) {
-        const std::uint32_t pos = next[row_offset + M.innerIndexPtr()[p]]++;
+        const std::uint32_t pos = next[column_of_row[row_offset + M.innerIndexPtr()[p]]]++;
         host_h_index[pos] = static_cast<std::uint32_t>(inv_perm[j]);  // (P h)_k = h[perm[k]]
         value_slot[slot_offset + p] = pos;
       }
@@ -750,9 +779,11 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   s.x_valid = true;
 
   const double* out = s.result.data<double>();
+  const std::uint32_t* col = s.column_of_row.data();
   for (Index c = 0; c < m; ++c) {
-    for (Index r = 0; r < m; ++r) W(r, c) = out[r + cols * c];
-    for (Index r = 0; r < k; ++r) W_O(r, c) = out[m + r + cols * c];
+    const double* w = out + cols * col[c];
+    for (Index r = 0; r < m; ++r) W(r, c) = w[col[r]];
+    for (Index r = 0; r < k; ++r) W_O(r, c) = w[col[m + r]];
   }
 }
 
@@ -765,7 +796,8 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
   const auto dofs = static_cast<std::uint32_t>(s.n);
   const auto m = static_cast<std::uint32_t>(s.hm);
   s.ensure(s.lambda, sizeof(double) * m);
-  std::memcpy(s.lambda.mapped(), lambda.data(), sizeof(double) * m);
+  double* l = s.lambda.data<double>();
+  for (std::uint32_t r = 0; r < m; ++r) l[s.column_of_row[r]] = lambda[r];  // λ in the columns' order
   s.ensure(s.z, sizeof(double) * dofs, detail::BufferMemory::device);
   s.ensure(s.w, sizeof(double) * dofs, detail::BufferMemory::device);
   s.ensure(s.dx, sizeof(double) * dofs, detail::BufferMemory::readback);

@@ -301,7 +301,9 @@ TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
 /// Many independent 3-DOF blocks, each coupled to one last block (an arrow matrix): with the
 /// natural ordering every block is a leaf panel of the elimination tree, and all their updates land
 /// on the rows of the root panel. The solve has two levels; the leaves' updates form ONE task per
-/// column chunk, which applies them one after the other (docs/gpu.md "The algorithm").
+/// column chunk, which applies them one after the other (docs/gpu.md "The algorithm"). Checked for
+/// both column orders (docs/gpu.md "Column order"): the rows as given, and the rows of H and of H_O
+/// each sorted by their lowest DOF (the factor's ordering is the identity here).
 TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
   SEEDED_RNG(rng);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
@@ -330,44 +332,63 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
   std::iota(identity.begin(), identity.end(), 0);
   const SparseMatrix H = random_constraints(30, n, rng);
   const SparseMatrix H_O = random_selector(5, n, rng);
-  for (const bool ldlt : {true, false}) {
-    m_backend->set_factor(eigen_factor(A, identity, ldlt));
-    MatrixX W, W_O, W_ref, W_O_ref;
-    m_backend->compute(H, H_O, W, W_O);
-    reference(A, H, H_O, W_ref, W_O_ref);
-    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
-    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
-    // The last block's pattern nests into the root's: the two form one panel (a supernode).
-    EXPECT_EQ(m_backend->panel_count(), static_cast<std::size_t>(leaves));
-    EXPECT_EQ(m_backend->solve_level_count(), 2u);
-    ASSERT_GT(m_backend->active_panel_count(), 10u);
-    // 35 columns = 5 chunks of 8 (rows of [H; H_O]). Per chunk, level 0: one diagonal task per
-    // leaf panel its rows touch and ONE update task (those leaves → the root); level 1: the
-    // root's diagonal task. Leaf panel b holds the DOFs of block b (b < leaves - 1).
-    std::size_t expected = 0;
-    std::uint64_t expected_bytes = 0;
-    for (int chunk = 0; chunk < 5; ++chunk) {
-      std::vector<bool> leaf(leaves - 1, false);
-      for (int row = 8 * chunk; row < std::min(8 * chunk + 8, 35); ++row) {
-        const SparseMatrix& M = row < 30 ? H : H_O;
-        const int r = row < 30 ? row : row - 30;
-        for (int dof = 0; dof < n; ++dof)
-          if (M.coeff(r, dof) != 0.0 && dof / 3 < leaves - 1) leaf[dof / 3] = true;
-      }
-      const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
-      expected += touched + (touched > 0 ? 1 : 0) + 1;
-      // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, 3 column pointers
-      // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads and
-      // writes y on the root panel's 3 rows it hits (with their indices); the root panel (the last
-      // block and the root, 6 columns) reads 21 entries.
-      const std::uint64_t nc = std::min(8, 35 - 8 * chunk);
-      const std::uint64_t leaf_diagonal = 8 * 6 + 4 * 3 + 8 * 3 * nc + 8 * 3 * nc;
-      const std::uint64_t leaf_update = 8 * 9 + 4 * 3 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
-      const std::uint64_t root_diagonal = 8 * 21 + 4 * 6 + 8 * 6 * nc + 8 * 6 * nc;
-      expected_bytes += touched * (leaf_diagonal + leaf_update) + root_diagonal;
+  // Rows of [H; H_O]: their DOFs and lowest DOF.
+  std::vector<std::vector<int>> dofs(35);
+  for (int row = 0; row < 35; ++row) {
+    const SparseMatrix& M = row < 30 ? H : H_O;
+    for (int dof = 0; dof < n; ++dof)
+      if (M.coeff(row < 30 ? row : row - 30, dof) != 0.0) dofs[row].push_back(dof);
+  }
+  auto lowest = [&](int row) { return dofs[row].empty() ? n : dofs[row].front(); };
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  for (const SolveColumnOrder order : {SolveColumnOrder::given, SolveColumnOrder::tree}) {
+    const char* name = order == SolveColumnOrder::tree ? "tree order" : "given order";
+    std::vector<int> row_at(35);  // column → row
+    std::iota(row_at.begin(), row_at.end(), 0);
+    if (order == SolveColumnOrder::tree) {
+      auto by_lowest = [&](int a, int b) { return lowest(a) < lowest(b); };
+      std::stable_sort(row_at.begin(), row_at.begin() + 30, by_lowest);
+      std::stable_sort(row_at.begin() + 30, row_at.end(), by_lowest);
     }
-    EXPECT_EQ(m_backend->solve_task_count(), expected);
-    EXPECT_EQ(m_backend->solve_bytes(), expected_bytes);
+    VulkanBackendOptions o;
+    o.column_order = order;
+    VulkanComplianceBackend gpu(m_context, o);
+    for (const bool ldlt : {true, false}) {
+      gpu.set_factor(eigen_factor(A, identity, ldlt));
+      MatrixX W, W_O;
+      gpu.compute(H, H_O, W, W_O);
+      EXPECT_LE(relative_difference(W, W_ref), 1e-10) << name << (ldlt ? ", LDLt" : ", LLt");
+      EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << name << (ldlt ? ", LDLt" : ", LLt");
+      // The last block's pattern nests into the root's: the two form one panel (a supernode).
+      EXPECT_EQ(gpu.panel_count(), static_cast<std::size_t>(leaves));
+      EXPECT_EQ(gpu.solve_level_count(), 2u);
+      ASSERT_GT(gpu.active_panel_count(), 10u);
+      // 35 columns = 5 chunks of 8. Per chunk, level 0: one diagonal task per leaf panel its rows
+      // touch and ONE update task (those leaves → the root); level 1: the root's diagonal task.
+      // Leaf panel b holds the DOFs of block b (b < leaves - 1).
+      std::size_t expected = 0;
+      std::uint64_t expected_bytes = 0;
+      for (int chunk = 0; chunk < 5; ++chunk) {
+        std::vector<bool> leaf(leaves - 1, false);
+        for (int c = 8 * chunk; c < std::min(8 * chunk + 8, 35); ++c)
+          for (const int dof : dofs[row_at[c]])
+            if (dof / 3 < leaves - 1) leaf[dof / 3] = true;
+        const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
+        expected += touched + (touched > 0 ? 1 : 0) + 1;
+        // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, 3 column pointers
+        // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads
+        // and writes y on the root panel's 3 rows it hits (with their indices); the root panel (the
+        // last block and the root, 6 columns) reads 21 entries.
+        const std::uint64_t nc = std::min(8, 35 - 8 * chunk);
+        const std::uint64_t leaf_diagonal = 8 * 6 + 4 * 3 + 8 * 3 * nc + 8 * 3 * nc;
+        const std::uint64_t leaf_update = 8 * 9 + 4 * 3 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
+        const std::uint64_t root_diagonal = 8 * 21 + 4 * 6 + 8 * 6 * nc + 8 * 6 * nc;
+        expected_bytes += touched * (leaf_diagonal + leaf_update) + root_diagonal;
+      }
+      EXPECT_EQ(gpu.solve_task_count(), expected) << name;
+      EXPECT_EQ(gpu.solve_bytes(), expected_bytes) << name;
+    }
   }
 }
 

@@ -123,6 +123,20 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
     }
 
+    // The rows in their given order (docs/gpu.md "Column order"): the same W, and more traffic,
+    // since the chunks of random tetrahedra's rows share less of their elimination-tree reach.
+    {
+      VulkanBackendOptions given_options = options;
+      given_options.column_order = SolveColumnOrder::given;
+      VulkanComplianceBackend given(m_context, given_options);
+      given.set_factor(f);
+      MatrixX W_given, W_O_given;
+      given.compute(H, H_O, W_given, W_O_given);
+      EXPECT_LE(compare(W_given, W_cpu).max_relative, 1e-10) << "step " << step;
+      EXPECT_LE(compare(W_O_given, W_O_cpu).max_relative, 1e-10) << "step " << step;
+      EXPECT_LT(gpu.solve_bytes(), given.solve_bytes()) << "step " << step;
+    }
+
     // Same pattern and values again: no reanalysis, identical result.
     const std::size_t analyses = gpu.pattern_analysis_count();
     MatrixX W2, W_O2;

@@ -18,6 +18,13 @@ enum class StagingMode {
   never,      ///< mapped host-visible memory (device-local preferred)
 };
 
+/// Which rows of [H; H_O] share a column chunk of the solve (docs/gpu.md "Column order").
+enum class SolveColumnOrder {
+  tree,   ///< the rows of H, then those of H_O, each stably sorted by their lowest factor column:
+          ///< rows in one subtree of the elimination tree share a chunk, so fewer chunks read a panel
+  given,  ///< the rows in their given order
+};
+
 /// Tuning of the kernels. Workgroup sizes reach the shaders as specialization constants and are
 /// clamped to the device limits; nothing depends on the subgroup size.
 struct VulkanBackendOptions {
@@ -29,6 +36,7 @@ struct VulkanBackendOptions {
   /// keeps as many sums in registers.
   std::uint32_t solve_task_columns = 8;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
+  SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
 };
 

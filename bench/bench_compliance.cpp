@@ -43,7 +43,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
-#include <map>
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -102,10 +101,10 @@ Options parse(int argc, char** argv) {
   app.add_option("--bandwidth-gbs", o.bandwidth_gbs, "copy bandwidth for the floor, GB/s (0: measure)")->check(CLI::Range(0.0, 1e5));
   app.add_option("--task-columns", o.task_columns, "columns per solve task (VulkanBackendOptions::solve_task_columns)")
       ->check(CLI::Range(1, 32))->capture_default_str();
-  app.add_option("--column-order", o.column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
-      ->transform(CLI::CheckedTransformer(std::map<std::string, gpu::SolveColumnOrder>{
-          {"tree", gpu::SolveColumnOrder::tree}, {"given", gpu::SolveColumnOrder::given}}))
-      ->default_str("tree");
+  std::string column_order = "tree";
+  app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
+      ->check(CLI::IsMember({"tree", "given"}))
+      ->capture_default_str();
   app.add_option("--out", o.out, "JSON output file");
   app.add_option("--export", o.export_dir,
                  "also write each case's workload into DIR/liver_<vertices>_m<m>/: L.mtx, D.mtx (LDLt only), perm.txt, "
@@ -113,6 +112,7 @@ Options parse(int argc, char** argv) {
                  "with this case's Vulkan timings, for bench/peers/cusparse_compliance.py")
       ->check([](const std::string& v) { return v.empty() ? std::string("expects a folder") : std::string(); });
   bench::parse_command_line(app, argc, argv);
+  o.column_order = column_order == "tree" ? gpu::SolveColumnOrder::tree : gpu::SolveColumnOrder::given;
   return o;
 }
 

@@ -97,9 +97,11 @@ for stage in "${stages[@]}"; do
         [[ $r == 0 ]] || tail -n 30 "$T/$n.txt" | tee -a "$OUT/tests.txt"
       done ;;
     bench)
-      # BENCH_TASK_COLUMNS: VulkanBackendOptions::solve_task_columns (default 8); files get a _tc<N> suffix.
-      tc=${BENCH_TASK_COLUMNS:+_tc$BENCH_TASK_COLUMNS}
-      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" --task-columns "${BENCH_TASK_COLUMNS:-8}"
+      # BENCH_TASK_COLUMNS: VulkanBackendOptions::solve_task_columns (default 8), files get a _tc<N> suffix;
+      # BENCH_COLUMN_ORDER: VulkanBackendOptions::column_order (tree, given), files get a _<order> suffix.
+      tc=${BENCH_TASK_COLUMNS:+_tc$BENCH_TASK_COLUMNS}${BENCH_COLUMN_ORDER:+_$BENCH_COLUMN_ORDER}
+      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" --task-columns "${BENCH_TASK_COLUMNS:-8}" \
+        --column-order "${BENCH_COLUMN_ORDER:-tree}"
       echo "bench rc=$?"
       cat "$OUT/bench_table$tc.txt" ;;
     baseline)

@@ -97,11 +97,11 @@ for stage in "${stages[@]}"; do
         [[ $r == 0 ]] || tail -n 30 "$T/$n.txt" | tee -a "$OUT/tests.txt"
       done ;;
     bench)
-      # BENCH_TASK_COLUMNS: VulkanBackendOptions::solve_task_columns (default 8), files get a _tc<N> suffix;
-      # BENCH_COLUMN_ORDER: VulkanBackendOptions::column_order (tree, given), files get a _<order> suffix.
-      tc=${BENCH_TASK_COLUMNS:+_tc$BENCH_TASK_COLUMNS}${BENCH_COLUMN_ORDER:+_$BENCH_COLUMN_ORDER}
-      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" --task-columns "${BENCH_TASK_COLUMNS:-8}" \
-        --column-order "${BENCH_COLUMN_ORDER:-tree}"
+      # BENCH_ARGS: more bench_compliance options (e.g. "--task-columns 16", "--column-order given",
+      # "--solve-workgroup 256"); BENCH_TAG: a suffix for its files (bench_compliance_<tag>.json).
+      tc=${BENCH_TAG:+_$BENCH_TAG}
+      # shellcheck disable=SC2086  # BENCH_ARGS is a list of options
+      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" ${BENCH_ARGS:-}
       echo "bench rc=$?"
       cat "$OUT/bench_table$tc.txt" ;;
     baseline)

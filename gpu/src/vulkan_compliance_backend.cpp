@@ -98,6 +98,11 @@ void shader_to_host(VkCommandBuffer c) {
 
 namespace {
 constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
+/// The widest panel (VulkanBackendOptions::solve_workgroup_size): a partitioned-inverse
+/// invocation of a panel of s columns runs s(s+1)/2 loop steps, one after the other, and Mesa's
+/// llvmpipe cuts a shader's loop after 65535 steps without an error (s = 362 already gives a wrong
+/// Q there); 256 stays below on every driver.
+constexpr std::uint32_t k_max_panel_width = 256;
 constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
 
 /// A panel of L (docs/gpu.md "The algorithm"): columns first..first+size-1.
@@ -259,8 +264,9 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
 
   const std::uint32_t max_wg = std::min(limits.maxComputeWorkGroupSize[0], limits.maxComputeWorkGroupInvocations);
   auto clamp_wg = [&](std::uint32_t w) { return std::clamp<std::uint32_t>(w, 1u, max_wg); };
-  // The solve and the partitioned-inverse pass share the width: one invocation per panel column.
-  const std::uint32_t solve_wg = clamp_wg(options.solve_workgroup_size);
+  // The solve and the partitioned-inverse pass share the width: one invocation per panel column,
+  // at most k_max_panel_width (an invocation of the partitioned inverse runs s(s+1)/2 steps).
+  const std::uint32_t solve_wg = std::min(clamp_wg(options.solve_workgroup_size), k_max_panel_width);
   s.partitioned_inverse =
       detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_partitioned_inverse,
                               sizeof(isoneedle_spv_compliance_partitioned_inverse), solve_wg);

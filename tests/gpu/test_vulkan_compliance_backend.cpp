@@ -579,5 +579,33 @@ INSTANTIATE_TEST_SUITE_P(Kinds, VulkanBackendCholmod,
                                                                                   : std::string("supernodal_llt");
                          });
 
+/// A dense 380 × 380 system is one supernode. Asked for 1024-wide panels, the backend cuts it at
+/// 256 columns: a panel of 362 or more columns made Mesa's llvmpipe stop the partitioned
+/// inverse's loops early without an error (a wrong Q, W off by 1e-3 relative).
+TEST_F(VulkanBackendTest, PanelsAreAtMost256Wide) {
+  SEEDED_RNG(rng);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const int n = 380;
+  const MatrixX M = MatrixX::NullaryExpr(n, n, [&] { return u(rng); });
+  const SparseMatrix A = MatrixX(M * M.transpose() / n + MatrixX::Identity(n, n)).sparseView();
+  const SparseMatrix H = random_constraints(20, n, rng);
+  const SparseMatrix H_O = random_selector(4, n, rng);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  std::vector<int> identity(n);
+  std::iota(identity.begin(), identity.end(), 0);
+  VulkanBackendOptions o;
+  o.solve_workgroup_size = 1024;
+  VulkanComplianceBackend gpu(m_context, o);
+  for (const bool ldlt : {false, true}) {
+    gpu.set_factor(eigen_factor(A, identity, ldlt));
+    MatrixX W, W_O;
+    gpu.compute(H, H_O, W, W_O);
+    EXPECT_EQ(gpu.panel_count(), 2u) << "380 columns = 256 + 124";
+    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
+    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
+  }
+}
+
 }  // namespace
 }  // namespace isoneedle::gpu

@@ -29,7 +29,8 @@ enum class SolveColumnOrder {
 /// clamped to the device limits; nothing depends on the subgroup size.
 struct VulkanBackendOptions {
   /// Invocations per task of the solve and of the partitioned-inverse pass (one per panel row);
-  /// also the widest panel (supernode slice) of L.
+  /// also the widest panel (supernode slice) of L. At most 256 (and the device's limit): wider
+  /// requests are clamped (docs/gpu.md "Errors and limits").
   std::uint32_t solve_workgroup_size = 128;
   /// Columns of [Hᵀ H_Oᵀ] per solve task (1–32, and as many as the device's shared memory holds
   /// for a panel): each panel of L is read once per chunk of this many columns; each invocation

@@ -16,11 +16,16 @@
 //          target panel; all update pairs of one task hit the same target panel, from different
 //          sources of this level, and run one after the other (no atomics: deterministic).
 // Rows written in a level (x of the level's panels; y of higher panels) are never read in it.
-// Thread = one row of the pair, CH columns in registers; Q is read once per task, coalesced over rows.
+// A pair has at most R rows (R = the widest panel: a diagonal pair's rows are its panel's, an update
+// pair's fall into one target panel). The workgroup is PARTS × R invocations: invocation
+// (part, lane) takes row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in
+// registers; part 0 adds the other parts' sums in part order (deterministic) and writes. So a
+// row's serial chain is s / PARTS loads of Q, not s, and Q is read once per task, coalesced over
+// the rows of each part.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
-layout(local_size_x_id = 0, local_size_y = 1, local_size_z = 1) in;  // ≥ the widest panel (host-set)
+layout(local_size_x_id = 0, local_size_y = 1, local_size_z = 1) in;  // PARTS × R (host-set)
 
 layout(push_constant, std430) uniform SolvePush {
   UintArray col_ptr;        // n+1: CSC column starts of L (permuted ordering)
@@ -34,33 +39,46 @@ layout(push_constant, std430) uniform SolvePush {
   uint task_base;           // first task of this level
 } pc;
 
-layout(constant_id = 1) const uint CH = 8;  // columns per task (registers per invocation; host-set)
+layout(constant_id = 1) const uint CH = 8;     // columns per task (registers per invocation; host-set)
+layout(constant_id = 2) const uint PARTS = 1;  // invocations per row (host-set; divides the workgroup)
+const uint R = gl_WorkGroupSize.x / PARTS;     // rows per pair at most = the widest panel
 
-shared double ys[gl_WorkGroupSize.x * CH];  // y of the pair's source rows: ys[t * CH + c]
-shared uint cps[gl_WorkGroupSize.x];        // col_ptr of the source panel's columns
+shared double ys[R * CH];                // y of the pair's source rows: ys[t * CH + c]
+shared uint cps[R];                      // col_ptr of the source panel's columns
+shared double sums[(PARTS - 1u) * R * CH + 1u];  // parts 1.. : sums[((part - 1) * R + lane) * CH + c]
 
 void main() {
   const uint lid = gl_LocalInvocationID.x;
+  const uint part = lid / R, lane = lid % R;
   const uvec4 task = pc.tasks.v[pc.task_base + gl_WorkGroupID.x];
   const uint c0 = task.z, nc = task.w - task.z;
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
     const uvec4 pair = pc.pairs.v[p];
     const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w;
-    if (lid < s) {
-      cps[lid] = pc.col_ptr.v[f + lid];
-      for (uint c = 0u; c < CH; ++c) ys[lid * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + lid] : 0.0;
+    if (part == 0u && lane < s) {
+      cps[lane] = pc.col_ptr.v[f + lane];
+      for (uint c = 0u; c < CH; ++c) ys[lane * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + lane] : 0.0;
     }
     memoryBarrierShared();
     barrier();
     const bool diagonal = a < s;
-    for (uint r = a + lid; r < b; r += gl_WorkGroupSize.x) {
-      double acc[CH];
-      for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
+    const uint r = a + lane;
+    double acc[CH];
+    for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
+    if (r < b) {
       const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
-      for (uint t = 0u; t < end; ++t) {
+      for (uint t = part; t < end; t += PARTS) {
         const double qv = pc.q.v[cps[t] + (r - t)];
         for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
       }
+      if (part > 0u)
+        for (uint c = 0u; c < CH; ++c) sums[((part - 1u) * R + lane) * CH + c] = acc[c];
+    }
+    memoryBarrierShared();
+    barrier();
+    if (part == 0u && r < b) {
+      for (uint k = 1u; k < PARTS; ++k)
+        for (uint c = 0u; c < CH; ++c) acc[c] += sums[((k - 1u) * R + lane) * CH + c];
       if (diagonal) {
         for (uint c = 0u; c < nc; ++c) pc.x.v[(c0 + c) * pc.n + f + r] = acc[c];
       } else {
@@ -68,7 +86,7 @@ void main() {
         for (uint c = 0u; c < nc; ++c) pc.y.v[(c0 + c) * pc.n + row] -= acc[c];
       }
     }
-    // The next pair may update the same rows and reloads ys/cps.
+    // The next pair may update the same rows and reloads ys, cps and sums.
     memoryBarrierBuffer();
     barrier();
   }

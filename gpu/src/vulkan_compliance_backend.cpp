@@ -149,6 +149,7 @@ struct VulkanComplianceBackend::Impl {
   bool q_stale = false;        // new factor values: the partitioned-inverse pass runs before the next solve
   std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
   std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
+  std::uint32_t solve_parts = 1;   // invocations per row of a solve task (specialization constant 2)
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
@@ -272,19 +273,23 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                               sizeof(isoneedle_spv_compliance_partitioned_inverse), solve_wg);
   s.scatter = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_scatter,
                                       sizeof(isoneedle_spv_compliance_scatter), solve_wg);
-  // The solve's shared memory holds y of a panel for its columns: solve_wg × (8 · task_columns + 4) bytes.
-  const std::uint32_t fit = (limits.maxComputeSharedMemorySize / solve_wg - 4u) / 8u;
+  // The solve: parts × solve_wg invocations (as many as the device's workgroup holds). Its shared
+  // memory holds y of a panel for its columns and the sums of parts 1..: solve_wg × (8 · columns ·
+  // parts + 4) + 8 bytes.
+  s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u, std::clamp(max_wg / solve_wg, 1u, 8u));
+  const std::uint32_t fit = ((limits.maxComputeSharedMemorySize - 8u) / solve_wg - 4u) / (8u * s.solve_parts);
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
   s.column_order = options.column_order;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
-                                    sizeof(isoneedle_spv_compliance_forward_solve), solve_wg, {s.task_columns});
+                                    sizeof(isoneedle_spv_compliance_forward_solve), solve_wg * s.solve_parts,
+                                    {s.task_columns, s.solve_parts});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
                                              sizeof(isoneedle_spv_compliance_correction_rhs), solve_wg);
   s.backward_solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_backward_solve,
                                              sizeof(isoneedle_spv_compliance_backward_solve), solve_wg);
-  s.panel_cap = s.solve.workgroup_size();
+  s.panel_cap = solve_wg;
   // Discrete GPUs: L in VRAM through staging copies (host-visible memory there is either a small
   // BAR window or system memory read over PCIe on every use). Others: mapped memory is local.
   s.staging = options.staging == StagingMode::always ||
@@ -347,6 +352,7 @@ void VulkanComplianceBackend::Impl::analyse_factor_pattern(const SparseFactor& f
       const std::uint32_t target = panel_of[f.row_index[f.col_ptr[first] + r]];
       std::uint32_t e = r + 1;
       while (e < rows && panel_of[f.row_index[f.col_ptr[first] + e]] == target) ++e;
+      ISONEEDLE_ASSERT(e - r <= panel_cap, "an update pair has at most a target panel's rows");
       updates.push_back({target, r, e});
       r = e;
     }
@@ -860,6 +866,7 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.size() - 1;
 }
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
+std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();

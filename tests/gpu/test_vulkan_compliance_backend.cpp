@@ -364,14 +364,16 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       EXPECT_EQ(gpu.panel_count(), static_cast<std::size_t>(leaves));
       EXPECT_EQ(gpu.solve_level_count(), 2u);
       ASSERT_GT(gpu.active_panel_count(), 10u);
-      // 35 columns = 5 chunks of 8. Per chunk, level 0: one diagonal task per leaf panel its rows
-      // touch and ONE update task (those leaves → the root); level 1: the root's diagonal task.
-      // Leaf panel b holds the DOFs of block b (b < leaves - 1).
+      // 35 columns in chunks of w (8 where the device's shared memory holds them). Per chunk,
+      // level 0: one diagonal task per leaf panel its rows touch and ONE update task (those
+      // leaves → the root); level 1: the root's diagonal task. Leaf panel b holds the DOFs of
+      // block b (b < leaves - 1).
+      const int w = static_cast<int>(gpu.solve_task_columns());
       std::size_t expected = 0;
       std::uint64_t expected_bytes = 0;
-      for (int chunk = 0; chunk < 5; ++chunk) {
+      for (int chunk = 0; chunk * w < 35; ++chunk) {
         std::vector<bool> leaf(leaves - 1, false);
-        for (int c = 8 * chunk; c < std::min(8 * chunk + 8, 35); ++c)
+        for (int c = w * chunk; c < std::min(w * chunk + w, 35); ++c)
           for (const int dof : dofs[row_at[c]])
             if (dof / 3 < leaves - 1) leaf[dof / 3] = true;
         const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
@@ -380,7 +382,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
         // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads
         // and writes y on the root panel's 3 rows it hits (with their indices); the root panel (the
         // last block and the root, 6 columns) reads 21 entries.
-        const std::uint64_t nc = std::min(8, 35 - 8 * chunk);
+        const std::uint64_t nc = std::min(w, 35 - w * chunk);
         const std::uint64_t leaf_diagonal = 8 * 6 + 4 * 3 + 8 * 3 * nc + 8 * 3 * nc;
         const std::uint64_t leaf_update = 8 * 9 + 4 * 3 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
         const std::uint64_t root_diagonal = 8 * 21 + 4 * 6 + 8 * 6 * nc + 8 * 6 * nc;
@@ -420,6 +422,29 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
       EXPECT_LT(gpu.solve_task_count(), tasks_of_one) << "wider chunks must mean fewer tasks";
       EXPECT_LT(gpu.solve_bytes(), bytes_of_one) << "and each panel read for fewer chunks";
     }
+  }
+}
+
+/// Splitting a row's panel columns over 1, 3 or 8 invocations (each sums every parts-th column,
+/// part 0 adds the others in order) gives the same W; the schedule and its traffic do not change.
+TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(6, 5, 5, 23, 4, rng);
+  const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  for (const std::uint32_t parts : {1u, 3u, 8u}) {
+    VulkanBackendOptions o;
+    o.solve_parts = parts;
+    o.solve_task_columns = 2;  // fits every device's shared memory with 8 parts
+    VulkanComplianceBackend gpu(m_context, o);
+    EXPECT_EQ(gpu.solve_parts(), parts);
+    EXPECT_EQ(gpu.solve_task_columns(), 2u);
+    gpu.set_factor(f);
+    MatrixX W, W_O;
+    gpu.compute(H, H_O, W, W_O);
+    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << parts << " parts";
+    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << parts << " parts";
   }
 }
 

@@ -36,6 +36,10 @@ struct VulkanBackendOptions {
   /// for a panel): each panel of L is read once per chunk of this many columns; each invocation
   /// keeps as many sums in registers.
   std::uint32_t solve_task_columns = 8;
+  /// Invocations per row of a solve task (1–8, and as many as the device's workgroup holds with
+  /// solve_workgroup_size): each takes every parts-th column of the panel, so a row's serial chain
+  /// of loads of Q is that many times shorter (docs/gpu.md "Device, per compute()").
+  std::uint32_t solve_parts = 4;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
@@ -114,6 +118,8 @@ public:
   std::uint64_t solve_bytes() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
+  /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).
+  std::uint32_t solve_parts() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

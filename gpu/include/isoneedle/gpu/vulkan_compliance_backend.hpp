@@ -33,13 +33,14 @@ struct VulkanBackendOptions {
   /// requests are clamped (docs/gpu.md "Errors and limits").
   std::uint32_t solve_workgroup_size = 128;
   /// Columns of [Hᵀ H_Oᵀ] per solve task (1–32, and as many as the device's shared memory holds
-  /// for a panel): each panel of L is read once per chunk of this many columns; each invocation
-  /// keeps as many sums in registers.
-  std::uint32_t solve_task_columns = 8;
+  /// for a panel and solve_parts): each panel of L is read once per chunk of this many columns;
+  /// each invocation keeps as many sums in registers. The defaults (5 columns, 8 parts) are the
+  /// fastest pair measured on an H200 (docs/BENCHMARKS.md "The solve, v3 → v4").
+  std::uint32_t solve_task_columns = 5;
   /// Invocations per row of a solve task (1–8, and as many as the device's workgroup holds with
   /// solve_workgroup_size): each takes every parts-th column of the panel, so a row's serial chain
   /// of loads of Q is that many times shorter (docs/gpu.md "Device, per compute()").
-  std::uint32_t solve_parts = 4;
+  std::uint32_t solve_parts = 8;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;

@@ -276,8 +276,10 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   // The solve: parts × solve_wg invocations (as many as the device's workgroup holds). Its shared
   // memory holds y of a panel for its columns and the sums of parts 1..: solve_wg × (8 · columns ·
   // parts + 4) + 8 bytes.
-  s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u, std::clamp(max_wg / solve_wg, 1u, 8u));
-  const std::uint32_t fit = ((limits.maxComputeSharedMemorySize - 8u) / solve_wg - 4u) / (8u * s.solve_parts);
+  // parts (1 column each, at the least) and then columns, within what the device holds.
+  const std::uint32_t per_row = (limits.maxComputeSharedMemorySize - 8u) / solve_wg - 4u;  // ≥ 59: wg ≤ 256, ≥ 16 KiB
+  s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u, std::clamp(std::min(max_wg / solve_wg, per_row / 8u), 1u, 8u));
+  const std::uint32_t fit = per_row / (8u * s.solve_parts);
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
   s.column_order = options.column_order;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,

@@ -84,6 +84,7 @@ struct Options {
   int task_columns = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_columns);
   int solve_workgroup = static_cast<int>(gpu::VulkanBackendOptions{}.solve_workgroup_size);
   int solve_parts = static_cast<int>(gpu::VulkanBackendOptions{}.solve_parts);
+  int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
   std::string export_dir;  // empty: no export
@@ -108,6 +109,8 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 1024))->capture_default_str();
   app.add_option("--solve-parts", o.solve_parts, "invocations per row of a solve task (VulkanBackendOptions::solve_parts)")
       ->check(CLI::Range(1, 8))->capture_default_str();
+  app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
+      ->check(CLI::Range(1, 256))->capture_default_str();
   std::string column_order = "tree";
   app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
       ->check(CLI::IsMember({"tree", "given"}))
@@ -210,6 +213,7 @@ int run(const Options& o) {
     backend_options.column_order = o.column_order;
     backend_options.solve_workgroup_size = static_cast<std::uint32_t>(o.solve_workgroup);
     backend_options.solve_parts = static_cast<std::uint32_t>(o.solve_parts);
+    backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
@@ -298,6 +302,7 @@ int run(const Options& o) {
       j["solve_task_columns"] = gpu_backend.solve_task_columns();
       j["solve_workgroup_size"] = o.solve_workgroup;
       j["solve_parts"] = gpu_backend.solve_parts();
+      j["solve_task_rows"] = gpu_backend.solve_task_rows();
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;

@@ -16,12 +16,11 @@
 //          target panel; all update pairs of one task hit the same target panel, from different
 //          sources of this level, and run one after the other (no atomics: deterministic).
 // Rows written in a level (x of the level's panels; y of higher panels) are never read in it.
-// A pair has at most R rows (R = the widest panel: a diagonal pair's rows are its panel's, an update
-// pair's fall into one target panel). The workgroup is PARTS × R invocations: invocation
-// (part, lane) takes row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in
-// registers; part 0 adds the other parts' sums in part order (deterministic) and writes. So a
-// row's serial chain is s / PARTS loads of Q, not s, and Q is read once per task, coalesced over
-// the rows of each part.
+// A pair has at most R rows (the host cuts a panel's rows, and an update's rows in one target
+// panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes
+// row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
+// other parts' sums in part order (deterministic) and writes. So a row's serial chain is
+// s / PARTS loads of Q, not s, and Q is read once per task, coalesced over the rows of each part.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
@@ -39,12 +38,13 @@ layout(push_constant, std430) uniform SolvePush {
   uint task_base;           // first task of this level
 } pc;
 
-layout(constant_id = 1) const uint CH = 8;     // columns per task (registers per invocation; host-set)
-layout(constant_id = 2) const uint PARTS = 1;  // invocations per row (host-set; divides the workgroup)
-const uint R = gl_WorkGroupSize.x / PARTS;     // rows per pair at most = the widest panel
+layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
+layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-set; divides the workgroup)
+layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
+const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 
-shared double ys[R * CH];                // y of the pair's source rows: ys[t * CH + c]
-shared uint cps[R];                      // col_ptr of the source panel's columns
+shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
+shared uint cps[PANEL];                  // col_ptr of the source panel's columns
 shared double sums[(PARTS - 1u) * R * CH + 1u];  // parts 1.. : sums[((part - 1) * R + lane) * CH + c]
 
 void main() {
@@ -55,9 +55,9 @@ void main() {
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
     const uvec4 pair = pc.pairs.v[p];
     const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w;
-    if (part == 0u && lane < s) {
-      cps[lane] = pc.col_ptr.v[f + lane];
-      for (uint c = 0u; c < CH; ++c) ys[lane * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + lane] : 0.0;
+    for (uint i = lid; i < s; i += gl_WorkGroupSize.x) {
+      cps[i] = pc.col_ptr.v[f + i];
+      for (uint c = 0u; c < CH; ++c) ys[i * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + i] : 0.0;
     }
     memoryBarrierShared();
     barrier();

@@ -150,6 +150,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t panel_cap = 1;  // widest panel = solve workgroup size
   std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
   std::uint32_t solve_parts = 1;   // invocations per row of a solve task (specialization constant 2)
+  std::uint32_t task_rows = 1;     // rows per solve pair (the solve's workgroup: task_rows × solve_parts)
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
@@ -276,15 +277,20 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   // The solve: parts × solve_wg invocations (as many as the device's workgroup holds). Its shared
   // memory holds y of a panel for its columns and the sums of parts 1..: solve_wg × (8 · columns ·
   // parts + 4) + 8 bytes.
-  // parts (1 column each, at the least) and then columns, within what the device holds.
-  const std::uint32_t per_row = (limits.maxComputeSharedMemorySize - 8u) / solve_wg - 4u;  // ≥ 59: wg ≤ 256, ≥ 16 KiB
-  s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u, std::clamp(std::min(max_wg / solve_wg, per_row / 8u), 1u, 8u));
-  const std::uint32_t fit = per_row / (8u * s.solve_parts);
+  // The solve: task_rows × parts invocations. Its shared memory holds the source panel's column
+  // pointers and y for the chunk's columns, and the sums of parts 1..:
+  // 4 · wg + 8 · columns · (wg + (parts − 1) · task_rows) + 8 bytes (wg = the widest panel).
+  // Parts (with 1 column each at the least), then columns, within what the device holds.
+  s.task_rows = std::clamp<std::uint32_t>(options.solve_task_rows, 1u, solve_wg);
+  const std::uint32_t shared = limits.maxComputeSharedMemorySize - 8u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
+  s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u,
+                                            std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 8u));
+  const std::uint32_t fit = (shared + 8u * solve_wg) / (8u * (solve_wg + (s.solve_parts - 1u) * s.task_rows));
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
   s.column_order = options.column_order;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
-                                    sizeof(isoneedle_spv_compliance_forward_solve), solve_wg * s.solve_parts,
-                                    {s.task_columns, s.solve_parts});
+                                    sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
+                                    {s.task_columns, s.solve_parts, solve_wg});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -551,26 +557,38 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   for (const auto& level : by_height) {
     hits.clear();
     for (const std::uint32_t p : level) {
-      const std::uint32_t diagonal = pair_count();
-      host_pairs.insert(host_pairs.end(), {panels[p].first, panels[p].size, 0u, panels[p].size});
-      for (std::uint32_t k = 0; k < chunks; ++k)
-        if (chunk_touches(p, k)) add_task(diagonal, k);
+      for (std::uint32_t a = 0; a < panels[p].size; a += task_rows) {  // its rows in blocks of task_rows
+        const std::uint32_t diagonal = pair_count();
+        host_pairs.insert(host_pairs.end(), {panels[p].first, panels[p].size, a, std::min(a + task_rows, panels[p].size)});
+        for (std::uint32_t k = 0; k < chunks; ++k)
+          if (chunk_touches(p, k)) add_task(diagonal, k);
+      }
       for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u});
     }
     std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
     for (std::size_t g = 0; g < hits.size();) {
       std::size_t e = g;
       while (e < hits.size() && hits[e].target == hits[g].target) ++e;
-      for (std::uint32_t k = 0; k < chunks; ++k) {
-        const std::uint32_t pair_begin = pair_count();
-        for (std::size_t h = g; h < e; ++h) {
-          if (!chunk_touches(hits[h].source, k)) continue;
-          const Panel& source = panels[hits[h].source];
-          const PanelUpdate& u = updates[hits[h].update];
-          host_pairs.insert(host_pairs.end(), {source.first, source.size, u.a, u.b});
+      // The target's rows in blocks of task_rows: one task per block and chunk, with each source's
+      // rows that fall into the block (a source's below rows ascend, so they are one range).
+      const Panel& target = panels[hits[g].target];
+      for (std::uint32_t block = 0; block * task_rows < target.size; ++block)
+        for (std::uint32_t k = 0; k < chunks; ++k) {
+          const std::uint32_t pair_begin = pair_count();
+          for (std::size_t h = g; h < e; ++h) {
+            if (!chunk_touches(hits[h].source, k)) continue;
+            const Panel& source = panels[hits[h].source];
+            const PanelUpdate& u = updates[hits[h].update];
+            const int* below = f_row_index.data() + f_col_ptr[source.first];  // the source's rows, local
+            auto in_block = [&](std::uint32_t r) { return (static_cast<std::uint32_t>(below[r]) - target.first) / task_rows; };
+            std::uint32_t a = u.a;
+            while (a < u.b && in_block(a) < block) ++a;
+            std::uint32_t b = a;
+            while (b < u.b && in_block(b) == block) ++b;
+            if (b > a) host_pairs.insert(host_pairs.end(), {source.first, source.size, a, b});
+          }
+          if (pair_count() > pair_begin) add_task(pair_begin, k);
         }
-        if (pair_count() > pair_begin) add_task(pair_begin, k);
-      }
       g = e;
     }
     level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
@@ -583,7 +601,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
       const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
       const bool diagonal = a < ps;
-      const std::uint64_t q_entries = diagonal ? ps * (ps + 1) / 2 : (b - a) * ps;
+      const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
       const std::uint64_t rows = b - a;
       solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
     }
@@ -869,6 +887,7 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
 }
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
+std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();

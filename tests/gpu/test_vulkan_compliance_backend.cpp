@@ -606,8 +606,11 @@ INSTANTIATE_TEST_SUITE_P(Kinds, VulkanBackendCholmod,
 
 /// A dense 380 × 380 system is one supernode. Asked for 1024-wide panels, the backend cuts it at
 /// 256 columns: a panel of 362 or more columns made Mesa's llvmpipe stop the partitioned
-/// inverse's loops early without an error (a wrong Q, W off by 1e-3 relative).
-TEST_F(VulkanBackendTest, PanelsAreAtMost256Wide) {
+/// inverse's loops early without an error (a wrong Q, W off by 1e-3 relative). The panels' rows
+/// in task blocks of 256, 32 and 5 rows give the same W; every column reaches both panels, so each
+/// chunk has ⌈256/R⌉ diagonal tasks of the first panel, ⌈124/R⌉ update tasks into the second and
+/// ⌈124/R⌉ diagonal tasks of the second.
+TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
   SEEDED_RNG(rng);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   const int n = 380;
@@ -619,16 +622,23 @@ TEST_F(VulkanBackendTest, PanelsAreAtMost256Wide) {
   reference(A, H, H_O, W_ref, W_O_ref);
   std::vector<int> identity(n);
   std::iota(identity.begin(), identity.end(), 0);
-  VulkanBackendOptions o;
-  o.solve_workgroup_size = 1024;
-  VulkanComplianceBackend gpu(m_context, o);
-  for (const bool ldlt : {false, true}) {
-    gpu.set_factor(eigen_factor(A, identity, ldlt));
-    MatrixX W, W_O;
-    gpu.compute(H, H_O, W, W_O);
-    EXPECT_EQ(gpu.panel_count(), 2u) << "380 columns = 256 + 124";
-    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
-    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << (ldlt ? "LDLt" : "LLt");
+  for (const std::uint32_t rows : {256u, 32u, 5u}) {
+    VulkanBackendOptions o;
+    o.solve_workgroup_size = 1024;
+    o.solve_task_rows = rows;
+    VulkanComplianceBackend gpu(m_context, o);
+    EXPECT_EQ(gpu.solve_task_rows(), rows);
+    for (const bool ldlt : {false, true}) {
+      gpu.set_factor(eigen_factor(A, identity, ldlt));
+      MatrixX W, W_O;
+      gpu.compute(H, H_O, W, W_O);
+      EXPECT_EQ(gpu.panel_count(), 2u) << "380 columns = 256 + 124";
+      EXPECT_LE(relative_difference(W, W_ref), 1e-10) << rows << " rows, " << (ldlt ? "LDLt" : "LLt");
+      EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << rows << " rows, " << (ldlt ? "LDLt" : "LLt");
+      const std::size_t chunks = (24 + gpu.solve_task_columns() - 1) / gpu.solve_task_columns();
+      const std::size_t blocks_256 = (256 + rows - 1) / rows, blocks_124 = (124 + rows - 1) / rows;
+      EXPECT_EQ(gpu.solve_task_count(), chunks * (blocks_256 + 2 * blocks_124)) << rows << " rows";
+    }
   }
 }
 

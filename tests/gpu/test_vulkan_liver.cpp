@@ -137,6 +137,20 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LT(gpu.solve_bytes(), given.solve_bytes()) << "step " << step;
     }
 
+    // Panels' rows in task blocks of 16 (docs/gpu.md "The level schedule"): the same W from more,
+    // smaller tasks; the updates of a target are cut by its rows, so no two tasks write one row.
+    {
+      VulkanBackendOptions rows_options = options;
+      rows_options.solve_task_rows = 16;
+      VulkanComplianceBackend blocks(m_context, rows_options);
+      blocks.set_factor(f);
+      MatrixX W_blocks, W_O_blocks;
+      blocks.compute(H, H_O, W_blocks, W_O_blocks);
+      EXPECT_LE(compare(W_blocks, W_cpu).max_relative, 1e-10) << "step " << step;
+      EXPECT_LE(compare(W_O_blocks, W_O_cpu).max_relative, 1e-10) << "step " << step;
+      EXPECT_GT(blocks.solve_task_count(), gpu.solve_task_count()) << "step " << step;
+    }
+
     // Same pattern and values again: no reanalysis, identical result.
     const std::size_t analyses = gpu.pattern_analysis_count();
     MatrixX W2, W_O2;

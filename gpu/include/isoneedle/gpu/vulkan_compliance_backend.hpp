@@ -41,6 +41,11 @@ struct VulkanBackendOptions {
   /// solve_workgroup_size): each takes every parts-th column of the panel, so a row's serial chain
   /// of loads of Q is that many times shorter (docs/gpu.md "Device, per compute()").
   std::uint32_t solve_parts = 8;
+  /// Rows per solve task (1 to the widest panel): a panel's rows, and an update's rows in one target
+  /// panel, are cut into blocks of this many, each its own task, so one panel's work spreads over
+  /// more multiprocessors (docs/gpu.md "The level schedule"). 128 (the default panel width) cuts
+  /// nothing.
+  std::uint32_t solve_task_rows = 128;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
@@ -121,6 +126,8 @@ public:
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).
   std::uint32_t solve_parts() const;
+  /// Rows per solve task in effect (VulkanBackendOptions::solve_task_rows after clamping).
+  std::uint32_t solve_task_rows() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

@@ -11,10 +11,10 @@
 //
 // A level's work is a list of tasks; a task is a column chunk [c0, c1) (at most CH columns) and a
 // list of pairs (f, s, a, b): apply rows a..b-1 of the Q of the panel f..f+s-1 to that panel's y.
-//   a < s  (the diagonal pair, a = 0, b = s): x(f + r) = Σ_{t ≤ r} Q(r, t) y(f + t);
-//   a ≥ s  (an update pair): y(row_index[col_ptr[f] + r]) -= Σ_t Q(r, t) y(f + t), rows r of one
-//          target panel; all update pairs of one task hit the same target panel, from different
-//          sources of this level, and run one after the other (no atomics: deterministic).
+//   a < s  (a diagonal pair, rows a..b-1 ≤ s): x(f + r) = Σ_{t ≤ r} Q(r, t) y(f + t);
+//   a ≥ s  (an update pair): y(row_index[col_ptr[f] + r]) -= Σ_t Q(r, t) y(f + t), rows r in one
+//          block of one target panel; all update pairs of one task hit the same rows' block, from
+//          different sources of this level, and run one after the other (no atomics: deterministic).
 // Rows written in a level (x of the level's panels; y of higher panels) are never read in it.
 // A pair has at most R rows (the host cuts a panel's rows, and an update's rows in one target
 // panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes

@@ -451,7 +451,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   const std::size_t cols = static_cast<std::size_t>(m + k);
   const std::size_t nnz_h = static_cast<std::size_t>(H.nonZeros());
   const std::size_t nnz_o = static_cast<std::size_t>(H_O.nonZeros());
-  // The column of each row (docs/gpu.md "Column order"): with the tree order, the rows of H and
+  // The column of each row (docs/gpu.md "The level schedule", step 0): with the tree order, the rows of H and
   // then those of H_O, each stably sorted by their lowest column of L (every column's reach is the
   // union of root paths from its nonzeros, and L is postordered: rows whose lowest columns are
   // close lie in one small subtree and share most of their reach). The rows of H stay the first m

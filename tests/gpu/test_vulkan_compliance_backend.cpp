@@ -302,7 +302,7 @@ TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
 /// natural ordering every block is a leaf panel of the elimination tree, and all their updates land
 /// on the rows of the root panel. The solve has two levels; the leaves' updates form ONE task per
 /// column chunk, which applies them one after the other (docs/gpu.md "The algorithm"). Checked for
-/// both column orders (docs/gpu.md "Column order"): the rows as given, and the rows of H and of H_O
+/// both column orders (docs/gpu.md "The level schedule", step 0): the rows as given, and the rows of H and of H_O
 /// each sorted by their lowest DOF (the factor's ordering is the identity here).
 TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
   SEEDED_RNG(rng);

@@ -123,7 +123,7 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
     }
 
-    // The rows in their given order (docs/gpu.md "Column order"): the same W, and more traffic,
+    // The rows in their given order (docs/gpu.md "The level schedule", step 0): the same W, and more traffic,
     // since the chunks of random tetrahedra's rows share less of their elimination-tree reach.
     {
       VulkanBackendOptions given_options = options;

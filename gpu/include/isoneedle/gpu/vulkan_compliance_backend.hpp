@@ -18,7 +18,7 @@ enum class StagingMode {
   never,      ///< mapped host-visible memory (device-local preferred)
 };
 
-/// Which rows of [H; H_O] share a column chunk of the solve (docs/gpu.md "Column order").
+/// Which rows of [H; H_O] share a column chunk of the solve (docs/gpu.md "The level schedule", step 0).
 enum class SolveColumnOrder {
   tree,   ///< the rows of H, then those of H_O, each stably sorted by their lowest factor column:
           ///< rows in one subtree of the elimination tree share a chunk, so fewer chunks read a panel

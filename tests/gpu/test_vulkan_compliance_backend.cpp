@@ -10,6 +10,7 @@
 #include <cstring>
 #include <numeric>
 #include <random>
+#include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
@@ -183,6 +184,16 @@ void reference(const SparseMatrix& A, const SparseMatrix& H, const SparseMatrix&
 double relative_difference(const MatrixX& a, const MatrixX& b) {
   if (a.size() == 0 && b.size() == 0) return 0.0;
   return (a - b).cwiseAbs().maxCoeff() / std::max(b.cwiseAbs().maxCoeff(), 1e-300);
+}
+
+/// `gpu` given `f` computes [H; H_O], checked against the reference W and W_O (`what` names the case).
+void expect_reference(VulkanComplianceBackend& gpu, const SparseFactor& f, const SparseMatrix& H, const SparseMatrix& H_O,
+                      const MatrixX& W_ref, const MatrixX& W_O_ref, const std::string& what) {
+  gpu.set_factor(f);
+  MatrixX W, W_O;
+  gpu.compute(H, H_O, W, W_O);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10) << what;
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << what;
 }
 
 class VulkanBackendTest : public ::testing::Test {
@@ -410,11 +421,7 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
     VulkanComplianceBackend gpu(m_context, o);
     EXPECT_GE(gpu.solve_task_columns(), 1u);
     EXPECT_LE(gpu.solve_task_columns(), columns);
-    gpu.set_factor(f);
-    MatrixX W, W_O;
-    gpu.compute(H, H_O, W, W_O);
-    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << columns << " columns per task";
-    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << columns << " columns per task";
+    expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, std::to_string(columns) + " columns per task");
     if (columns == 1u) {
       tasks_of_one = gpu.solve_task_count();
       bytes_of_one = gpu.solve_bytes();
@@ -433,6 +440,8 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
   const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
+  std::size_t tasks_of_one = 0;
+  std::uint64_t bytes_of_one = 0;
   for (const std::uint32_t parts : {1u, 3u, 8u}) {
     VulkanBackendOptions o;
     o.solve_parts = parts;
@@ -440,11 +449,14 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
     VulkanComplianceBackend gpu(m_context, o);
     EXPECT_EQ(gpu.solve_parts(), parts);
     EXPECT_EQ(gpu.solve_task_columns(), 2u);
-    gpu.set_factor(f);
-    MatrixX W, W_O;
-    gpu.compute(H, H_O, W, W_O);
-    EXPECT_LE(relative_difference(W, W_ref), 1e-10) << parts << " parts";
-    EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << parts << " parts";
+    expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, std::to_string(parts) + " parts");
+    if (parts == 1u) {
+      tasks_of_one = gpu.solve_task_count();
+      bytes_of_one = gpu.solve_bytes();
+    } else {
+      EXPECT_EQ(gpu.solve_task_count(), tasks_of_one) << parts << " parts";
+      EXPECT_EQ(gpu.solve_bytes(), bytes_of_one) << parts << " parts";
+    }
   }
 }
 
@@ -629,12 +641,9 @@ TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
     VulkanComplianceBackend gpu(m_context, o);
     EXPECT_EQ(gpu.solve_task_rows(), rows);
     for (const bool ldlt : {false, true}) {
-      gpu.set_factor(eigen_factor(A, identity, ldlt));
-      MatrixX W, W_O;
-      gpu.compute(H, H_O, W, W_O);
+      expect_reference(gpu, eigen_factor(A, identity, ldlt), H, H_O, W_ref, W_O_ref,
+                       std::to_string(rows) + " rows, " + (ldlt ? "LDLt" : "LLt"));
       EXPECT_EQ(gpu.panel_count(), 2u) << "380 columns = 256 + 124";
-      EXPECT_LE(relative_difference(W, W_ref), 1e-10) << rows << " rows, " << (ldlt ? "LDLt" : "LLt");
-      EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10) << rows << " rows, " << (ldlt ? "LDLt" : "LLt");
       const std::size_t chunks = (24 + gpu.solve_task_columns() - 1) / gpu.solve_task_columns();
       const std::size_t blocks_256 = (256 + rows - 1) / rows, blocks_124 = (124 + rows - 1) / rows;
       EXPECT_EQ(gpu.solve_task_count(), chunks * (blocks_256 + 2 * blocks_124)) << rows << " rows";

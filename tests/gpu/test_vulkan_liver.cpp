@@ -123,33 +123,26 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
     }
 
-    // The rows in their given order (docs/gpu.md "The level schedule", step 0): the same W, and more traffic,
-    // since the chunks of random tetrahedra's rows share less of their elimination-tree reach.
-    {
-      VulkanBackendOptions given_options = options;
-      given_options.column_order = SolveColumnOrder::given;
-      VulkanComplianceBackend given(m_context, given_options);
-      given.set_factor(f);
-      MatrixX W_given, W_O_given;
-      given.compute(H, H_O, W_given, W_O_given);
-      EXPECT_LE(compare(W_given, W_cpu).max_relative, 1e-10) << "step " << step;
-      EXPECT_LE(compare(W_O_given, W_O_cpu).max_relative, 1e-10) << "step " << step;
-      EXPECT_LT(gpu.solve_bytes(), given.solve_bytes()) << "step " << step;
-    }
-
-    // Panels' rows in task blocks of 16 (docs/gpu.md "The level schedule"): the same W from more,
-    // smaller tasks; the updates of a target are cut by its rows, so no two tasks write one row.
-    {
-      VulkanBackendOptions rows_options = options;
-      rows_options.solve_task_rows = 16;
-      VulkanComplianceBackend blocks(m_context, rows_options);
-      blocks.set_factor(f);
-      MatrixX W_blocks, W_O_blocks;
-      blocks.compute(H, H_O, W_blocks, W_O_blocks);
-      EXPECT_LE(compare(W_blocks, W_cpu).max_relative, 1e-10) << "step " << step;
-      EXPECT_LE(compare(W_O_blocks, W_O_cpu).max_relative, 1e-10) << "step " << step;
-      EXPECT_GT(blocks.solve_task_count(), gpu.solve_task_count()) << "step " << step;
-    }
+    // Other schedules on the same factor and rows: the same W as the CPU (`what` names the variant).
+    auto variant = [&](const VulkanBackendOptions& o, const char* what) {
+      auto other = std::make_unique<VulkanComplianceBackend>(m_context, o);
+      other->set_factor(f);
+      MatrixX W_other, W_O_other;
+      other->compute(H, H_O, W_other, W_O_other);
+      EXPECT_LE(compare(W_other, W_cpu).max_relative, 1e-10) << what << ", step " << step;
+      EXPECT_LE(compare(W_O_other, W_O_cpu).max_relative, 1e-10) << what << ", step " << step;
+      return other;
+    };
+    // The rows in their given order (docs/gpu.md "The level schedule", step 0): more traffic, since
+    // the chunks of random tetrahedra's rows share less of their elimination-tree reach.
+    VulkanBackendOptions given_options = options;
+    given_options.column_order = SolveColumnOrder::given;
+    EXPECT_LT(gpu.solve_bytes(), variant(given_options, "given order")->solve_bytes()) << "step " << step;
+    // Panels' rows in task blocks of 16 (docs/gpu.md "The level schedule"): more, smaller tasks;
+    // the updates of a target are cut by its rows, so no two tasks write one row.
+    VulkanBackendOptions rows_options = options;
+    rows_options.solve_task_rows = 16;
+    EXPECT_GT(variant(rows_options, "16 rows per task")->solve_task_count(), gpu.solve_task_count()) << "step " << step;
 
     // Same pattern and values again: no reanalysis, identical result.
     const std::size_t analyses = gpu.pattern_analysis_count();

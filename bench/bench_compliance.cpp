@@ -85,6 +85,8 @@ struct Options {
   int solve_workgroup = static_cast<int>(gpu::VulkanBackendOptions{}.solve_workgroup_size);
   int solve_parts = static_cast<int>(gpu::VulkanBackendOptions{}.solve_parts);
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
+  int unroll = static_cast<int>(gpu::VulkanBackendOptions{}.solve_unroll);
+  bool level_times = false;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
   std::string export_dir;  // empty: no export
@@ -111,6 +113,11 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 8))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
+  app.add_option("--unroll", o.unroll, "loads of Q in flight per solve invocation (VulkanBackendOptions::solve_unroll)")
+      ->check(CLI::Range(1, 8))->capture_default_str();
+  app.add_flag("--level-times", o.level_times,
+               "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
+               "median time of each level, and level_tasks");
   std::string column_order = "tree";
   app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
       ->check(CLI::IsMember({"tree", "given"}))
@@ -214,6 +221,8 @@ int run(const Options& o) {
     backend_options.solve_workgroup_size = static_cast<std::uint32_t>(o.solve_workgroup);
     backend_options.solve_parts = static_cast<std::uint32_t>(o.solve_parts);
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
+    backend_options.solve_unroll = static_cast<std::uint32_t>(o.unroll);
+    backend_options.time_levels = o.level_times;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
@@ -241,12 +250,16 @@ int run(const Options& o) {
       const double gpu_first_ms = gpu_backend.last_gpu_time_ms();
       for (int w = 1; w < o.warmup || ms_since(warm_start) < o.warmup_ms; ++w) gpu_backend.compute(H, H_O, W_g, W_O_g);
       std::vector<double> gpu_ms, solve_ms, wall_resident, gpu_full_ms, upload_ms, wall_full, cpu_ms;
+      std::vector<std::vector<double>> level_ms;  // [level][repeat]
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
         gpu_backend.compute(H, H_O, W_g, W_O_g);
         wall_resident.push_back(ms_since(t0));
         gpu_ms.push_back(gpu_backend.last_gpu_time_ms());
         solve_ms.push_back(gpu_backend.last_solve_time_ms());
+        const std::vector<double> levels = gpu_backend.last_level_times_ms();
+        level_ms.resize(levels.size());
+        for (std::size_t h = 0; h < levels.size(); ++h) level_ms[h].push_back(levels[h]);
       }
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
@@ -305,6 +318,12 @@ int run(const Options& o) {
       j["solve_task_rows"] = gpu_backend.solve_task_rows();
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
+      j["solve_unroll"] = gpu_backend.solve_unroll();
+      j["level_tasks"] = gpu_backend.solve_level_task_counts();
+      if (o.level_times) {
+        j["level_ms"] = nlohmann::json::array();
+        for (const std::vector<double>& v : level_ms) j["level_ms"].push_back(stat(v).median);
+      }
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["staging"] = gpu_backend.uses_staging();
       j["assemble_factor_ms"] = assemble_factor_ms;

@@ -20,7 +20,8 @@
 // panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes
 // row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
 // other parts' sums in part order (deterministic) and writes. So a row's serial chain is
-// s / PARTS loads of Q, not s, and Q is read once per task, coalesced over the rows of each part.
+// s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is read once per task, coalesced over
+// the rows of each part.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
@@ -41,6 +42,7 @@ layout(push_constant, std430) uniform SolvePush {
 layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
 layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-set; divides the workgroup)
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
+layout(constant_id = 4) const uint UNROLL = 4;   // loads of Q in flight per invocation (host-set)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
@@ -67,7 +69,16 @@ void main() {
     for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
     if (r < b) {
       const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
-      for (uint t = part; t < end; t += PARTS) {
+      // UNROLL loads of Q are issued before their sums, so that many are in flight at once; the
+      // sums are added in the order of t all the same (the result does not depend on UNROLL).
+      uint t = part;
+      for (; t + (UNROLL - 1u) * PARTS < end; t += UNROLL * PARTS) {
+        double qv[UNROLL];
+        for (uint u = 0u; u < UNROLL; ++u) qv[u] = pc.q.v[cps[t + u * PARTS] + (r - t - u * PARTS)];
+        for (uint u = 0u; u < UNROLL; ++u)
+          for (uint c = 0u; c < CH; ++c) acc[c] += qv[u] * ys[(t + u * PARTS) * CH + c];
+      }
+      for (; t < end; t += PARTS) {
         const double qv = pc.q.v[cps[t] + (r - t)];
         for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
       }

@@ -151,6 +151,11 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
   std::uint32_t solve_parts = 1;   // invocations per row of a solve task (specialization constant 2)
   std::uint32_t task_rows = 1;     // rows per solve pair (the solve's workgroup: task_rows × solve_parts)
+  std::uint32_t unroll = 1;        // loads of Q in flight per solve invocation (specialization constant 4)
+  bool time_levels = false;        // a timestamp after every solve level (level_queries)
+  detail::UniqueQueryPool level_queries;
+  std::uint32_t level_query_count = 0;
+  std::vector<double> level_ms;
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   std::size_t allocations = 0;
   std::size_t pattern_analyses = 0;
@@ -234,8 +239,8 @@ struct VulkanComplianceBackend::Impl {
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
   void record_and_submit(std::uint32_t m, std::uint32_t num_columns);
   void submit_and_wait(VkCommandBuffer c, const char* what);
-  /// Timestamps 0..count-1 of the last submission; false where the queue has none or not yet.
-  bool read_timestamps(std::uint64_t* t, std::uint32_t count);
+  /// Timestamps 0..count-1 of `pool` from the last submission; false where the queue has none or not yet.
+  bool read_timestamps(VkQueryPool pool, std::uint64_t* t, std::uint32_t count);
   double ticks_ms(std::uint64_t ticks) const;
 };
 
@@ -288,9 +293,11 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   const std::uint32_t fit = (shared + 8u * solve_wg) / (8u * (solve_wg + (s.solve_parts - 1u) * s.task_rows));
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
   s.column_order = options.column_order;
+  s.unroll = std::clamp<std::uint32_t>(options.solve_unroll, 1u, 8u);
+  s.time_levels = options.time_levels;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg});
+                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -686,13 +693,24 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
                         y.address(), x.address(), dofs, 0};
   const std::uint32_t max_x = ctx->limits.maxComputeWorkGroupCount[0];
-  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
+  const auto levels = static_cast<std::uint32_t>(level_begin.size() - 1);
+  const bool per_level = timestamps && time_levels;
+  if (per_level) {
+    if (level_query_count < levels + 1) {
+      level_queries = detail::make_timestamp_query_pool(device, levels + 1);
+      level_query_count = levels + 1;
+    }
+    vkCmdResetQueryPool(c, level_queries.get(), 0, levels + 1);
+    vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, level_queries.get(), 0);
+  }
+  for (std::uint32_t h = 0; h < levels; ++h) {
     for (std::uint32_t t = level_begin[h]; t < level_begin[h + 1]; t += max_x) {
       spc.task_base = t;
       detail::push_constants(c, layout.get(), spc);
       vkCmdDispatch(c, std::min(level_begin[h + 1] - t, max_x), 1, 1);
     }
     detail::shader_to_shader(c);  // Reason: the next level (or the Gram pass) reads this level's Y and X
+    if (per_level) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, level_queries.get(), h + 1);
   }
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 2);
 
@@ -713,10 +731,16 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
 
   last_total_ms = last_solve_ms = last_upload_ms = k_nan;
   std::uint64_t t[k_query_count] = {};
-  if (read_timestamps(t, k_query_count)) {
+  if (read_timestamps(queries.get(), t, k_query_count)) {
     last_upload_ms = ticks_ms(t[1] - t[0]);
     last_solve_ms = ticks_ms(t[2] - t[1]);
     last_total_ms = ticks_ms(t[3] - t[0]);
+  }
+  level_ms.clear();
+  if (per_level) {
+    std::vector<std::uint64_t> lt(levels + 1);
+    if (read_timestamps(level_queries.get(), lt.data(), levels + 1))
+      for (std::uint32_t h = 0; h < levels; ++h) level_ms.push_back(ticks_ms(lt[h + 1] - lt[h]));
   }
 }
 
@@ -741,9 +765,9 @@ void VulkanComplianceBackend::Impl::submit_and_wait(VkCommandBuffer c, const cha
   in_flight = false;
 }
 
-bool VulkanComplianceBackend::Impl::read_timestamps(std::uint64_t* t, std::uint32_t count) {
+bool VulkanComplianceBackend::Impl::read_timestamps(VkQueryPool pool, std::uint64_t* t, std::uint32_t count) {
   if (!timestamps) return false;
-  const VkResult qr = vkGetQueryPoolResults(device, queries.get(), 0, count, sizeof(std::uint64_t) * count, t,
+  const VkResult qr = vkGetQueryPoolResults(device, pool, 0, count, sizeof(std::uint64_t) * count, t,
                                             sizeof(std::uint64_t), VK_QUERY_RESULT_64_BIT);
   if (qr == VK_NOT_READY) return false;  // no time for this call (NaN); the results themselves are complete
   detail::check(qr, "vkGetQueryPoolResults");
@@ -766,6 +790,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   W.resize(m, m);
   W_O.resize(k, m);
   s.last_total_ms = s.last_solve_ms = s.last_upload_ms = k_nan;
+  s.level_ms.clear();
   s.x_valid = false;
   if (m == 0) return;
 
@@ -871,7 +896,7 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
   detail::shader_to_host(c);  // Reason: the host reads dx through the mapped buffer after the fence
   s.submit_and_wait(c, "correction");
   std::uint64_t t[2] = {};
-  if (s.read_timestamps(t, 2)) s.last_correction_ms = s.ticks_ms(t[1] - t[0]);
+  if (s.read_timestamps(s.queries.get(), t, 2)) s.last_correction_ms = s.ticks_ms(t[1] - t[0]);
   dx = Eigen::Map<const VectorX>(s.dx.data<double>(), s.n);
 }
 
@@ -888,6 +913,14 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
 std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
+std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unroll; }
+std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
+std::vector<std::size_t> VulkanComplianceBackend::solve_level_task_counts() const {
+  const std::vector<std::uint32_t>& b = m_impl->level_begin;
+  std::vector<std::size_t> counts;
+  for (std::size_t h = 0; h + 1 < b.size(); ++h) counts.push_back(b[h + 1] - b[h]);
+  return counts;
+}
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();

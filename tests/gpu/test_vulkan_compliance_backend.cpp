@@ -460,6 +460,86 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
   }
 }
 
+/// Issuing 1, 3 or 8 loads of Q before adding their products (with 1 and 3 parts per row, on a
+/// dense 100-column panel, so every unrolled and every remainder path runs) gives the reference W;
+/// the sums keep their order, so the unrolled results agree with the plain loop to rounding.
+TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
+  SEEDED_RNG(rng);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const int n = 100;
+  const MatrixX M = MatrixX::NullaryExpr(n, n, [&] { return u(rng); });
+  const SparseMatrix A = MatrixX(M * M.transpose() / n + MatrixX::Identity(n, n)).sparseView();
+  const SparseMatrix H = random_constraints(12, n, rng);
+  const SparseMatrix H_O = random_selector(3, n, rng);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  std::vector<int> identity(n);
+  std::iota(identity.begin(), identity.end(), 0);
+  const SparseFactor f = eigen_factor(A, identity, false);
+  for (const std::uint32_t parts : {1u, 3u}) {
+    MatrixX W_plain, W_O_plain;
+    for (const std::uint32_t unroll : {1u, 3u, 8u}) {
+      VulkanBackendOptions o;
+      o.solve_parts = parts;
+      o.solve_task_columns = 2;
+      o.solve_unroll = unroll;
+      VulkanComplianceBackend gpu(m_context, o);
+      EXPECT_EQ(gpu.solve_unroll(), unroll);
+      const std::string what = std::to_string(parts) + " parts, unroll " + std::to_string(unroll);
+      expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
+      EXPECT_EQ(gpu.panel_count(), 1u);
+      MatrixX W, W_O;
+      gpu.compute(H, H_O, W, W_O);
+      if (unroll == 1u) {
+        W_plain = W;
+        W_O_plain = W_O;
+      } else {
+        EXPECT_LE(relative_difference(W, W_plain), 1e-14) << what;
+        EXPECT_LE(relative_difference(W_O, W_O_plain), 1e-14) << what;
+      }
+    }
+  }
+  VulkanBackendOptions o;
+  o.solve_unroll = 0;
+  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_unroll(), 1u) << "clamped to 1..8";
+  o.solve_unroll = 99;
+  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_unroll(), 8u);
+}
+
+/// With time_levels, a compute() reports one time per level of its solve, which together fit in
+/// the solve's own time; without it, none.
+TEST_F(VulkanBackendTest, LevelTimesCoverTheSolveLevels) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(6, 6, 5, 30, 6, rng);
+  const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
+  MatrixX W, W_O;
+  m_backend->set_factor(f);
+  m_backend->compute(H, H_O, W, W_O);
+  EXPECT_TRUE(m_backend->last_level_times_ms().empty()) << "time_levels is off by default";
+  VulkanBackendOptions o;
+  o.time_levels = true;
+  VulkanComplianceBackend gpu(m_context, o);
+  gpu.set_factor(f);
+  gpu.compute(H, H_O, W, W_O);
+  const std::vector<double> levels = gpu.last_level_times_ms();
+  ASSERT_GT(gpu.solve_level_count(), 1u);
+  EXPECT_EQ(gpu.solve_level_task_counts().size(), gpu.solve_level_count());
+  std::size_t tasks = 0;
+  for (const std::size_t t : gpu.solve_level_task_counts()) tasks += t;
+  EXPECT_EQ(tasks, gpu.solve_task_count());
+  if (!std::isfinite(gpu.last_solve_time_ms())) {
+    EXPECT_TRUE(levels.empty()) << "a queue without timestamps times no level";
+    return;
+  }
+  ASSERT_EQ(levels.size(), gpu.solve_level_count());
+  double sum = 0.0;
+  for (const double t : levels) {
+    EXPECT_TRUE(std::isfinite(t) && t >= 0.0) << t;
+    sum += t;
+  }
+  EXPECT_LE(sum, gpu.last_solve_time_ms() * (1.0 + 1e-9)) << "the levels lie inside the solve";
+}
+
 /// The correction dx = A⁻¹ Hᵀ λ (Algorithm 1 lines 15–17) from the X that compute() left on the
 /// device, against an independent sparse solve, for both factor kinds; and its call order.
 TEST_F(VulkanBackendTest, CorrectionMatchesTheFullSolve) {

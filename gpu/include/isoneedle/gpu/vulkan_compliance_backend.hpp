@@ -4,6 +4,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "isoneedle/core/compliance_backend.hpp"
 #include "isoneedle/gpu/vulkan_context.hpp"
@@ -46,6 +47,13 @@ struct VulkanBackendOptions {
   /// more multiprocessors (docs/gpu.md "The level schedule"). 128 (the default panel width) cuts
   /// nothing.
   std::uint32_t solve_task_rows = 128;
+  /// Loads of Q each solve invocation issues before it adds their products (1–8): that many are in
+  /// flight at once along a row's chain (docs/gpu.md "Device, per compute()"). The sums keep their
+  /// order, so W does not depend on it.
+  std::uint32_t solve_unroll = 4;
+  /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
+  /// time goes, level by level, for the bench; off by default.
+  bool time_levels = false;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
@@ -104,6 +112,10 @@ public:
   double last_gpu_time_ms() const;
   /// GPU time of the solve dispatch alone (ms), NaN as above.
   double last_solve_time_ms() const;
+  /// With VulkanBackendOptions::time_levels: the GPU time of each level of the last compute()'s
+  /// solve, from the end of the previous level (the first: from the end of the scatter) to the end
+  /// of this one, so the dispatch gaps count (ms; empty without timestamps or the option).
+  std::vector<double> last_level_times_ms() const;
   /// GPU time of the staging copies of L and of the partitioned inverse of a new factor,
   /// recorded before the solve (ms; ~0 when L was resident).
   double last_upload_time_ms() const;
@@ -117,6 +129,8 @@ public:
   std::size_t active_panel_count() const;
   std::size_t solve_level_count() const;
   std::size_t solve_task_count() const;
+  /// The tasks (workgroups) of each level of the last compute()'s solve, from the leaves up.
+  std::vector<std::size_t> solve_level_task_counts() const;
   /// Bytes the solve's levels move for the last pattern, counted from its schedule: per pair its
   /// rows of Q, the source's y and column pointers, its rows' indices and y or x (no cache reuse
   /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how
@@ -128,6 +142,8 @@ public:
   std::uint32_t solve_parts() const;
   /// Rows per solve task in effect (VulkanBackendOptions::solve_task_rows after clamping).
   std::uint32_t solve_task_rows() const;
+  /// Loads in flight per solve invocation in effect (VulkanBackendOptions::solve_unroll after clamping).
+  std::uint32_t solve_unroll() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

@@ -319,6 +319,7 @@ int run(const Options& o) {
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_unroll"] = gpu_backend.solve_unroll();
+      j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
       j["level_tasks"] = gpu_backend.solve_level_task_counts();
       if (o.level_times) {
         j["level_ms"] = nlohmann::json::array();

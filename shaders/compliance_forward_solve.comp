@@ -19,7 +19,8 @@
 // A pair has at most R rows (the host cuts a panel's rows, and an update's rows in one target
 // panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes
 // row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
-// other parts' sums in part order (deterministic) and writes. So a row's serial chain is
+// other parts' sums in part order (deterministic; G columns per round through shared memory) and
+// writes. So a row's serial chain is
 // s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is read once per task, coalesced over
 // the rows of each part.
 #extension GL_GOOGLE_include_directive : require
@@ -43,11 +44,12 @@ layout(constant_id = 1) const uint CH = 8;       // columns per task (registers 
 layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-set; divides the workgroup)
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
 layout(constant_id = 4) const uint UNROLL = 4;   // loads of Q in flight per invocation (host-set)
+layout(constant_id = 5) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
 shared uint cps[PANEL];                  // col_ptr of the source panel's columns
-shared double sums[(PARTS - 1u) * R * CH + 1u];  // parts 1.. : sums[((part - 1) * R + lane) * CH + c]
+shared double sums[(PARTS - 1u) * R * G + 1u];  // parts 1.., one round: sums[((part - 1) * R + lane) * G + g]
 
 void main() {
   const uint lid = gl_LocalInvocationID.x;
@@ -82,14 +84,21 @@ void main() {
         const double qv = pc.q.v[cps[t] + (r - t)];
         for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
       }
-      if (part > 0u)
-        for (uint c = 0u; c < CH; ++c) sums[((part - 1u) * R + lane) * CH + c] = acc[c];
     }
-    memoryBarrierShared();
-    barrier();
+    // Part 0 adds the other parts' sums in part order, G columns per round (as many as `sums` holds).
+    if (PARTS > 1u) {
+      for (uint g0 = 0u; g0 < CH; g0 += G) {  // uniform loop
+        if (g0 > 0u) barrier();                // part 0 has read the previous round
+        if (part > 0u && r < b)
+          for (uint g = 0u; g < G && g0 + g < CH; ++g) sums[((part - 1u) * R + lane) * G + g] = acc[g0 + g];
+        memoryBarrierShared();
+        barrier();
+        if (part == 0u && r < b)
+          for (uint k = 1u; k < PARTS; ++k)
+            for (uint g = 0u; g < G && g0 + g < CH; ++g) acc[g0 + g] += sums[((k - 1u) * R + lane) * G + g];
+      }
+    }
     if (part == 0u && r < b) {
-      for (uint k = 1u; k < PARTS; ++k)
-        for (uint c = 0u; c < CH; ++c) acc[c] += sums[((k - 1u) * R + lane) * CH + c];
       if (diagonal) {
         for (uint c = 0u; c < nc; ++c) pc.x.v[(c0 + c) * pc.n + f + r] = acc[c];
       } else {

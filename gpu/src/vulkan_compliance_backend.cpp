@@ -152,6 +152,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t solve_parts = 1;   // invocations per row of a solve task (specialization constant 2)
   std::uint32_t task_rows = 1;     // rows per solve pair (the solve's workgroup: task_rows × solve_parts)
   std::uint32_t unroll = 1;        // loads of Q in flight per solve invocation (specialization constant 4)
+  std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 5)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
   detail::UniqueQueryPool level_queries;
   std::uint32_t level_query_count = 0;
@@ -279,25 +280,26 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                               sizeof(isoneedle_spv_compliance_partitioned_inverse), solve_wg);
   s.scatter = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_scatter,
                                       sizeof(isoneedle_spv_compliance_scatter), solve_wg);
-  // The solve: parts × solve_wg invocations (as many as the device's workgroup holds). Its shared
-  // memory holds y of a panel for its columns and the sums of parts 1..: solve_wg × (8 · columns ·
-  // parts + 4) + 8 bytes.
   // The solve: task_rows × parts invocations. Its shared memory holds the source panel's column
-  // pointers and y for the chunk's columns, and the sums of parts 1..:
-  // 4 · wg + 8 · columns · (wg + (parts − 1) · task_rows) + 8 bytes (wg = the widest panel).
-  // Parts (with 1 column each at the least), then columns, within what the device holds.
+  // pointers, its y for the chunk's columns, and one round of the parts' reduction (the sums of
+  // parts 1.. for `reduction` columns): 4 · wg + 8 · columns · wg + 8 · reduction · (parts − 1) ·
+  // task_rows + 8 bytes (wg = the widest panel). Parts (with 1 column and a round of 1 at the
+  // least), then columns, then the round, within what the device holds.
   s.task_rows = std::clamp<std::uint32_t>(options.solve_task_rows, 1u, solve_wg);
   const std::uint32_t shared = limits.maxComputeSharedMemorySize - 8u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
   s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u,
                                             std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 8u));
-  const std::uint32_t fit = (shared + 8u * solve_wg) / (8u * (solve_wg + (s.solve_parts - 1u) * s.task_rows));
+  const std::uint32_t sums_row = 8u * (s.solve_parts - 1u) * s.task_rows;  // bytes per column of a round
+  const std::uint32_t fit = 1u + (shared - sums_row) / (8u * solve_wg);
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));
+  const std::uint32_t left = shared + 8u * solve_wg - 8u * solve_wg * s.task_columns;  // ≥ sums_row
+  s.reduction_columns = sums_row == 0 ? s.task_columns : std::clamp(left / sums_row, 1u, s.task_columns);
   s.column_order = options.column_order;
   s.unroll = std::clamp<std::uint32_t>(options.solve_unroll, 1u, 8u);
   s.time_levels = options.time_levels;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll});
+                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll, s.reduction_columns});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -914,6 +916,7 @@ std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_imp
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
 std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
 std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unroll; }
+std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
 std::vector<std::size_t> VulkanComplianceBackend::solve_level_task_counts() const {
   const std::vector<std::uint32_t>& b = m_impl->level_begin;

@@ -433,7 +433,8 @@ TEST_F(VulkanBackendTest, TaskColumnsCutTheWorkNotTheResult) {
 }
 
 /// Splitting a row's panel columns over 1, 3 or 8 invocations (each sums every parts-th column,
-/// part 0 adds the others in order) gives the same W; the schedule and its traffic do not change.
+/// part 0 adds the others in order) gives the same W; the schedule and its traffic do not change;
+/// nor does adding the parts' sums in rounds of a few columns.
 TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
   SEEDED_RNG(rng);
   const auto [A, n, H, H_O] = random_problem(6, 5, 5, 23, 4, rng);
@@ -458,6 +459,17 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
       EXPECT_EQ(gpu.solve_bytes(), bytes_of_one) << parts << " parts";
     }
   }
+  // Many columns with 8 parts: their sums no longer fit beside y at once and go through shared
+  // memory in rounds of fewer columns.
+  VulkanBackendOptions o;
+  o.solve_parts = 8;
+  o.solve_task_columns = 32;
+  VulkanComplianceBackend gpu(m_context, o);
+  EXPECT_EQ(gpu.solve_parts(), 8u);
+  EXPECT_GE(gpu.solve_task_columns(), 8u) << "the least shared memory (16 KiB) holds 8 columns of y beside a round";
+  EXPECT_LT(gpu.solve_reduction_columns(), gpu.solve_task_columns());
+  EXPECT_GE(gpu.solve_reduction_columns(), 1u);
+  expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, "8 parts, reduction in rounds");
 }
 
 /// Issuing 1, 3 or 8 loads of Q before adding their products (with 1 and 3 parts per row, on a

@@ -144,6 +144,10 @@ public:
   std::uint32_t solve_task_rows() const;
   /// Loads in flight per solve invocation in effect (VulkanBackendOptions::solve_unroll after clamping).
   std::uint32_t solve_unroll() const;
+  /// Columns whose sums of the other parts go through shared memory per round of the solve's
+  /// reduction: all of a task's columns where they fit beside its y (the default 5 columns and 8
+  /// parts on NVIDIA), else fewer per round, so shared memory bounds columns and parts less.
+  std::uint32_t solve_reduction_columns() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;
   /// Bytes currently allocated on the device by this backend.

@@ -39,5 +39,12 @@ if(ISONEEDLE_BUILD_TESTS AND TARGET bench_compliance)
     # thread, and a fence deadline long enough for lavapipe on a loaded 2-core machine.
     set_tests_properties(bench.peers_cpu_path PROPERTIES LABELS gpu TIMEOUT 300 SKIP_RETURN_CODE 77
       ENVIRONMENT "OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1;ISONEEDLE_VK_FENCE_TIMEOUT_MS=600000")
+    # solve_table.py (the variants' solve times side by side) on two lavapipe runs of the bench.
+    add_test(NAME bench.solve_table
+             COMMAND ${isoneedle_peers_python} ${CMAKE_CURRENT_SOURCE_DIR}/check_solve_table.py
+                     --bench $<TARGET_FILE:bench_compliance> --meshes ${PROJECT_SOURCE_DIR}/data/meshes
+                     --script ${CMAKE_CURRENT_SOURCE_DIR}/solve_table.py)
+    set_tests_properties(bench.solve_table PROPERTIES LABELS gpu TIMEOUT 300
+      ENVIRONMENT "OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1;ISONEEDLE_VK_FENCE_TIMEOUT_MS=600000")
   endif()
 endif()

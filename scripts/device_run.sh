@@ -2,7 +2,7 @@
 # Runs on the GPU machine (docs/gpu.md "Benchmark and the GPU machine"), in the repository root of the carried working tree,
 # with build-device/ (scripts/device_bench.sh) and .gl/ carried:
 #
-#   bash scripts/device_run.sh [probe] [tests] [bench] [baseline] [factor] [step] [runs] [study] [experiments] [peers]
+#   bash scripts/device_run.sh [probe] [tests] [bench] [sweep] [baseline] [factor] [step] [runs] [study] [experiments] [peers]
 #   (default: all but baseline, experiments and peers)
 #
 # Stages write under $OUT (device.txt, tests.txt, bench_compliance.json, bench_table.txt,
@@ -104,6 +104,26 @@ for stage in "${stages[@]}"; do
       run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" ${BENCH_ARGS:-}
       echo "bench rc=$?"
       cat "$OUT/bench_table$tc.txt" ;;
+    sweep)
+      # BENCH_VARIANTS: "name=options;name=options;…" (e.g. "plain=;u4=--unroll 4;lt=--level-times"), one
+      # bench_compliance run per variant with BENCH_SIZES and BENCH_ROWS (SWEEP_TIMEOUT s each, default
+      # 150), then bench/solve_table.py's table of their solve times (sweep_table.txt); the variants'
+      # JSON files come back as sweep.tar.gz (only a few files come back from a call).
+      IFS=';' read -ra variants <<<"${BENCH_VARIANTS:-default=}"
+      rm -rf "$T/sweep" && mkdir -p "$T/sweep"  # an earlier sweep's runs must not join this table
+      jsons=()
+      for v in "${variants[@]}"; do
+        n=${v%%=*}
+        [[ $n =~ ^[A-Za-z0-9_]+$ ]] || { echo "sweep: variant name '$n' (letters, digits, _)" >&2; continue; }
+        # shellcheck disable=SC2086  # the variant's options are a list
+        timeout "${SWEEP_TIMEOUT:-150}" "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes \
+          --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" --rows "${BENCH_ROWS:-20,100,300}" \
+          --repeats "${BENCH_REPEATS:-10}" ${v#*=} --out "$T/sweep/bench_compliance_$n.json" >"$T/sweep/$n.txt" 2>&1
+        echo "sweep $n rc=$? $(date +%T)"
+        [[ -f $T/sweep/bench_compliance_$n.json ]] && jsons+=("$T/sweep/bench_compliance_$n.json")
+      done
+      ((${#jsons[@]})) && python3 bench/solve_table.py "${jsons[@]}" | tee "$OUT/sweep_table.txt"
+      (cd "$T" && tar -czf "$OUT/sweep.tar.gz" sweep) ;;
     baseline)
       # bench_compliance of the baseline revision (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), with
       # the bench stage's arguments: run it in the same call as `bench` or `peers` (same card).
@@ -125,7 +145,7 @@ for stage in "${stages[@]}"; do
         echo "step: no Vulkan device on this machine (the probe stage's device.txt says why), the CPU backend only" | tee -a "$OUT/step_table.txt"
       fi
       for n in ${STEP_SIZES:-500 1000 2000}; do
-        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" scenarios/liver_timing_$n.jsonc --modes "${STEP_MODES:-sync,async}" \
+        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" "scenarios/liver_timing_$n.jsonc" --modes "${STEP_MODES:-sync,async}" \
           --backends "$backends" --idle-ms "${STEP_IDLE_MS:-0}" --assembly-threads "${STEP_ASSEMBLY:-1}" \
           --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}_asm${STEP_ASSEMBLY:-1}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
         tail -n 3 "$T/step_$n.err"
@@ -181,7 +201,7 @@ PY
         (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
       done
       ls -la "$OUT" ;;
-    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench baseline factor step runs study experiments peers)" >&2; exit 2 ;;
+    *) echo "device_run.sh: unknown stage '$stage' (probe tests bench sweep baseline factor step runs study experiments peers)" >&2; exit 2 ;;
   esac
 done
 (cd "$T" && tar -czf "$OUT/results.tar.gz" --ignore-failed-read timing_cpu timing_vulkan summary_*.json 2>/dev/null)

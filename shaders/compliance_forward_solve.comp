@@ -43,7 +43,7 @@ layout(push_constant, std430) uniform SolvePush {
 layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
 layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-set; divides the workgroup)
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
-layout(constant_id = 4) const uint UNROLL = 4;   // loads of Q in flight per invocation (host-set)
+layout(constant_id = 4) const uint UNROLL = 1;   // loads of Q in flight per invocation (host-set)
 layout(constant_id = 5) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 

@@ -49,8 +49,9 @@ struct VulkanBackendOptions {
   std::uint32_t solve_task_rows = 128;
   /// Loads of Q each solve invocation issues before it adds their products (1–8): that many are in
   /// flight at once along a row's chain (docs/gpu.md "Device, per compute()"). The sums keep their
-  /// order, so W does not depend on it.
-  std::uint32_t solve_unroll = 4;
+  /// order, so W does not depend on it. 1, the loop that was measured, until more is measured on a
+  /// GPU (docs/BENCHMARKS.md "The solve, v3 → v4").
+  std::uint32_t solve_unroll = 1;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default.
   bool time_levels = false;

@@ -318,6 +318,7 @@ int run(const Options& o) {
       j["solve_task_rows"] = gpu_backend.solve_task_rows();
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
+      j["solve_critical_path"] = gpu_backend.solve_critical_path();
       j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
       j["level_tasks"] = gpu_backend.solve_level_task_counts();

@@ -184,6 +184,7 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
+  std::uint64_t solve_critical_path = 0;      // solve_critical_path()
   std::vector<int> mark;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
@@ -604,16 +605,26 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   }
   // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
   // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
+  // And the critical path: per level its longest task's chain, the entries of Q its longest row
+  // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
   solve_bytes = 0;
-  for (std::size_t t = 0; t < host_tasks.size(); t += 4) {
-    const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
-    for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
-      const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
-      const bool diagonal = a < ps;
-      const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
-      const std::uint64_t rows = b - a;
-      solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
+  solve_critical_path = 0;
+  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
+    std::uint64_t longest = 0;
+    for (std::size_t t = 4 * std::size_t{level_begin[h]}; t < 4 * std::size_t{level_begin[h + 1]}; t += 4) {
+      const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
+      std::uint64_t chain = 0;
+      for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
+        const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
+        const bool diagonal = a < ps;
+        const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
+        const std::uint64_t rows = b - a;
+        solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
+        chain += diagonal ? b : ps;
+      }
+      longest = std::max(longest, chain);
     }
+    solve_critical_path += longest;
   }
 
   auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
@@ -918,6 +929,7 @@ std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->
 std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unroll; }
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
+std::uint64_t VulkanComplianceBackend::solve_critical_path() const { return m_impl->solve_critical_path; }
 std::vector<std::size_t> VulkanComplianceBackend::solve_level_task_counts() const {
   const std::vector<std::uint32_t>& b = m_impl->level_begin;
   std::vector<std::size_t> counts;

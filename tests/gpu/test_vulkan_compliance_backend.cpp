@@ -380,7 +380,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       // leaves → the root); level 1: the root's diagonal task. Leaf panel b holds the DOFs of
       // block b (b < leaves - 1).
       const int w = static_cast<int>(gpu.solve_task_columns());
-      std::size_t expected = 0;
+      std::size_t expected = 0, most_touched = 0;
       std::uint64_t expected_bytes = 0;
       for (int chunk = 0; chunk * w < 35; ++chunk) {
         std::vector<bool> leaf(leaves - 1, false);
@@ -389,6 +389,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
             if (dof / 3 < leaves - 1) leaf[dof / 3] = true;
         const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
         expected += touched + (touched > 0 ? 1 : 0) + 1;
+        most_touched = std::max(most_touched, touched);
         // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, 3 column pointers
         // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads
         // and writes y on the root panel's 3 rows it hits (with their indices); the root panel (the
@@ -401,6 +402,9 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       }
       EXPECT_EQ(gpu.solve_task_count(), expected) << name;
       EXPECT_EQ(gpu.solve_bytes(), expected_bytes) << name;
+      // The critical path: level 0's longest task is the update task of the chunk touching the most
+      // leaves, its pairs (3 columns each) one after the other; level 1 the root panel's last row (6).
+      EXPECT_EQ(gpu.solve_critical_path(), 3 * most_touched + 6) << name;
     }
   }
 }
@@ -739,6 +743,7 @@ TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
       const std::size_t chunks = (24 + gpu.solve_task_columns() - 1) / gpu.solve_task_columns();
       const std::size_t blocks_256 = (256 + rows - 1) / rows, blocks_124 = (124 + rows - 1) / rows;
       EXPECT_EQ(gpu.solve_task_count(), chunks * (blocks_256 + 2 * blocks_124)) << rows << " rows";
+      EXPECT_EQ(gpu.solve_critical_path(), 256u + 124u) << "cutting rows does not shorten a row's chain";
     }
   }
 }

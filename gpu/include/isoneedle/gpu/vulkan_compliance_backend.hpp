@@ -137,6 +137,11 @@ public:
   /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how
   /// close to the bandwidth floor the solve can come.
   std::uint64_t solve_bytes() const;
+  /// The solve's critical path for the last pattern, counted from its schedule: the sum over the
+  /// levels of the longest task's chain, the entries of Q that its longest row sums pair after pair
+  /// (before solve_parts splits them). The solve's time on an H200 was found proportional to it
+  /// (docs/gpu.md "Measured effect of each step").
+  std::uint64_t solve_critical_path() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).

@@ -318,6 +318,7 @@ int run(const Options& o) {
       j["solve_task_rows"] = gpu_backend.solve_task_rows();
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
+      j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["solve_critical_path"] = gpu_backend.solve_critical_path();
       j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
@@ -326,7 +327,6 @@ int run(const Options& o) {
         j["level_ms"] = nlohmann::json::array();
         for (const std::vector<double>& v : level_ms) j["level_ms"].push_back(stat(v).median);
       }
-      j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["staging"] = gpu_backend.uses_staging();
       j["assemble_factor_ms"] = assemble_factor_ms;
       j["max_rel_diff_W"] = diff_W;

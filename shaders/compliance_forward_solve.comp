@@ -20,9 +20,8 @@
 // panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes
 // row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
 // other parts' sums in part order (deterministic; G columns per round through shared memory) and
-// writes. So a row's serial chain is
-// s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is read once per task, coalesced over
-// the rows of each part.
+// writes. So a row's serial chain is s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is
+// read once per task, coalesced over the rows of each part.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 

@@ -110,7 +110,7 @@ Options parse(int argc, char** argv) {
                  "invocations per solve task = widest panel (VulkanBackendOptions::solve_workgroup_size)")
       ->check(CLI::Range(1, 1024))->capture_default_str();
   app.add_option("--solve-parts", o.solve_parts, "invocations per row of a solve task (VulkanBackendOptions::solve_parts)")
-      ->check(CLI::Range(1, 8))->capture_default_str();
+      ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
   app.add_option("--unroll", o.unroll, "loads of Q in flight per solve invocation (VulkanBackendOptions::solve_unroll)")

@@ -289,7 +289,7 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   s.task_rows = std::clamp<std::uint32_t>(options.solve_task_rows, 1u, solve_wg);
   const std::uint32_t shared = limits.maxComputeSharedMemorySize - 8u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
   s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u,
-                                            std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 8u));
+                                            std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 32u));
   const std::uint32_t sums_row = 8u * (s.solve_parts - 1u) * s.task_rows;  // bytes per column of a round
   const std::uint32_t fit = 1u + (shared - sums_row) / (8u * solve_wg);
   s.task_columns = std::clamp<std::uint32_t>(options.solve_task_columns, 1u, std::clamp(fit, 1u, 32u));

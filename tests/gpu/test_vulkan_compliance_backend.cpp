@@ -474,9 +474,18 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
   EXPECT_LT(gpu.solve_reduction_columns(), gpu.solve_task_columns());
   EXPECT_GE(gpu.solve_reduction_columns(), 1u);
   expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, "8 parts, reduction in rounds");
+  // Rows cut into 16 so that 32 parts fit a workgroup (512 invocations); more are clamped.
+  o.solve_task_rows = 16;
+  o.solve_parts = 32;
+  o.solve_task_columns = 5;
+  VulkanComplianceBackend narrow(m_context, o);
+  EXPECT_EQ(narrow.solve_parts(), 32u);
+  expect_reference(narrow, f, H, H_O, W_ref, W_O_ref, "32 parts of 16 rows");
+  o.solve_parts = 99;
+  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_parts(), 32u) << "at most 32 parts";
 }
 
-/// Issuing 1, 3 or 8 loads of Q before adding their products (with 1 and 3 parts per row, on a
+/// Issuing 1, 3 or 8 loads of Q before adding their products (with 1, 3 and 32 parts per row, on a
 /// dense 100-column panel, so every unrolled and every remainder path runs) gives the reference W;
 /// the sums keep their order, so the unrolled results agree with the plain loop to rounding.
 TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
@@ -492,11 +501,12 @@ TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
   std::vector<int> identity(n);
   std::iota(identity.begin(), identity.end(), 0);
   const SparseFactor f = eigen_factor(A, identity, false);
-  for (const std::uint32_t parts : {1u, 3u}) {
+  for (const std::uint32_t parts : {1u, 3u, 32u}) {
     MatrixX W_plain, W_O_plain;
     for (const std::uint32_t unroll : {1u, 3u, 8u}) {
       VulkanBackendOptions o;
       o.solve_parts = parts;
+      o.solve_task_rows = parts == 32u ? 16u : 128u;  // 32 parts fit a workgroup with 16 rows
       o.solve_task_columns = 2;
       o.solve_unroll = unroll;
       VulkanComplianceBackend gpu(m_context, o);

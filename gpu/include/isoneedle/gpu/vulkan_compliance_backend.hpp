@@ -38,9 +38,10 @@ struct VulkanBackendOptions {
   /// each invocation keeps as many sums in registers. The defaults (5 columns, 8 parts) are the
   /// fastest pair measured on an H200 (docs/BENCHMARKS.md "The solve, v3 → v4").
   std::uint32_t solve_task_columns = 5;
-  /// Invocations per row of a solve task (1–8, and as many as the device's workgroup holds with
-  /// solve_workgroup_size): each takes every parts-th column of the panel, so a row's serial chain
-  /// of loads of Q is that many times shorter (docs/gpu.md "Device, per compute()").
+  /// Invocations per row of a solve task (1–32, and as many as the device's workgroup holds: it is
+  /// solve_task_rows × parts invocations, so 128 rows take at most 8 on a 1024-invocation device and
+  /// 32 rows up to 32): each takes every parts-th column of the panel, so a row's serial chain of
+  /// loads of Q is that many times shorter (docs/gpu.md "Device, per compute()").
   std::uint32_t solve_parts = 8;
   /// Rows per solve task (1 to the widest panel): a panel's rows, and an update's rows in one target
   /// panel, are cut into blocks of this many, each its own task, so one panel's work spreads over

@@ -71,12 +71,13 @@ if no_vulkan; then
 fi
 
 # run_bench BINARY JSON TABLE [ARGS...]: bench_compliance (or the baseline's) with BENCH_SIZES, BENCH_ROWS
-# and BENCH_REPEATS, writing $OUT/JSON.json and $OUT/TABLE.txt; returns its exit code.
+# and BENCH_REPEATS, writing JSON.json and TABLE.txt (paths without the suffix; within BENCH_TIMEOUT
+# seconds where set); returns its exit code.
 run_bench() {
   local bin=$1 json=$2 table=$3
   shift 3
-  "${X[@]}" "$B/bin/$bin" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-    --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" "$@" --out "$OUT/$json.json" >"$OUT/$table.txt" 2>&1
+  timeout "${BENCH_TIMEOUT:-0}" "${X[@]}" "$B/bin/$bin" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
+    --rows "${BENCH_ROWS:-20,100,300}" --repeats "${BENCH_REPEATS:-10}" "$@" --out "$json.json" >"$table.txt" 2>&1
 }
 
 for stage in "${stages[@]}"; do
@@ -101,7 +102,7 @@ for stage in "${stages[@]}"; do
       # "--solve-workgroup 256"); BENCH_TAG: a suffix for its files (bench_compliance_<tag>.json).
       tc=${BENCH_TAG:+_$BENCH_TAG}
       # shellcheck disable=SC2086  # BENCH_ARGS is a list of options
-      run_bench bench_compliance "bench_compliance$tc" "bench_table$tc" ${BENCH_ARGS:-}
+      run_bench bench_compliance "$OUT/bench_compliance$tc" "$OUT/bench_table$tc" ${BENCH_ARGS:-}
       echo "bench rc=$?"
       cat "$OUT/bench_table$tc.txt" ;;
     sweep)
@@ -116,9 +117,7 @@ for stage in "${stages[@]}"; do
         n=${v%%=*}
         [[ $n =~ ^[A-Za-z0-9_]+$ ]] || { echo "sweep: variant name '$n' (letters, digits, _)" >&2; continue; }
         # shellcheck disable=SC2086  # the variant's options are a list
-        timeout "${SWEEP_TIMEOUT:-150}" "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes \
-          --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" --rows "${BENCH_ROWS:-20,100,300}" \
-          --repeats "${BENCH_REPEATS:-10}" ${v#*=} --out "$T/sweep/bench_compliance_$n.json" >"$T/sweep/$n.txt" 2>&1
+        BENCH_TIMEOUT=${SWEEP_TIMEOUT:-150} run_bench bench_compliance "$T/sweep/bench_compliance_$n" "$T/sweep/$n" ${v#*=}
         echo "sweep $n rc=$? $(date +%T)"
         [[ -f $T/sweep/bench_compliance_$n.json ]] && jsons+=("$T/sweep/bench_compliance_$n.json")
       done
@@ -128,7 +127,7 @@ for stage in "${stages[@]}"; do
       # bench_compliance of the baseline revision (device_bench.sh, ISONEEDLE_DEVICE_BASELINE), with
       # the bench stage's arguments: run it in the same call as `bench` or `peers` (same card).
       [[ -x $B/bin/bench_compliance_baseline ]] || { echo "baseline: no bench_compliance_baseline in build-device/" >&2; continue; }
-      run_bench bench_compliance_baseline bench_baseline bench_baseline_table
+      run_bench bench_compliance_baseline "$OUT/bench_baseline" "$OUT/bench_baseline_table"
       r=$?
       echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
       cat "$OUT/bench_baseline_table.txt" ;;

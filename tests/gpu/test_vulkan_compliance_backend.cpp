@@ -93,6 +93,20 @@ SparseMatrix random_selector(int rows, int n, std::mt19937& rng) {
   return H;
 }
 
+/// A dense n × n SPD matrix M Mᵀ / n + I (M uniform in [-1, 1]): one supernode of n columns.
+SparseMatrix dense_spd(int n, std::mt19937& rng) {
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const MatrixX M = MatrixX::NullaryExpr(n, n, [&] { return u(rng); });
+  return MatrixX(M * M.transpose() / n + MatrixX::Identity(n, n)).sparseView();
+}
+
+/// The identity ordering 0..n-1 (the factor keeps the matrix's own order).
+std::vector<int> natural_order(int n) {
+  std::vector<int> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  return order;
+}
+
 /// A seeded random problem, drawn in this order: A (random_spd), m constraint rows, k selector rows.
 struct RandomProblem {
   SparseMatrix A;
@@ -339,8 +353,7 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
   for (int i = 0; i < n; ++i) t.emplace_back(i, i, row_sum[i] + 1.0);
   SparseMatrix A(n, n);
   A.setFromTriplets(t.begin(), t.end());
-  std::vector<int> identity(n);
-  std::iota(identity.begin(), identity.end(), 0);
+  const std::vector<int> identity = natural_order(n);
   const SparseMatrix H = random_constraints(30, n, rng);
   const SparseMatrix H_O = random_selector(5, n, rng);
   // Rows of [H; H_O]: their DOFs and lowest DOF.
@@ -490,16 +503,13 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
 /// the sums keep their order, so the unrolled results agree with the plain loop to rounding.
 TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
   SEEDED_RNG(rng);
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
   const int n = 100;
-  const MatrixX M = MatrixX::NullaryExpr(n, n, [&] { return u(rng); });
-  const SparseMatrix A = MatrixX(M * M.transpose() / n + MatrixX::Identity(n, n)).sparseView();
+  const SparseMatrix A = dense_spd(n, rng);
   const SparseMatrix H = random_constraints(12, n, rng);
   const SparseMatrix H_O = random_selector(3, n, rng);
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
-  std::vector<int> identity(n);
-  std::iota(identity.begin(), identity.end(), 0);
+  const std::vector<int> identity = natural_order(n);
   const SparseFactor f = eigen_factor(A, identity, false);
   for (const std::uint32_t parts : {1u, 3u, 32u}) {
     MatrixX W_plain, W_O_plain;
@@ -730,16 +740,13 @@ INSTANTIATE_TEST_SUITE_P(Kinds, VulkanBackendCholmod,
 /// ⌈124/R⌉ diagonal tasks of the second.
 TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
   SEEDED_RNG(rng);
-  std::uniform_real_distribution<double> u(-1.0, 1.0);
   const int n = 380;
-  const MatrixX M = MatrixX::NullaryExpr(n, n, [&] { return u(rng); });
-  const SparseMatrix A = MatrixX(M * M.transpose() / n + MatrixX::Identity(n, n)).sparseView();
+  const SparseMatrix A = dense_spd(n, rng);
   const SparseMatrix H = random_constraints(20, n, rng);
   const SparseMatrix H_O = random_selector(4, n, rng);
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
-  std::vector<int> identity(n);
-  std::iota(identity.begin(), identity.end(), 0);
+  const std::vector<int> identity = natural_order(n);
   for (const std::uint32_t rows : {256u, 32u, 5u}) {
     VulkanBackendOptions o;
     o.solve_workgroup_size = 1024;

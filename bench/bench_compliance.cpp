@@ -322,7 +322,12 @@ int run(const Options& o) {
       j["solve_critical_path"] = gpu_backend.solve_critical_path();
       j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
-      j["level_tasks"] = gpu_backend.solve_level_task_counts();
+      j["level_tasks"] = j["level_chain"] = j["level_pairs"] = nlohmann::json::array();
+      for (const gpu::VulkanComplianceBackend::SolveLevel& l : gpu_backend.solve_levels()) {
+        j["level_tasks"].push_back(l.tasks);
+        j["level_chain"].push_back(l.chain);
+        j["level_pairs"].push_back(l.pairs);
+      }
       if (o.level_times) {
         j["level_ms"] = nlohmann::json::array();
         for (const std::vector<double>& v : level_ms) j["level_ms"].push_back(stat(v).median);

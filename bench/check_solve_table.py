@@ -57,6 +57,18 @@ def main():
         levels = [line for line in p.stdout.splitlines() if line.startswith("levels, ")]
         check(len(levels) == 1 and len(levels[0].split(": ", 2)[-1].split()) == case["solve_levels"],
               "a level line with one entry per level, for the --level-times run only")
+        if levels:
+            first = levels[0].split(": ", 2)[-1].split()[0].split("/")
+            check(first[1:] == [str(case["level_tasks"][0]), str(case["level_pairs"][0]), str(case["level_chain"][0])],
+                  "the first level's tasks, pairs and chain, as the bench counted them")
+        # The fit recovers known coefficients from synthetic levels (t = 3 + 0.5 pairs + 0.25 chain).
+        sys.path.insert(0, os.path.dirname(os.path.abspath(a.script)))
+        import solve_table  # noqa: E402
+        fit = solve_table.least_squares([(p_, q_, 3 + 0.5 * p_ + 0.25 * q_) for p_, q_ in [(1, 10), (2, 7), (5, 40), (3, 3), (8, 100)]])
+        check(fit is not None and all(abs(x - y) < 1e-9 for x, y in zip(fit, (3, 0.5, 0.25, 1.0))),
+              f"the level fit recovers a = 3, b = 0.5, c = 0.25 exactly (got {fit})")
+        check(solve_table.least_squares([(1, 2, 5.0), (2, 4, 6.0), (3, 6, 7.0), (4, 8, 8.0)]) is None,
+              "collinear pairs and chain: no fit")
         bad = os.path.join(d, "bench_compliance_bad.json")
         with open(bad, "w") as f:
             f.write('{"cases": [{"m": 1}]}')

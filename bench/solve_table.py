@@ -7,7 +7,10 @@ One row per case (vertices, m) of any run, one column per run: the median GPU-ti
 (gpu_solve_ms, ms; "!" after a case that did not verify, "–" where the run lacks the case), then
 the ratio of the first run's time to each other's (> 1: the other is faster). A run is named by its
 file name without "bench_compliance_" / "bench_" and ".json". Runs made with --level-times add one
-line per case: each level's median time in µs and its tasks, from the leaves up.
+line per case: each level's median time in µs, its tasks, and the pairs and Q entries (chain) of
+its longest task, from the leaves up; then, per run, the least-squares fit over all its cases'
+levels of  level µs ≈ a + b·pairs + c·chain  (what a level costs per dispatch, per pair of its
+longest task — a round trip through y and shared memory — and per entry of Q along that task).
 Markdown on standard output; exit code 2 with the file named when a run cannot be read.
 """
 
@@ -68,14 +71,47 @@ def main(argv):
             ratios.append(f"{row[0]['gpu_solve_ms']['median'] / c['gpu_solve_ms']['median']:.2f}" if ok else "–")
         print("| " + " | ".join([str(k[0]), str(k[1]), str(levels)] + [cell(c) for c in row] + ratios) + " |")
     for n, cases in runs:
+        samples = []  # (pairs, chain, µs) of every level of the run
         for k in keys:
             c = cases.get(k)
             if c is None or not c.get("level_ms"):
                 continue
-            tasks = c.get("level_tasks", [])
-            levels = " ".join(f"{1000 * t:.0f}/{tasks[h] if h < len(tasks) else '?'}" for h, t in enumerate(c["level_ms"]))
-            print(f"\n{n}, {k[0]} vertices, m = {k[1]}: level µs/tasks, leaves first: {levels}")
+            per = [c.get(key, []) for key in ("level_tasks", "level_pairs", "level_chain")]
+            cells = []
+            for h, t in enumerate(c["level_ms"]):
+                tasks, pairs, chain = (v[h] if h < len(v) else "?" for v in per)
+                cells.append(f"{1000 * t:.0f}/{tasks}/{pairs}/{chain}")
+                if isinstance(pairs, int) and isinstance(chain, int):
+                    samples.append((pairs, chain, 1000 * t))
+            print(f"\n{n}, {k[0]} vertices, m = {k[1]}: level µs/tasks/pairs/chain, leaves first: {' '.join(cells)}")
+        fit = least_squares(samples)
+        if fit:
+            a, b, c, r2 = fit
+            print(f"\n{n}: level µs ≈ {a:.2f} + {b:.3f}·pairs + {c:.4f}·chain over {len(samples)} levels (r² = {r2:.3f})")
     return 0
+
+
+def least_squares(samples):
+    """(a, b, c, r²) of t ≈ a + b·pairs + c·chain over (pairs, chain, t) samples; None if underdetermined."""
+    if len(samples) < 4:
+        return None
+    rows = [(1.0, float(p), float(q)) for p, q, _ in samples]
+    ts = [t for _, _, t in samples]
+    m = [[sum(r[i] * r[j] for r in rows) for j in range(3)] + [sum(r[i] * t for r, t in zip(rows, ts))] for i in range(3)]
+    for i in range(3):  # Gauss-Jordan with partial pivoting on the normal equations
+        piv = max(range(i, 3), key=lambda k: abs(m[k][i]))
+        if abs(m[piv][i]) < 1e-12 * max(1.0, abs(m[0][0])):
+            return None
+        m[i], m[piv] = m[piv], m[i]
+        for k in range(3):
+            if k != i:
+                f = m[k][i] / m[i][i]
+                m[k] = [x - f * y for x, y in zip(m[k], m[i])]
+    a, b, c = (m[i][3] / m[i][i] for i in range(3))
+    mean = sum(ts) / len(ts)
+    total = sum((t - mean) ** 2 for t in ts)
+    resid = sum((t - (a + b * r[1] + c * r[2])) ** 2 for r, t in zip(rows, ts))
+    return a, b, c, (1.0 - resid / total) if total > 0 else 1.0
 
 
 if __name__ == "__main__":

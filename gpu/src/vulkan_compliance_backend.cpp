@@ -185,6 +185,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
   std::uint64_t solve_critical_path = 0;      // solve_critical_path()
+  std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels()
   std::vector<int> mark;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
@@ -609,8 +610,9 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
   solve_bytes = 0;
   solve_critical_path = 0;
+  level_stats.clear();
   for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
-    std::uint64_t longest = 0;
+    VulkanComplianceBackend::SolveLevel level{.tasks = level_begin[h + 1] - level_begin[h]};
     for (std::size_t t = 4 * std::size_t{level_begin[h]}; t < 4 * std::size_t{level_begin[h + 1]}; t += 4) {
       const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
       std::uint64_t chain = 0;
@@ -622,9 +624,10 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
         chain += diagonal ? b : ps;
       }
-      longest = std::max(longest, chain);
+      if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
     }
-    solve_critical_path += longest;
+    solve_critical_path += level.chain;
+    level_stats.push_back(level);
   }
 
   auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
@@ -930,12 +933,7 @@ std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unr
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
 std::uint64_t VulkanComplianceBackend::solve_critical_path() const { return m_impl->solve_critical_path; }
-std::vector<std::size_t> VulkanComplianceBackend::solve_level_task_counts() const {
-  const std::vector<std::uint32_t>& b = m_impl->level_begin;
-  std::vector<std::size_t> counts;
-  for (std::size_t h = 0; h + 1 < b.size(); ++h) counts.push_back(b[h + 1] - b[h]);
-  return counts;
-}
+std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->level_stats; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();

@@ -418,6 +418,13 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       // The critical path: level 0's longest task is the update task of the chunk touching the most
       // leaves, its pairs (3 columns each) one after the other; level 1 the root panel's last row (6).
       EXPECT_EQ(gpu.solve_critical_path(), 3 * most_touched + 6) << name;
+      const std::vector<VulkanComplianceBackend::SolveLevel> levels = gpu.solve_levels();
+      ASSERT_EQ(levels.size(), 2u) << name;
+      EXPECT_EQ(levels[0].chain, 3 * most_touched) << name;
+      EXPECT_EQ(levels[0].pairs, most_touched) << name << ": one pair per leaf it updates from";
+      EXPECT_EQ(levels[1].chain, 6u) << name;
+      EXPECT_EQ(levels[1].pairs, 1u) << name;
+      EXPECT_EQ(levels[0].tasks + levels[1].tasks, expected) << name;
     }
   }
 }
@@ -559,10 +566,17 @@ TEST_F(VulkanBackendTest, LevelTimesCoverTheSolveLevels) {
   gpu.compute(H, H_O, W, W_O);
   const std::vector<double> levels = gpu.last_level_times_ms();
   ASSERT_GT(gpu.solve_level_count(), 1u);
-  EXPECT_EQ(gpu.solve_level_task_counts().size(), gpu.solve_level_count());
+  EXPECT_EQ(gpu.solve_levels().size(), gpu.solve_level_count());
   std::size_t tasks = 0;
-  for (const std::size_t t : gpu.solve_level_task_counts()) tasks += t;
+  std::uint64_t chain = 0;
+  for (const VulkanComplianceBackend::SolveLevel& l : gpu.solve_levels()) {
+    EXPECT_GE(l.tasks, 1u);
+    EXPECT_GE(l.pairs, 1u) << "the critical task holds at least one pair";
+    tasks += l.tasks;
+    chain += l.chain;
+  }
   EXPECT_EQ(tasks, gpu.solve_task_count());
+  EXPECT_EQ(chain, gpu.solve_critical_path()) << "the levels' chains make the critical path";
   if (!std::isfinite(gpu.last_solve_time_ms())) {
     EXPECT_TRUE(levels.empty()) << "a queue without timestamps times no level";
     return;

@@ -131,8 +131,16 @@ public:
   std::size_t active_panel_count() const;
   std::size_t solve_level_count() const;
   std::size_t solve_task_count() const;
-  /// The tasks (workgroups) of each level of the last compute()'s solve, from the leaves up.
-  std::vector<std::size_t> solve_level_task_counts() const;
+  /// One level of the last compute()'s solve, counted from its schedule (solve_levels()).
+  struct SolveLevel {
+    std::size_t tasks = 0;    ///< workgroups of the level
+    std::uint64_t chain = 0;  ///< the longest task's chain of Q entries (solve_critical_path()'s term)
+    std::size_t pairs = 0;    ///< that task's pairs, each a round trip through shared memory and y
+  };
+  /// The levels of the last compute()'s solve, from the leaves up: with last_level_times_ms() they
+  /// tell a level's cost per pair from its cost per entry of Q (docs/gpu.md "Measured effect of
+  /// each step").
+  std::vector<SolveLevel> solve_levels() const;
   /// Bytes the solve's levels move for the last pattern, counted from its schedule: per pair its
   /// rows of Q, the source's y and column pointers, its rows' indices and y or x (no cache reuse
   /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how

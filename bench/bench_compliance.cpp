@@ -87,6 +87,7 @@ struct Options {
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
   int unroll = static_cast<int>(gpu::VulkanBackendOptions{}.solve_unroll);
   bool level_times = false;
+  bool dataflow = gpu::VulkanBackendOptions{}.solve_dataflow;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
   std::string export_dir;  // empty: no export
@@ -118,6 +119,8 @@ Options parse(int argc, char** argv) {
   app.add_flag("--level-times", o.level_times,
                "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
                "median time of each level, and level_tasks");
+  app.add_flag("--dataflow,!--no-dataflow", o.dataflow,
+               "every solve level in one dispatch, tasks waiting on counters (VulkanBackendOptions::solve_dataflow)");
   std::string column_order = "tree";
   app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
       ->check(CLI::IsMember({"tree", "given"}))
@@ -223,6 +226,7 @@ int run(const Options& o) {
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
     backend_options.solve_unroll = static_cast<std::uint32_t>(o.unroll);
     backend_options.time_levels = o.level_times;
+    backend_options.solve_dataflow = o.dataflow;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
@@ -320,6 +324,8 @@ int run(const Options& o) {
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;
       j["solve_critical_path"] = gpu_backend.solve_critical_path();
+      j["solve_dataflow_critical_path"] = gpu_backend.solve_dataflow_critical_path();
+      j["solve_dataflow"] = gpu_backend.solve_dataflow();
       j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
       j["level_tasks"] = j["level_chain"] = j["level_pairs"] = nlohmann::json::array();

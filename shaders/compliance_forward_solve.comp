@@ -22,6 +22,16 @@
 // other parts' sums in part order (deterministic; G columns per round through shared memory) and
 // writes. So a row's serial chain is s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is
 // read once per task, coalesced over the rows of each part.
+//
+// DATAFLOW (docs/gpu.md "One dispatch for all levels"): the host dispatches every task of every
+// level at once, and a workgroup takes the next task in level order from a counter (a ticket), so a
+// task only ever waits on tasks that have already started: no deadlock, whatever the device runs at
+// once. Counter 1 + panel · chunks + chunk counts the finished update tasks into that panel's rows
+// for that column chunk. Before a pair, a task waits until its source panel has all its updates
+// (expected[key]); an update task first waits until the updates of its target from the levels below
+// have landed (sync.y of them), so updates of the same rows still run in level order, as with one
+// dispatch per level: the result is the same to the bit. A finished update task raises its target's
+// counter.
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
@@ -35,8 +45,13 @@ layout(push_constant, std430) uniform SolvePush {
   Uvec4Array pairs;         // (f, s, a, b) per pair
   WorkDoubleArray y;        // n*(m+k), column-major: right-hand sides, updated level by level
   OutDoubleArray x;         // n*(m+k), column-major: the solution on the active rows
+  Uvec4Array sync;          // DATAFLOW, per task: (wait key, wait value, signal key or 0, chunk)
+  UintArray pair_panel;     // DATAFLOW, per pair: its source panel
+  UintArray expected;       // DATAFLOW, per key: the update tasks into it
+  CounterArray counters;    // DATAFLOW: [0] the ticket, then per key its finished update tasks (zeroed)
   uint n;                   // DOFs
-  uint task_base;           // first task of this level
+  uint task_base;           // first task of this level (not DATAFLOW)
+  uint chunks;              // DATAFLOW: column chunks
 } pc;
 
 layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
@@ -44,18 +59,44 @@ layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-se
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
 layout(constant_id = 4) const uint UNROLL = 1;   // loads of Q in flight per invocation (host-set)
 layout(constant_id = 5) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
+layout(constant_id = 6) const bool DATAFLOW = false;  // every level in one dispatch (host-set)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
 shared uint cps[PANEL];                  // col_ptr of the source panel's columns
 shared double sums[(PARTS - 1u) * R * G + 1u];  // parts 1.., one round: sums[((part - 1) * R + lane) * G + g]
+shared uint ticket;
+
+// DATAFLOW: the workgroup goes on once counter `key` has reached `value` (called uniformly). What the
+// counted tasks wrote to y before they raised it is then visible (y is coherent).
+void wait_until(uint key, uint value) {
+  if (gl_LocalInvocationID.x == 0u)
+    while (atomicAdd(pc.counters.v[key], 0u) < value) {
+    }
+  memoryBarrierBuffer();
+  barrier();
+}
 
 void main() {
   const uint lid = gl_LocalInvocationID.x;
   const uint part = lid / R, lane = lid % R;
-  const uvec4 task = pc.tasks.v[pc.task_base + gl_WorkGroupID.x];
+  uint index = pc.task_base + gl_WorkGroupID.x;
+  uvec4 sync = uvec4(0u);
+  if (DATAFLOW) {
+    if (lid == 0u) ticket = atomicAdd(pc.counters.v[0], 1u);
+    memoryBarrierShared();
+    barrier();
+    index = ticket;
+    sync = pc.sync.v[index];
+    wait_until(sync.x, sync.y);  // an update task: the updates of its rows from the levels below
+  }
+  const uvec4 task = pc.tasks.v[index];
   const uint c0 = task.z, nc = task.w - task.z;
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
+    if (DATAFLOW) {  // the source panel's y is final once all its updates have landed
+      const uint key = 1u + pc.pair_panel.v[p] * pc.chunks + sync.w;
+      wait_until(key, pc.expected.v[key]);
+    }
     const uvec4 pair = pc.pairs.v[p];
     const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w;
     for (uint i = lid; i < s; i += gl_WorkGroupSize.x) {
@@ -108,5 +149,9 @@ void main() {
     // The next pair may update the same rows and reloads ys, cps and sums.
     memoryBarrierBuffer();
     barrier();
+  }
+  if (DATAFLOW && sync.z != 0u && lid == 0u) {  // every invocation's writes are done (the barrier above)
+    memoryBarrierBuffer();
+    atomicAdd(pc.counters.v[sync.z], 1u);
   }
 }

@@ -38,8 +38,8 @@ struct ScatterPush {
 };
 /// shaders/compliance_forward_solve.comp
 struct SolvePush {
-  VkDeviceAddress col_ptr, row_index, q, tasks, pairs, y, x;
-  std::uint32_t n, task_base;
+  VkDeviceAddress col_ptr, row_index, q, tasks, pairs, y, x, sync, pair_panel, expected, counters;
+  std::uint32_t n, task_base, chunks;
 };
 /// shaders/compliance_gram.comp
 struct GramPush {
@@ -139,6 +139,9 @@ struct VulkanComplianceBackend::Impl {
   // q, y and x are always device-only (the host never touches them); the rest is mapped.
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
       reach, tasks, pairs, y, x, result;
+  // The one-dispatch solve (solve_dataflow): per task its wait and signal, per pair its source
+  // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve).
+  detail::DeviceBuffer sync, pair_panel, expected, counters;
   // The correction (correction()): perm and the panels level by level from the root (per factor
   // pattern), λ (host-written), z and w (device-only), dx (read back).
   detail::DeviceBuffer perm, backward_panels, lambda, z, w, dx;
@@ -154,6 +157,9 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t unroll = 1;        // loads of Q in flight per solve invocation (specialization constant 4)
   std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 5)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
+  bool dataflow = false;           // every level in one dispatch (specialization constant 6)
+  std::uint32_t chunks = 0;        // column chunks of the last pattern
+  std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters
   detail::UniqueQueryPool level_queries;
   std::uint32_t level_query_count = 0;
   std::vector<double> level_ms;
@@ -185,6 +191,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
   std::uint64_t solve_critical_path = 0;      // solve_critical_path()
+  std::uint64_t dataflow_critical_path = 0;   // solve_dataflow_critical_path()
   std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels()
   std::vector<int> mark;
 
@@ -299,9 +306,10 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   s.column_order = options.column_order;
   s.unroll = std::clamp<std::uint32_t>(options.solve_unroll, 1u, 8u);
   s.time_levels = options.time_levels;
+  s.dataflow = options.solve_dataflow;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll, s.reduction_columns});
+                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll, s.reduction_columns, s.dataflow ? 1u : 0u});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -555,10 +563,27 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   for (std::size_t p = 0; p < panels.size(); ++p)
     if (height[p] >= 0) by_height[height[p]].push_back(static_cast<std::uint32_t>(p));
   std::vector<std::uint32_t> host_pairs, host_tasks;
+  // The one-dispatch schedule (compliance_forward_solve.comp, DATAFLOW): key 1 + panel · chunks +
+  // chunk counts the update tasks into that panel's rows for that chunk; an update task waits for
+  // those of the levels below (landed[key] at its level's start) and raises its key.
+  this->chunks = chunks;
+  key_count = 1 + static_cast<std::uint32_t>(panels.size()) * chunks;
+  auto key_of = [&](std::uint32_t panel, std::uint32_t chunk) { return 1 + panel * chunks + chunk; };
+  std::vector<std::uint32_t> host_sync, host_pair_panel, landed(key_count, 0);
   auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / 4); };
-  auto add_task = [&](std::uint32_t pair_begin, std::uint32_t chunk) {
+  auto add_pair = [&](std::uint32_t panel, std::uint32_t a, std::uint32_t b) {
+    host_pairs.insert(host_pairs.end(), {panels[panel].first, panels[panel].size, a, b});
+    host_pair_panel.push_back(panel);
+  };
+  auto add_task = [&](std::uint32_t pair_begin, std::uint32_t chunk, std::int64_t target) {
     const std::uint32_t c0 = chunk * task_columns;
     host_tasks.insert(host_tasks.end(), {pair_begin, pair_count(), c0, std::min(c0 + task_columns, columns)});
+    if (target < 0) {
+      host_sync.insert(host_sync.end(), {0, 0, 0, chunk});  // a diagonal task raises nothing
+    } else {
+      const std::uint32_t key = key_of(static_cast<std::uint32_t>(target), chunk);
+      host_sync.insert(host_sync.end(), {key, landed[key], key, chunk});
+    }
   };
   level_begin.assign(1, 0);
   struct Hit {
@@ -570,9 +595,9 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     for (const std::uint32_t p : level) {
       for (std::uint32_t a = 0; a < panels[p].size; a += task_rows) {  // its rows in blocks of task_rows
         const std::uint32_t diagonal = pair_count();
-        host_pairs.insert(host_pairs.end(), {panels[p].first, panels[p].size, a, std::min(a + task_rows, panels[p].size)});
+        add_pair(p, a, std::min(a + task_rows, panels[p].size));
         for (std::uint32_t k = 0; k < chunks; ++k)
-          if (chunk_touches(p, k)) add_task(diagonal, k);
+          if (chunk_touches(p, k)) add_task(diagonal, k, -1);
       }
       for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u});
     }
@@ -596,26 +621,34 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
             while (a < u.b && in_block(a) < block) ++a;
             std::uint32_t b = a;
             while (b < u.b && in_block(b) == block) ++b;
-            if (b > a) host_pairs.insert(host_pairs.end(), {source.first, source.size, a, b});
+            if (b > a) add_pair(hits[h].source, a, b);
           }
-          if (pair_count() > pair_begin) add_task(pair_begin, k);
+          if (pair_count() > pair_begin) add_task(pair_begin, k, hits[g].target);
         }
       g = e;
     }
+    for (std::size_t t = level_begin.back(); t < host_tasks.size() / 4; ++t)  // this level's updates have landed
+      if (host_sync[4 * t + 2] != 0) ++landed[host_sync[4 * t + 2]];
     level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
   }
   // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
   // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
   // And the critical path: per level its longest task's chain, the entries of Q its longest row
   // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
+  // With one dispatch (DATAFLOW) a pair starts once its source's updates have finished and a task
+  // once the updates of its rows from below have: its longest chain of waits and pairs, in the
+  // same units (finish[key]: when the updates into key counted so far have all finished).
   solve_bytes = 0;
-  solve_critical_path = 0;
+  solve_critical_path = dataflow_critical_path = 0;
   level_stats.clear();
+  std::vector<std::uint64_t> finish(key_count, 0), finish_next;
   for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
     VulkanComplianceBackend::SolveLevel level{.tasks = level_begin[h + 1] - level_begin[h]};
+    finish_next = finish;
     for (std::size_t t = 4 * std::size_t{level_begin[h]}; t < 4 * std::size_t{level_begin[h + 1]}; t += 4) {
       const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
-      std::uint64_t chain = 0;
+      const std::uint32_t* sy = &host_sync[t];
+      std::uint64_t chain = 0, at = finish[sy[0]];
       for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
         const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
         const bool diagonal = a < ps;
@@ -623,9 +656,13 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         const std::uint64_t rows = b - a;
         solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
         chain += diagonal ? b : ps;
+        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + (diagonal ? b : ps);
       }
       if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
+      if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);
+      dataflow_critical_path = std::max(dataflow_critical_path, at);
     }
+    finish.swap(finish_next);
     solve_critical_path += level.chain;
     level_stats.push_back(level);
   }
@@ -641,6 +678,10 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   upload(active_rows, rows);
   upload(pairs, host_pairs);
   upload(tasks, host_tasks);
+  upload(sync, host_sync);
+  upload(pair_panel, host_pair_panel);
+  upload(expected, landed);  // after the last level: every update task of each key
+  ensure(counters, sizeof(std::uint32_t) * key_count, detail::BufferMemory::device);
 
   hm = m;
   hk = k;
@@ -707,10 +748,22 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   // it wrote; a level with more tasks than one dispatch may hold is split.
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
   detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
-                        y.address(), x.address(), dofs, 0};
+                        y.address(), x.address(), sync.address(), pair_panel.address(), expected.address(),
+                        counters.address(), dofs, 0, chunks};
   const std::uint32_t max_x = ctx->limits.maxComputeWorkGroupCount[0];
   const auto levels = static_cast<std::uint32_t>(level_begin.size() - 1);
-  const bool per_level = timestamps && time_levels;
+  const bool per_level = timestamps && time_levels && !dataflow;
+  if (dataflow) {
+    // Every task at once: the workgroups take them in level order by ticket and wait on counters
+    // (the shader's DATAFLOW); several dispatches without a barrier if one cannot hold them all.
+    vkCmdFillBuffer(c, counters.buffer(), 0, sizeof(std::uint32_t) * key_count, 0);
+    // Reason: the solve's atomics count from the zeroed counters.
+    detail::barrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                    VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT);
+    detail::push_constants(c, layout.get(), spc);
+    for (std::uint32_t t = 0; t < level_begin.back(); t += max_x) vkCmdDispatch(c, std::min(level_begin.back() - t, max_x), 1, 1);
+    detail::shader_to_shader(c);  // Reason: the Gram pass reads X
+  }
   if (per_level) {
     if (level_query_count < levels + 1) {
       level_queries = detail::make_timestamp_query_pool(device, levels + 1);
@@ -719,7 +772,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     vkCmdResetQueryPool(c, level_queries.get(), 0, levels + 1);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, level_queries.get(), 0);
   }
-  for (std::uint32_t h = 0; h < levels; ++h) {
+  for (std::uint32_t h = 0; h < levels && !dataflow; ++h) {
     for (std::uint32_t t = level_begin[h]; t < level_begin[h + 1]; t += max_x) {
       spc.task_base = t;
       detail::push_constants(c, layout.get(), spc);
@@ -933,6 +986,8 @@ std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unr
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
 std::uint64_t VulkanComplianceBackend::solve_critical_path() const { return m_impl->solve_critical_path; }
+std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->dataflow_critical_path; }
+bool VulkanComplianceBackend::solve_dataflow() const { return m_impl->dataflow; }
 std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->level_stats; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
@@ -944,7 +999,7 @@ std::size_t VulkanComplianceBackend::device_bytes() const {
   const Impl& s = *m_impl;
   std::size_t total = 0;
   for (const auto* b : {&s.perm, &s.backward_panels, &s.lambda, &s.z, &s.w, &s.dx, &s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
-                        &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.y, &s.x, &s.result, &s.q,
+                        &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.sync, &s.pair_panel, &s.expected, &s.counters, &s.y, &s.x, &s.result, &s.q,
                         &s.q_table, &s.col_ptr_stage, &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
     total += b->size();
   return total;

@@ -15,3 +15,5 @@ layout(buffer_reference, std430, buffer_reference_align = 8) buffer RwDoubleArra
 // Written and re-read by other invocations of the same workgroup between barriers: coherent.
 layout(buffer_reference, std430, buffer_reference_align = 8) coherent buffer WorkDoubleArray { double v[]; };
 layout(buffer_reference, std430, buffer_reference_align = 8) writeonly buffer OutDoubleArray { double v[]; };
+// Counters that workgroups of one dispatch raise and wait on (atomics only).
+layout(buffer_reference, std430, buffer_reference_align = 4) coherent buffer CounterArray { uint v[]; };

@@ -54,8 +54,13 @@ struct VulkanBackendOptions {
   /// GPU (docs/BENCHMARKS.md "The solve, v3 → v4").
   std::uint32_t solve_unroll = 1;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
-  /// time goes, level by level, for the bench; off by default.
+  /// time goes, level by level, for the bench; off by default. Without effect with solve_dataflow.
   bool time_levels = false;
+  /// The solve's levels in one dispatch instead of one each: a task waits, on counters in device
+  /// memory, only for the tasks that write the rows it reads, so a level's slow task no longer holds
+  /// up the whole next level and no pipeline barrier drains the device between levels (docs/gpu.md
+  /// "One dispatch for all levels"). The same result to the bit. Off until measured on a GPU.
+  bool solve_dataflow = false;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
@@ -151,6 +156,13 @@ public:
   /// (before solve_parts splits them). The solve's time on an H200 was found proportional to it
   /// (docs/gpu.md "Measured effect of each step").
   std::uint64_t solve_critical_path() const;
+  /// The same chain with solve_dataflow (whichever is set): a pair starts once its source panel's
+  /// updates have finished, an update task once the updates of its rows from the levels below have
+  /// — the longest such chain of waits and pairs, counted from the schedule with no limit on the
+  /// tasks that run at once. At most solve_critical_path().
+  std::uint64_t solve_dataflow_critical_path() const;
+  /// Whether the solve runs in one dispatch (VulkanBackendOptions::solve_dataflow).
+  bool solve_dataflow() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).

@@ -326,6 +326,7 @@ int run(const Options& o) {
       j["solve_critical_path"] = gpu_backend.solve_critical_path();
       j["solve_dataflow_critical_path"] = gpu_backend.solve_dataflow_critical_path();
       j["solve_dataflow"] = gpu_backend.solve_dataflow();
+      j["solve_dataflow_fallbacks"] = gpu_backend.solve_dataflow_fallback_count();  // over the bench's calls so far
       j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
       j["level_tasks"] = j["level_chain"] = j["level_pairs"] = nlohmann::json::array();

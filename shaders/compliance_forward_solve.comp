@@ -31,7 +31,10 @@
 // (expected[key]); an update task first waits until the updates of its target from the levels below
 // have landed (sync.y of them), so updates of the same rows still run in level order, as with one
 // dispatch per level: the result is the same to the bit. A finished update task raises its target's
-// counter.
+// counter. A task's waits together poll at most `polls` times: Mesa's llvmpipe ends every loop of an
+// invocation once all its loops together have run 65535 iterations, without an error, so the polls
+// must leave the work loops their share. A wait that runs out counts itself in counters[gave_up]
+// and the host solves again, one dispatch per level (then every wait is met at its first read).
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
@@ -52,6 +55,8 @@ layout(push_constant, std430) uniform SolvePush {
   uint n;                   // DOFs
   uint task_base;           // first task of this level (not DATAFLOW)
   uint chunks;              // DATAFLOW: column chunks
+  uint polls;               // DATAFLOW: polls a task's waits may take together
+  uint gave_up;             // DATAFLOW: the counter of the waits that ran out
 } pc;
 
 layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
@@ -69,10 +74,12 @@ shared uint ticket;
 
 // DATAFLOW: the workgroup goes on once counter `key` has reached `value` (called uniformly). What the
 // counted tasks wrote to y before they raised it is then visible (y is coherent).
-void wait_until(uint key, uint value) {
-  if (gl_LocalInvocationID.x == 0u)
-    while (atomicAdd(pc.counters.v[key], 0u) < value) {
-    }
+void wait_until(uint key, uint value, inout uint polls) {
+  if (gl_LocalInvocationID.x == 0u) {
+    bool ready = atomicAdd(pc.counters.v[key], 0u) >= value;
+    for (; !ready && polls > 0u; --polls) ready = atomicAdd(pc.counters.v[key], 0u) >= value;
+    if (!ready) atomicAdd(pc.counters.v[pc.gave_up], 1u);
+  }
   memoryBarrierBuffer();
   barrier();
 }
@@ -82,20 +89,21 @@ void main() {
   const uint part = lid / R, lane = lid % R;
   uint index = pc.task_base + gl_WorkGroupID.x;
   uvec4 sync = uvec4(0u);
+  uint polls = pc.polls;  // (invocation 0's)
   if (DATAFLOW) {
     if (lid == 0u) ticket = atomicAdd(pc.counters.v[0], 1u);
     memoryBarrierShared();
     barrier();
     index = ticket;
     sync = pc.sync.v[index];
-    wait_until(sync.x, sync.y);  // an update task: the updates of its rows from the levels below
+    wait_until(sync.x, sync.y, polls);  // an update task: the updates of its rows from the levels below
   }
   const uvec4 task = pc.tasks.v[index];
   const uint c0 = task.z, nc = task.w - task.z;
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
     if (DATAFLOW) {  // the source panel's y is final once all its updates have landed
       const uint key = 1u + pc.pair_panel.v[p] * pc.chunks + sync.w;
-      wait_until(key, pc.expected.v[key]);
+      wait_until(key, pc.expected.v[key], polls);
     }
     const uvec4 pair = pc.pairs.v[p];
     const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w;

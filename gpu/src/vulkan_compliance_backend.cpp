@@ -39,7 +39,7 @@ struct ScatterPush {
 /// shaders/compliance_forward_solve.comp
 struct SolvePush {
   VkDeviceAddress col_ptr, row_index, q, tasks, pairs, y, x, sync, pair_panel, expected, counters;
-  std::uint32_t n, task_base, chunks;
+  std::uint32_t n, task_base, chunks, polls, gave_up;
 };
 /// shaders/compliance_gram.comp
 struct GramPush {
@@ -104,6 +104,10 @@ constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
 /// Q there); 256 stays below on every driver.
 constexpr std::uint32_t k_max_panel_width = 256;
 constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
+/// Polls of the counters a task of the one-dispatch solve may take (compliance_forward_solve.comp):
+/// half of the 65535 loop iterations llvmpipe allows an invocation, the rest for its work. Milliseconds
+/// on a GPU, where a whole solve takes one; a task that runs out makes the host solve again.
+constexpr std::uint32_t k_task_polls = 32768;
 
 /// A panel of L (docs/gpu.md "The algorithm"): columns first..first+size-1.
 struct Panel {
@@ -140,8 +144,9 @@ struct VulkanComplianceBackend::Impl {
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
       reach, tasks, pairs, y, x, result;
   // The one-dispatch solve (solve_dataflow): per task its wait and signal, per pair its source
-  // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve).
-  detail::DeviceBuffer sync, pair_panel, expected, counters;
+  // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve),
+  // the last of which counts the waits that ran out, copied to wait_status (mapped) for the host.
+  detail::DeviceBuffer sync, pair_panel, expected, counters, wait_status;
   // The correction (correction()): perm and the panels level by level from the root (per factor
   // pattern), λ (host-written), z and w (device-only), dx (read back).
   detail::DeviceBuffer perm, backward_panels, lambda, z, w, dx;
@@ -158,8 +163,9 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 5)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
   bool dataflow = false;           // every level in one dispatch (specialization constant 6)
+  std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
-  std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters
+  std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
   detail::UniqueQueryPool level_queries;
   std::uint32_t level_query_count = 0;
   std::vector<double> level_ms;
@@ -247,7 +253,9 @@ struct VulkanComplianceBackend::Impl {
 
   void analyse_factor_pattern(const SparseFactor& f);
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
-  void record_and_submit(std::uint32_t m, std::uint32_t num_columns);
+  /// One compute()'s commands; with one_dispatch (solve_dataflow) all levels in one dispatch, and
+  /// again one per level if a task ran out of polls (dataflow_fallbacks).
+  void record_and_submit(std::uint32_t m, std::uint32_t num_columns, bool one_dispatch);
   void submit_and_wait(VkCommandBuffer c, const char* what);
   /// Timestamps 0..count-1 of `pool` from the last submission; false where the queue has none or not yet.
   bool read_timestamps(VkQueryPool pool, std::uint64_t* t, std::uint32_t count);
@@ -681,7 +689,8 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   upload(sync, host_sync);
   upload(pair_panel, host_pair_panel);
   upload(expected, landed);  // after the last level: every update task of each key
-  ensure(counters, sizeof(std::uint32_t) * key_count, detail::BufferMemory::device);
+  ensure(counters, sizeof(std::uint32_t) * (key_count + 1), detail::BufferMemory::device);
+  ensure(wait_status, sizeof(std::uint32_t), detail::BufferMemory::readback);
 
   hm = m;
   hk = k;
@@ -693,7 +702,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   ++pattern_analyses;
 }
 
-void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint32_t num_columns) {
+void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint32_t num_columns, bool one_dispatch) {
   const std::uint32_t max_groups = std::min(ctx->limits.maxComputeWorkGroupCount[0], ctx->limits.maxComputeWorkGroupCount[1]);
   if (num_columns > max_groups)
     throw InputError("VulkanComplianceBackend", "m+k = " + std::to_string(num_columns) +
@@ -749,17 +758,28 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
   detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
                         y.address(), x.address(), sync.address(), pair_panel.address(), expected.address(),
-                        counters.address(), dofs, 0, chunks};
+                        counters.address(), dofs, 0, chunks, k_task_polls, key_count};
+  // The test hook: task 0 waits for a count that never comes, and may poll only once.
+  const bool stuck = one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0;
+  auto* task_sync = static_cast<std::uint32_t*>(sync.mapped());
+  const std::uint32_t task_wait = stuck ? task_sync[1] : 0;
+  if (stuck) {
+    task_sync[1] = std::numeric_limits<std::uint32_t>::max();
+    spc.polls = 1;
+  }
   const std::uint32_t max_x = ctx->limits.maxComputeWorkGroupCount[0];
   const auto levels = static_cast<std::uint32_t>(level_begin.size() - 1);
-  const bool per_level = timestamps && time_levels && !dataflow;
+  const bool per_level = timestamps && time_levels && !one_dispatch;
   if (dataflow) {
-    // Every task at once: the workgroups take them in level order by ticket and wait on counters
-    // (the shader's DATAFLOW); several dispatches without a barrier if one cannot hold them all.
-    vkCmdFillBuffer(c, counters.buffer(), 0, sizeof(std::uint32_t) * key_count, 0);
+    // The shader's DATAFLOW takes tasks by ticket: in level order, one dispatch per level or not.
+    vkCmdFillBuffer(c, counters.buffer(), 0, sizeof(std::uint32_t) * (key_count + 1), 0);
     // Reason: the solve's atomics count from the zeroed counters.
     detail::barrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
                     VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT);
+  }
+  if (one_dispatch) {
+    // Every task at once: tasks wait on counters for the ones they read from; several dispatches
+    // without a barrier if one cannot hold them all.
     detail::push_constants(c, layout.get(), spc);
     for (std::uint32_t t = 0; t < level_begin.back(); t += max_x) vkCmdDispatch(c, std::min(level_begin.back() - t, max_x), 1, 1);
     detail::shader_to_shader(c);  // Reason: the Gram pass reads X
@@ -772,7 +792,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     vkCmdResetQueryPool(c, level_queries.get(), 0, levels + 1);
     vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, level_queries.get(), 0);
   }
-  for (std::uint32_t h = 0; h < levels && !dataflow; ++h) {
+  for (std::uint32_t h = 0; h < levels && !one_dispatch; ++h) {
     for (std::uint32_t t = level_begin[h]; t < level_begin[h + 1]; t += max_x) {
       spc.task_base = t;
       detail::push_constants(c, layout.get(), spc);
@@ -790,13 +810,36 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   vkCmdDispatch(c, num_columns, m, 1);
   if (timestamps) vkCmdWriteTimestamp(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, queries.get(), 3);
 
+  if (one_dispatch) {
+    // Reason: the count of the solve's waits that ran out goes to the mapped wait_status.
+    detail::barrier(c, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT, VK_PIPELINE_STAGE_TRANSFER_BIT,
+                    VK_ACCESS_TRANSFER_READ_BIT);
+    const VkBufferCopy region{sizeof(std::uint32_t) * key_count, 0, sizeof(std::uint32_t)};
+    vkCmdCopyBuffer(c, counters.buffer(), wait_status.buffer(), 1, &region);
+    // Reason: the host reads it after the fence.
+    detail::barrier(c, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, VK_PIPELINE_STAGE_HOST_BIT,
+                    VK_ACCESS_HOST_READ_BIT);
+  }
   detail::shader_to_host(c);  // Reason: the host reads W and W_O through the mapped result buffer
-  submit_and_wait(c, "W/W_O assembly");
+  try {
+    submit_and_wait(c, "W/W_O assembly");
+  } catch (...) {
+    if (stuck) task_sync[1] = task_wait;
+    throw;
+  }
+  if (stuck) task_sync[1] = task_wait;
   pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
   const InjectedFault injected = fault;
   fault = InjectedFault::none;
   if (injected == InjectedFault::fence_timeout) fail_wait(VK_TIMEOUT, "injected fence timeout (test hook)");
   if (injected == InjectedFault::device_lost) fail_wait(VK_ERROR_DEVICE_LOST, "injected device loss (test hook)");
+  if (one_dispatch && *static_cast<const std::uint32_t*>(wait_status.mapped()) > 0) {
+    // A task went on without what it reads: solve again one dispatch per level, where every wait
+    // is met at its first read (the same result; the times are the second solve's).
+    ++dataflow_fallbacks;
+    record_and_submit(m, num_columns, false);
+    return;
+  }
 
   last_total_ms = last_solve_ms = last_upload_ms = k_nan;
   std::uint64_t t[k_query_count] = {};
@@ -901,7 +944,7 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   s.ensure(s.y, sizeof(double) * cols * static_cast<std::size_t>(s.n), detail::BufferMemory::device);
   s.ensure(s.result, sizeof(double) * cols * static_cast<std::size_t>(m), detail::BufferMemory::readback);
 
-  s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols));
+  s.record_and_submit(static_cast<std::uint32_t>(m), static_cast<std::uint32_t>(cols), s.dataflow);
   s.x_valid = true;
 
   const double* out = s.result.data<double>();
@@ -988,6 +1031,7 @@ std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { retur
 std::uint64_t VulkanComplianceBackend::solve_critical_path() const { return m_impl->solve_critical_path; }
 std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->dataflow_critical_path; }
 bool VulkanComplianceBackend::solve_dataflow() const { return m_impl->dataflow; }
+std::size_t VulkanComplianceBackend::solve_dataflow_fallback_count() const { return m_impl->dataflow_fallbacks; }
 std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->level_stats; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {

@@ -425,6 +425,8 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       EXPECT_EQ(levels[1].chain, 6u) << name;
       EXPECT_EQ(levels[1].pairs, 1u) << name;
       EXPECT_EQ(levels[0].tasks + levels[1].tasks, expected) << name;
+      // With one dispatch the root waits for the longest update task all the same.
+      EXPECT_EQ(gpu.solve_dataflow_critical_path(), 3 * most_touched + 6) << name;
     }
   }
 }
@@ -549,6 +551,56 @@ TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
   EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_unroll(), 8u);
 }
 
+/// Every level in one dispatch (solve_dataflow): tasks wait on counters instead of a barrier per
+/// level, and updates of the same rows keep their level order, so W is the same to the bit as the
+/// level-by-level solve's, with rows cut into small blocks (many tasks per target panel and level),
+/// with parts and with 1 or 3 columns per task; its counted chain is never longer.
+TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(7, 6, 5, 31, 6, rng);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  for (const bool ldlt : {true, false}) {
+    const SparseFactor f = eigen_factor(A, amd_permutation(A), ldlt);
+    for (const auto& [rows, parts, columns] : {std::tuple{128u, 1u, 3u}, std::tuple{8u, 1u, 1u}, std::tuple{8u, 3u, 3u}}) {
+      const std::string what = std::to_string(rows) + " task rows, " + std::to_string(parts) + " parts, " +
+                               std::to_string(columns) + " columns" + (ldlt ? ", LDLt" : ", LLt");
+      MatrixX W[2], W_O[2];
+      std::uint64_t paths[2][2] = {};
+      for (const bool dataflow : {false, true}) {
+        VulkanBackendOptions o;
+        o.solve_task_rows = rows;
+        o.solve_parts = parts;
+        o.solve_task_columns = columns;
+        o.solve_dataflow = dataflow;
+        VulkanComplianceBackend gpu(m_context, o);
+        EXPECT_EQ(gpu.solve_dataflow(), dataflow);
+        expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
+        // The counters restart every call. llvmpipe may suspend a thread for a time slice while a
+        // task of another waits on it, which then runs out of polls and the call solves by levels
+        // (the same bits): of five calls at least one must have run in one dispatch.
+        const std::size_t before = gpu.solve_dataflow_fallback_count();
+        std::size_t calls = 0;
+        do {
+          gpu.compute(H, H_O, W[dataflow], W_O[dataflow]);
+          ++calls;
+        } while (calls < 5 && gpu.solve_dataflow_fallback_count() - before == calls);
+        EXPECT_LT(gpu.solve_dataflow_fallback_count() - before, calls) << what << (dataflow ? "" : ": never without the option");
+        EXPECT_LE(relative_difference(W[dataflow], W_ref), 1e-10) << what;
+        paths[dataflow][0] = gpu.solve_critical_path();
+        paths[dataflow][1] = gpu.solve_dataflow_critical_path();
+        ASSERT_GT(gpu.solve_level_count(), 2u) << what;
+      }
+      EXPECT_TRUE((W[0].array() == W[1].array()).all()) << what << ": max diff " << (W[0] - W[1]).cwiseAbs().maxCoeff();
+      EXPECT_TRUE((W_O[0].array() == W_O[1].array()).all()) << what;
+      EXPECT_EQ(paths[0][0], paths[1][0]) << what << ": the schedule does not depend on the option";
+      EXPECT_EQ(paths[0][1], paths[1][1]) << what;
+      EXPECT_LE(paths[0][1], paths[0][0]) << what;
+      EXPECT_GT(paths[0][1], 0u) << what;
+    }
+  }
+}
+
 /// With time_levels, a compute() reports one time per level of its solve, which together fit in
 /// the solve's own time; without it, none.
 TEST_F(VulkanBackendTest, LevelTimesCoverTheSolveLevels) {
@@ -666,6 +718,33 @@ TEST_F(VulkanBackendTest, InjectedFenceTimeoutThrowsAndTheNextStepRecovers) {
   }
   m_backend->compute(H, H_O, W, W_O);
   reference(A, H, H_O, W_ref, W_O_ref);
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+}
+
+/// A task of the one-dispatch solve that can never go on polls its share, gives up and counts
+/// itself: compute() then solves again one dispatch per level and returns the right W all the same.
+TEST_F(VulkanBackendTest, DataflowWaitThatRunsOutSolvesAgainByLevels) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(5, 4, 4, 12, 3, rng);
+  MatrixX W, W_O, W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  VulkanBackendOptions o;
+  o.solve_dataflow = true;
+  VulkanComplianceBackend gpu(m_context, o);
+  gpu.set_factor(eigen_factor(A, amd_permutation(A), true));
+  gpu.compute(H, H_O, W, W_O);
+  const std::size_t before = gpu.solve_dataflow_fallback_count();
+  gpu.inject_fault_for_test(InjectedFault::solve_wait);
+  gpu.compute(H, H_O, W, W_O);
+  EXPECT_EQ(gpu.solve_dataflow_fallback_count(), before + 1) << "the stuck task gave up and the solve ran again";
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
+  EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
+  VectorX dx;
+  gpu.correction(VectorX::Ones(H.rows()), dx);  // X is whole
+  const VectorX expected = Eigen::SimplicialLDLT<SparseMatrix>(A).solve(VectorX(H.transpose() * VectorX::Ones(H.rows())));
+  EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10);
+  gpu.compute(H, H_O, W, W_O);  // the hook was for one compute()
+  EXPECT_LE(gpu.solve_dataflow_fallback_count(), before + 2);
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
 }
 

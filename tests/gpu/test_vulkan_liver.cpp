@@ -133,6 +133,19 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LE(compare(W_O_other, W_O_cpu).max_relative, 1e-10) << what << ", step " << step;
       return other;
     };
+    // Every level in one dispatch (solve_dataflow): the same sums in the same order, so the same bits;
+    // the liver's tree has slow and fast branches, so its chain of waits is shorter than the levels'.
+    {
+      VulkanBackendOptions one_options = options;
+      one_options.solve_dataflow = true;
+      VulkanComplianceBackend one(m_context, one_options);
+      one.set_factor(f);
+      MatrixX W_one, W_O_one;
+      one.compute(H, H_O, W_one, W_O_one);
+      EXPECT_TRUE((W_one.array() == W_gpu.array()).all()) << "step " << step;
+      EXPECT_TRUE((W_O_one.array() == W_O_gpu.array()).all()) << "step " << step;
+      EXPECT_LT(one.solve_dataflow_critical_path(), one.solve_critical_path()) << "step " << step;
+    }
     // The rows in their given order (docs/gpu.md "The level schedule", step 0): more traffic, since
     // the chunks of random tetrahedra's rows share less of their elimination-tree reach.
     VulkanBackendOptions given_options = options;

@@ -72,6 +72,8 @@ enum class InjectedFault {
   none,
   fence_timeout,  ///< the next fence wait reports VK_TIMEOUT
   device_lost,    ///< the next fence wait reports VK_ERROR_DEVICE_LOST; the backend stays lost
+  solve_wait,     ///< with solve_dataflow: in the next compute() one task waits for a count that never
+                  ///< comes, polls once and gives up, so the solve runs again one dispatch per level
 };
 
 /// ComplianceBackend on a Vulkan device, fp64.
@@ -163,6 +165,11 @@ public:
   std::uint64_t solve_dataflow_critical_path() const;
   /// Whether the solve runs in one dispatch (VulkanBackendOptions::solve_dataflow).
   bool solve_dataflow() const;
+  /// compute() calls whose one-dispatch solve had a task run out of polls (a bounded wait: docs/gpu.md
+  /// "One dispatch for all levels") and that solved again with one dispatch per level: the same W,
+  /// the time of two solves. Expected 0 on a GPU; llvmpipe, whose threads the OS may suspend for a
+  /// time slice, meets it now and then.
+  std::size_t solve_dataflow_fallback_count() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).

@@ -31,9 +31,9 @@
 // (expected[key]); an update task first waits until the updates of its target from the levels below
 // have landed (sync.y of them), so updates of the same rows still run in level order, as with one
 // dispatch per level: the result is the same to the bit. A finished update task raises its target's
-// counter. A task's waits together poll at most `polls` times: Mesa's llvmpipe ends every loop of an
-// invocation once all its loops together have run 65535 iterations, without an error, so the polls
-// must leave the work loops their share. A wait that runs out counts itself in counters[gave_up]
+// counter. A task's waits together take at most `polls` rounds of 64 polls: Mesa's llvmpipe ends
+// every loop of an invocation once all its loops together have run 65535 iterations, without an
+// error, so the rounds must leave the work loops their share. A wait that runs out counts itself in counters[gave_up]
 // and the host solves again, one dispatch per level (then every wait is met at its first read).
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
@@ -55,7 +55,7 @@ layout(push_constant, std430) uniform SolvePush {
   uint n;                   // DOFs
   uint task_base;           // first task of this level (not DATAFLOW)
   uint chunks;              // DATAFLOW: column chunks
-  uint polls;               // DATAFLOW: polls a task's waits may take together
+  uint polls;               // DATAFLOW: rounds of 64 polls a task's waits may take together
   uint gave_up;             // DATAFLOW: the counter of the waits that ran out
 } pc;
 
@@ -74,10 +74,16 @@ shared uint ticket;
 
 // DATAFLOW: the workgroup goes on once counter `key` has reached `value` (called uniformly). What the
 // counted tasks wrote to y before they raised it is then visible (y is coherent).
-void wait_until(uint key, uint value, inout uint polls) {
+// A round of the wait is 64 polls written out, not a loop: llvmpipe counts the loop's iterations.
+#define POLL ready = ready || atomicAdd(pc.counters.v[key], 0u) >= value;
+#define POLL8 POLL POLL POLL POLL POLL POLL POLL POLL
+#define POLL64 POLL8 POLL8 POLL8 POLL8 POLL8 POLL8 POLL8 POLL8
+void wait_until(uint key, uint value, inout uint rounds) {
   if (gl_LocalInvocationID.x == 0u) {
     bool ready = atomicAdd(pc.counters.v[key], 0u) >= value;
-    for (; !ready && polls > 0u; --polls) ready = atomicAdd(pc.counters.v[key], 0u) >= value;
+    for (; !ready && rounds > 0u; --rounds) {
+      POLL64
+    }
     if (!ready) atomicAdd(pc.counters.v[pc.gave_up], 1u);
   }
   memoryBarrierBuffer();
@@ -89,7 +95,7 @@ void main() {
   const uint part = lid / R, lane = lid % R;
   uint index = pc.task_base + gl_WorkGroupID.x;
   uvec4 sync = uvec4(0u);
-  uint polls = pc.polls;  // (invocation 0's)
+  uint polls = pc.polls;  // rounds left (invocation 0's)
   if (DATAFLOW) {
     if (lid == 0u) ticket = atomicAdd(pc.counters.v[0], 1u);
     memoryBarrierShared();

@@ -104,9 +104,10 @@ constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
 /// Q there); 256 stays below on every driver.
 constexpr std::uint32_t k_max_panel_width = 256;
 constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
-/// Polls of the counters a task of the one-dispatch solve may take (compliance_forward_solve.comp):
-/// half of the 65535 loop iterations llvmpipe allows an invocation, the rest for its work. Milliseconds
-/// on a GPU, where a whole solve takes one; a task that runs out makes the host solve again.
+/// Rounds of 64 polls of the counters a task of the one-dispatch solve may take
+/// (compliance_forward_solve.comp): half of the 65535 loop iterations llvmpipe allows an
+/// invocation, the rest for its work. 2·10⁶ polls: seconds on a GPU, where a whole solve takes a
+/// millisecond, ~0.1 s on llvmpipe; a task that runs out makes the host solve again.
 constexpr std::uint32_t k_task_polls = 32768;
 
 /// A panel of L (docs/gpu.md "The algorithm"): columns first..first+size-1.

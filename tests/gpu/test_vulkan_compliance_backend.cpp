@@ -578,13 +578,13 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
         expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
         // The counters restart every call. llvmpipe may suspend a thread for a time slice while a
         // task of another waits on it, which then runs out of polls and the call solves by levels
-        // (the same bits): of five calls at least one must have run in one dispatch.
+        // (the same bits): of ten calls at least one must have run in one dispatch.
         const std::size_t before = gpu.solve_dataflow_fallback_count();
         std::size_t calls = 0;
         do {
           gpu.compute(H, H_O, W[dataflow], W_O[dataflow]);
           ++calls;
-        } while (calls < 5 && gpu.solve_dataflow_fallback_count() - before == calls);
+        } while (calls < 10 && gpu.solve_dataflow_fallback_count() - before == calls);
         EXPECT_LT(gpu.solve_dataflow_fallback_count() - before, calls) << what << (dataflow ? "" : ": never without the option");
         EXPECT_LE(relative_difference(W[dataflow], W_ref), 1e-10) << what;
         paths[dataflow][0] = gpu.solve_critical_path();

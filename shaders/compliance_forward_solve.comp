@@ -33,8 +33,9 @@
 // dispatch per level: the result is the same to the bit. A finished update task raises its target's
 // counter. A task's waits together take at most `polls` rounds of 64 polls: Mesa's llvmpipe ends
 // every loop of an invocation once all its loops together have run 65535 iterations, without an
-// error, so the rounds must leave the work loops their share. A wait that runs out counts itself in counters[gave_up]
-// and the host solves again, one dispatch per level (then every wait is met at its first read).
+// error, so the rounds must leave the work loops their share. A wait that runs out counts itself
+// in counters[gave_up], and the host solves again, one dispatch per level (then every wait is met
+// at its first read).
 #extension GL_GOOGLE_include_directive : require
 #include "compliance_buffers.glsl"
 
@@ -70,7 +71,7 @@ const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
 shared uint cps[PANEL];                  // col_ptr of the source panel's columns
 shared double sums[(PARTS - 1u) * R * G + 1u];  // parts 1.., one round: sums[((part - 1) * R + lane) * G + g]
-shared uint ticket;
+shared uint ticket;  // DATAFLOW: the task this workgroup took
 
 // DATAFLOW: the workgroup goes on once counter `key` has reached `value` (called uniformly). What the
 // counted tasks wrote to y before they raised it is then visible (y is coherent).

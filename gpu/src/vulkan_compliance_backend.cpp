@@ -301,10 +301,10 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   // The solve: task_rows × parts invocations. Its shared memory holds the source panel's column
   // pointers, its y for the chunk's columns, and one round of the parts' reduction (the sums of
   // parts 1.. for `reduction` columns): 4 · wg + 8 · columns · wg + 8 · reduction · (parts − 1) ·
-  // task_rows + 8 bytes (wg = the widest panel). Parts (with 1 column and a round of 1 at the
-  // least), then columns, then the round, within what the device holds.
+  // task_rows + 16 bytes (wg = the widest panel; the sums' spare entry and the ticket). Parts (with
+  // 1 column and a round of 1 at the least), then columns, then the round, within what the device holds.
   s.task_rows = std::clamp<std::uint32_t>(options.solve_task_rows, 1u, solve_wg);
-  const std::uint32_t shared = limits.maxComputeSharedMemorySize - 8u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
+  const std::uint32_t shared = limits.maxComputeSharedMemorySize - 16u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
   s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u,
                                             std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 32u));
   const std::uint32_t sums_row = 8u * (s.solve_parts - 1u) * s.task_rows;  // bytes per column of a round

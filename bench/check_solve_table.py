@@ -69,6 +69,17 @@ def main():
               f"the level fit recovers a = 3, b = 0.5, c = 0.25 exactly (got {fit})")
         check(solve_table.least_squares([(1, 2, 5.0), (2, 4, 6.0), (3, 6, 7.0), (4, 8, 8.0)]) is None,
               "collinear pairs and chain: no fit")
+        # A --dataflow case whose solves fell back is marked "~".
+        fell = json.load(open(paths[0]))
+        for c in fell["cases"]:
+            c["solve_dataflow_fallbacks"] = 1
+        fell_path = os.path.join(d, "bench_compliance_fell.json")
+        with open(fell_path, "w") as f:
+            json.dump(fell, f)
+        p = subprocess.run([sys.executable, a.script, fell_path], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        rows = [line for line in p.stdout.splitlines() if line.startswith(f"| {case['vertices']} | 20 |")]
+        check(p.returncode == 0 and len(rows) == 1 and rows[0].split("|")[4].strip().endswith("~"),
+              "a case with fallbacks is marked ~")
         bad = os.path.join(d, "bench_compliance_bad.json")
         with open(bad, "w") as f:
             f.write('{"cases": [{"m": 1}]}')

@@ -4,7 +4,9 @@
     solve_table.py RUN.json [RUN.json ...]
 
 One row per case (vertices, m) of any run, one column per run: the median GPU-timestamp solve time
-(gpu_solve_ms, ms; "!" after a case that did not verify, "–" where the run lacks the case), then
+(gpu_solve_ms, ms; "!" after a case that did not verify, "~" after one of a --dataflow run where
+a solve fell back to one dispatch per level, so its time is not the one-dispatch solve's; "–"
+where the run lacks the case), then
 the ratio of the first run's time to each other's (> 1: the other is faster). A run is named by its
 file name without "bench_compliance_" / "bench_" and ".json". Runs made with --level-times add one
 line per case: each level's median time in µs, its tasks, and the pairs and Q entries (chain) of
@@ -57,7 +59,8 @@ def main(argv):
     def cell(c):
         if c is None:
             return "–"
-        return f"{c['gpu_solve_ms']['median']:.3f}" + ("" if c["verified"] else "!")
+        return (f"{c['gpu_solve_ms']['median']:.3f}" + ("" if c["verified"] else "!") +
+                ("~" if c.get("solve_dataflow_fallbacks", 0) > 0 else ""))
 
     head = ["verts", "m", "levels"] + [n for n, _ in runs] + [f"{runs[0][0]} / {n}" for n, _ in runs[1:]]
     print("| " + " | ".join(head) + " |")

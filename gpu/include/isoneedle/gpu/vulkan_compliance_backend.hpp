@@ -158,10 +158,10 @@ public:
   /// (before solve_parts splits them). The solve's time on an H200 was found proportional to it
   /// (docs/gpu.md "Measured effect of each step").
   std::uint64_t solve_critical_path() const;
-  /// The same chain with solve_dataflow (whichever is set): a pair starts once its source panel's
-  /// updates have finished, an update task once the updates of its rows from the levels below have
-  /// — the longest such chain of waits and pairs, counted from the schedule with no limit on the
-  /// tasks that run at once. At most solve_critical_path().
+  /// The same chain for the one-dispatch solve (counted with or without solve_dataflow): a pair
+  /// starts once its source panel's updates have finished, an update task once the updates of its
+  /// rows from the levels below have — the longest such chain of waits and pairs, counted from the
+  /// schedule with no limit on the tasks that run at once. At most solve_critical_path().
   std::uint64_t solve_dataflow_critical_path() const;
   /// Whether the solve runs in one dispatch (VulkanBackendOptions::solve_dataflow).
   bool solve_dataflow() const;

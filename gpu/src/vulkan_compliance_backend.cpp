@@ -6,6 +6,7 @@
 #include <cstring>
 #include <limits>
 #include <numeric>
+#include <utility>
 #include <vector>
 
 #include "isoneedle/core/assert.hpp"
@@ -197,9 +198,8 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
-  std::uint64_t solve_critical_path = 0;      // solve_critical_path()
   std::uint64_t dataflow_critical_path = 0;   // solve_dataflow_critical_path()
-  std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels()
+  std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels(); solve_critical_path() sums their chains
   std::vector<int> mark;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
@@ -648,7 +648,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   // once the updates of its rows from below have: its longest chain of waits and pairs, in the
   // same units (finish[key]: when the updates into key counted so far have all finished).
   solve_bytes = 0;
-  solve_critical_path = dataflow_critical_path = 0;
+  dataflow_critical_path = 0;
   level_stats.clear();
   std::vector<std::uint64_t> finish(key_count, 0), finish_next;
   for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
@@ -664,15 +664,15 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
         const std::uint64_t rows = b - a;
         solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
-        chain += diagonal ? b : ps;
-        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + (diagonal ? b : ps);
+        const std::uint64_t steps = diagonal ? b : ps;  // the pair's longest row's entries of Q
+        chain += steps;
+        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + steps;
       }
       if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
       if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);
       dataflow_critical_path = std::max(dataflow_critical_path, at);
     }
     finish.swap(finish_next);
-    solve_critical_path += level.chain;
     level_stats.push_back(level);
   }
 
@@ -760,12 +760,19 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
                         y.address(), x.address(), sync.address(), pair_panel.address(), expected.address(),
                         counters.address(), dofs, 0, chunks, k_task_polls, key_count};
-  // The test hook: task 0 waits for a count that never comes, and may poll only once.
-  const bool stuck = one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0;
-  auto* task_sync = static_cast<std::uint32_t*>(sync.mapped());
-  const std::uint32_t task_wait = stuck ? task_sync[1] : 0;
-  if (stuck) {
-    task_sync[1] = std::numeric_limits<std::uint32_t>::max();
+  // The test hook: task 0 waits for a count that never comes, and may poll only once; its wait is
+  // put back once the submission has run (or thrown).
+  struct Restore {
+    std::uint32_t* slot = nullptr;
+    std::uint32_t kept = 0;
+    void now() {
+      if (slot != nullptr) *std::exchange(slot, nullptr) = kept;
+    }
+    ~Restore() { now(); }
+  } stuck;
+  if (one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0) {
+    stuck.slot = static_cast<std::uint32_t*>(sync.mapped()) + 1;  // task 0's wait value
+    stuck.kept = std::exchange(*stuck.slot, std::numeric_limits<std::uint32_t>::max());
     spc.polls = 1;
   }
   const std::uint32_t max_x = ctx->limits.maxComputeWorkGroupCount[0];
@@ -822,13 +829,8 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
                     VK_ACCESS_HOST_READ_BIT);
   }
   detail::shader_to_host(c);  // Reason: the host reads W and W_O through the mapped result buffer
-  try {
-    submit_and_wait(c, "W/W_O assembly");
-  } catch (...) {
-    if (stuck) task_sync[1] = task_wait;
-    throw;
-  }
-  if (stuck) task_sync[1] = task_wait;
+  submit_and_wait(c, "W/W_O assembly");
+  stuck.now();
   pattern_dirty = values_dirty = q_stale = false;  // the copies and the partitioned inverse have run
   const InjectedFault injected = fault;
   fault = InjectedFault::none;
@@ -1029,7 +1031,11 @@ std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->
 std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unroll; }
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
-std::uint64_t VulkanComplianceBackend::solve_critical_path() const { return m_impl->solve_critical_path; }
+std::uint64_t VulkanComplianceBackend::solve_critical_path() const {
+  std::uint64_t path = 0;
+  for (const SolveLevel& l : m_impl->level_stats) path += l.chain;
+  return path;
+}
 std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->dataflow_critical_path; }
 bool VulkanComplianceBackend::solve_dataflow() const { return m_impl->dataflow; }
 std::size_t VulkanComplianceBackend::solve_dataflow_fallback_count() const { return m_impl->dataflow_fallbacks; }

@@ -87,12 +87,13 @@ for stage in "${stages[@]}"; do
         nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv; nproc; } >"$OUT/device.txt" 2>&1
       tail -n 25 "$OUT/device.txt" ;;
     tests)
-      # GPU_TESTS: the test binaries to run, space-separated, in that order (default: all).
+      # GPU_TESTS: the test binaries to run, space-separated, in that order (default: all); GTEST_ARGS
+      # replaces --gtest_brief=1 (e.g. --gtest_repeat=20), TEST_VALIDATION=0 turns the validation layer off.
       bins=("$B"/bin/test_gpu_*)
       if [[ -n ${GPU_TESTS:-} ]]; then bins=(); for n in $GPU_TESTS; do bins+=("$B/bin/$n"); done; fi
       for t in "${bins[@]}"; do
         n=$(basename "$t")
-        ISONEEDLE_VK_VALIDATION=1 "${X[@]}" "$t" --gtest_brief=1 >"$T/$n.txt" 2>&1
+        ISONEEDLE_VK_VALIDATION=${TEST_VALIDATION:-1} "${X[@]}" "$t" ${GTEST_ARGS:---gtest_brief=1} >"$T/$n.txt" 2>&1
         r=$?
         echo "$n rc=$r $(grep -E "PASSED|FAILED" "$T/$n.txt" | tr "\n" " ")" | tee -a "$OUT/tests.txt"
         [[ $r == 0 ]] || tail -n 30 "$T/$n.txt" | tee -a "$OUT/tests.txt"
@@ -168,7 +169,7 @@ for stage in "${stages[@]}"; do
     peers)
       rm -rf "$T/peers"  # cases of an earlier run on this machine must not join this run's table
       "${X[@]}" "$B/bin/bench_compliance" --meshes data/meshes --sizes "${BENCH_SIZES:-500,1000,2000,5000,10000}" \
-        --rows "${BENCH_ROWS:-20,26,100,300}" --repeats "${BENCH_REPEATS:-10}" --export "$T/peers" \
+        --rows "${BENCH_ROWS:-20,26,100,300}" --repeats "${BENCH_REPEATS:-10}" ${BENCH_ARGS:-} --export "$T/peers" \
         --out "$OUT/peers_bench.json" >"$T/peers_bench.txt" 2>&1
       echo "peers bench rc=$?"
       tail -n 30 "$T/peers_bench.txt"

@@ -62,6 +62,8 @@ TEST(BackendFallback, DeviceLossMidSimulationContinuesOnCpu) {
     if (step > 0) {
       backend.set_factor(tested_object->factor_view());
       reference.set_factor(reference_object->factor_view());
+      // The fallback destroys its primary when it fails over: `vk` dangles from then on (the lost
+      // backend's stickiness is VulkanBackendTest.InjectedDeviceLossIsReportedAndSticky).
       if (step == fault_step) vk->inject_fault_for_test(InjectedFault::device_lost);
       ASSERT_NO_THROW(backend.compute(H, H_O, W, W_O)) << "step " << step;
       reference.compute(H, H_O, W_ref, W_O_ref);
@@ -82,14 +84,6 @@ TEST(BackendFallback, DeviceLossMidSimulationContinuesOnCpu) {
   const double scale = reference_object->state().positions.cwiseAbs().maxCoeff();
   EXPECT_LE((tested_object->state().positions - reference_object->state().positions).cwiseAbs().maxCoeff(),
             1e-9 * scale);
-  // The lost backend stays lost: calling it directly throws the device-loss error.
-  MatrixX W, W_O;
-  try {
-    vk->set_factor(reference_object->factor_view());
-    ADD_FAILURE() << "a lost Vulkan backend must throw";
-  } catch (const VulkanError& e) {
-    EXPECT_TRUE(e.device_lost()) << e.what();
-  }
   EXPECT_EQ(context->validation_error_count(), 0u) << [&] {
     std::string all;
     for (const auto& msg : context->validation_error_messages()) all += msg + "\n";

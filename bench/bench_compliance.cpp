@@ -44,6 +44,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
@@ -85,9 +86,8 @@ struct Options {
   int solve_workgroup = static_cast<int>(gpu::VulkanBackendOptions{}.solve_workgroup_size);
   int solve_parts = static_cast<int>(gpu::VulkanBackendOptions{}.solve_parts);
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
-  int unroll = static_cast<int>(gpu::VulkanBackendOptions{}.solve_unroll);
   bool level_times = false;
-  bool dataflow = gpu::VulkanBackendOptions{}.solve_dataflow;
+  gpu::SolveSchedule schedule = gpu::VulkanBackendOptions{}.solve_schedule;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
   std::string export_dir;  // empty: no export
@@ -114,13 +114,16 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
-  app.add_option("--unroll", o.unroll, "loads of Q in flight per solve invocation (VulkanBackendOptions::solve_unroll)")
-      ->check(CLI::Range(1, 8))->capture_default_str();
   app.add_flag("--level-times", o.level_times,
                "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
                "median time of each level, and level_tasks");
-  app.add_flag("--dataflow,!--no-dataflow", o.dataflow,
-               "every solve level in one dispatch, tasks waiting on counters (VulkanBackendOptions::solve_dataflow)");
+  const std::map<std::string, gpu::SolveSchedule> schedules{
+      {"auto", gpu::SolveSchedule::automatic}, {"levels", gpu::SolveSchedule::levels}, {"dataflow", gpu::SolveSchedule::dataflow}};
+  app.add_option("--schedule", o.schedule,
+                 "how the solve's levels are dispatched: auto (dataflow on a GPU, levels on a CPU device or with "
+                 "--level-times), levels (one dispatch each), dataflow (all in one) (VulkanBackendOptions::solve_schedule)")
+      ->transform(CLI::CheckedTransformer(schedules, CLI::ignore_case))
+      ->default_str("auto");
   std::string column_order = "tree";
   app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
       ->check(CLI::IsMember({"tree", "given"}))
@@ -224,9 +227,8 @@ int run(const Options& o) {
     backend_options.solve_workgroup_size = static_cast<std::uint32_t>(o.solve_workgroup);
     backend_options.solve_parts = static_cast<std::uint32_t>(o.solve_parts);
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
-    backend_options.solve_unroll = static_cast<std::uint32_t>(o.unroll);
     backend_options.time_levels = o.level_times;
-    backend_options.solve_dataflow = o.dataflow;
+    backend_options.solve_schedule = o.schedule;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
     std::mt19937 rng(12345u + static_cast<unsigned>(size));
@@ -327,7 +329,6 @@ int run(const Options& o) {
       j["solve_dataflow_critical_path"] = gpu_backend.solve_dataflow_critical_path();
       j["solve_dataflow"] = gpu_backend.solve_dataflow();
       j["solve_dataflow_fallbacks"] = gpu_backend.solve_dataflow_fallback_count();  // over the bench's calls so far
-      j["solve_unroll"] = gpu_backend.solve_unroll();
       j["solve_reduction_columns"] = gpu_backend.solve_reduction_columns();
       j["level_tasks"] = j["level_chain"] = j["level_pairs"] = nlohmann::json::array();
       for (const gpu::VulkanComplianceBackend::SolveLevel& l : gpu_backend.solve_levels()) {

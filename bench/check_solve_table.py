@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Test of solve_table.py on real bench_compliance runs (ctest bench.solve_table).
 
-Two bench_compliance runs on the smallest liver (the second with --level-times and --unroll 3),
+Two bench_compliance runs on the smallest liver (the second with --level-times and --task-rows 32),
 then solve_table.py on both: its table has the case's row with both solve times and their ratio,
 and the second run's level line has one time per level of that run; a file that is not a
 bench_compliance JSON makes it exit 2 naming the file.
@@ -31,7 +31,7 @@ def main():
             failures.append(what)
 
     with tempfile.TemporaryDirectory() as d:
-        runs = {"bench_compliance_plain.json": [], "bench_compliance_levels.json": ["--level-times", "--unroll", "3"]}
+        runs = {"bench_compliance_plain.json": [], "bench_compliance_levels.json": ["--level-times", "--task-rows", "32"]}
         for name, extra in runs.items():
             cmd = [a.bench, "--meshes", a.meshes, "--sizes", "500", "--rows", "20", "--repeats", "2", "--warmup", "0",
                    "--warmup-ms", "0", "--out", os.path.join(d, name)] + extra

@@ -20,7 +20,7 @@
 // panel, into blocks of R). The workgroup is PARTS × R invocations: invocation (part, lane) takes
 // row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
 // other parts' sums in part order (deterministic; G columns per round through shared memory) and
-// writes. So a row's serial chain is s / PARTS loads of Q, not s, issued UNROLL at a time, and Q is
+// writes. So a row's serial chain is s / PARTS loads of Q, not s, and Q is
 // read once per task, coalesced over the rows of each part.
 //
 // DATAFLOW (docs/gpu.md "One dispatch for all levels"): the host dispatches every task of every
@@ -63,9 +63,8 @@ layout(push_constant, std430) uniform SolvePush {
 layout(constant_id = 1) const uint CH = 8;       // columns per task (registers per invocation; host-set)
 layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-set; divides the workgroup)
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
-layout(constant_id = 4) const uint UNROLL = 1;   // loads of Q in flight per invocation (host-set)
-layout(constant_id = 5) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
-layout(constant_id = 6) const bool DATAFLOW = false;  // every level in one dispatch (host-set)
+layout(constant_id = 4) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
+layout(constant_id = 5) const bool DATAFLOW = false;  // every level in one dispatch (host-set)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
 
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
@@ -126,16 +125,7 @@ void main() {
     for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
     if (r < b) {
       const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
-      // UNROLL loads of Q are issued before their sums, so that many are in flight at once; the
-      // sums are added in the order of t all the same (the result does not depend on UNROLL).
-      uint t = part;
-      for (; t + (UNROLL - 1u) * PARTS < end; t += UNROLL * PARTS) {
-        double qv[UNROLL];
-        for (uint u = 0u; u < UNROLL; ++u) qv[u] = pc.q.v[cps[t + u * PARTS] + (r - t - u * PARTS)];
-        for (uint u = 0u; u < UNROLL; ++u)
-          for (uint c = 0u; c < CH; ++c) acc[c] += qv[u] * ys[(t + u * PARTS) * CH + c];
-      }
-      for (; t < end; t += PARTS) {
+      for (uint t = part; t < end; t += PARTS) {
         const double qv = pc.q.v[cps[t] + (r - t)];
         for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
       }

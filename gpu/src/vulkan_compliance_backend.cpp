@@ -145,7 +145,7 @@ struct VulkanComplianceBackend::Impl {
   // q, y and x are always device-only (the host never touches them); the rest is mapped.
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
       reach, tasks, pairs, y, x, result;
-  // The one-dispatch solve (solve_dataflow): per task its wait and signal, per pair its source
+  // The one-dispatch solve (SolveSchedule::dataflow): per task its wait and signal, per pair its source
   // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve),
   // the last of which counts the waits that ran out, copied to wait_status (mapped) for the host.
   detail::DeviceBuffer sync, pair_panel, expected, counters, wait_status;
@@ -161,10 +161,9 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t task_columns = 1;  // columns per solve task (specialization constant 1 of the solve)
   std::uint32_t solve_parts = 1;   // invocations per row of a solve task (specialization constant 2)
   std::uint32_t task_rows = 1;     // rows per solve pair (the solve's workgroup: task_rows × solve_parts)
-  std::uint32_t unroll = 1;        // loads of Q in flight per solve invocation (specialization constant 4)
-  std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 5)
+  std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 4)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
-  bool dataflow = false;           // every level in one dispatch (specialization constant 6)
+  bool dataflow = false;           // every level in one dispatch (specialization constant 5)
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -254,7 +253,7 @@ struct VulkanComplianceBackend::Impl {
 
   void analyse_factor_pattern(const SparseFactor& f);
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
-  /// One compute()'s commands; with one_dispatch (solve_dataflow) all levels in one dispatch, and
+  /// One compute()'s commands; with one_dispatch (the dataflow schedule) all levels in one dispatch, and
   /// again one per level if a task ran out of polls (dataflow_fallbacks).
   void record_and_submit(std::uint32_t m, std::uint32_t num_columns, bool one_dispatch);
   void submit_and_wait(VkCommandBuffer c, const char* what);
@@ -313,12 +312,13 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   const std::uint32_t left = shared + 8u * solve_wg - 8u * solve_wg * s.task_columns;  // ≥ sums_row
   s.reduction_columns = sums_row == 0 ? s.task_columns : std::clamp(left / sums_row, 1u, s.task_columns);
   s.column_order = options.column_order;
-  s.unroll = std::clamp<std::uint32_t>(options.solve_unroll, 1u, 8u);
   s.time_levels = options.time_levels;
-  s.dataflow = options.solve_dataflow;
+  s.dataflow = options.solve_schedule == SolveSchedule::dataflow ||
+               (options.solve_schedule == SolveSchedule::automatic && !options.time_levels &&
+                m_context->device_info().type != "cpu");
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg, s.unroll, s.reduction_columns, s.dataflow ? 1u : 0u});
+                                    {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -1028,7 +1028,6 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
 std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
-std::uint32_t VulkanComplianceBackend::solve_unroll() const { return m_impl->unroll; }
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
 std::uint64_t VulkanComplianceBackend::solve_critical_path() const {

@@ -507,51 +507,23 @@ TEST_F(VulkanBackendTest, SolvePartsSplitTheRowsNotTheResult) {
   EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_parts(), 32u) << "at most 32 parts";
 }
 
-/// Issuing 1, 3 or 8 loads of Q before adding their products (with 1, 3 and 32 parts per row, on a
-/// dense 100-column panel, so every unrolled and every remainder path runs) gives the reference W;
-/// the sums keep their order, so the unrolled results agree with the plain loop to rounding.
-TEST_F(VulkanBackendTest, SolveUnrollKeepsTheResult) {
-  SEEDED_RNG(rng);
-  const int n = 100;
-  const SparseMatrix A = dense_spd(n, rng);
-  const SparseMatrix H = random_constraints(12, n, rng);
-  const SparseMatrix H_O = random_selector(3, n, rng);
-  MatrixX W_ref, W_O_ref;
-  reference(A, H, H_O, W_ref, W_O_ref);
-  const std::vector<int> identity = natural_order(n);
-  const SparseFactor f = eigen_factor(A, identity, false);
-  for (const std::uint32_t parts : {1u, 3u, 32u}) {
-    MatrixX W_plain, W_O_plain;
-    for (const std::uint32_t unroll : {1u, 3u, 8u}) {
-      VulkanBackendOptions o;
-      o.solve_parts = parts;
-      o.solve_task_rows = parts == 32u ? 16u : 128u;  // 32 parts fit a workgroup with 16 rows
-      o.solve_task_columns = 2;
-      o.solve_unroll = unroll;
-      VulkanComplianceBackend gpu(m_context, o);
-      EXPECT_EQ(gpu.solve_unroll(), unroll);
-      const std::string what = std::to_string(parts) + " parts, unroll " + std::to_string(unroll);
-      expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
-      EXPECT_EQ(gpu.panel_count(), 1u);
-      MatrixX W, W_O;
-      gpu.compute(H, H_O, W, W_O);
-      if (unroll == 1u) {
-        W_plain = W;
-        W_O_plain = W_O;
-      } else {
-        EXPECT_LE(relative_difference(W, W_plain), 1e-14) << what;
-        EXPECT_LE(relative_difference(W_O, W_O_plain), 1e-14) << what;
-      }
-    }
-  }
+/// The automatic schedule is one dispatch on a GPU and one per level on a CPU device (lavapipe) or
+/// with level timestamps, which need a dispatch per level.
+TEST_F(VulkanBackendTest, AutomaticScheduleIsOneDispatchOnAGpuOnly) {
+  const bool gpu_device = m_context->device_info().type != "cpu";
   VulkanBackendOptions o;
-  o.solve_unroll = 0;
-  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_unroll(), 1u) << "clamped to 1..8";
-  o.solve_unroll = 99;
-  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_unroll(), 8u);
+  EXPECT_EQ(o.solve_schedule, SolveSchedule::automatic);
+  EXPECT_EQ(VulkanComplianceBackend(m_context, o).solve_dataflow(), gpu_device) << m_context->device_info().type;
+  o.time_levels = true;
+  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_dataflow());
+  o.solve_schedule = SolveSchedule::dataflow;
+  EXPECT_TRUE(VulkanComplianceBackend(m_context, o).solve_dataflow()) << "asked for";
+  o.time_levels = false;
+  o.solve_schedule = SolveSchedule::levels;
+  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_dataflow());
 }
 
-/// Every level in one dispatch (solve_dataflow): tasks wait on counters instead of a barrier per
+/// Every level in one dispatch (SolveSchedule::dataflow): tasks wait on counters instead of a barrier per
 /// level, and updates of the same rows keep their level order, so W is the same to the bit as the
 /// level-by-level solve's, with rows cut into small blocks (many tasks per target panel and level),
 /// with parts and with 1 or 3 columns per task; its counted chain is never longer.
@@ -572,7 +544,7 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
         o.solve_task_rows = rows;
         o.solve_parts = parts;
         o.solve_task_columns = columns;
-        o.solve_dataflow = dataflow;
+        o.solve_schedule = dataflow ? SolveSchedule::dataflow : SolveSchedule::levels;
         VulkanComplianceBackend gpu(m_context, o);
         EXPECT_EQ(gpu.solve_dataflow(), dataflow);
         expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
@@ -585,7 +557,7 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
           gpu.compute(H, H_O, W[dataflow], W_O[dataflow]);
           ++calls;
         } while (calls < 10 && gpu.solve_dataflow_fallback_count() - before == calls);
-        EXPECT_LT(gpu.solve_dataflow_fallback_count() - before, calls) << what << (dataflow ? "" : ": never without the option");
+        EXPECT_LT(gpu.solve_dataflow_fallback_count() - before, calls) << what << (dataflow ? "" : ": never by levels");
         EXPECT_LE(relative_difference(W[dataflow], W_ref), 1e-10) << what;
         paths[dataflow][0] = gpu.solve_critical_path();
         paths[dataflow][1] = gpu.solve_dataflow_critical_path();
@@ -729,7 +701,7 @@ TEST_F(VulkanBackendTest, DataflowWaitThatRunsOutSolvesAgainByLevels) {
   MatrixX W, W_O, W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
   VulkanBackendOptions o;
-  o.solve_dataflow = true;
+  o.solve_schedule = SolveSchedule::dataflow;
   VulkanComplianceBackend gpu(m_context, o);
   gpu.set_factor(eigen_factor(A, amd_permutation(A), true));
   gpu.compute(H, H_O, W, W_O);

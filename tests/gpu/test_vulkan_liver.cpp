@@ -75,6 +75,7 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
 
   VulkanBackendOptions options;
   options.staging = c.staging;
+  options.solve_schedule = SolveSchedule::levels;  // the one-dispatch schedule is checked against it below
   VulkanComplianceBackend gpu(m_context, options);
   EXPECT_EQ(gpu.uses_staging(), c.staging == StagingMode::always || (c.staging == StagingMode::automatic &&
                                                                      m_context->device_info().type == "discrete"));
@@ -133,11 +134,11 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       EXPECT_LE(compare(W_O_other, W_O_cpu).max_relative, 1e-10) << what << ", step " << step;
       return other;
     };
-    // Every level in one dispatch (solve_dataflow): the same sums in the same order, so the same bits;
+    // Every level in one dispatch (SolveSchedule::dataflow): the same sums in the same order, so the same bits;
     // the liver's tree has slow and fast branches, so its chain of waits is shorter than the levels'.
     {
       VulkanBackendOptions one_options = options;
-      one_options.solve_dataflow = true;
+      one_options.solve_schedule = SolveSchedule::dataflow;
       VulkanComplianceBackend one(m_context, one_options);
       one.set_factor(f);
       MatrixX W_one, W_O_one;
@@ -151,11 +152,11 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
     VulkanBackendOptions given_options = options;
     given_options.column_order = SolveColumnOrder::given;
     EXPECT_LT(gpu.solve_bytes(), variant(given_options, "given order")->solve_bytes()) << "step " << step;
-    // Panels' rows in task blocks of 16 (docs/gpu.md "The level schedule"): more, smaller tasks;
-    // the updates of a target are cut by its rows, so no two tasks write one row.
+    // Panels' rows in task blocks of 16 (the default; docs/gpu.md "The level schedule") against whole
+    // panels: more, smaller tasks; the updates of a target are cut by its rows, so no two tasks write one row.
     VulkanBackendOptions rows_options = options;
-    rows_options.solve_task_rows = 16;
-    EXPECT_GT(variant(rows_options, "16 rows per task")->solve_task_count(), gpu.solve_task_count()) << "step " << step;
+    rows_options.solve_task_rows = 128;
+    EXPECT_LT(variant(rows_options, "whole panels per task")->solve_task_count(), gpu.solve_task_count()) << "step " << step;
 
     // Same pattern and values again: no reanalysis, identical result.
     const std::size_t analyses = gpu.pattern_analysis_count();

@@ -26,6 +26,17 @@ enum class SolveColumnOrder {
   given,  ///< the rows in their given order
 };
 
+/// How the solve's levels reach the device (docs/gpu.md "One dispatch for all levels"). Both give
+/// the same W to the bit.
+enum class SolveSchedule {
+  automatic,  ///< dataflow on a GPU; levels on a CPU device (lavapipe), where the waiting workgroups
+              ///< would take the few threads from the tasks they wait for, and with time_levels
+  levels,     ///< one dispatch per level, a pipeline barrier between levels
+  dataflow,   ///< every level in one dispatch: a task waits, on counters in device memory, only for
+              ///< the tasks that write the rows it reads, so no level's slow task holds up the whole
+              ///< next level and no barrier drains the device (1.2–1.3× on an H200)
+};
+
 /// Tuning of the kernels. Workgroup sizes reach the shaders as specialization constants and are
 /// clamped to the device limits; nothing depends on the subgroup size.
 struct VulkanBackendOptions {
@@ -45,22 +56,14 @@ struct VulkanBackendOptions {
   std::uint32_t solve_parts = 8;
   /// Rows per solve task (1 to the widest panel): a panel's rows, and an update's rows in one target
   /// panel, are cut into blocks of this many, each its own task, so one panel's work spreads over
-  /// more multiprocessors (docs/gpu.md "The level schedule"). 128 (the default panel width) cuts
-  /// nothing.
-  std::uint32_t solve_task_rows = 128;
-  /// Loads of Q each solve invocation issues before it adds their products (1–8): that many are in
-  /// flight at once along a row's chain (docs/gpu.md "Device, per compute()"). The sums keep their
-  /// order, so W does not depend on it. 1, the loop that was measured, until more is measured on a
-  /// GPU (docs/BENCHMARKS.md "The solve, v3 → v4").
-  std::uint32_t solve_unroll = 1;
+  /// more multiprocessors (docs/gpu.md "The level schedule"). 16, with the one-dispatch schedule,
+  /// is the fastest measured on an H200 at m ≤ 26 (docs/BENCHMARKS.md "The solve, v3 → v4");
+  /// 128 (the default panel width) cuts nothing.
+  std::uint32_t solve_task_rows = 16;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
-  /// time goes, level by level, for the bench; off by default. Without effect with solve_dataflow.
+  /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;
-  /// The solve's levels in one dispatch instead of one each: a task waits, on counters in device
-  /// memory, only for the tasks that write the rows it reads, so a level's slow task no longer holds
-  /// up the whole next level and no pipeline barrier drains the device between levels (docs/gpu.md
-  /// "One dispatch for all levels"). The same result to the bit. Off until measured on a GPU.
-  bool solve_dataflow = false;
+  SolveSchedule solve_schedule = SolveSchedule::automatic;
   std::uint32_t gram_workgroup_size = 64;   ///< invocations per output entry of the W/W_O pass
   SolveColumnOrder column_order = SolveColumnOrder::tree;
   StagingMode staging = StagingMode::automatic;
@@ -72,7 +75,7 @@ enum class InjectedFault {
   none,
   fence_timeout,  ///< the next fence wait reports VK_TIMEOUT
   device_lost,    ///< the next fence wait reports VK_ERROR_DEVICE_LOST; the backend stays lost
-  solve_wait,     ///< with solve_dataflow: in the next compute() one task waits for a count that never
+  solve_wait,     ///< with the dataflow schedule: in the next compute() one task waits for a count that never
                   ///< comes, polls once and gives up, so the solve runs again one dispatch per level
 };
 
@@ -158,12 +161,12 @@ public:
   /// (before solve_parts splits them). The solve's time on an H200 was found proportional to it
   /// (docs/gpu.md "Measured effect of each step").
   std::uint64_t solve_critical_path() const;
-  /// The same chain for the one-dispatch solve (counted with or without solve_dataflow): a pair
+  /// The same chain for the one-dispatch solve (counted with either schedule): a pair
   /// starts once its source panel's updates have finished, an update task once the updates of its
   /// rows from the levels below have — the longest such chain of waits and pairs, counted from the
   /// schedule with no limit on the tasks that run at once. At most solve_critical_path().
   std::uint64_t solve_dataflow_critical_path() const;
-  /// Whether the solve runs in one dispatch (VulkanBackendOptions::solve_dataflow).
+  /// Whether the solve runs in one dispatch (VulkanBackendOptions::solve_schedule, resolved).
   bool solve_dataflow() const;
   /// compute() calls whose one-dispatch solve had a task run out of polls (a bounded wait: docs/gpu.md
   /// "One dispatch for all levels") and that solved again with one dispatch per level: the same W,
@@ -176,8 +179,6 @@ public:
   std::uint32_t solve_parts() const;
   /// Rows per solve task in effect (VulkanBackendOptions::solve_task_rows after clamping).
   std::uint32_t solve_task_rows() const;
-  /// Loads in flight per solve invocation in effect (VulkanBackendOptions::solve_unroll after clamping).
-  std::uint32_t solve_unroll() const;
   /// Columns whose sums of the other parts go through shared memory per round of the solve's
   /// reduction: all of a task's columns where they fit beside its y (the default 5 columns and 8
   /// parts on NVIDIA), else fewer per round, so shared memory bounds columns and parts less.

@@ -11,7 +11,7 @@
 #
 # peers (docs/BENCHMARKS.md "GPU against NVIDIA's libraries"): bench_compliance --export with
 # BENCH_SIZES (default 500,1000,2000,5000,10000), BENCH_ROWS (default 20,26,100,300: 26 = the
-# scenario's <= 16 constraint rows + 10 objective rows) and BENCH_REPEATS, then
+# scenario's <= 16 constraint rows + 10 objective rows), BENCH_REPEATS and BENCH_ARGS (solve options), then
 # bench/peers/cusparse_compliance.py with the machine's python3 (CuPy; PyTorch for cuDSS) on the
 # exported cases (PEERS_REPEATS timed calls, default 20). Writes peers.json, peers_table.txt and
 # peers_bench.json (the bench's own JSON of that run); the exported matrices stay on the machine.

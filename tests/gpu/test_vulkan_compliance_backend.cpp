@@ -800,9 +800,9 @@ INSTANTIATE_TEST_SUITE_P(Kinds, VulkanBackendCholmod,
 /// A dense 380 × 380 system is one supernode. Asked for 1024-wide panels, the backend cuts it at
 /// 256 columns: a panel of 362 or more columns made Mesa's llvmpipe stop the partitioned
 /// inverse's loops early without an error (a wrong Q, W off by 1e-3 relative). The panels' rows
-/// in task blocks of 256, 32 and 5 rows give the same W; every column reaches both panels, so each
-/// chunk has ⌈256/R⌉ diagonal tasks of the first panel, ⌈124/R⌉ update tasks into the second and
-/// ⌈124/R⌉ diagonal tasks of the second.
+/// in task blocks of 256, 32 and 5 rows give the same W. Every chunk has ⌈124/R⌉ diagonal tasks of
+/// the second panel; one whose columns reach the first panel (a row with a DOF below 256) also
+/// ⌈256/R⌉ diagonal tasks of the first and ⌈124/R⌉ update tasks into the second.
 TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
   SEEDED_RNG(rng);
   const int n = 380;
@@ -822,9 +822,24 @@ TEST_F(VulkanBackendTest, WidePanelsAreCutAt256AndTheirRowsIntoTasks) {
       expect_reference(gpu, eigen_factor(A, identity, ldlt), H, H_O, W_ref, W_O_ref,
                        std::to_string(rows) + " rows, " + (ldlt ? "LDLt" : "LLt"));
       EXPECT_EQ(gpu.panel_count(), 2u) << "380 columns = 256 + 124";
-      const std::size_t chunks = (24 + gpu.solve_task_columns() - 1) / gpu.solve_task_columns();
-      const std::size_t blocks_256 = (256 + rows - 1) / rows, blocks_124 = (124 + rows - 1) / rows;
-      EXPECT_EQ(gpu.solve_task_count(), chunks * (blocks_256 + 2 * blocks_124)) << rows << " rows";
+      // The chunks in the tree column order: the rows of H, then those of H_O, each sorted by
+      // their lowest column (the identity ordering: their lowest DOF).
+      std::vector<int> lowest;
+      for (const SparseMatrix* block : {&H, &H_O}) {
+        std::vector<int> part(static_cast<std::size_t>(block->rows()), n);
+        for (Index c = 0; c < block->outerSize(); ++c)
+          for (SparseMatrix::InnerIterator it(*block, c); it; ++it)
+            part[static_cast<std::size_t>(it.row())] = std::min(part[static_cast<std::size_t>(it.row())], static_cast<int>(c));
+        std::stable_sort(part.begin(), part.end());
+        lowest.insert(lowest.end(), part.begin(), part.end());
+      }
+      const std::size_t w = gpu.solve_task_columns(), blocks_256 = (256 + rows - 1) / rows, blocks_124 = (124 + rows - 1) / rows;
+      std::size_t expected = 0;
+      for (std::size_t c0 = 0; c0 < lowest.size(); c0 += w) {
+        const bool reaches_first = *std::min_element(lowest.begin() + c0, lowest.begin() + std::min(c0 + w, lowest.size())) < 256;
+        expected += blocks_124 + (reaches_first ? blocks_256 + blocks_124 : 0);
+      }
+      EXPECT_EQ(gpu.solve_task_count(), expected) << rows << " rows";
       EXPECT_EQ(gpu.solve_critical_path(), 256u + 124u) << "cutting rows does not shorten a row's chain";
     }
   }

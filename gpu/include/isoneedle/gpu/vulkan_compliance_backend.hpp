@@ -46,9 +46,10 @@ struct VulkanBackendOptions {
   std::uint32_t solve_workgroup_size = 128;
   /// Columns of [Hᵀ H_Oᵀ] per solve task (1–32, and as many as the device's shared memory holds
   /// for a panel and solve_parts): each panel of L is read once per chunk of this many columns;
-  /// each invocation keeps as many sums in registers. The defaults (5 columns, 8 parts) are the
-  /// fastest pair measured on an H200 (docs/BENCHMARKS.md "The solve, v3 → v4").
-  std::uint32_t solve_task_columns = 5;
+  /// each invocation keeps as many sums in registers. Fewer columns give each level more, shorter
+  /// tasks: on an H200, with the other defaults, 2 columns solve 1.2–1.6× faster than 5 at m = 26
+  /// and 100, and 1 column is faster at m = 26 only (docs/BENCHMARKS.md "The sweep").
+  std::uint32_t solve_task_columns = 2;
   /// Invocations per row of a solve task (1–32, and as many as the device's workgroup holds: it is
   /// solve_task_rows × parts invocations, so 128 rows take at most 8 on a 1024-invocation device and
   /// 32 rows up to 32): each takes every parts-th column of the panel, so a row's serial chain of

@@ -69,7 +69,7 @@ def main():
               f"the level fit recovers a = 3, b = 0.5, c = 0.25 exactly (got {fit})")
         check(solve_table.least_squares([(1, 2, 5.0), (2, 4, 6.0), (3, 6, 7.0), (4, 8, 8.0)]) is None,
               "collinear pairs and chain: no fit")
-        # A --dataflow case whose solves fell back is marked "~".
+        # A one-dispatch case whose solves fell back is marked "~".
         fell = json.load(open(paths[0]))
         for c in fell["cases"]:
             c["solve_dataflow_fallbacks"] = 1

@@ -4,7 +4,7 @@
     solve_table.py RUN.json [RUN.json ...]
 
 One row per case (vertices, m) of any run, one column per run: the median GPU-timestamp solve time
-(gpu_solve_ms, ms; "!" after a case that did not verify, "~" after one of a --dataflow run where
+(gpu_solve_ms, ms; "!" after a case that did not verify, "~" after one of a one-dispatch run where
 a solve fell back to one dispatch per level, so its time is not the one-dispatch solve's; "–"
 where the run lacks the case), then
 the ratio of the first run's time to each other's (> 1: the other is faster). A run is named by its

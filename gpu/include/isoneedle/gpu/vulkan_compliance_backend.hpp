@@ -58,7 +58,7 @@ struct VulkanBackendOptions {
   /// Rows per solve task (1 to the widest panel): a panel's rows, and an update's rows in one target
   /// panel, are cut into blocks of this many, each its own task, so one panel's work spreads over
   /// more multiprocessors (docs/gpu.md "The level schedule"). 16, with the one-dispatch schedule,
-  /// is the fastest measured on an H200 at m ≤ 26 (docs/BENCHMARKS.md "The solve, v3 → v4");
+  /// is the fastest measured on an H200 at m ≤ 26, 32 within 5 % (docs/BENCHMARKS.md "The sweep");
   /// 128 (the default panel width) cuts nothing.
   std::uint32_t solve_task_rows = 16;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
@@ -181,8 +181,8 @@ public:
   /// Rows per solve task in effect (VulkanBackendOptions::solve_task_rows after clamping).
   std::uint32_t solve_task_rows() const;
   /// Columns whose sums of the other parts go through shared memory per round of the solve's
-  /// reduction: all of a task's columns where they fit beside its y (the default 5 columns and 8
-  /// parts on NVIDIA), else fewer per round, so shared memory bounds columns and parts less.
+  /// reduction: all of a task's columns where they fit beside its y (the defaults, on NVIDIA and
+  /// lavapipe), else fewer per round, so shared memory bounds columns and parts less.
   std::uint32_t solve_reduction_columns() const;
   /// Number of device buffer allocations so far (tests: no allocation when sizes are unchanged).
   std::size_t buffer_allocation_count() const;

@@ -13,6 +13,9 @@
 //     gpu_ms            GPU timestamps of compute() with L resident (solve + Gram);
 //     gpu_upload_ms     GPU timestamps of set_factor()+compute() (staging copies of L included);
 //     wall_resident_ms  steady_clock around compute() alone (L resident, same pattern);
+//     wall_new_rows_ms  the same with new rows every call, as in a step: H and a second draw of m
+//                       rows in turn, so each call analyses its rows' pattern (reach, schedule) again;
+//     analysis_ms       the host time of that analysis in those calls (last_analysis_time_ms());
 //     wall_full_ms      steady_clock around set_factor()+compute() (upload of L + readback);
 //     cpu_ms            steady_clock around CpuComplianceBackend::compute();
 //     correction_*_ms   VulkanComplianceBackend::correction() (A⁻¹ Hᵀ λ from the resident X: GPU
@@ -48,6 +51,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -267,6 +271,20 @@ int run(const Options& o) {
         level_ms.resize(levels.size());
         for (std::size_t h = 0; h < levels.size(); ++h) level_ms[h].push_back(levels[h]);
       }
+      // New rows every call (the needle's rows move every step). Its own generator: the cases'
+      // rows stay those of earlier runs.
+      std::mt19937 next_rng(54321u + 1000u * static_cast<unsigned>(size) + static_cast<unsigned>(m));
+      const SparseMatrix H_next = coupling_rows(mesh.tetrahedra, n, m, next_rng);
+      std::vector<double> wall_new_rows, analysis_ms;
+      const std::size_t analyses = gpu_backend.pattern_analysis_count();
+      for (int r = 0; r < o.repeats; ++r) {
+        const auto t0 = Clock::now();
+        gpu_backend.compute(r % 2 == 0 ? H_next : H, H_O, W_g, W_O_g);
+        wall_new_rows.push_back(ms_since(t0));
+        analysis_ms.push_back(gpu_backend.last_analysis_time_ms());
+      }
+      if (gpu_backend.pattern_analysis_count() - analyses != static_cast<std::size_t>(o.repeats))
+        throw std::runtime_error("wall_new_rows_ms: a call did not analyse its rows again");
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
         gpu_backend.set_factor(f);
@@ -302,7 +320,7 @@ int run(const Options& o) {
         cpu.compute(H, H_O, W_c, W_O_c);
         cpu_ms.push_back(ms_since(t0));
       }
-      const Stat g = stat(gpu_ms), s = stat(solve_ms), wr = stat(wall_resident), gf = stat(gpu_full_ms),
+      const Stat g = stat(gpu_ms), s = stat(solve_ms), wr = stat(wall_resident), wn = stat(wall_new_rows), an = stat(analysis_ms), gf = stat(gpu_full_ms),
                  up = stat(upload_ms), wf = stat(wall_full), c = stat(cpu_ms), cg = stat(corr_gpu), cw = stat(corr_wall),
                  cc = stat(corr_cpu);
       nlohmann::json j;
@@ -353,6 +371,8 @@ int run(const Options& o) {
       put("gpu_ms", g);
       put("gpu_solve_ms", s);
       put("wall_resident_ms", wr);
+      put("wall_new_rows_ms", wn);
+      put("analysis_ms", an);
       put("gpu_with_upload_ms", gf);
       put("gpu_upload_ms", up);
       put("wall_full_ms", wf);
@@ -400,17 +420,17 @@ int run(const Options& o) {
         meta["verified"] = ok;
         meta["max_rel_diff_W"] = diff_W;
         meta["max_rel_diff_W_O"] = diff_W_O;
-        for (const char* key : {"gpu_ms", "gpu_solve_ms", "wall_resident_ms", "wall_full_ms", "cpu_ms"}) meta[key] = j[key];
+        for (const char* key : {"gpu_ms", "gpu_solve_ms", "wall_resident_ms", "wall_new_rows_ms", "wall_full_ms", "cpu_ms"}) meta[key] = j[key];
         meta["gpu_first_ms"] = gpu_first_ms;
         std::ofstream file(fresh_output(dir / "case.json"));
         file << meta.dump(2) << "\n";
         file.close();
         if (!file) throw InputError((dir / "case.json").string(), "writing failed");
       }
-      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>6} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f} {:>9.3f} {:>9.3f}",
+      table.push_back(fmt::format("{:>6} {:>6} {:>4} {:>9.3g} {:>6} {:>8.2e} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>9.3f} {:>7.1f} {:>7.1f} {:>8.1f} {:>9.3f} {:>9.3f}",
                                   mesh.vertices.rows(), n, m, nnz, gpu_backend.solve_level_count(),
                                   std::max({diff_W, diff_W_O, diff_dx}), gpu_first_ms, g.median, s.median, wr.median,
-                                  wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
+                                  wn.median, wf.median, c.median, floor_ms, c.median / g.median, c.median / wr.median,
                                   s.median / floor_ms, cw.median, cc.median));
       std::fflush(stdout);
     }
@@ -424,8 +444,8 @@ int run(const Options& o) {
   std::printf("device: %s (%s), bandwidth %.1f GB/s (%s), k = %d, median of %d after %d warm-up calls and %.0f ms\n",
               device.c_str(), context->device_info().type.c_str(), bandwidth, bandwidth_source.c_str(), o.k, o.repeats,
               o.warmup, o.warmup_ms);
-  std::printf("%6s %6s %4s %9s %6s %8s %9s %9s %9s %9s %9s %9s %9s %7s %7s %8s %9s %9s\n", "verts", "n", "m", "nnz(L)",
-              "levels", "reldiff", "gpu_1st", "gpu_ms", "solve_ms", "wall_res", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu",
+  std::printf("%6s %6s %4s %9s %6s %8s %9s %9s %9s %9s %9s %9s %9s %9s %7s %7s %8s %9s %9s\n", "verts", "n", "m", "nnz(L)",
+              "levels", "reldiff", "gpu_1st", "gpu_ms", "solve_ms", "wall_res", "wall_new", "wall_full", "cpu_ms", "floor_ms", "cpu/gpu",
               "cpu/wal", "slv/flr", "corr_wal", "corr_cpu");
   for (const auto& line : table) std::printf("%s\n", line.c_str());
   std::printf("all verified (rel diff <= 1e-10): %s\n", all_ok ? "yes" : "NO");

@@ -1,6 +1,7 @@
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -199,7 +200,8 @@ struct VulkanComplianceBackend::Impl {
   std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
   std::uint64_t dataflow_critical_path = 0;   // solve_dataflow_critical_path()
   std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels(); solve_critical_path() sums their chains
-  std::vector<int> mark;
+  std::vector<std::int32_t> panel_mark;  // per panel: the last column whose reach holds it (scratch)
+  std::vector<std::uint32_t> panel_entry, reached;  // per panel: that reach's first row in it; its panels
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
@@ -208,6 +210,7 @@ struct VulkanComplianceBackend::Impl {
   double last_total_ms = k_nan;
   double last_solve_ms = k_nan;
   double last_upload_ms = k_nan;
+  double last_analysis_ms = 0.0;  // host time of the last compute()'s pattern analysis
   double last_correction_ms = k_nan;
 
   void ensure(detail::DeviceBuffer& b, std::size_t bytes, detail::BufferMemory use = detail::BufferMemory::upload) {
@@ -430,7 +433,8 @@ void VulkanComplianceBackend::Impl::analyse_factor_pattern(const SparseFactor& f
   inv_perm = std::move(inv);
   parent = f.parent;
   this->n = n;
-  mark.assign(n, -1);
+  panel_mark.assign(this->panels.size(), -1);
+  panel_entry.assign(this->panels.size(), 0);
   h_valid = false;  // reaches and levels depend on the factor pattern
 }
 
@@ -524,18 +528,37 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   place(H_O, m, nnz_h);
 
   // Elimination-tree reach of each column: union of the tree paths from its nonzeros to the root
-  // (Gilbert 1994; Davis 2006 §4.1), sorted ascending (the Gram pass reads X along it).
-  std::fill(mark.begin(), mark.end(), -1);
+  // (Gilbert 1994; Davis 2006 §4.1), ascending (the Gram pass reads X along it). Walked panel by
+  // panel: inside a panel parent(j) = j + 1, so a path that enters a panel at node j covers j up to
+  // the panel's last node and leaves it from there, wherever it entered. A panel already on the
+  // column's reach only has its entry lowered, and the walk stops there. The reach is then the
+  // reached panels in ascending order, each from its entry to its end: no sort of the nodes.
+  std::fill(panel_mark.begin(), panel_mark.end(), -1);
   host_reach_ptr.assign(cols + 1, 0);
   host_reach.clear();
   for (std::size_t c = 0; c < cols; ++c) {
-    const std::size_t begin = host_reach.size();
-    for (std::uint32_t p = host_h_ptr[c]; p < host_h_ptr[c + 1]; ++p)
-      for (int i = static_cast<int>(host_h_index[p]); i != -1 && mark[i] != static_cast<int>(c); i = parent[i]) {
-        mark[i] = static_cast<int>(c);
-        host_reach.push_back(static_cast<std::uint32_t>(i));
+    const auto column = static_cast<std::int32_t>(c);
+    reached.clear();
+    for (std::uint32_t p = host_h_ptr[c]; p < host_h_ptr[c + 1]; ++p) {
+      std::uint32_t node = host_h_index[p];
+      for (std::int32_t panel = static_cast<std::int32_t>(panel_of[node]);;) {
+        const std::uint32_t entry = node - panels[panel].first;
+        if (panel_mark[panel] == column) {
+          panel_entry[panel] = std::min(panel_entry[panel], entry);
+          break;
+        }
+        panel_mark[panel] = column;
+        panel_entry[panel] = entry;
+        reached.push_back(static_cast<std::uint32_t>(panel));
+        const std::int32_t up = panel_parent[panel];
+        if (up < 0) break;
+        node = static_cast<std::uint32_t>(parent[panels[panel].first + panels[panel].size - 1]);
+        panel = up;
       }
-    std::sort(host_reach.begin() + static_cast<std::ptrdiff_t>(begin), host_reach.end());
+    }
+    std::sort(reached.begin(), reached.end());  // panels are numbered in column order
+    for (const std::uint32_t panel : reached)
+      for (std::uint32_t t = panel_entry[panel]; t < panels[panel].size; ++t) host_reach.push_back(panels[panel].first + t);
     host_reach_ptr[c + 1] = static_cast<std::uint32_t>(host_reach.size());
   }
   // The active panels (those holding a reach node: every column's reach is a union of root paths,
@@ -597,8 +620,13 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   level_begin.assign(1, 0);
   struct Hit {
     std::uint32_t target, source, update;
+    std::uint32_t next = 0;  // the first of its rows not yet in a block
+  };
+  struct Range {
+    std::uint32_t source, a, b;
   };
   std::vector<Hit> hits;
+  std::vector<Range> in_block;  // the rows of each source in the current block of the target
   for (const auto& level : by_height) {
     hits.clear();
     for (const std::uint32_t p : level) {
@@ -608,32 +636,34 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         for (std::uint32_t k = 0; k < chunks; ++k)
           if (chunk_touches(p, k)) add_task(diagonal, k, -1);
       }
-      for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u});
+      for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u, updates[u].a});
     }
     std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
     for (std::size_t g = 0; g < hits.size();) {
       std::size_t e = g;
       while (e < hits.size() && hits[e].target == hits[g].target) ++e;
       // The target's rows in blocks of task_rows: one task per block and chunk, with each source's
-      // rows that fall into the block (a source's below rows ascend, so they are one range).
+      // rows that fall into the block (a source's below rows ascend, so they are one range, and the
+      // blocks take them in turn).
       const Panel& target = panels[hits[g].target];
-      for (std::uint32_t block = 0; block * task_rows < target.size; ++block)
+      for (std::uint32_t block = 0; block * task_rows < target.size; ++block) {
+        in_block.clear();
+        for (std::size_t h = g; h < e; ++h) {
+          Hit& hit = hits[h];
+          const std::uint32_t b_end = updates[hit.update].b;
+          const int* below = f_row_index.data() + f_col_ptr[panels[hit.source].first];  // the source's rows, local
+          std::uint32_t b = hit.next;
+          while (b < b_end && (static_cast<std::uint32_t>(below[b]) - target.first) / task_rows == block) ++b;
+          if (b > hit.next) in_block.push_back({hit.source, hit.next, b});
+          hit.next = b;
+        }
         for (std::uint32_t k = 0; k < chunks; ++k) {
           const std::uint32_t pair_begin = pair_count();
-          for (std::size_t h = g; h < e; ++h) {
-            if (!chunk_touches(hits[h].source, k)) continue;
-            const Panel& source = panels[hits[h].source];
-            const PanelUpdate& u = updates[hits[h].update];
-            const int* below = f_row_index.data() + f_col_ptr[source.first];  // the source's rows, local
-            auto in_block = [&](std::uint32_t r) { return (static_cast<std::uint32_t>(below[r]) - target.first) / task_rows; };
-            std::uint32_t a = u.a;
-            while (a < u.b && in_block(a) < block) ++a;
-            std::uint32_t b = a;
-            while (b < u.b && in_block(b) == block) ++b;
-            if (b > a) add_pair(hits[h].source, a, b);
-          }
+          for (const Range& r : in_block)
+            if (chunk_touches(r.source, k)) add_pair(r.source, r.a, r.b);
           if (pair_count() > pair_begin) add_task(pair_begin, k, hits[g].target);
         }
+      }
       g = e;
     }
     for (std::size_t t = level_begin.back(); t < host_tasks.size() / 4; ++t)  // this level's updates have landed
@@ -935,7 +965,12 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
       same_array(s.h_inner, H.innerIndexPtr(), static_cast<std::size_t>(H.nonZeros())) &&
       same_array(s.ho_outer, H_O.outerIndexPtr(), static_cast<std::size_t>(H_O.outerSize()) + 1) &&
       same_array(s.ho_inner, H_O.innerIndexPtr(), static_cast<std::size_t>(H_O.nonZeros()));
-  if (!same_pattern) s.analyse_pattern(H, H_O);
+  s.last_analysis_ms = 0.0;
+  if (!same_pattern) {
+    const auto t0 = std::chrono::steady_clock::now();
+    s.analyse_pattern(H, H_O);
+    s.last_analysis_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  }
 
   const std::size_t nnz_h = static_cast<std::size_t>(H.nonZeros());
   const std::size_t nnz_o = static_cast<std::size_t>(H_O.nonZeros());
@@ -1018,6 +1053,7 @@ void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
 double VulkanComplianceBackend::last_gpu_time_ms() const { return m_impl->last_total_ms; }
 double VulkanComplianceBackend::last_solve_time_ms() const { return m_impl->last_solve_ms; }
 double VulkanComplianceBackend::last_upload_time_ms() const { return m_impl->last_upload_ms; }
+double VulkanComplianceBackend::last_analysis_time_ms() const { return m_impl->last_analysis_ms; }
 double VulkanComplianceBackend::last_correction_time_ms() const { return m_impl->last_correction_ms; }
 bool VulkanComplianceBackend::uses_staging() const { return m_impl->staging; }
 std::size_t VulkanComplianceBackend::panel_count() const { return m_impl->panels.size(); }

@@ -305,6 +305,7 @@ TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
   EXPECT_EQ(m_backend->buffer_allocation_count(), allocations) << "equal sizes must allocate nothing";
   EXPECT_EQ(m_backend->pattern_analysis_count(), analyses);
+  EXPECT_EQ(m_backend->last_analysis_time_ms(), 0.0) << "no analysis, no analysis time";
 
   // A new constraint set (pattern change, fewer rows): analysed again. Its solve schedule may need
   // longer task tables than the first (they grow); going back to the first pattern then
@@ -315,6 +316,7 @@ TEST_F(VulkanBackendTest, ReusesBuffersAndPatternWhenOnlyValuesChange) {
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
   EXPECT_EQ(m_backend->pattern_analysis_count(), analyses + 1);
+  EXPECT_GT(m_backend->last_analysis_time_ms(), 0.0) << "the new rows' analysis is timed";
   const std::size_t grown = m_backend->buffer_allocation_count();
   m_backend->compute(H, H_O, W, W_O);
   reference(A2, H, H_O, W_ref, W_O_ref);

@@ -132,6 +132,10 @@ public:
   /// GPU time of the staging copies of L and of the partitioned inverse of a new factor,
   /// recorded before the solve (ms; ~0 when L was resident).
   double last_upload_time_ms() const;
+  /// Host time the last compute() spent analysing a new pattern of its rows (the reach of every
+  /// column, the levels, tasks and pairs of the solve; ms, steady_clock; 0 when the pattern was the
+  /// last one's). In a step whose rows move it is paid every step.
+  double last_analysis_time_ms() const;
   /// True if L lives in device-only memory filled through staging copies (StagingMode).
   bool uses_staging() const;
   /// Number of panels (supernode slices of at most solve_workgroup_size columns) of the factor.

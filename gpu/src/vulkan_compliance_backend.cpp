@@ -197,9 +197,16 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> column_of_row;   // row of [H; H_O] → its column of Y, X and the Gram pass
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
-  std::uint64_t solve_bytes = 0;              // memory traffic of the levels (solve_bytes())
-  std::uint64_t dataflow_critical_path = 0;   // solve_dataflow_critical_path()
-  std::vector<VulkanComplianceBackend::SolveLevel> level_stats;  // solve_levels(); solve_critical_path() sums their chains
+  // The last pattern's schedule as uploaded: per task (pair_begin, pair_end, c0, c1) and its sync
+  // entry, per pair (f, s, a, b) and its source panel (capacity kept from pattern to pattern).
+  std::vector<std::uint32_t> host_tasks, host_sync, host_pairs, host_pair_panel;
+  /// What the schedule moves and the chains it leaves, counted from the host arrays on request
+  /// (solve_bytes(), solve_levels(), solve_dataflow_critical_path()): not paid per analysis.
+  struct ScheduleStats {
+    std::uint64_t bytes = 0, dataflow_critical_path = 0;
+    std::vector<VulkanComplianceBackend::SolveLevel> levels;
+  };
+  ScheduleStats schedule_stats() const;
   std::vector<std::int32_t> panel_mark;  // per panel: the last column whose reach holds it (scratch)
   std::vector<std::uint32_t> panel_entry, reached;  // per panel: that reach's first row in it; its panels
 
@@ -594,14 +601,17 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   std::vector<std::vector<std::uint32_t>> by_height(levels);
   for (std::size_t p = 0; p < panels.size(); ++p)
     if (height[p] >= 0) by_height[height[p]].push_back(static_cast<std::uint32_t>(p));
-  std::vector<std::uint32_t> host_pairs, host_tasks;
+  host_pairs.clear();
+  host_tasks.clear();
   // The one-dispatch schedule (compliance_forward_solve.comp, DATAFLOW): key 1 + panel · chunks +
   // chunk counts the update tasks into that panel's rows for that chunk; an update task waits for
   // those of the levels below (landed[key] at its level's start) and raises its key.
   this->chunks = chunks;
   key_count = 1 + static_cast<std::uint32_t>(panels.size()) * chunks;
   auto key_of = [&](std::uint32_t panel, std::uint32_t chunk) { return 1 + panel * chunks + chunk; };
-  std::vector<std::uint32_t> host_sync, host_pair_panel, landed(key_count, 0);
+  host_sync.clear();
+  host_pair_panel.clear();
+  std::vector<std::uint32_t> landed(key_count, 0);
   auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / 4); };
   auto add_pair = [&](std::uint32_t panel, std::uint32_t a, std::uint32_t b) {
     host_pairs.insert(host_pairs.end(), {panels[panel].first, panels[panel].size, a, b});
@@ -670,42 +680,6 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
       if (host_sync[4 * t + 2] != 0) ++landed[host_sync[4 * t + 2]];
     level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
   }
-  // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
-  // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
-  // And the critical path: per level its longest task's chain, the entries of Q its longest row
-  // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
-  // With one dispatch (DATAFLOW) a pair starts once its source's updates have finished and a task
-  // once the updates of its rows from below have: its longest chain of waits and pairs, in the
-  // same units (finish[key]: when the updates into key counted so far have all finished).
-  solve_bytes = 0;
-  dataflow_critical_path = 0;
-  level_stats.clear();
-  std::vector<std::uint64_t> finish(key_count, 0), finish_next;
-  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
-    VulkanComplianceBackend::SolveLevel level{.tasks = level_begin[h + 1] - level_begin[h]};
-    finish_next = finish;
-    for (std::size_t t = 4 * std::size_t{level_begin[h]}; t < 4 * std::size_t{level_begin[h + 1]}; t += 4) {
-      const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
-      const std::uint32_t* sy = &host_sync[t];
-      std::uint64_t chain = 0, at = finish[sy[0]];
-      for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
-        const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
-        const bool diagonal = a < ps;
-        const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
-        const std::uint64_t rows = b - a;
-        solve_bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
-        const std::uint64_t steps = diagonal ? b : ps;  // the pair's longest row's entries of Q
-        chain += steps;
-        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + steps;
-      }
-      if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
-      if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);
-      dataflow_critical_path = std::max(dataflow_critical_path, at);
-    }
-    finish.swap(finish_next);
-    level_stats.push_back(level);
-  }
-
   auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
     ensure(b, sizeof(std::uint32_t) * v.size());
     std::memcpy(b.mapped(), v.data(), sizeof(std::uint32_t) * v.size());
@@ -731,6 +705,43 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   ho_inner.assign(H_O.innerIndexPtr(), H_O.innerIndexPtr() + nnz_o);
   h_valid = true;
   ++pattern_analyses;
+}
+
+VulkanComplianceBackend::Impl::ScheduleStats VulkanComplianceBackend::Impl::schedule_stats() const {
+  // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
+  // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
+  // And the critical path: per level its longest task's chain, the entries of Q its longest row
+  // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
+  // With one dispatch (DATAFLOW) a pair starts once its source's updates have finished and a task
+  // once the updates of its rows from below have: its longest chain of waits and pairs, in the
+  // same units (finish[key]: when the updates into key counted so far have all finished).
+  ScheduleStats out;
+  std::vector<std::uint64_t> finish(key_count, 0), finish_next;
+  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
+    VulkanComplianceBackend::SolveLevel level{.tasks = level_begin[h + 1] - level_begin[h]};
+    finish_next = finish;
+    for (std::size_t t = 4 * std::size_t{level_begin[h]}; t < 4 * std::size_t{level_begin[h + 1]}; t += 4) {
+      const std::uint64_t chunk = host_tasks[t + 3] - host_tasks[t + 2];
+      const std::uint32_t* sy = &host_sync[t];
+      std::uint64_t chain = 0, at = finish[sy[0]];
+      for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
+        const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
+        const bool diagonal = a < ps;
+        const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
+        const std::uint64_t rows = b - a;
+        out.bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
+        const std::uint64_t steps = diagonal ? b : ps;  // the pair's longest row's entries of Q
+        chain += steps;
+        at = std::max(at, finish[1 + host_pair_panel[p] * chunks + sy[3]]) + steps;
+      }
+      if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
+      if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);
+      out.dataflow_critical_path = std::max(out.dataflow_critical_path, at);
+    }
+    finish.swap(finish_next);
+    out.levels.push_back(level);
+  }
+  return out;
 }
 
 void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint32_t num_columns, bool one_dispatch) {
@@ -1068,14 +1079,14 @@ std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return 
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
 std::uint64_t VulkanComplianceBackend::solve_critical_path() const {
   std::uint64_t path = 0;
-  for (const SolveLevel& l : m_impl->level_stats) path += l.chain;
+  for (const SolveLevel& l : m_impl->schedule_stats().levels) path += l.chain;
   return path;
 }
-std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->dataflow_critical_path; }
+std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->schedule_stats().dataflow_critical_path; }
 bool VulkanComplianceBackend::solve_dataflow() const { return m_impl->dataflow; }
 std::size_t VulkanComplianceBackend::solve_dataflow_fallback_count() const { return m_impl->dataflow_fallbacks; }
-std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->level_stats; }
-std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->solve_bytes; }
+std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->schedule_stats().levels; }
+std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->schedule_stats().bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {
   return m_impl->level_begin.empty() ? 0 : m_impl->level_begin.back();
 }

@@ -47,7 +47,6 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
@@ -121,13 +120,12 @@ Options parse(int argc, char** argv) {
   app.add_flag("--level-times", o.level_times,
                "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
                "median time of each level, and level_tasks");
-  const std::map<std::string, gpu::SolveSchedule> schedules{
-      {"auto", gpu::SolveSchedule::automatic}, {"levels", gpu::SolveSchedule::levels}, {"dataflow", gpu::SolveSchedule::dataflow}};
-  app.add_option("--schedule", o.schedule,
+  std::string schedule = "auto";
+  app.add_option("--schedule", schedule,
                  "how the solve's levels are dispatched: auto (dataflow on a GPU, levels on a CPU device or with "
                  "--level-times), levels (one dispatch each), dataflow (all in one) (VulkanBackendOptions::solve_schedule)")
-      ->transform(CLI::CheckedTransformer(schedules, CLI::ignore_case))
-      ->default_str("auto");
+      ->check(CLI::IsMember({"auto", "levels", "dataflow"}))
+      ->capture_default_str();
   std::string column_order = "tree";
   app.add_option("--column-order", column_order, "which rows share a solve chunk (VulkanBackendOptions::column_order)")
       ->check(CLI::IsMember({"tree", "given"}))
@@ -140,6 +138,9 @@ Options parse(int argc, char** argv) {
       ->check([](const std::string& v) { return v.empty() ? std::string("expects a folder") : std::string(); });
   bench::parse_command_line(app, argc, argv);
   o.column_order = column_order == "tree" ? gpu::SolveColumnOrder::tree : gpu::SolveColumnOrder::given;
+  o.schedule = schedule == "levels"     ? gpu::SolveSchedule::levels
+               : schedule == "dataflow" ? gpu::SolveSchedule::dataflow
+                                        : gpu::SolveSchedule::automatic;
   return o;
 }
 

@@ -207,8 +207,15 @@ struct VulkanComplianceBackend::Impl {
     std::vector<VulkanComplianceBackend::SolveLevel> levels;
   };
   ScheduleStats schedule_stats() const;
-  std::vector<std::int32_t> panel_mark;  // per panel: the last column whose reach holds it (scratch)
-  std::vector<std::uint32_t> panel_entry, reached;  // per panel: that reach's first row in it; its panels
+  /// Key of the one-dispatch solve's counter of the update tasks into `panel`'s rows for `chunk`.
+  std::uint32_t key_of(std::uint32_t panel, std::uint32_t chunk) const { return 1 + panel * chunks + chunk; }
+  // Scratch of analyse_pattern(), kept so that a step whose rows moved allocates nothing once the
+  // sizes have been seen: per panel the last column whose reach holds it, that reach's first row
+  // in it and the panel's height (-1: not active); a column's reached panels; per (panel, chunk)
+  // whether the chunk reaches the panel; per counter key the update tasks counted so far.
+  std::vector<std::int32_t> panel_mark, height;
+  std::vector<std::uint32_t> panel_entry, reached, host_active_rows, landed;
+  std::vector<std::uint8_t> touched;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
@@ -540,7 +547,11 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   // the panel's last node and leaves it from there, wherever it entered. A panel already on the
   // column's reach only has its entry lowered, and the walk stops there. The reach is then the
   // reached panels in ascending order, each from its entry to its end: no sort of the nodes.
+  const auto columns = static_cast<std::uint32_t>(cols);
+  chunks = (columns + task_columns - 1) / task_columns;
   std::fill(panel_mark.begin(), panel_mark.end(), -1);
+  height.assign(panels.size(), -1);
+  touched.assign(panels.size() * chunks, 0);  // touched[panel * chunks + chunk]
   host_reach_ptr.assign(cols + 1, 0);
   host_reach.clear();
   for (std::size_t c = 0; c < cols; ++c) {
@@ -564,38 +575,34 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
       }
     }
     std::sort(reached.begin(), reached.end());  // panels are numbered in column order
-    for (const std::uint32_t panel : reached)
+    for (const std::uint32_t panel : reached) {
       for (std::uint32_t t = panel_entry[panel]; t < panels[panel].size; ++t) host_reach.push_back(panels[panel].first + t);
+      height[panel] = 0;  // active
+      touched[std::size_t{panel} * chunks + c / task_columns] = 1;
+    }
     host_reach_ptr[c + 1] = static_cast<std::uint32_t>(host_reach.size());
   }
   // The active panels (those holding a reach node: every column's reach is a union of root paths,
   // so the set is closed under parents) and their heights in the tree they form: a panel's
   // height exceeds its children's, so the panels of one height are independent (docs/gpu.md).
-  std::vector<std::int32_t> height(panels.size(), -1);
-  for (const std::uint32_t i : host_reach) height[panel_of[i]] = 0;
   std::uint32_t levels = 0;
   active_panels = active_row_count = 0;
-  std::vector<std::uint32_t> rows;
+  host_active_rows.clear();
   for (std::size_t p = 0; p < panels.size(); ++p) {  // ascending: children before parents
     if (height[p] < 0) continue;
     ++active_panels;
-    for (std::uint32_t t = 0; t < panels[p].size; ++t) rows.push_back(panels[p].first + t);
+    for (std::uint32_t t = 0; t < panels[p].size; ++t) host_active_rows.push_back(panels[p].first + t);
     levels = std::max(levels, static_cast<std::uint32_t>(height[p]) + 1);
     const std::int32_t up = panel_parent[p];
     if (up >= 0) height[up] = std::max(height[up], height[p] + 1);
   }
-  active_row_count = static_cast<std::uint32_t>(rows.size());
+  active_row_count = static_cast<std::uint32_t>(host_active_rows.size());
   // Tasks per level, each a column chunk of at most task_columns columns: the level's diagonal
   // pairs (one task each), then its update pairs grouped by target panel (one task per target,
   // its sources in ascending order; a task's pairs run one after the other: no two tasks of a
   // level write the same entries). A chunk none of whose columns reaches a panel skips it: its
-  // y there is zero (every reach is closed under ancestors), and no Gram entry reads its x there.
-  const auto columns = static_cast<std::uint32_t>(cols);
-  const std::uint32_t chunks = (columns + task_columns - 1) / task_columns;
-  std::vector<std::uint8_t> touched(panels.size() * chunks, 0);  // touched[panel * chunks + chunk]
-  for (std::uint32_t c = 0; c < columns; ++c)
-    for (std::uint32_t t = host_reach_ptr[c]; t < host_reach_ptr[c + 1]; ++t)
-      touched[std::size_t{panel_of[host_reach[t]]} * chunks + c / task_columns] = 1;
+  // y there is zero (every reach is closed under ancestors), and no Gram entry reads its x there
+  // (`touched`, filled with the reaches above).
   auto chunk_touches = [&](std::uint32_t panel, std::uint32_t chunk) { return touched[std::size_t{panel} * chunks + chunk] != 0; };
 
   std::vector<std::vector<std::uint32_t>> by_height(levels);
@@ -606,12 +613,10 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   // The one-dispatch schedule (compliance_forward_solve.comp, DATAFLOW): key 1 + panel · chunks +
   // chunk counts the update tasks into that panel's rows for that chunk; an update task waits for
   // those of the levels below (landed[key] at its level's start) and raises its key.
-  this->chunks = chunks;
   key_count = 1 + static_cast<std::uint32_t>(panels.size()) * chunks;
-  auto key_of = [&](std::uint32_t panel, std::uint32_t chunk) { return 1 + panel * chunks + chunk; };
   host_sync.clear();
   host_pair_panel.clear();
-  std::vector<std::uint32_t> landed(key_count, 0);
+  landed.assign(key_count, 0);
   auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / 4); };
   auto add_pair = [&](std::uint32_t panel, std::uint32_t a, std::uint32_t b) {
     host_pairs.insert(host_pairs.end(), {panels[panel].first, panels[panel].size, a, b});
@@ -688,7 +693,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   upload(h_index, host_h_index);
   upload(reach_ptr, host_reach_ptr);
   upload(reach, host_reach);
-  upload(active_rows, rows);
+  upload(active_rows, host_active_rows);
   upload(pairs, host_pairs);
   upload(tasks, host_tasks);
   upload(sync, host_sync);
@@ -732,7 +737,7 @@ VulkanComplianceBackend::Impl::ScheduleStats VulkanComplianceBackend::Impl::sche
         out.bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
         const std::uint64_t steps = diagonal ? b : ps;  // the pair's longest row's entries of Q
         chain += steps;
-        at = std::max(at, finish[1 + host_pair_panel[p] * chunks + sy[3]]) + steps;
+        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + steps;
       }
       if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
       if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);

@@ -21,16 +21,17 @@
 // row a + lane and the panel columns t ≡ part (mod PARTS), CH sums in registers; part 0 adds the
 // other parts' sums in part order (deterministic; G columns per round through shared memory) and
 // writes. So a row's serial chain is s / PARTS loads of Q, not s, and Q is
-// read once per task, coalesced over the rows of each part.
+// read once per task, coalesced over the rows of each part. With PREFETCH those loads go to
+// registers before the pair's waits (Q is fixed during the solve), so they overlap the wait.
 //
 // DATAFLOW (docs/gpu.md "One dispatch for all levels"): the host dispatches every task of every
 // level at once, and a workgroup takes the next task in level order from a counter (a ticket), so a
 // task only ever waits on tasks that have already started: no deadlock, whatever the device runs at
 // once. Counter 1 + panel · chunks + chunk counts the finished update tasks into that panel's rows
-// for that column chunk. Before a pair, a task waits until its source panel has all its updates
-// (expected[key]); an update task first waits until the updates of its target from the levels below
-// have landed (sync.y of them), so updates of the same rows still run in level order, as with one
-// dispatch per level: the result is the same to the bit. A finished update task raises its target's
+// for that column chunk. Before a pair reads y, a task waits until its source panel has all its
+// updates (the pair's wait value); before an update task writes, it waits until the updates of its
+// target from the levels below have landed (sync.y of them), so updates of the same rows still run
+// in level order, as with one dispatch per level: the result is the same to the bit. A finished update task raises its target's
 // counter. A task's waits together take at most `polls` rounds of 64 polls: Mesa's llvmpipe ends
 // every loop of an invocation once all its loops together have run 65535 iterations, without an
 // error, so the rounds must leave the work loops their share. A wait that runs out counts itself
@@ -42,20 +43,16 @@
 layout(local_size_x_id = 0, local_size_y = 1, local_size_z = 1) in;  // PARTS × R (host-set)
 
 layout(push_constant, std430) uniform SolvePush {
-  UintArray col_ptr;        // n+1: CSC column starts of L (permuted ordering)
   UintArray row_index;      // nnz(L): row of each entry, diagonal first in each column
   DoubleArray q;            // nnz(L): the panels' partitioned inverse Q, in L's positions
   Uvec4Array tasks;         // (pair_begin, pair_end, c0, c1) per task of all levels
-  Uvec4Array pairs;         // (f, s, a, b) per pair
+  Uvec4Array pairs;         // two per pair: (f, s, a, b), then (col_ptr[f], rows of column f, wait key, wait value)
   WorkDoubleArray y;        // n*(m+k), column-major: right-hand sides, updated level by level
   OutDoubleArray x;         // n*(m+k), column-major: the solution on the active rows
   Uvec4Array sync;          // DATAFLOW, per task: (wait key, wait value, signal key or 0, chunk)
-  UintArray pair_panel;     // DATAFLOW, per pair: its source panel
-  UintArray expected;       // DATAFLOW, per key: the update tasks into it
   CounterArray counters;    // DATAFLOW: [0] the ticket, then per key its finished update tasks (zeroed)
   uint n;                   // DOFs
   uint task_base;           // first task of this level (not DATAFLOW)
-  uint chunks;              // DATAFLOW: column chunks
   uint polls;               // DATAFLOW: rounds of 64 polls a task's waits may take together
   uint gave_up;             // DATAFLOW: the counter of the waits that ran out
 } pc;
@@ -65,10 +62,11 @@ layout(constant_id = 2) const uint PARTS = 1;    // invocations per row (host-se
 layout(constant_id = 3) const uint PANEL = 128;  // the widest panel (host-set)
 layout(constant_id = 4) const uint G = 8;        // columns per round of the parts' reduction (host-set, ≤ CH)
 layout(constant_id = 5) const bool DATAFLOW = false;  // every level in one dispatch (host-set)
+layout(constant_id = 6) const bool PREFETCH = false;  // Q into registers before the waits (host-set: QN ≤ 32)
 const uint R = gl_WorkGroupSize.x / PARTS;       // rows per pair at most
+const uint QN = (PANEL + PARTS - 1u) / PARTS;    // a row's entries of Q per invocation at most
 
 shared double ys[PANEL * CH];            // y of the pair's source rows: ys[t * CH + c]
-shared uint cps[PANEL];                  // col_ptr of the source panel's columns
 shared double sums[(PARTS - 1u) * R * G + 1u];  // parts 1.., one round: sums[((part - 1) * R + lane) * G + g]
 shared uint ticket;  // DATAFLOW: the task this workgroup took
 
@@ -94,64 +92,81 @@ void main() {
   const uint lid = gl_LocalInvocationID.x;
   const uint part = lid / R, lane = lid % R;
   uint index = pc.task_base + gl_WorkGroupID.x;
-  uvec4 sync = uvec4(0u);
   uint polls = pc.polls;  // rounds left (invocation 0's)
   if (DATAFLOW) {
     if (lid == 0u) ticket = atomicAdd(pc.counters.v[0], 1u);
     memoryBarrierShared();
     barrier();
     index = ticket;
-    sync = pc.sync.v[index];
-    wait_until(sync.x, sync.y, polls);  // an update task: the updates of its rows from the levels below
   }
   const uvec4 task = pc.tasks.v[index];
+  const uvec4 sync = DATAFLOW ? pc.sync.v[index] : uvec4(0u);
   const uint c0 = task.z, nc = task.w - task.z;
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
-    if (DATAFLOW) {  // the source panel's y is final once all its updates have landed
-      const uint key = 1u + pc.pair_panel.v[p] * pc.chunks + sync.w;
-      wait_until(key, pc.expected.v[key], polls);
-    }
-    const uvec4 pair = pc.pairs.v[p];
-    const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w;
-    for (uint i = lid; i < s; i += gl_WorkGroupSize.x) {
-      cps[i] = pc.col_ptr.v[f + i];
-      for (uint c = 0u; c < CH; ++c) ys[i * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + i] : 0.0;
-    }
-    memoryBarrierShared();
-    barrier();
+    // Everything but y is fixed during the solve: the pair's rows of Q and their indices are read
+    // before the waits, so those loads overlap them.
+    const uvec4 pair = pc.pairs.v[2u * p], at = pc.pairs.v[2u * p + 1u];
+    const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w, first = at.x, rows = at.y;
     const bool diagonal = a < s;
     const uint r = a + lane;
+    const bool live = r < b;
+    const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
+    // Column f + t of a panel holds rows - t entries (the panel's nesting): it starts at
+    // first + t·rows − t(t−1)/2, and local row r sits r − t further.
+    double qs[QN];  // registers: the loops over it are unrolled, and leave once past the panel (uniform)
+    if (PREFETCH)
+      for (uint k = 0u; k < QN; ++k) {
+        if (k * PARTS >= s) break;
+        const uint t = part + k * PARTS;
+        qs[k] = live && t < end ? pc.q.v[first + t * rows - t * (t - 1u) / 2u + (r - t)] : 0.0;
+      }
+    const uint row = !diagonal && live && part == 0u ? pc.row_index.v[first + r] : 0u;
+    if (DATAFLOW) wait_until(at.z, at.w, polls);  // the source panel's y is final once all its updates have landed
+    for (uint i = lid; i < s; i += gl_WorkGroupSize.x)
+      for (uint c = 0u; c < CH; ++c) ys[i * CH + c] = c < nc ? pc.y.v[(c0 + c) * pc.n + f + i] : 0.0;
+    memoryBarrierShared();
+    barrier();
     double acc[CH];
     for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
-    if (r < b) {
-      const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
-      for (uint t = part; t < end; t += PARTS) {
-        const double qv = pc.q.v[cps[t] + (r - t)];
-        for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
+    if (live) {
+      if (PREFETCH) {
+        for (uint k = 0u; k < QN; ++k) {
+          if (k * PARTS >= s) break;
+          const uint t = part + k * PARTS;
+          if (t < end)
+            for (uint c = 0u; c < CH; ++c) acc[c] += qs[k] * ys[t * CH + c];
+        }
+      } else {
+        for (uint t = part; t < end; t += PARTS) {
+          const double qv = pc.q.v[first + t * rows - t * (t - 1u) / 2u + (r - t)];
+          for (uint c = 0u; c < CH; ++c) acc[c] += qv * ys[t * CH + c];
+        }
       }
     }
     // Part 0 adds the other parts' sums in part order, G columns per round (as many as `sums` holds).
     if (PARTS > 1u) {
       for (uint g0 = 0u; g0 < CH; g0 += G) {  // uniform loop
         if (g0 > 0u) barrier();                // part 0 has read the previous round
-        if (part > 0u && r < b)
+        if (part > 0u && live)
           for (uint g = 0u; g < G && g0 + g < CH; ++g) sums[((part - 1u) * R + lane) * G + g] = acc[g0 + g];
         memoryBarrierShared();
         barrier();
-        if (part == 0u && r < b)
+        if (part == 0u && live)
           for (uint k = 1u; k < PARTS; ++k)
             for (uint g = 0u; g < G && g0 + g < CH; ++g) acc[g0 + g] += sums[((k - 1u) * R + lane) * G + g];
       }
     }
-    if (part == 0u && r < b) {
+    // An update task writes its rows once their updates from the levels below have landed: only
+    // now, so that wait overlaps the first pair's loads and products.
+    if (DATAFLOW && sync.z != 0u && p == task.x) wait_until(sync.x, sync.y, polls);
+    if (part == 0u && live) {
       if (diagonal) {
         for (uint c = 0u; c < nc; ++c) pc.x.v[(c0 + c) * pc.n + f + r] = acc[c];
       } else {
-        const uint row = pc.row_index.v[cps[0] + r];
         for (uint c = 0u; c < nc; ++c) pc.y.v[(c0 + c) * pc.n + row] -= acc[c];
       }
     }
-    // The next pair may update the same rows and reloads ys, cps and sums.
+    // The next pair may update the same rows and reloads ys and sums.
     memoryBarrierBuffer();
     barrier();
   }

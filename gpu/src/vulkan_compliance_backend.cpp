@@ -40,8 +40,8 @@ struct ScatterPush {
 };
 /// shaders/compliance_forward_solve.comp
 struct SolvePush {
-  VkDeviceAddress col_ptr, row_index, q, tasks, pairs, y, x, sync, pair_panel, expected, counters;
-  std::uint32_t n, task_base, chunks, polls, gave_up;
+  VkDeviceAddress row_index, q, tasks, pairs, y, x, sync, counters;
+  std::uint32_t n, task_base, polls, gave_up;
 };
 /// shaders/compliance_gram.comp
 struct GramPush {
@@ -105,6 +105,7 @@ constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
 /// llvmpipe cuts a shader's loop after 65535 steps without an error (s = 362 already gives a wrong
 /// Q there); 256 stays below on every driver.
 constexpr std::uint32_t k_max_panel_width = 256;
+constexpr std::uint32_t k_pair_words = 8;  // a solve pair: two uvec4 (compliance_forward_solve.comp)
 constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
 /// Rounds of 64 polls of the counters a task of the one-dispatch solve may take
 /// (compliance_forward_solve.comp): half of the 65535 loop iterations llvmpipe allows an
@@ -149,7 +150,7 @@ struct VulkanComplianceBackend::Impl {
   // The one-dispatch solve (SolveSchedule::dataflow): per task its wait and signal, per pair its source
   // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve),
   // the last of which counts the waits that ran out, copied to wait_status (mapped) for the host.
-  detail::DeviceBuffer sync, pair_panel, expected, counters, wait_status;
+  detail::DeviceBuffer sync, counters, wait_status;
   // The correction (correction()): perm and the panels level by level from the root (per factor
   // pattern), λ (host-written), z and w (device-only), dx (read back).
   detail::DeviceBuffer perm, backward_panels, lambda, z, w, dx;
@@ -165,6 +166,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 4)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
+  bool prefetch = false;           // Q into registers before the waits (specialization constant 6)
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -199,7 +201,7 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t active_panels = 0, active_row_count = 0;
   // The last pattern's schedule as uploaded: per task (pair_begin, pair_end, c0, c1) and its sync
   // entry, per pair (f, s, a, b) and its source panel (capacity kept from pattern to pattern).
-  std::vector<std::uint32_t> host_tasks, host_sync, host_pairs, host_pair_panel;
+  std::vector<std::uint32_t> host_tasks, host_sync, host_pairs;
   /// What the schedule moves and the chains it leaves, counted from the host arrays on request
   /// (solve_bytes(), solve_levels(), solve_dataflow_critical_path()): not paid per analysis.
   struct ScheduleStats {
@@ -314,13 +316,13 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                               sizeof(isoneedle_spv_compliance_partitioned_inverse), solve_wg);
   s.scatter = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_scatter,
                                       sizeof(isoneedle_spv_compliance_scatter), solve_wg);
-  // The solve: task_rows × parts invocations. Its shared memory holds the source panel's column
-  // pointers, its y for the chunk's columns, and one round of the parts' reduction (the sums of
-  // parts 1.. for `reduction` columns): 4 · wg + 8 · columns · wg + 8 · reduction · (parts − 1) ·
-  // task_rows + 16 bytes (wg = the widest panel; the sums' spare entry and the ticket). Parts (with
-  // 1 column and a round of 1 at the least), then columns, then the round, within what the device holds.
+  // The solve: task_rows × parts invocations. Its shared memory holds the source panel's y for the
+  // chunk's columns and one round of the parts' reduction (the sums of parts 1.. for `reduction`
+  // columns): 8 · columns · wg + 8 · reduction · (parts − 1) · task_rows + 16 bytes (wg = the
+  // widest panel; the sums' spare entry and the ticket). Parts (with 1 column and a round of 1 at
+  // the least), then columns, then the round, within what the device holds.
   s.task_rows = std::clamp<std::uint32_t>(options.solve_task_rows, 1u, solve_wg);
-  const std::uint32_t shared = limits.maxComputeSharedMemorySize - 16u - 12u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
+  const std::uint32_t shared = limits.maxComputeSharedMemorySize - 16u - 8u * solve_wg;  // > 0: wg ≤ 256, ≥ 16 KiB
   s.solve_parts = std::clamp<std::uint32_t>(options.solve_parts, 1u,
                                             std::clamp(std::min(max_wg / s.task_rows, 1u + shared / (8u * s.task_rows)), 1u, 32u));
   const std::uint32_t sums_row = 8u * (s.solve_parts - 1u) * s.task_rows;  // bytes per column of a round
@@ -333,9 +335,12 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   s.dataflow = options.solve_schedule == SolveSchedule::dataflow ||
                (options.solve_schedule == SolveSchedule::automatic && !options.time_levels &&
                 m_context->device_info().type != "cpu");
+  // A row's share of Q in registers: at most 32 doubles per invocation (the shader's QN).
+  s.prefetch = options.solve_prefetch && (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u;
   s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
                                     sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u});
+                                    {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u,
+                                     s.prefetch ? 1u : 0u});
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -612,15 +617,18 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   host_tasks.clear();
   // The one-dispatch schedule (compliance_forward_solve.comp, DATAFLOW): key 1 + panel · chunks +
   // chunk counts the update tasks into that panel's rows for that chunk; an update task waits for
-  // those of the levels below (landed[key] at its level's start) and raises its key.
+  // those of the levels below (landed[key] at its level's start) and raises its key, and a pair
+  // waits for its source's key to reach all of them (its value is filled in after the last level).
+  // A pair is (f, s, a, b, col_ptr[f], rows of column f, wait key, wait value): what the shader
+  // needs before its waits, in two loads.
   key_count = 1 + static_cast<std::uint32_t>(panels.size()) * chunks;
   host_sync.clear();
-  host_pair_panel.clear();
   landed.assign(key_count, 0);
-  auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / 4); };
-  auto add_pair = [&](std::uint32_t panel, std::uint32_t a, std::uint32_t b) {
-    host_pairs.insert(host_pairs.end(), {panels[panel].first, panels[panel].size, a, b});
-    host_pair_panel.push_back(panel);
+  auto pair_count = [&] { return static_cast<std::uint32_t>(host_pairs.size() / k_pair_words); };
+  auto add_pair = [&](std::uint32_t panel, std::uint32_t a, std::uint32_t b, std::uint32_t chunk) {
+    const std::uint32_t first = panels[panel].first;
+    const auto begin = static_cast<std::uint32_t>(f_col_ptr[first]), rows = static_cast<std::uint32_t>(f_col_ptr[first + 1]) - begin;
+    host_pairs.insert(host_pairs.end(), {first, panels[panel].size, a, b, begin, rows, key_of(panel, chunk), 0});
   };
   auto add_task = [&](std::uint32_t pair_begin, std::uint32_t chunk, std::int64_t target) {
     const std::uint32_t c0 = chunk * task_columns;
@@ -645,12 +653,13 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   for (const auto& level : by_height) {
     hits.clear();
     for (const std::uint32_t p : level) {
-      for (std::uint32_t a = 0; a < panels[p].size; a += task_rows) {  // its rows in blocks of task_rows
-        const std::uint32_t diagonal = pair_count();
-        add_pair(p, a, std::min(a + task_rows, panels[p].size));
+      for (std::uint32_t a = 0; a < panels[p].size; a += task_rows)  // its rows in blocks of task_rows
         for (std::uint32_t k = 0; k < chunks; ++k)
-          if (chunk_touches(p, k)) add_task(diagonal, k, -1);
-      }
+          if (chunk_touches(p, k)) {
+            const std::uint32_t diagonal = pair_count();
+            add_pair(p, a, std::min(a + task_rows, panels[p].size), k);
+            add_task(diagonal, k, -1);
+          }
       for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u, updates[u].a});
     }
     std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
@@ -675,7 +684,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         for (std::uint32_t k = 0; k < chunks; ++k) {
           const std::uint32_t pair_begin = pair_count();
           for (const Range& r : in_block)
-            if (chunk_touches(r.source, k)) add_pair(r.source, r.a, r.b);
+            if (chunk_touches(r.source, k)) add_pair(r.source, r.a, r.b, k);
           if (pair_count() > pair_begin) add_task(pair_begin, k, hits[g].target);
         }
       }
@@ -694,11 +703,11 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   upload(reach_ptr, host_reach_ptr);
   upload(reach, host_reach);
   upload(active_rows, host_active_rows);
+  for (std::size_t p = 0; p < host_pairs.size(); p += k_pair_words)  // after the last level: every update task of each key
+    host_pairs[p + 7] = landed[host_pairs[p + 6]];
   upload(pairs, host_pairs);
   upload(tasks, host_tasks);
   upload(sync, host_sync);
-  upload(pair_panel, host_pair_panel);
-  upload(expected, landed);  // after the last level: every update task of each key
   ensure(counters, sizeof(std::uint32_t) * (key_count + 1), detail::BufferMemory::device);
   ensure(wait_status, sizeof(std::uint32_t), detail::BufferMemory::readback);
 
@@ -714,7 +723,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
 
 VulkanComplianceBackend::Impl::ScheduleStats VulkanComplianceBackend::Impl::schedule_stats() const {
   // What the levels read and write from memory (compliance_forward_solve.comp): per pair its rows
-  // of Q, the source's column pointers and y (s × chunk), its rows' indices and y or x.
+  // of Q, its 32 bytes, the source's y (s × chunk), its rows' indices and y or x.
   // And the critical path: per level its longest task's chain, the entries of Q its longest row
   // sums pair after pair (a diagonal pair's last row b-1 sums b, an update row the source's s).
   // With one dispatch (DATAFLOW) a pair starts once its source's updates have finished and a task
@@ -730,14 +739,15 @@ VulkanComplianceBackend::Impl::ScheduleStats VulkanComplianceBackend::Impl::sche
       const std::uint32_t* sy = &host_sync[t];
       std::uint64_t chain = 0, at = finish[sy[0]];
       for (std::uint32_t p = host_tasks[t]; p < host_tasks[t + 1]; ++p) {
-        const std::uint64_t ps = host_pairs[4 * p + 1], a = host_pairs[4 * p + 2], b = host_pairs[4 * p + 3];
+        const std::uint32_t* pair = &host_pairs[std::size_t{k_pair_words} * p];
+        const std::uint64_t ps = pair[1], a = pair[2], b = pair[3];
         const bool diagonal = a < ps;
         const std::uint64_t q_entries = diagonal ? (b * (b + 1) - a * (a + 1)) / 2 : (b - a) * ps;  // rows a..b-1 of Q
         const std::uint64_t rows = b - a;
-        out.bytes += 8 * q_entries + 4 * ps + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
+        out.bytes += 8 * q_entries + 4 * k_pair_words + 8 * ps * chunk + (diagonal ? 8 * rows * chunk : 4 * rows + 16 * rows * chunk);
         const std::uint64_t steps = diagonal ? b : ps;  // the pair's longest row's entries of Q
         chain += steps;
-        at = std::max(at, finish[key_of(host_pair_panel[p], sy[3])]) + steps;
+        at = std::max(at, finish[pair[6]]) + steps;
       }
       if (chain > level.chain) level = {.tasks = level.tasks, .chain = chain, .pairs = host_tasks[t + 1] - host_tasks[t]};
       if (sy[2] != 0) finish_next[sy[2]] = std::max(finish_next[sy[2]], at);
@@ -803,9 +813,8 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
   // The levels of the solve (compliance_forward_solve.comp), each reading what the levels below
   // it wrote; a level with more tasks than one dispatch may hold is split.
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
-  detail::SolvePush spc{col_ptr.address(), row_index.address(), q.address(), tasks.address(), pairs.address(),
-                        y.address(), x.address(), sync.address(), pair_panel.address(), expected.address(),
-                        counters.address(), dofs, 0, chunks, k_task_polls, key_count};
+  detail::SolvePush spc{row_index.address(), q.address(), tasks.address(), pairs.address(), y.address(), x.address(),
+                        sync.address(),      counters.address(), dofs, 0, k_task_polls, key_count};
   // The test hook: task 0 waits for a count that never comes, and may poll only once; its wait is
   // put back once the submission has run (or thrown).
   struct Restore {
@@ -817,7 +826,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     ~Restore() { now(); }
   } stuck;
   if (one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0) {
-    stuck.slot = static_cast<std::uint32_t*>(sync.mapped()) + 1;  // task 0's wait value
+    stuck.slot = static_cast<std::uint32_t*>(pairs.mapped()) + 7;  // the wait value of task 0's first pair
     stuck.kept = std::exchange(*stuck.slot, std::numeric_limits<std::uint32_t>::max());
     spc.polls = 1;
   }
@@ -1079,6 +1088,7 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
 }
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
+bool VulkanComplianceBackend::solve_prefetch() const { return m_impl->prefetch; }
 std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }
@@ -1101,7 +1111,7 @@ std::size_t VulkanComplianceBackend::device_bytes() const {
   const Impl& s = *m_impl;
   std::size_t total = 0;
   for (const auto* b : {&s.perm, &s.backward_panels, &s.lambda, &s.z, &s.w, &s.dx, &s.col_ptr, &s.row_index, &s.values, &s.diagonal, &s.h_ptr, &s.h_index, &s.h_value,
-                        &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.sync, &s.pair_panel, &s.expected, &s.counters, &s.y, &s.x, &s.result, &s.q,
+                        &s.reach_ptr, &s.reach, &s.active_rows, &s.tasks, &s.pairs, &s.sync, &s.counters, &s.y, &s.x, &s.result, &s.q,
                         &s.q_table, &s.col_ptr_stage, &s.row_index_stage, &s.values_stage, &s.diagonal_stage})
     total += b->size();
   return total;

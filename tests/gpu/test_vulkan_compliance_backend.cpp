@@ -405,14 +405,14 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
         const auto touched = static_cast<std::size_t>(std::count(leaf.begin(), leaf.end(), true));
         expected += touched + (touched > 0 ? 1 : 0) + 1;
         most_touched = std::max(most_touched, touched);
-        // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, 3 column pointers
-        // and y, writes x; its update pair reads 3 × 3 entries of Q, the pointers and y, and reads
-        // and writes y on the root panel's 3 rows it hits (with their indices); the root panel (the
+        // Bytes (solve_bytes()): a leaf's diagonal pair reads its 6 entries of Q, its 32 bytes and
+        // y, writes x; its update pair reads 3 × 3 entries of Q, its 32 bytes and y, and reads and
+        // writes y on the root panel's 3 rows it hits (with their indices); the root panel (the
         // last block and the root, 6 columns) reads 21 entries.
         const std::uint64_t nc = std::min(w, 35 - w * chunk);
-        const std::uint64_t leaf_diagonal = 8 * 6 + 4 * 3 + 8 * 3 * nc + 8 * 3 * nc;
-        const std::uint64_t leaf_update = 8 * 9 + 4 * 3 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
-        const std::uint64_t root_diagonal = 8 * 21 + 4 * 6 + 8 * 6 * nc + 8 * 6 * nc;
+        const std::uint64_t leaf_diagonal = 8 * 6 + 32 + 8 * 3 * nc + 8 * 3 * nc;
+        const std::uint64_t leaf_update = 8 * 9 + 32 + 8 * 3 * nc + 4 * 3 + 16 * 3 * nc;
+        const std::uint64_t root_diagonal = 8 * 21 + 32 + 8 * 6 * nc + 8 * 6 * nc;
         expected_bytes += touched * (leaf_diagonal + leaf_update) + root_diagonal;
       }
       EXPECT_EQ(gpu.solve_task_count(), expected) << name;
@@ -573,6 +573,42 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
       EXPECT_GT(paths[0][1], 0u) << what;
     }
   }
+}
+
+/// Q loaded into registers before a pair's waits (solve_prefetch) sums the same entries in the same
+/// order as the loads after them: the same bits, by levels and in one dispatch, with 8 parts (16
+/// entries per invocation) and 4 (32, the most kept in registers); with fewer parts it is off.
+TEST_F(VulkanBackendTest, PrefetchGivesTheSameBits) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(7, 6, 5, 31, 6, rng);
+  MatrixX W_ref, W_O_ref;
+  reference(A, H, H_O, W_ref, W_O_ref);
+  const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
+  for (const auto& [parts, rows] : {std::pair{8u, 16u}, std::pair{4u, 8u}}) {
+    for (const SolveSchedule schedule : {SolveSchedule::levels, SolveSchedule::dataflow}) {
+      const std::string what = std::to_string(parts) + " parts, " + std::to_string(rows) + " task rows" +
+                               (schedule == SolveSchedule::dataflow ? ", one dispatch" : ", by levels");
+      MatrixX W[2], W_O[2];
+      for (const bool prefetch : {false, true}) {
+        VulkanBackendOptions o;
+        o.solve_parts = parts;
+        o.solve_task_rows = rows;
+        o.solve_schedule = schedule;
+        o.solve_prefetch = prefetch;
+        VulkanComplianceBackend gpu(m_context, o);
+        ASSERT_EQ(gpu.solve_parts(), parts) << what;
+        EXPECT_EQ(gpu.solve_prefetch(), prefetch) << what;
+        expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
+        gpu.compute(H, H_O, W[prefetch], W_O[prefetch]);
+      }
+      EXPECT_TRUE((W[0].array() == W[1].array()).all()) << what << ": max diff " << (W[0] - W[1]).cwiseAbs().maxCoeff();
+      EXPECT_TRUE((W_O[0].array() == W_O[1].array()).all()) << what;
+    }
+  }
+  VulkanBackendOptions o;
+  EXPECT_TRUE(o.solve_prefetch) << "on by default";
+  o.solve_parts = 3;  // 43 entries of a 128-wide panel's row per invocation: more than registers keep
+  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_prefetch());
 }
 
 /// With time_levels, a compute() reports one time per level of its solve, which together fit in

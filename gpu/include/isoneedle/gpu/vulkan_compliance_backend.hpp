@@ -61,6 +61,12 @@ struct VulkanBackendOptions {
   /// is the fastest measured on an H200 at m ≤ 26, 32 within 5 % (docs/BENCHMARKS.md "The sweep");
   /// 128 (the default panel width) cuts nothing.
   std::uint32_t solve_task_rows = 16;
+  /// Each invocation of a solve task loads its share of the pair's rows of Q into registers before
+  /// the pair's waits, so the loads overlap the wait for the source's updates rather than follow
+  /// it (Q is fixed during the solve; docs/gpu.md "Device, per compute()"). Only where a share
+  /// (the widest panel / solve_parts) is at most 32 entries; else the loads follow the wait. The
+  /// same W to the bit either way.
+  bool solve_prefetch = true;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;
@@ -157,7 +163,7 @@ public:
   /// each step").
   std::vector<SolveLevel> solve_levels() const;
   /// Bytes the solve's levels move for the last pattern, counted from its schedule: per pair its
-  /// rows of Q, the source's y and column pointers, its rows' indices and y or x (no cache reuse
+  /// rows of Q, its 32-byte descriptor, the source's y, its rows' indices and y or x (no cache reuse
   /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how
   /// close to the bandwidth floor the solve can come.
   std::uint64_t solve_bytes() const;
@@ -178,6 +184,8 @@ public:
   /// the time of two solves. Expected 0 on a GPU; llvmpipe, whose threads the OS may suspend for a
   /// time slice, meets it now and then.
   std::size_t solve_dataflow_fallback_count() const;
+  /// Whether the solve loads Q before its waits (VulkanBackendOptions::solve_prefetch, resolved).
+  bool solve_prefetch() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).

@@ -90,7 +90,7 @@ struct Options {
   int solve_parts = static_cast<int>(gpu::VulkanBackendOptions{}.solve_parts);
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
   bool level_times = false;
-  bool no_prefetch = false;
+  bool prefetch = false;
   gpu::SolveSchedule schedule = gpu::VulkanBackendOptions{}.solve_schedule;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
@@ -118,8 +118,8 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
-  app.add_flag("--no-prefetch", o.no_prefetch,
-               "load Q after a solve pair's waits, not before them (VulkanBackendOptions::solve_prefetch off)");
+  app.add_flag("--prefetch", o.prefetch,
+               "load Q before a solve pair's waits, not after them (VulkanBackendOptions::solve_prefetch)");
   app.add_flag("--level-times", o.level_times,
                "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
                "median time of each level, and level_tasks");
@@ -236,7 +236,7 @@ int run(const Options& o) {
     backend_options.solve_parts = static_cast<std::uint32_t>(o.solve_parts);
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
     backend_options.time_levels = o.level_times;
-    backend_options.solve_prefetch = !o.no_prefetch;
+    backend_options.solve_prefetch = o.prefetch;
     backend_options.solve_schedule = o.schedule;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;

@@ -38,6 +38,7 @@
 // in counters[gave_up], and the host solves again, one dispatch per level (then every wait is met
 // at its first read).
 #extension GL_GOOGLE_include_directive : require
+#extension GL_EXT_control_flow_attributes : require
 #include "compliance_buffers.glsl"
 
 layout(local_size_x_id = 0, local_size_y = 1, local_size_z = 1) in;  // PARTS × R (host-set)
@@ -113,10 +114,9 @@ void main() {
     const uint end = diagonal ? r + 1u : s;  // Q_top is lower triangular
     // Column f + t of a panel holds rows - t entries (the panel's nesting): it starts at
     // first + t·rows − t(t−1)/2, and local row r sits r − t further.
-    double qs[QN];  // registers: the loops over it are unrolled, and leave once past the panel (uniform)
+    double qs[QN];  // registers: the loops over it are unrolled (a constant count, constant indices)
     if (PREFETCH)
-      for (uint k = 0u; k < QN; ++k) {
-        if (k * PARTS >= s) break;
+      [[unroll]] for (uint k = 0u; k < QN; ++k) {
         const uint t = part + k * PARTS;
         qs[k] = live && t < end ? pc.q.v[first + t * rows - t * (t - 1u) / 2u + (r - t)] : 0.0;
       }
@@ -130,8 +130,7 @@ void main() {
     for (uint c = 0u; c < CH; ++c) acc[c] = 0.0;
     if (live) {
       if (PREFETCH) {
-        for (uint k = 0u; k < QN; ++k) {
-          if (k * PARTS >= s) break;
+        [[unroll]] for (uint k = 0u; k < QN; ++k) {
           const uint t = part + k * PARTS;
           if (t < end)
             for (uint c = 0u; c < CH; ++c) acc[c] += qs[k] * ys[t * CH + c];

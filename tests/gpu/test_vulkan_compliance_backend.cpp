@@ -606,7 +606,8 @@ TEST_F(VulkanBackendTest, PrefetchGivesTheSameBits) {
     }
   }
   VulkanBackendOptions o;
-  EXPECT_TRUE(o.solve_prefetch) << "on by default";
+  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_prefetch()) << "off by default";
+  o.solve_prefetch = true;
   o.solve_parts = 3;  // 43 entries of a 128-wide panel's row per invocation: more than registers keep
   EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_prefetch());
 }

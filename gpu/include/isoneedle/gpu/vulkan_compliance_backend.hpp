@@ -62,11 +62,11 @@ struct VulkanBackendOptions {
   /// 128 (the default panel width) cuts nothing.
   std::uint32_t solve_task_rows = 16;
   /// Each invocation of a solve task loads its share of the pair's rows of Q into registers before
-  /// the pair's waits, so the loads overlap the wait for the source's updates rather than follow
-  /// it (Q is fixed during the solve; docs/gpu.md "Device, per compute()"). Only where a share
-  /// (the widest panel / solve_parts) is at most 32 entries; else the loads follow the wait. The
-  /// same W to the bit either way.
-  bool solve_prefetch = true;
+  /// the pair's waits, so the loads could overlap the wait for the source's updates rather than
+  /// follow it (Q is fixed during the solve; docs/gpu.md "Device, per compute()"). Only where a
+  /// share (the widest panel / solve_parts) is at most 32 entries. The same W to the bit either
+  /// way. Off by default: measured 1.2–2.0× slower on an H200 (docs/BENCHMARKS.md "The sweep").
+  bool solve_prefetch = false;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;

@@ -8,6 +8,7 @@
 #include <limits>
 #include <numeric>
 #include <utility>
+#include <span>
 #include <vector>
 
 #include "isoneedle/core/assert.hpp"
@@ -218,6 +219,7 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::int32_t> panel_mark, height;
   std::vector<std::uint32_t> panel_entry, reached, host_active_rows, landed;
   std::vector<std::uint8_t> touched;
+  std::vector<std::uint32_t> touch_ptr, touch_chunks;  // per active panel the chunks reaching it, ascending
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
@@ -609,6 +611,19 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   // y there is zero (every reach is closed under ancestors), and no Gram entry reads its x there
   // (`touched`, filled with the reaches above).
   auto chunk_touches = [&](std::uint32_t panel, std::uint32_t chunk) { return touched[std::size_t{panel} * chunks + chunk] != 0; };
+  // The chunks that reach each active panel, so the loops below visit only those. A chunk that
+  // reaches a source panel reaches its target (an ancestor) too: the target's list holds the source's.
+  touch_ptr.assign(panels.size() + 1, 0);
+  touch_chunks.clear();
+  for (std::size_t p = 0; p < panels.size(); ++p) {
+    if (height[p] >= 0)
+      for (std::uint32_t k = 0; k < chunks; ++k)
+        if (chunk_touches(static_cast<std::uint32_t>(p), k)) touch_chunks.push_back(k);
+    touch_ptr[p + 1] = static_cast<std::uint32_t>(touch_chunks.size());
+  }
+  auto chunks_of = [&](std::uint32_t panel) {
+    return std::span<const std::uint32_t>(touch_chunks.data() + touch_ptr[panel], touch_chunks.data() + touch_ptr[panel + 1]);
+  };
 
   std::vector<std::vector<std::uint32_t>> by_height(levels);
   for (std::size_t p = 0; p < panels.size(); ++p)
@@ -654,12 +669,11 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     hits.clear();
     for (const std::uint32_t p : level) {
       for (std::uint32_t a = 0; a < panels[p].size; a += task_rows)  // its rows in blocks of task_rows
-        for (std::uint32_t k = 0; k < chunks; ++k)
-          if (chunk_touches(p, k)) {
-            const std::uint32_t diagonal = pair_count();
-            add_pair(p, a, std::min(a + task_rows, panels[p].size), k);
-            add_task(diagonal, k, -1);
-          }
+        for (const std::uint32_t k : chunks_of(p)) {
+          const std::uint32_t diagonal = pair_count();
+          add_pair(p, a, std::min(a + task_rows, panels[p].size), k);
+          add_task(diagonal, k, -1);
+        }
       for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u, updates[u].a});
     }
     std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
@@ -681,7 +695,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
           if (b > hit.next) in_block.push_back({hit.source, hit.next, b});
           hit.next = b;
         }
-        for (std::uint32_t k = 0; k < chunks; ++k) {
+        for (const std::uint32_t k : chunks_of(hits[g].target)) {
           const std::uint32_t pair_begin = pair_count();
           for (const Range& r : in_block)
             if (chunk_touches(r.source, k)) add_pair(r.source, r.a, r.b, k);

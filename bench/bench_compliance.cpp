@@ -91,7 +91,6 @@ struct Options {
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
   bool level_times = false;
   bool prefetch = false;
-  bool built_order = false;
   gpu::SolveSchedule schedule = gpu::VulkanBackendOptions{}.solve_schedule;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
@@ -119,9 +118,6 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
-  app.add_flag("--built-order", o.built_order,
-               "a level's solve tasks in the order they were built, not longest chain first "
-               "(VulkanBackendOptions::solve_critical_first off)");
   app.add_flag("--prefetch", o.prefetch,
                "load Q before a solve pair's waits, not after them (VulkanBackendOptions::solve_prefetch)");
   app.add_flag("--level-times", o.level_times,
@@ -241,7 +237,6 @@ int run(const Options& o) {
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
     backend_options.time_levels = o.level_times;
     backend_options.solve_prefetch = o.prefetch;
-    backend_options.solve_critical_first = !o.built_order;
     backend_options.solve_schedule = o.schedule;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
@@ -351,7 +346,6 @@ int run(const Options& o) {
       j["solve_parts"] = gpu_backend.solve_parts();
       j["solve_task_rows"] = gpu_backend.solve_task_rows();
       j["solve_prefetch"] = gpu_backend.solve_prefetch();
-      j["solve_critical_first"] = !o.built_order;
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;

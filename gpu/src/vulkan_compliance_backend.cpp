@@ -107,9 +107,6 @@ constexpr double k_nan = std::numeric_limits<double>::quiet_NaN();
 /// Q there); 256 stays below on every driver.
 constexpr std::uint32_t k_max_panel_width = 256;
 constexpr std::uint32_t k_pair_words = 8;  // a solve pair: two uvec4 (compliance_forward_solve.comp)
-// A pair's fixed cost in entries of Q along a row: on an H200 a level took ~4.1 µs per pair of its
-// longest task and ~0.10 µs per entry of its chain (docs/gpu.md "Where a level's time goes").
-constexpr std::uint64_t k_pair_steps = 40;
 constexpr std::uint32_t k_query_count = 4;  // start, after the L upload copies + Q, after solve, after Gram
 /// Rounds of 64 polls of the counters a task of the one-dispatch solve may take
 /// (compliance_forward_solve.comp): half of the 65535 loop iterations llvmpipe allows an
@@ -171,7 +168,6 @@ struct VulkanComplianceBackend::Impl {
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
   bool prefetch = false;           // Q into registers before the waits (specialization constant 6)
-  bool critical_first = true;      // each level's tasks by rank (rank_tasks())
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -214,9 +210,6 @@ struct VulkanComplianceBackend::Impl {
     std::vector<VulkanComplianceBackend::SolveLevel> levels;
   };
   ScheduleStats schedule_stats() const;
-  /// Each task's rank, and with VulkanBackendOptions::solve_critical_first each level's tasks by it,
-  /// the highest first.
-  void rank_tasks();
   /// Key of the one-dispatch solve's counter of the update tasks into `panel`'s rows for `chunk`.
   std::uint32_t key_of(std::uint32_t panel, std::uint32_t chunk) const { return 1 + panel * chunks + chunk; }
   // Scratch of analyse_pattern(), kept so that a step whose rows moved allocates nothing once the
@@ -227,8 +220,6 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> panel_entry, reached, host_active_rows, landed;
   std::vector<std::uint8_t> touched;
   std::vector<std::uint32_t> touch_ptr, touch_chunks;  // per active panel the chunks reaching it, ascending
-  std::vector<std::uint64_t> rank, need, order;         // rank_tasks(): per task (in dispatch order), per panel
-  std::vector<std::uint32_t> reordered, bucket;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
@@ -342,7 +333,6 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   const std::uint32_t left = shared + 8u * solve_wg - 8u * solve_wg * s.task_columns;  // ≥ sums_row
   s.reduction_columns = sums_row == 0 ? s.task_columns : std::clamp(left / sums_row, 1u, s.task_columns);
   s.column_order = options.column_order;
-  s.critical_first = options.solve_critical_first;
   s.time_levels = options.time_levels;
   s.dataflow = options.solve_schedule == SolveSchedule::dataflow ||
                (options.solve_schedule == SolveSchedule::automatic && !options.time_levels &&
@@ -718,7 +708,6 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
       if (host_sync[4 * t + 2] != 0) ++landed[host_sync[4 * t + 2]];
     level_begin.push_back(static_cast<std::uint32_t>(host_tasks.size() / 4));
   }
-  rank_tasks();
   auto upload = [&](detail::DeviceBuffer& b, const std::vector<std::uint32_t>& v) {
     ensure(b, sizeof(std::uint32_t) * v.size());
     std::memcpy(b.mapped(), v.data(), sizeof(std::uint32_t) * v.size());
@@ -744,64 +733,6 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   ho_inner.assign(H_O.innerIndexPtr(), H_O.innerIndexPtr() + nnz_o);
   h_valid = true;
   ++pattern_analyses;
-}
-
-void VulkanComplianceBackend::Impl::rank_tasks() {
-  // No task waits for another of its own level (update tasks of a level write disjoint rows and
-  // wait only for lower levels), so a level's tasks may go in any order: a task still waits only
-  // for tasks of lower levels, which hold lower tickets. The tickets then hand each level out
-  // longest remaining chain first (list scheduling): a task's rank is its own chain (per pair
-  // k_pair_steps plus its longest row's entries of Q) plus the highest rank of the tasks that wait
-  // for the panel it updates (for any chunk: a priority, and an array that stays in cache),
-  // counted from the top level down. The sums stay as they were.
-  const std::size_t tasks = host_tasks.size() / 4;
-  auto panel_of_key = [&](std::uint32_t key) { return (key - 1) / chunks; };
-  rank.assign(tasks, 0);
-  need.assign(panels.size(), 0);  // per panel: the highest rank of the tasks waiting for its updates
-  for (std::size_t h = level_begin.size() - 1; h-- > 0;) {
-    for (std::size_t t = level_begin[h]; t < level_begin[h + 1]; ++t) {
-      std::uint64_t chain = 0;
-      for (std::uint32_t p = host_tasks[4 * t]; p < host_tasks[4 * t + 1]; ++p) {
-        const std::uint32_t* pair = &host_pairs[std::size_t{k_pair_words} * p];
-        chain += k_pair_steps + (pair[2] < pair[1] ? pair[3] : pair[1]);
-      }
-      const std::uint32_t raises = host_sync[4 * t + 2];
-      rank[t] = chain + (raises != 0 ? need[panel_of_key(raises)] : 0);
-    }
-    for (std::size_t t = level_begin[h]; t < level_begin[h + 1]; ++t) {  // after the level's ranks: its tasks wait on lower levels only
-      for (std::uint32_t p = host_tasks[4 * t]; p < host_tasks[4 * t + 1]; ++p) {
-        std::uint64_t& n = need[panel_of_key(host_pairs[std::size_t{k_pair_words} * p + 6])];
-        n = std::max(n, rank[t]);
-      }
-      if (host_sync[4 * t + 2] != 0) {
-        std::uint64_t& n = need[panel_of_key(host_sync[4 * t])];
-        n = std::max(n, rank[t]);
-      }
-    }
-  }
-  if (!critical_first) return;
-  // Each level by a counting sort on rank / 16, highest first, ties in the built order (a
-  // comparison sort of the ~10⁴ tasks of a level cost more than the rest of the analysis).
-  order.resize(tasks);
-  for (std::size_t h = 0; h + 1 < level_begin.size(); ++h) {
-    const std::uint32_t lo = level_begin[h], hi = level_begin[h + 1];
-    std::uint64_t top = 0;
-    for (std::uint32_t t = lo; t < hi; ++t) top = std::max(top, rank[t] >> 4);
-    bucket.assign(top + 2, 0);
-    for (std::uint32_t t = lo; t < hi; ++t) ++bucket[top - (rank[t] >> 4) + 1];
-    std::partial_sum(bucket.begin(), bucket.end(), bucket.begin());
-    for (std::uint32_t t = lo; t < hi; ++t) order[lo + bucket[top - (rank[t] >> 4)]++] = t;
-  }
-  reordered.resize(2 * 4 * tasks);
-  for (std::size_t t = 0; t < tasks; ++t) {
-    std::memcpy(&reordered[4 * t], &host_tasks[4 * order[t]], 4 * sizeof(std::uint32_t));
-    std::memcpy(&reordered[4 * (tasks + t)], &host_sync[4 * order[t]], 4 * sizeof(std::uint32_t));
-  }
-  std::copy(reordered.begin(), reordered.begin() + 4 * tasks, host_tasks.begin());
-  std::copy(reordered.begin() + 4 * tasks, reordered.end(), host_sync.begin());
-  need.resize(tasks);  // the ranks, in the new order
-  for (std::size_t t = 0; t < tasks; ++t) need[t] = rank[order[t]];
-  rank.swap(need);
 }
 
 VulkanComplianceBackend::Impl::ScheduleStats VulkanComplianceBackend::Impl::schedule_stats() const {
@@ -909,7 +840,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     ~Restore() { now(); }
   } stuck;
   if (one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0) {
-    stuck.slot = static_cast<std::uint32_t*>(pairs.mapped()) + 7;  // the wait value of pair 0 (a task of level 0)
+    stuck.slot = static_cast<std::uint32_t*>(pairs.mapped()) + 7;  // the wait value of task 0's first pair
     stuck.kept = std::exchange(*stuck.slot, std::numeric_limits<std::uint32_t>::max());
     spc.polls = 1;
   }
@@ -1183,7 +1114,6 @@ std::uint64_t VulkanComplianceBackend::solve_critical_path() const {
 std::uint64_t VulkanComplianceBackend::solve_dataflow_critical_path() const { return m_impl->schedule_stats().dataflow_critical_path; }
 bool VulkanComplianceBackend::solve_dataflow() const { return m_impl->dataflow; }
 std::size_t VulkanComplianceBackend::solve_dataflow_fallback_count() const { return m_impl->dataflow_fallbacks; }
-std::vector<std::uint64_t> VulkanComplianceBackend::solve_task_ranks() const { return m_impl->rank; }
 std::vector<VulkanComplianceBackend::SolveLevel> VulkanComplianceBackend::solve_levels() const { return m_impl->schedule_stats().levels; }
 std::uint64_t VulkanComplianceBackend::solve_bytes() const { return m_impl->schedule_stats().bytes; }
 std::size_t VulkanComplianceBackend::solve_task_count() const {

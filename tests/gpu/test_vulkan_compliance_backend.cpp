@@ -429,29 +429,8 @@ TEST_F(VulkanBackendTest, SiblingPanelsUpdatingTheSameRowsTakeTurns) {
       EXPECT_EQ(levels[0].tasks + levels[1].tasks, expected) << name;
       // With one dispatch the root waits for the longest update task all the same.
       EXPECT_EQ(gpu.solve_dataflow_critical_path(), 3 * most_touched + 6) << name;
-      // Ranks (40 per pair plus its row's entries of Q, plus what waits): a leaf's diagonal task
-      // 43, an update task 43 per leaf plus the root's diagonal task (46) that waits for it. Each
-      // level goes highest first (by rank / 16), so level 0 opens with the update task touching
-      // the most leaves (ranks 43 apart per leaf).
-      const std::vector<std::uint64_t> ranks = gpu.solve_task_ranks();
-      ASSERT_EQ(ranks.size(), expected) << name;
-      EXPECT_EQ(ranks.front(), 43 * most_touched + 46) << name;
-      EXPECT_TRUE(std::is_sorted(ranks.begin(), ranks.begin() + levels[0].tasks,
-                                 [](std::uint64_t a, std::uint64_t b) { return a / 16 > b / 16; }))
-          << name;
-      EXPECT_EQ(ranks[levels[0].tasks - 1], 43u) << name << ": a leaf's diagonal task last";
-      EXPECT_TRUE(std::all_of(ranks.begin() + levels[0].tasks, ranks.end(), [](std::uint64_t r) { return r == 46; })) << name;
     }
   }
-  // In the order they were built, level 0 opens with a leaf's diagonal task.
-  VulkanBackendOptions o;
-  o.solve_critical_first = false;
-  VulkanComplianceBackend built(m_context, o);
-  built.set_factor(eigen_factor(A, identity, true));
-  MatrixX W, W_O;
-  built.compute(H, H_O, W, W_O);
-  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
-  EXPECT_EQ(built.solve_task_ranks().front(), 43u);
 }
 
 /// The column chunk of a solve task changes how the work is cut, not the result: 1 column, an
@@ -549,8 +528,7 @@ TEST_F(VulkanBackendTest, AutomaticScheduleIsOneDispatchOnAGpuOnly) {
 /// Every level in one dispatch (SolveSchedule::dataflow): tasks wait on counters instead of a barrier per
 /// level, and updates of the same rows keep their level order, so W is the same to the bit as the
 /// level-by-level solve's, with rows cut into small blocks (many tasks per target panel and level),
-/// with parts and with 1 or 3 columns per task; its counted chain is never longer. Each level's
-/// tasks longest chain first (the default) or in the order they were built: the same bits again.
+/// with parts and with 1 or 3 columns per task; its counted chain is never longer.
 TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
   SEEDED_RNG(rng);
   const auto [A, n, H, H_O] = random_problem(7, 6, 5, 31, 6, rng);
@@ -561,12 +539,10 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
     for (const auto& [rows, parts, columns] : {std::tuple{128u, 1u, 3u}, std::tuple{8u, 1u, 1u}, std::tuple{8u, 3u, 3u}}) {
       const std::string what = std::to_string(rows) + " task rows, " + std::to_string(parts) + " parts, " +
                                std::to_string(columns) + " columns" + (ldlt ? ", LDLt" : ", LLt");
-      MatrixX W[3], W_O[3];
-      std::uint64_t paths[3][2] = {};
-      for (const int run : {0, 1, 2}) {  // by levels; one dispatch; one dispatch, tasks as built
-        const bool dataflow = run > 0;
+      MatrixX W[2], W_O[2];
+      std::uint64_t paths[2][2] = {};
+      for (const bool dataflow : {false, true}) {
         VulkanBackendOptions o;
-        o.solve_critical_first = run < 2;
         o.solve_task_rows = rows;
         o.solve_parts = parts;
         o.solve_task_columns = columns;
@@ -580,22 +556,19 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
         const std::size_t before = gpu.solve_dataflow_fallback_count();
         std::size_t calls = 0;
         do {
-          gpu.compute(H, H_O, W[run], W_O[run]);
+          gpu.compute(H, H_O, W[dataflow], W_O[dataflow]);
           ++calls;
         } while (calls < 10 && gpu.solve_dataflow_fallback_count() - before == calls);
         EXPECT_LT(gpu.solve_dataflow_fallback_count() - before, calls) << what << (dataflow ? "" : ": never by levels");
-        EXPECT_LE(relative_difference(W[run], W_ref), 1e-10) << what;
-        paths[run][0] = gpu.solve_critical_path();
-        paths[run][1] = gpu.solve_dataflow_critical_path();
+        EXPECT_LE(relative_difference(W[dataflow], W_ref), 1e-10) << what;
+        paths[dataflow][0] = gpu.solve_critical_path();
+        paths[dataflow][1] = gpu.solve_dataflow_critical_path();
         ASSERT_GT(gpu.solve_level_count(), 2u) << what;
       }
-      for (const int run : {1, 2}) {
-        const std::string which = what + (run == 2 ? ", tasks as built" : "");
-        EXPECT_TRUE((W[0].array() == W[run].array()).all()) << which << ": max diff " << (W[0] - W[run]).cwiseAbs().maxCoeff();
-        EXPECT_TRUE((W_O[0].array() == W_O[run].array()).all()) << which;
-        EXPECT_EQ(paths[0][0], paths[run][0]) << which << ": the schedule does not depend on the options";
-        EXPECT_EQ(paths[0][1], paths[run][1]) << which;
-      }
+      EXPECT_TRUE((W[0].array() == W[1].array()).all()) << what << ": max diff " << (W[0] - W[1]).cwiseAbs().maxCoeff();
+      EXPECT_TRUE((W_O[0].array() == W_O[1].array()).all()) << what;
+      EXPECT_EQ(paths[0][0], paths[1][0]) << what << ": the schedule does not depend on the option";
+      EXPECT_EQ(paths[0][1], paths[1][1]) << what;
       EXPECT_LE(paths[0][1], paths[0][0]) << what;
       EXPECT_GT(paths[0][1], 0u) << what;
     }

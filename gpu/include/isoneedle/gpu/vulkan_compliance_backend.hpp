@@ -67,11 +67,6 @@ struct VulkanBackendOptions {
   /// share (the widest panel / solve_parts) is at most 32 entries. The same W to the bit either
   /// way. Off by default: measured 1.2–2.0× slower on an H200 (docs/BENCHMARKS.md "The sweep").
   bool solve_prefetch = false;
-  /// The one-dispatch solve hands out each level's tasks longest remaining chain first (its own
-  /// pairs and what waits for it, counted from the schedule) instead of in the order they were
-  /// built, so the tasks the top of the tree waits for start first (docs/gpu.md "One dispatch for
-  /// all levels"). The same W to the bit either way.
-  bool solve_critical_first = true;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;
@@ -167,11 +162,6 @@ public:
   /// tell a level's cost per pair from its cost per entry of Q (docs/gpu.md "Measured effect of
   /// each step").
   std::vector<SolveLevel> solve_levels() const;
-  /// The rank of each task of the last compute()'s solve, level by level in the order the tasks are
-  /// handed out: its own chain (per pair 40 plus its longest row's entries of Q) plus the highest
-  /// rank of the tasks that wait for updates of the panel it updates (VulkanBackendOptions::
-  /// solve_critical_first sorts each level by rank / 16, highest first).
-  std::vector<std::uint64_t> solve_task_ranks() const;
   /// Bytes the solve's levels move for the last pattern, counted from its schedule: per pair its
   /// rows of Q, its 32-byte descriptor, the source's y, its rows' indices and y or x (no cache reuse
   /// counted; the scatter and the Gram pass not included). Set against bytes(L) it bounds how

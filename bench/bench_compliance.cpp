@@ -90,7 +90,7 @@ struct Options {
   int solve_parts = static_cast<int>(gpu::VulkanBackendOptions{}.solve_parts);
   int task_rows = static_cast<int>(gpu::VulkanBackendOptions{}.solve_task_rows);
   bool level_times = false;
-  bool prefetch = false;
+  int prefetch_columns = static_cast<int>(gpu::VulkanBackendOptions{}.solve_prefetch_columns);
   gpu::SolveSchedule schedule = gpu::VulkanBackendOptions{}.solve_schedule;
   gpu::SolveColumnOrder column_order = gpu::VulkanBackendOptions{}.column_order;
   std::string out;
@@ -118,8 +118,10 @@ Options parse(int argc, char** argv) {
       ->check(CLI::Range(1, 32))->capture_default_str();
   app.add_option("--task-rows", o.task_rows, "rows per solve task (VulkanBackendOptions::solve_task_rows)")
       ->check(CLI::Range(1, 256))->capture_default_str();
-  app.add_flag("--prefetch", o.prefetch,
-               "load Q before a solve pair's waits, not after them (VulkanBackendOptions::solve_prefetch)");
+  app.add_option("--prefetch-columns", o.prefetch_columns,
+                 "load Q before a solve pair's waits with at most this many columns m + k, 0: never "
+                 "(VulkanBackendOptions::solve_prefetch_columns)")
+      ->check(CLI::Range(0, 10000000))->capture_default_str();
   app.add_flag("--level-times", o.level_times,
                "a timestamp after every solve level (VulkanBackendOptions::time_levels): the JSON gets level_ms, the "
                "median time of each level, and level_tasks");
@@ -236,7 +238,7 @@ int run(const Options& o) {
     backend_options.solve_parts = static_cast<std::uint32_t>(o.solve_parts);
     backend_options.solve_task_rows = static_cast<std::uint32_t>(o.task_rows);
     backend_options.time_levels = o.level_times;
-    backend_options.solve_prefetch = o.prefetch;
+    backend_options.solve_prefetch_columns = static_cast<std::uint32_t>(o.prefetch_columns);
     backend_options.solve_schedule = o.schedule;
     gpu::VulkanComplianceBackend gpu_backend(context, backend_options);
     CpuComplianceBackend cpu;
@@ -345,7 +347,7 @@ int run(const Options& o) {
       j["solve_workgroup_size"] = o.solve_workgroup;
       j["solve_parts"] = gpu_backend.solve_parts();
       j["solve_task_rows"] = gpu_backend.solve_task_rows();
-      j["solve_prefetch"] = gpu_backend.solve_prefetch();
+      j["solve_prefetched"] = gpu_backend.solve_prefetched();
       j["column_order"] = o.column_order == gpu::SolveColumnOrder::tree ? "tree" : "given";
       j["solve_bytes"] = gpu_backend.solve_bytes();
       j["solve_bytes_over_bytes_L"] = static_cast<double>(gpu_backend.solve_bytes()) / bytes_L;

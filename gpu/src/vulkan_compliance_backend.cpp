@@ -132,7 +132,7 @@ struct VulkanComplianceBackend::Impl {
   detail::UniquePipelineLayout layout;
   detail::ComputePipeline partitioned_inverse;
   detail::ComputePipeline scatter;
-  detail::ComputePipeline solve;
+  detail::ComputePipeline solve, solve_prefetched;  // specialization constant 6 false / true (made on first use)
   detail::ComputePipeline gram;
   detail::ComputePipeline correction_rhs;
   detail::ComputePipeline backward_solve;
@@ -167,7 +167,9 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 4)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
-  bool prefetch = false;           // Q into registers before the waits (specialization constant 6)
+  std::uint32_t prefetch_columns = 0;  // the solve_prefetched pipeline for at most this many columns (0: never)
+  bool prefetched = false;         // the last compute()'s solve used it
+  std::vector<std::uint32_t> solve_constants;  // the solve's specialization constants 1-6 (6: prefetch)
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -274,6 +276,13 @@ struct VulkanComplianceBackend::Impl {
 
   void analyse_factor_pattern(const SparseFactor& f);
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
+  /// The forward solve's pipeline, with Q loaded before the waits or after them.
+  detail::ComputePipeline solve_pipeline(bool prefetch) const {
+    const std::uint32_t* k = solve_constants.data();
+    return detail::ComputePipeline(device, layout.get(), isoneedle_spv_compliance_forward_solve,
+                                   sizeof(isoneedle_spv_compliance_forward_solve), task_rows * solve_parts,
+                                   {k[0], k[1], k[2], k[3], k[4], prefetch ? 1u : 0u});
+  }
   /// One compute()'s commands; with one_dispatch (the dataflow schedule) all levels in one dispatch, and
   /// again one per level if a task ran out of polls (dataflow_fallbacks).
   void record_and_submit(std::uint32_t m, std::uint32_t num_columns, bool one_dispatch);
@@ -338,11 +347,9 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                (options.solve_schedule == SolveSchedule::automatic && !options.time_levels &&
                 m_context->device_info().type != "cpu");
   // A row's share of Q in registers: at most 32 doubles per invocation (the shader's QN).
-  s.prefetch = options.solve_prefetch && (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u;
-  s.solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_forward_solve,
-                                    sizeof(isoneedle_spv_compliance_forward_solve), s.task_rows * s.solve_parts,
-                                    {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u,
-                                     s.prefetch ? 1u : 0u});
+  s.prefetch_columns = (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u ? options.solve_prefetch_columns : 0u;
+  s.solve_constants = {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u, 0u};
+  s.solve = s.solve_pipeline(false);
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
   s.correction_rhs = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_correction_rhs,
@@ -826,7 +833,9 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
 
   // The levels of the solve (compliance_forward_solve.comp), each reading what the levels below
   // it wrote; a level with more tasks than one dispatch may hold is split.
-  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, solve.get());
+  prefetched = num_columns <= prefetch_columns;
+  if (prefetched && solve_prefetched.get() == VK_NULL_HANDLE) solve_prefetched = solve_pipeline(true);
+  vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, prefetched ? solve_prefetched.get() : solve.get());
   detail::SolvePush spc{row_index.address(), q.address(), tasks.address(), pairs.address(), y.address(), x.address(),
                         sync.address(),      counters.address(), dofs, 0, k_task_polls, key_count};
   // The test hook: task 0 waits for a count that never comes, and may poll only once; its wait is
@@ -1102,7 +1111,7 @@ std::size_t VulkanComplianceBackend::solve_level_count() const {
 }
 std::uint32_t VulkanComplianceBackend::solve_task_columns() const { return m_impl->task_columns; }
 std::uint32_t VulkanComplianceBackend::solve_parts() const { return m_impl->solve_parts; }
-bool VulkanComplianceBackend::solve_prefetch() const { return m_impl->prefetch; }
+bool VulkanComplianceBackend::solve_prefetched() const { return m_impl->prefetched; }
 std::uint32_t VulkanComplianceBackend::solve_task_rows() const { return m_impl->task_rows; }
 std::uint32_t VulkanComplianceBackend::solve_reduction_columns() const { return m_impl->reduction_columns; }
 std::vector<double> VulkanComplianceBackend::last_level_times_ms() const { return m_impl->level_ms; }

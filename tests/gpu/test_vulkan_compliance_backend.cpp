@@ -575,12 +575,14 @@ TEST_F(VulkanBackendTest, DataflowSolveGivesTheSameBits) {
   }
 }
 
-/// Q loaded into registers before a pair's waits (solve_prefetch) sums the same entries in the same
-/// order as the loads after them: the same bits, by levels and in one dispatch, with 8 parts (16
-/// entries per invocation) and 4 (32, the most kept in registers); with fewer parts it is off.
+/// Q loaded into registers before a pair's waits (solve_prefetch_columns) sums the same entries in
+/// the same order as the loads after them: the same bits, by levels and in one dispatch, with 8
+/// parts (16 entries per invocation) and 4 (32, the most kept in registers). It applies to a
+/// compute() with at most that many columns m + k; with fewer parts, never.
 TEST_F(VulkanBackendTest, PrefetchGivesTheSameBits) {
   SEEDED_RNG(rng);
   const auto [A, n, H, H_O] = random_problem(7, 6, 5, 31, 6, rng);
+  const auto columns = static_cast<std::uint32_t>(H.rows() + H_O.rows());
   MatrixX W_ref, W_O_ref;
   reference(A, H, H_O, W_ref, W_O_ref);
   const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
@@ -594,22 +596,27 @@ TEST_F(VulkanBackendTest, PrefetchGivesTheSameBits) {
         o.solve_parts = parts;
         o.solve_task_rows = rows;
         o.solve_schedule = schedule;
-        o.solve_prefetch = prefetch;
+        o.solve_prefetch_columns = prefetch ? columns : columns - 1;
         VulkanComplianceBackend gpu(m_context, o);
         ASSERT_EQ(gpu.solve_parts(), parts) << what;
-        EXPECT_EQ(gpu.solve_prefetch(), prefetch) << what;
         expect_reference(gpu, f, H, H_O, W_ref, W_O_ref, what);
         gpu.compute(H, H_O, W[prefetch], W_O[prefetch]);
+        EXPECT_EQ(gpu.solve_prefetched(), prefetch) << what << ", " << columns << " columns";
       }
       EXPECT_TRUE((W[0].array() == W[1].array()).all()) << what << ": max diff " << (W[0] - W[1]).cwiseAbs().maxCoeff();
       EXPECT_TRUE((W_O[0].array() == W_O[1].array()).all()) << what;
     }
   }
   VulkanBackendOptions o;
-  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_prefetch()) << "off by default";
-  o.solve_prefetch = true;
+  EXPECT_EQ(o.solve_prefetch_columns, 40u);
+  o.solve_prefetch_columns = 1000;
   o.solve_parts = 3;  // 43 entries of a 128-wide panel's row per invocation: more than registers keep
-  EXPECT_FALSE(VulkanComplianceBackend(m_context, o).solve_prefetch());
+  VulkanComplianceBackend gpu(m_context, o);
+  gpu.set_factor(f);
+  MatrixX W, W_O;
+  gpu.compute(H, H_O, W, W_O);
+  EXPECT_FALSE(gpu.solve_prefetched());
+  EXPECT_LE(relative_difference(W, W_ref), 1e-10);
 }
 
 /// With time_levels, a compute() reports one time per level of its solve, which together fit in

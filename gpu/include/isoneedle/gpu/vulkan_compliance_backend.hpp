@@ -57,16 +57,18 @@ struct VulkanBackendOptions {
   std::uint32_t solve_parts = 8;
   /// Rows per solve task (1 to the widest panel): a panel's rows, and an update's rows in one target
   /// panel, are cut into blocks of this many, each its own task, so one panel's work spreads over
-  /// more multiprocessors (docs/gpu.md "The level schedule"). 16, with the one-dispatch schedule,
-  /// is the fastest measured on an H200 at m ≤ 26, 32 within 5 % (docs/BENCHMARKS.md "The sweep");
-  /// 128 (the default panel width) cuts nothing.
-  std::uint32_t solve_task_rows = 16;
-  /// Each invocation of a solve task loads its share of the pair's rows of Q into registers before
-  /// the pair's waits, so the loads could overlap the wait for the source's updates rather than
-  /// follow it (Q is fixed during the solve; docs/gpu.md "Device, per compute()"). Only where a
-  /// share (the widest panel / solve_parts) is at most 32 entries. The same W to the bit either
-  /// way. Off by default: measured 1.2–2.0× slower on an H200 (docs/BENCHMARKS.md "The sweep").
-  bool solve_prefetch = false;
+  /// more multiprocessors (docs/gpu.md "The level schedule"). With the one-dispatch schedule 32 is
+  /// 1.0–1.16× faster than 16 on an H200 (docs/BENCHMARKS.md "The sweep"), 8 slower; 128 (the
+  /// default panel width) cuts nothing.
+  std::uint32_t solve_task_rows = 32;
+  /// With at most this many columns (m + k), each invocation of a solve task loads its share of
+  /// the pair's rows of Q into registers before the pair's waits, so the loads overlap the wait
+  /// for the source's updates instead of following it (Q is fixed during the solve; docs/gpu.md
+  /// "Device, per compute()"); 0: never. Only where a share (the widest panel / solve_parts) is at
+  /// most 32 entries. The same W to the bit either way. On an H200 it solves 1.1–1.4× faster at
+  /// the scenario's m ≤ 26 (36 columns) up to 4864 vertices and 1.1–1.5× slower from 50 rows
+  /// up (more tasks hold their registers while they wait; docs/BENCHMARKS.md "The sweep").
+  std::uint32_t solve_prefetch_columns = 40;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;
@@ -184,8 +186,9 @@ public:
   /// the time of two solves. Expected 0 on a GPU; llvmpipe, whose threads the OS may suspend for a
   /// time slice, meets it now and then.
   std::size_t solve_dataflow_fallback_count() const;
-  /// Whether the solve loads Q before its waits (VulkanBackendOptions::solve_prefetch, resolved).
-  bool solve_prefetch() const;
+  /// Whether the last compute()'s solve loaded Q before its waits
+  /// (VulkanBackendOptions::solve_prefetch_columns).
+  bool solve_prefetched() const;
   /// Columns per solve task in effect (VulkanBackendOptions::solve_task_columns after clamping).
   std::uint32_t solve_task_columns() const;
   /// Invocations per row of a solve task in effect (VulkanBackendOptions::solve_parts after clamping).

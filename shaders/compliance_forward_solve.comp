@@ -31,12 +31,12 @@
 // for that column chunk. Before a pair reads y, a task waits until its source panel has all its
 // updates (the pair's wait value); before an update task writes, it waits until the updates of its
 // target from the levels below have landed (sync.y of them), so updates of the same rows still run
-// in level order, as with one dispatch per level: the result is the same to the bit. A finished update task raises its target's
-// counter. A task's waits together take at most `polls` rounds of 64 polls: Mesa's llvmpipe ends
-// every loop of an invocation once all its loops together have run 65535 iterations, without an
-// error, so the rounds must leave the work loops their share. A wait that runs out counts itself
-// in counters[gave_up], and the host solves again, one dispatch per level (then every wait is met
-// at its first read).
+// in level order, as with one dispatch per level: the result is the same to the bit. A finished
+// update task raises its target's counter. A task's waits together take at most `polls` rounds of
+// 64 polls: Mesa's llvmpipe ends every loop of an invocation once all its loops together have run
+// 65535 iterations, without an error, so the rounds must leave the work loops their share. A wait
+// that runs out counts itself in counters[gave_up], and the host solves again, one dispatch per
+// level (then every wait is met at its first read).
 #extension GL_GOOGLE_include_directive : require
 #extension GL_EXT_control_flow_attributes : require
 #include "compliance_buffers.glsl"
@@ -104,8 +104,8 @@ void main() {
   const uvec4 sync = DATAFLOW ? pc.sync.v[index] : uvec4(0u);
   const uint c0 = task.z, nc = task.w - task.z;
   for (uint p = task.x; p < task.y; ++p) {  // uniform loop
-    // Everything but y is fixed during the solve: the pair's rows of Q and their indices are read
-    // before the waits, so those loads overlap them.
+    // Everything but y is fixed during the solve: the pair's record, its rows' indices and (with
+    // PREFETCH) its rows of Q are read before the waits, so those loads overlap them.
     const uvec4 pair = pc.pairs.v[2u * p], at = pc.pairs.v[2u * p + 1u];
     const uint f = pair.x, s = pair.y, a = pair.z, b = pair.w, first = at.x, rows = at.y;
     const bool diagonal = a < s;

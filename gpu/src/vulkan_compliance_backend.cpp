@@ -1,14 +1,15 @@
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <limits>
 #include <numeric>
-#include <utility>
 #include <span>
+#include <utility>
 #include <vector>
 
 #include "isoneedle/core/assert.hpp"
@@ -148,9 +149,9 @@ struct VulkanComplianceBackend::Impl {
   // q, y and x are always device-only (the host never touches them); the rest is mapped.
   detail::DeviceBuffer col_ptr, row_index, values, diagonal, q, q_table, h_ptr, h_index, h_value, active_rows, reach_ptr,
       reach, tasks, pairs, y, x, result;
-  // The one-dispatch solve (SolveSchedule::dataflow): per task its wait and signal, per pair its source
-  // panel, per key (panel, chunk) its update tasks; the counters (device-only, zeroed per solve),
-  // the last of which counts the waits that ran out, copied to wait_status (mapped) for the host.
+  // The one-dispatch solve (SolveSchedule::dataflow): per task its wait and signal (a pair's wait is
+  // in the pair); the counters (device-only, zeroed per solve), the last of which counts the waits
+  // that ran out, copied to wait_status (mapped) for the host.
   detail::DeviceBuffer sync, counters, wait_status;
   // The correction (correction()): perm and the panels level by level from the root (per factor
   // pattern), λ (host-written), z and w (device-only), dx (read back).
@@ -169,7 +170,7 @@ struct VulkanComplianceBackend::Impl {
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
   std::uint32_t prefetch_columns = 0;  // the solve_prefetched pipeline for at most this many columns (0: never)
   bool prefetched = false;         // the last compute()'s solve used it
-  std::vector<std::uint32_t> solve_constants;  // the solve's specialization constants 1-6 (6: prefetch)
+  std::array<std::uint32_t, 5> solve_constants{};  // the solve's specialization constants 1-5 (6: solve_pipeline())
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -203,7 +204,7 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> level_begin;     // tasks of level h: [level_begin[h], level_begin[h+1])
   std::uint32_t active_panels = 0, active_row_count = 0;
   // The last pattern's schedule as uploaded: per task (pair_begin, pair_end, c0, c1) and its sync
-  // entry, per pair (f, s, a, b) and its source panel (capacity kept from pattern to pattern).
+  // entry, per pair k_pair_words (capacity kept from pattern to pattern).
   std::vector<std::uint32_t> host_tasks, host_sync, host_pairs;
   /// What the schedule moves and the chains it leaves, counted from the host arrays on request
   /// (solve_bytes(), solve_levels(), solve_dataflow_critical_path()): not paid per analysis.
@@ -278,7 +279,7 @@ struct VulkanComplianceBackend::Impl {
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
   /// The forward solve's pipeline, with Q loaded before the waits or after them.
   detail::ComputePipeline solve_pipeline(bool prefetch) const {
-    const std::uint32_t* k = solve_constants.data();
+    const auto& k = solve_constants;
     return detail::ComputePipeline(device, layout.get(), isoneedle_spv_compliance_forward_solve,
                                    sizeof(isoneedle_spv_compliance_forward_solve), task_rows * solve_parts,
                                    {k[0], k[1], k[2], k[3], k[4], prefetch ? 1u : 0u});
@@ -348,7 +349,7 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                 m_context->device_info().type != "cpu");
   // A row's share of Q in registers: at most 32 doubles per invocation (the shader's QN).
   s.prefetch_columns = (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u ? options.solve_prefetch_columns : 0u;
-  s.solve_constants = {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u, 0u};
+  s.solve_constants = {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u};
   s.solve = s.solve_pipeline(false);
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
@@ -786,6 +787,8 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     throw InputError("VulkanComplianceBackend", "m+k = " + std::to_string(num_columns) +
                                                     " exceeds maxComputeWorkGroupCount = " + std::to_string(max_groups));
   const auto dofs = static_cast<std::uint32_t>(n);
+  prefetched = num_columns <= prefetch_columns;  // the solve's pipeline: made before any recording
+  if (prefetched && solve_prefetched.get() == VK_NULL_HANDLE) solve_prefetched = solve_pipeline(true);
 
   VkCommandBuffer c = cb.get();
   detail::begin_commands(c);
@@ -833,13 +836,11 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
 
   // The levels of the solve (compliance_forward_solve.comp), each reading what the levels below
   // it wrote; a level with more tasks than one dispatch may hold is split.
-  prefetched = num_columns <= prefetch_columns;
-  if (prefetched && solve_prefetched.get() == VK_NULL_HANDLE) solve_prefetched = solve_pipeline(true);
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, prefetched ? solve_prefetched.get() : solve.get());
   detail::SolvePush spc{row_index.address(), q.address(), tasks.address(), pairs.address(), y.address(), x.address(),
-                        sync.address(),      counters.address(), dofs, 0, k_task_polls, key_count};
-  // The test hook: task 0 waits for a count that never comes, and may poll only once; its wait is
-  // put back once the submission has run (or thrown).
+                        sync.address(), counters.address(), dofs, 0, k_task_polls, key_count};
+  // The test hook: pair 0 (of a task of level 0) waits for a count that never comes, and may poll
+  // only once; its wait is put back once the submission has run (or thrown).
   struct Restore {
     std::uint32_t* slot = nullptr;
     std::uint32_t kept = 0;
@@ -849,7 +850,7 @@ void VulkanComplianceBackend::Impl::record_and_submit(std::uint32_t m, std::uint
     ~Restore() { now(); }
   } stuck;
   if (one_dispatch && fault == InjectedFault::solve_wait && level_begin.back() > 0) {
-    stuck.slot = static_cast<std::uint32_t*>(pairs.mapped()) + 7;  // the wait value of task 0's first pair
+    stuck.slot = static_cast<std::uint32_t*>(pairs.mapped()) + 7;  // pair 0's wait value
     stuck.kept = std::exchange(*stuck.slot, std::numeric_limits<std::uint32_t>::max());
     spc.polls = 1;
   }

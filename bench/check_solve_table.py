@@ -53,7 +53,8 @@ def main():
             check(cells[2] == str(case["solve_levels"]), "the levels of the run")
             check(cells[4] == f"{case['gpu_solve_ms']['median']:.3f}", "the second run's median solve time")
             t = [float(cells[3]), float(cells[4])]
-            check(abs(float(cells[5]) - t[0] / t[1]) <= 0.006 * t[0] / t[1], "the ratio of the first over the second")
+            # The ratio is printed with two decimals (±0.005), from times printed with three.
+            check(abs(float(cells[5]) - t[0] / t[1]) <= 0.005 + 0.002 * t[0] / t[1], "the ratio of the first over the second")
         levels = [line for line in p.stdout.splitlines() if line.startswith("levels, ")]
         check(len(levels) == 1 and len(levels[0].split(": ", 2)[-1].split()) == case["solve_levels"],
               "a level line with one entry per level, for the --level-times run only")

@@ -50,7 +50,7 @@ layout(push_constant, std430) uniform SolvePush {
   Uvec4Array pairs;         // two per pair: (f, s, a, b), then (col_ptr[f], rows of column f, wait key, wait value)
   WorkDoubleArray y;        // n*(m+k), column-major: right-hand sides, updated level by level
   OutDoubleArray x;         // n*(m+k), column-major: the solution on the active rows
-  Uvec4Array sync;          // DATAFLOW, per task: (wait key, wait value, signal key or 0, chunk)
+  Uvec4Array sync;          // DATAFLOW, per task: (wait key, wait value, signal key or 0, unused)
   CounterArray counters;    // DATAFLOW: [0] the ticket, then per key its finished update tasks (zeroed)
   uint n;                   // DOFs
   uint task_base;           // first task of this level (not DATAFLOW)

@@ -1,7 +1,6 @@
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 
 #include <algorithm>
-#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -170,7 +169,6 @@ struct VulkanComplianceBackend::Impl {
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
   std::uint32_t prefetch_columns = 0;  // the solve_prefetched pipeline for at most this many columns (0: never)
   bool prefetched = false;         // the last compute()'s solve used it
-  std::array<std::uint32_t, 5> solve_constants{};  // the solve's specialization constants 1-5 (6: solve_pipeline())
   std::size_t dataflow_fallbacks = 0;  // solves redone one dispatch per level (solve_dataflow_fallback_count())
   std::uint32_t chunks = 0;        // column chunks of the last pattern
   std::uint32_t key_count = 0;     // 1 + panels × chunks: the counters (then the one of waits that ran out)
@@ -223,6 +221,17 @@ struct VulkanComplianceBackend::Impl {
   std::vector<std::uint32_t> panel_entry, reached, host_active_rows, landed;
   std::vector<std::uint8_t> touched;
   std::vector<std::uint32_t> touch_ptr, touch_chunks;  // per active panel the chunks reaching it, ascending
+  std::vector<std::uint32_t> lowest, row_at, next;     // the tree column order; a counting sort's cursors
+  std::vector<std::uint32_t> height_ptr, active_by_height;  // the active panels by height (CSR)
+  struct Hit {  // a source panel's update of a target panel, in one level
+    std::uint32_t target, source, update;
+    std::uint32_t next = 0;  // the first of its rows not yet in a block
+  };
+  struct Range {  // the rows a..b-1 of a source that fall into one block of the target
+    std::uint32_t source, a, b;
+  };
+  std::vector<Hit> hits;
+  std::vector<Range> in_block;
 
   bool x_valid = false;  // X of the held factor and the last H: correction() may use it
   bool in_flight = false;
@@ -277,12 +286,11 @@ struct VulkanComplianceBackend::Impl {
 
   void analyse_factor_pattern(const SparseFactor& f);
   void analyse_pattern(const SparseMatrix& H, const SparseMatrix& H_O);
-  /// The forward solve's pipeline, with Q loaded before the waits or after them.
+  /// The forward solve's pipeline (specialization constants 1–6), with Q loaded before the waits or after them.
   detail::ComputePipeline solve_pipeline(bool prefetch) const {
-    const auto& k = solve_constants;
     return detail::ComputePipeline(device, layout.get(), isoneedle_spv_compliance_forward_solve,
                                    sizeof(isoneedle_spv_compliance_forward_solve), task_rows * solve_parts,
-                                   {k[0], k[1], k[2], k[3], k[4], prefetch ? 1u : 0u});
+                                   {task_columns, solve_parts, panel_cap, reduction_columns, dataflow ? 1u : 0u, prefetch ? 1u : 0u});
   }
   /// One compute()'s commands; with one_dispatch (the dataflow schedule) all levels in one dispatch, and
   /// again one per level if a task ran out of polls (dataflow_fallbacks).
@@ -349,7 +357,7 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                 m_context->device_info().type != "cpu");
   // A row's share of Q in registers: at most 32 doubles per invocation (the shader's QN).
   s.prefetch_columns = (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u ? options.solve_prefetch_columns : 0u;
-  s.solve_constants = {s.task_columns, s.solve_parts, solve_wg, s.reduction_columns, s.dataflow ? 1u : 0u};
+  s.panel_cap = solve_wg;
   s.solve = s.solve_pipeline(false);
   s.gram = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_gram, sizeof(isoneedle_spv_compliance_gram),
                                    clamp_wg(options.gram_workgroup_size));
@@ -357,7 +365,6 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
                                              sizeof(isoneedle_spv_compliance_correction_rhs), solve_wg);
   s.backward_solve = detail::ComputePipeline(s.device, layout, isoneedle_spv_compliance_backward_solve,
                                              sizeof(isoneedle_spv_compliance_backward_solve), solve_wg);
-  s.panel_cap = solve_wg;
   // Discrete GPUs: L in VRAM through staging copies (host-visible memory there is either a small
   // BAR window or system memory read over PCIe on every use). Others: mapped memory is local.
   s.staging = options.staging == StagingMode::always ||
@@ -520,7 +527,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   column_of_row.resize(cols);
   std::iota(column_of_row.begin(), column_of_row.end(), 0u);
   if (column_order == SolveColumnOrder::tree) {
-    std::vector<std::uint32_t> lowest(cols, static_cast<std::uint32_t>(n));  // a row without nonzeros: last
+    lowest.assign(cols, static_cast<std::uint32_t>(n));  // a row without nonzeros: last
     auto lowest_of = [&](const SparseMatrix& M, Index row_offset) {
       for (Index j = 0; j < M.outerSize(); ++j)
         for (int p = M.outerIndexPtr()[j]; p < M.outerIndexPtr()[j + 1]; ++p) {
@@ -530,11 +537,12 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     };
     lowest_of(H, 0);
     lowest_of(H_O, m);
-    std::vector<std::uint32_t> row_at(cols);  // column → row
+    row_at.resize(cols);  // column → row
     std::iota(row_at.begin(), row_at.end(), 0u);
-    auto by_lowest = [&](std::uint32_t a, std::uint32_t b) { return lowest[a] < lowest[b]; };
-    std::stable_sort(row_at.begin(), row_at.begin() + m, by_lowest);
-    std::stable_sort(row_at.begin() + m, row_at.end(), by_lowest);
+    // Stable by the row's index (std::sort: stable_sort would allocate every step).
+    auto by_lowest = [&](std::uint32_t a, std::uint32_t b) { return lowest[a] < lowest[b] || (lowest[a] == lowest[b] && a < b); };
+    std::sort(row_at.begin(), row_at.begin() + m, by_lowest);
+    std::sort(row_at.begin() + m, row_at.end(), by_lowest);
     for (std::size_t c = 0; c < cols; ++c) column_of_row[row_at[c]] = static_cast<std::uint32_t>(c);
   }
   // Rows of [H; H_O] as columns of P [Hᵀ H_Oᵀ] (counting sort by column).
@@ -544,7 +552,7 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
   for (std::size_t c = 0; c < cols; ++c) host_h_ptr[c + 1] += host_h_ptr[c];
   host_h_index.resize(nnz_h + nnz_o);
   value_slot.resize(nnz_h + nnz_o);
-  std::vector<std::uint32_t> next(host_h_ptr.begin(), host_h_ptr.end() - 1);
+  next.assign(host_h_ptr.begin(), host_h_ptr.end() - 1);
   auto place = [&](const SparseMatrix& M, Index row_offset, std::size_t slot_offset) {
     for (Index j = 0; j < M.outerSize(); ++j)
       for (int p = M.outerIndexPtr()[j]; p < M.outerIndexPtr()[j + 1]; ++p) {
@@ -633,9 +641,15 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     return std::span<const std::uint32_t>(touch_chunks.data() + touch_ptr[panel], touch_chunks.data() + touch_ptr[panel + 1]);
   };
 
-  std::vector<std::vector<std::uint32_t>> by_height(levels);
+  // The active panels by height, ascending within a height (a counting sort).
+  height_ptr.assign(levels + 1, 0);
   for (std::size_t p = 0; p < panels.size(); ++p)
-    if (height[p] >= 0) by_height[height[p]].push_back(static_cast<std::uint32_t>(p));
+    if (height[p] >= 0) ++height_ptr[height[p] + 1];
+  std::partial_sum(height_ptr.begin(), height_ptr.end(), height_ptr.begin());
+  active_by_height.resize(active_panels);
+  next.assign(height_ptr.begin(), height_ptr.end() - 1);
+  for (std::size_t p = 0; p < panels.size(); ++p)
+    if (height[p] >= 0) active_by_height[next[height[p]]++] = static_cast<std::uint32_t>(p);
   host_pairs.clear();
   host_tasks.clear();
   // The one-dispatch schedule (compliance_forward_solve.comp, DATAFLOW): key 1 + panel · chunks +
@@ -657,25 +671,16 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
     const std::uint32_t c0 = chunk * task_columns;
     host_tasks.insert(host_tasks.end(), {pair_begin, pair_count(), c0, std::min(c0 + task_columns, columns)});
     if (target < 0) {
-      host_sync.insert(host_sync.end(), {0, 0, 0, chunk});  // a diagonal task raises nothing
+      host_sync.insert(host_sync.end(), {0, 0, 0, 0});  // a diagonal task raises nothing
     } else {
       const std::uint32_t key = key_of(static_cast<std::uint32_t>(target), chunk);
-      host_sync.insert(host_sync.end(), {key, landed[key], key, chunk});
+      host_sync.insert(host_sync.end(), {key, landed[key], key, 0});
     }
   };
   level_begin.assign(1, 0);
-  struct Hit {
-    std::uint32_t target, source, update;
-    std::uint32_t next = 0;  // the first of its rows not yet in a block
-  };
-  struct Range {
-    std::uint32_t source, a, b;
-  };
-  std::vector<Hit> hits;
-  std::vector<Range> in_block;  // the rows of each source in the current block of the target
-  for (const auto& level : by_height) {
+  for (std::uint32_t h = 0; h < levels; ++h) {
     hits.clear();
-    for (const std::uint32_t p : level) {
+    for (const std::uint32_t p : std::span(active_by_height).subspan(height_ptr[h], height_ptr[h + 1] - height_ptr[h])) {
       for (std::uint32_t a = 0; a < panels[p].size; a += task_rows)  // its rows in blocks of task_rows
         for (const std::uint32_t k : chunks_of(p)) {
           const std::uint32_t diagonal = pair_count();
@@ -684,7 +689,10 @@ void VulkanComplianceBackend::Impl::analyse_pattern(const SparseMatrix& H, const
         }
       for (std::uint32_t u = update_ptr[p]; u < update_ptr[p + 1]; ++u) hits.push_back({updates[u].target, p, u, updates[u].a});
     }
-    std::stable_sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) { return x.target < y.target; });
+    // By target, then in the order they came (source, then update; std::sort: no buffer to allocate).
+    std::sort(hits.begin(), hits.end(), [](const Hit& x, const Hit& y) {
+      return x.target != y.target ? x.target < y.target : x.source != y.source ? x.source < y.source : x.update < y.update;
+    });
     for (std::size_t g = 0; g < hits.size();) {
       std::size_t e = g;
       while (e < hits.size() && hits[e].target == hits[g].target) ++e;

@@ -197,10 +197,16 @@ double CorotationalTetrahedra::potential_energy(const ObjectState& state) const 
 void CorotationalTetrahedra::add_force(const ObjectState& state, Eigen::Ref<VectorX> f) const {
   ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
   ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
+  add_force_elements(state, 0, m_tets.rows(), f);
+}
+
+void CorotationalTetrahedra::add_force_elements(const ObjectState& state, Index begin, Index end,
+                                                Eigen::Ref<VectorX> f) const {
+  ISONEEDLE_ASSERT(0 <= begin && begin <= end && end <= m_tets.rows(), "element range out of bounds");
   ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
   Mat3 R;
   Vec12 u;
-  for (Index e = 0; e < m_tets.rows(); ++e) {
+  for (Index e = begin; e < end; ++e) {
     element_kinematics(state, e, R, u);
     const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
     for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);

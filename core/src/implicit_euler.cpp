@@ -59,6 +59,13 @@ void ImplicitEulerSystem::set_prescribed_increment(Index dof, double value) {
   m_prescribed[dof] = value;
 }
 
+namespace {
+// Ranges of at least this many elements are worth a task (measured: docs/BENCHMARKS.md).
+constexpr Index k_min_elements_per_task = 1000;
+}  // namespace
+
+double ImplicitEulerSystem::stiffness_scale() const { return 1.0 + m_parameters.rayleigh_stiffness / m_parameters.time_step; }
+
 void ImplicitEulerSystem::build_pattern(SparseMatrix& A) {
   // The pattern is the union of every stiffness entry and the full diagonal (mass). Entries are
   // sorted once; each triplet remembers its slot so later steps scatter values without searching.
@@ -91,7 +98,73 @@ void ImplicitEulerSystem::build_pattern(SparseMatrix& A) {
   A.resizeNonZeros(static_cast<Index>(inner.size()));
   std::copy(outer.begin(), outer.end(), A.outerIndexPtr());
   std::copy(inner.begin(), inner.end(), A.innerIndexPtr());
+  // Where each fixed DOF's column sits in the copies of fixed columns (m_fixed_column_values,
+  // MatrixAssembly::fixed_columns).
+  m_fixed_column_start.assign(static_cast<std::size_t>(m_dof_count), -1);
+  std::size_t total = 0;
+  for (Index j = 0; j < m_dof_count; ++j)
+    if (is_fixed(j)) {
+      m_fixed_column_start[static_cast<std::size_t>(j)] = static_cast<int>(total);
+      total += static_cast<std::size_t>(outer[static_cast<std::size_t>(j) + 1] - outer[static_cast<std::size_t>(j)]);
+    }
+  m_fixed_column_values.resize(total);
+  m_pattern_outer = std::move(outer);
+  m_pattern_inner = std::move(inner);
   m_pattern_built = true;
+}
+
+void ImplicitEulerSystem::prepare_pattern(const ObjectState& state) {
+  ISONEEDLE_ASSERT(state.dof_count() == m_dof_count && state.dofs_per_node() == m_dofs_per_node,
+                   "state does not match the system");
+  m_triplets.clear();
+  for (const ForceField* f : m_force_fields) f->add_stiffness(state, stiffness_scale(), m_triplets);
+  SparseMatrix pattern;
+  build_pattern(pattern);
+}
+
+void ImplicitEulerSystem::scatter_values(const Triplets& triplets, double* values) const {
+  ISONEEDLE_ASSERT(m_slot_of_triplet.size() == triplets.size(),
+                   "force fields changed their stiffness topology between steps");
+  const double h = m_parameters.time_step;
+  const double mass_scale = 1.0 / (h * h) + m_parameters.rayleigh_mass / h;
+  std::fill(values, values + m_pattern_inner.size(), 0.0);
+  for (std::size_t k = 0; k < triplets.size(); ++k) values[m_slot_of_triplet[k]] += triplets[k].value();
+  for (Index i = 0; i < m_dof_count; ++i) values[m_diagonal_slot[static_cast<std::size_t>(i)]] += mass_scale * m_mass[i];
+}
+
+void ImplicitEulerSystem::decouple_fixed(double* values) const {
+  const int* outer = m_pattern_outer.data();
+  const int* inner = m_pattern_inner.data();
+  for (Index j = 0; j < m_dof_count; ++j) {
+    for (int p = outer[j]; p < outer[j + 1]; ++p) {
+      const Index i = inner[p];
+      if (i != j && (is_fixed(i) || is_fixed(j))) values[p] = 0.0;
+    }
+  }
+}
+
+void ImplicitEulerSystem::finish_right_hand_side(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force,
+                                                 const SparseMatrix& A, const double* fixed_columns, VectorX& b) const {
+  // b holds f(x): b = f(x) + f_ext + f_gravity + M v / h.
+  const double h = m_parameters.time_step;
+  if (external_force.size() != 0) b += external_force;
+  const int d = m_dofs_per_node;
+  for (Index i = 0; i < state.node_count(); ++i) b.segment<3>(i * d) += m_mass.segment<3>(i * d).cwiseProduct(m_parameters.gravity);
+  if (state.velocity.size() == m_dof_count) b += m_mass.cwiseProduct(state.velocity) / h;
+
+  // Dirichlet DOFs: the known columns moved to the right-hand side; the kept diagonal on fixed rows.
+  const int* outer = A.outerIndexPtr();
+  const int* inner = A.innerIndexPtr();
+  for (Index j = 0; j < m_dof_count; ++j) {
+    if (!is_fixed(j)) continue;
+    const double u = m_prescribed[j];
+    const double* column = fixed_columns + m_fixed_column_start[static_cast<std::size_t>(j)] - outer[j];
+    for (int p = outer[j]; p < outer[j + 1]; ++p)
+      if (!is_fixed(inner[p])) b[inner[p]] -= column[p] * u;
+  }
+  const double* values = A.valuePtr();
+  for (Index j = 0; j < m_dof_count; ++j)
+    if (is_fixed(j)) b[j] = values[m_diagonal_slot[static_cast<std::size_t>(j)]] * m_prescribed[j];
 }
 
 void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force,
@@ -100,19 +173,15 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
                    "state does not match the system");
   ISONEEDLE_ASSERT(external_force.size() == 0 || external_force.size() == m_dof_count,
                    "external force must be empty or #dofs");
-  const double h = m_parameters.time_step;
-  const double mass_scale = 1.0 / (h * h) + m_parameters.rayleigh_mass / h;
-  const double stiffness_scale = 1.0 + m_parameters.rayleigh_stiffness / h;
+  const double scale = stiffness_scale();
 
   m_triplets.clear();  // keeps its capacity: no allocation after the first step
   m_force.setZero();
   for (const ForceField* f : m_force_fields) {
-    // Ranges of at least this many elements are worth a task (measured: docs/BENCHMARKS.md).
-    constexpr Index k_min_elements_per_task = 1000;
     const Index elements = f->parallel_element_count();
     const int tasks = m_runner ? static_cast<int>(std::min<Index>(m_runner->threads(), elements / k_min_elements_per_task)) : 1;
     if (tasks <= 1) {
-      f->add_force_and_stiffness(state, stiffness_scale, m_force, m_triplets);
+      f->add_force_and_stiffness(state, scale, m_force, m_triplets);
       continue;
     }
     const Index per = f->entries_per_element();
@@ -124,59 +193,83 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
       const Index begin = elements * t / tasks, end = elements * (t + 1) / tasks;
       VectorX& partial = m_partial_force[static_cast<std::size_t>(t)];
       partial.setZero(m_dof_count);
-      f->add_force_and_stiffness_elements(state, stiffness_scale, begin, end, partial, K + begin * per);
+      f->add_force_and_stiffness_elements(state, scale, begin, end, partial, K + begin * per);
     };
     m_runner->for_each(tasks, range);
     for (int t = 0; t < tasks; ++t) m_force += m_partial_force[static_cast<std::size_t>(t)];
   }
   if (!m_pattern_built || A.rows() != m_dof_count || A.nonZeros() == 0) build_pattern(A);
-  ISONEEDLE_ASSERT(m_slot_of_triplet.size() == m_triplets.size(),
-                   "force fields changed their stiffness topology between steps");
 
   double* values = A.valuePtr();
-  std::fill(values, values + A.nonZeros(), 0.0);
-  for (std::size_t k = 0; k < m_triplets.size(); ++k) values[m_slot_of_triplet[k]] += m_triplets[k].value();
-  for (Index i = 0; i < m_dof_count; ++i) values[m_diagonal_slot[static_cast<std::size_t>(i)]] += mass_scale * m_mass[i];
-
-  // Right-hand side b = f(x) + f_ext + f_gravity + M v / h.
-  b = m_force;
-  if (external_force.size() != 0) b += external_force;
-  const int d = m_dofs_per_node;
-  for (Index i = 0; i < state.node_count(); ++i) b.segment<3>(i * d) += m_mass.segment<3>(i * d).cwiseProduct(m_parameters.gravity);
-  if (state.velocity.size() == m_dof_count) b += m_mass.cwiseProduct(state.velocity) / h;
-
-  // Dirichlet DOFs: move known columns to the right-hand side, then decouple rows and columns.
+  scatter_values(m_triplets, values);
   const int* outer = A.outerIndexPtr();
-  const int* inner = A.innerIndexPtr();
-  if (m_fixed_column_start.size() != static_cast<std::size_t>(m_dof_count)) {
-    m_fixed_column_start.assign(static_cast<std::size_t>(m_dof_count), -1);
-    std::size_t total = 0;
-    for (Index j = 0; j < m_dof_count; ++j)
-      if (is_fixed(j)) {
-        m_fixed_column_start[static_cast<std::size_t>(j)] = static_cast<int>(total);
-        total += static_cast<std::size_t>(outer[j + 1] - outer[j]);
-      }
-    m_fixed_column_values.resize(total);
-  }
   for (Index j = 0; j < m_dof_count; ++j)
     if (is_fixed(j))
       std::copy(values + outer[j], values + outer[j + 1],
                 m_fixed_column_values.begin() + m_fixed_column_start[static_cast<std::size_t>(j)]);
   m_last_A = &A;
-  for (Index j = 0; j < m_dof_count; ++j) {
-    if (!is_fixed(j)) continue;
-    const double u = m_prescribed[j];
-    for (int p = outer[j]; p < outer[j + 1]; ++p)
-      if (!is_fixed(inner[p])) b[inner[p]] -= values[p] * u;
+  decouple_fixed(values);
+  b = m_force;
+  finish_right_hand_side(state, external_force, A, m_fixed_column_values.data(), b);
+}
+
+void ImplicitEulerSystem::assemble_matrix(const ObjectState& state, MatrixAssembly& out) const {
+  ISONEEDLE_ASSERT(m_pattern_built, "assemble_matrix() needs the pattern (assemble() or prepare_pattern() first)");
+  ISONEEDLE_ASSERT(state.dof_count() == m_dof_count && state.dofs_per_node() == m_dofs_per_node,
+                   "state does not match the system");
+  out.triplets.clear();  // keeps its capacity
+  for (const ForceField* f : m_force_fields) f->add_stiffness(state, stiffness_scale(), out.triplets);
+  SparseMatrix& A = out.A;
+  if (A.rows() != m_dof_count || A.nonZeros() != static_cast<Index>(m_pattern_inner.size())) {  // first use
+    A.resize(m_dof_count, m_dof_count);
+    A.resizeNonZeros(static_cast<Index>(m_pattern_inner.size()));
+    std::copy(m_pattern_outer.begin(), m_pattern_outer.end(), A.outerIndexPtr());
+    std::copy(m_pattern_inner.begin(), m_pattern_inner.end(), A.innerIndexPtr());
+    out.fixed_columns.resize(m_fixed_column_values.size());
   }
-  for (Index j = 0; j < m_dof_count; ++j) {
-    for (int p = outer[j]; p < outer[j + 1]; ++p) {
-      const Index i = inner[p];
-      if (i != j && (is_fixed(i) || is_fixed(j))) values[p] = 0.0;
-    }
-  }
+  double* values = A.valuePtr();
+  scatter_values(out.triplets, values);
+  const int* outer = m_pattern_outer.data();
   for (Index j = 0; j < m_dof_count; ++j)
-    if (is_fixed(j)) b[j] = values[m_diagonal_slot[static_cast<std::size_t>(j)]] * m_prescribed[j];
+    if (is_fixed(j))
+      std::copy(values + outer[j], values + outer[j + 1],
+                out.fixed_columns.begin() + m_fixed_column_start[static_cast<std::size_t>(j)]);
+  decouple_fixed(values);
+}
+
+void ImplicitEulerSystem::add_internal_force(const ObjectState& state) {
+  for (const ForceField* f : m_force_fields) {
+    const Index elements = f->parallel_element_count();
+    const int tasks = m_runner ? static_cast<int>(std::min<Index>(m_runner->threads(), elements / k_min_elements_per_task)) : 1;
+    if (tasks <= 1) {
+      f->add_force(state, m_force);
+      continue;
+    }
+    if (m_partial_force.size() < static_cast<std::size_t>(tasks)) m_partial_force.resize(static_cast<std::size_t>(tasks));
+    auto range = [&](int t) {
+      VectorX& partial = m_partial_force[static_cast<std::size_t>(t)];
+      partial.setZero(m_dof_count);
+      f->add_force_elements(state, elements * t / tasks, elements * (t + 1) / tasks, partial);
+    };
+    m_runner->for_each(tasks, range);
+    for (int t = 0; t < tasks; ++t) m_force += m_partial_force[static_cast<std::size_t>(t)];
+  }
+}
+
+void ImplicitEulerSystem::assemble_right_hand_side(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force,
+                                                   const MatrixAssembly& matrix, VectorX& b) {
+  ISONEEDLE_ASSERT(m_pattern_built, "assemble_right_hand_side() needs the pattern (assemble() or prepare_pattern() first)");
+  ISONEEDLE_ASSERT(state.dof_count() == m_dof_count && state.dofs_per_node() == m_dofs_per_node,
+                   "state does not match the system");
+  ISONEEDLE_ASSERT(external_force.size() == 0 || external_force.size() == m_dof_count,
+                   "external force must be empty or #dofs");
+  ISONEEDLE_ASSERT(matrix.A.rows() == m_dof_count && matrix.A.nonZeros() == static_cast<Index>(m_pattern_inner.size()) &&
+                       matrix.fixed_columns.size() == m_fixed_column_values.size(),
+                   "the matrix is not of this system's pattern");
+  m_force.setZero();
+  add_internal_force(state);
+  b = m_force;
+  finish_right_hand_side(state, external_force, matrix.A, matrix.fixed_columns.data(), b);
 }
 
 void ImplicitEulerSystem::prescribed_response(Index dof, Eigen::Ref<VectorX> r) const {

@@ -28,12 +28,18 @@ SimulatedObject::SimulatedObject(std::string name, ObjectState state,
 
 void SimulatedObject::compute_free_motion(const Eigen::Ref<const VectorX>& external_force) {
   try {
-    m_system.assemble(m_state, external_force, m_A, m_b);
-  } catch (const NumericalError& e) {
-    throw NumericalError("object '" + m_name + "': " + e.what());
-  }
-  try {
-    m_solver->solve_free_motion(m_A, m_b, m_free_motion, m_factor_report);
+    if (m_solver->assembles_matrix()) {
+      // Matrix-free step: the solver's worker assembles and factorizes A; here only b.
+      if (!m_system.has_pattern()) m_system.prepare_pattern(m_state);
+      const MatrixAssembly& matrix = m_solver->begin_step(m_system, m_state, m_factor_report);
+      m_system.assemble_right_hand_side(m_state, external_force, matrix, m_b);
+      m_free_motion.resize(m_b.size());  // no-op after the first step
+      m_solver->solve(m_b, m_free_motion);
+      m_step_matrix = &matrix.A;
+    } else {
+      m_system.assemble(m_state, external_force, m_A, m_b);
+      m_solver->solve_free_motion(m_A, m_b, m_free_motion, m_factor_report);
+    }
   } catch (const NumericalError& e) {
     throw NumericalError("object '" + m_name + "': " + e.what());
   }

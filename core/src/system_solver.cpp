@@ -13,6 +13,11 @@ namespace {
 std::atomic<std::uint64_t> next_epoch{~std::uint64_t{0} >> 1};
 }  // namespace
 
+const MatrixAssembly& SystemSolver::begin_step(const ImplicitEulerSystem& /*system*/, const ObjectState& /*state*/,
+                                               FactorUpdateReport& /*report*/) {
+  throw ContractViolation("begin_step() on a solver that does not assemble its matrix (assembles_matrix() is false)");
+}
+
 void SimplicialSystemSolver::solve_free_motion(const SparseMatrix& A, const VectorX& b, VectorX& dx,
                                                FactorUpdateReport& report) {
   ISONEEDLE_ASSERT(A.rows() == A.cols() && b.size() == A.rows(), "solve_free_motion: A must be square and b match it");

@@ -44,7 +44,8 @@ void AsyncFactor::work() {
     Slot& w = *m_work;
     w.error.clear();
     try {
-      const FactorStatus status = w.factor.try_factorize(m_input);
+      if (m_assemble_from != nullptr) m_assemble_from->assemble_matrix(m_snapshot, w.matrix);
+      const FactorStatus status = w.factor.try_factorize(w.matrix.A);
       if (status.ok) w.factor.factor_view(w.view);
       else
         w.error = "matrix is not positive definite: non-positive pivot at column " +
@@ -58,10 +59,7 @@ void AsyncFactor::work() {
   }
 }
 
-void AsyncFactor::submit(const SparseMatrix& A, long step) {
-  // The worker is idle (nothing in flight): m_input and m_work are the step's to write.
-  if (m_input.nonZeros() != A.nonZeros() || m_input.rows() != A.rows()) m_input = A;  // first use
-  else std::copy(A.valuePtr(), A.valuePtr() + A.nonZeros(), m_input.valuePtr());
+void AsyncFactor::submit(long step) {
   m_work->step = step;
   m_last_submit = step;
   {
@@ -134,7 +132,8 @@ bool AsyncFactor::conjugate_gradients(const SparseMatrix& A, const VectorX& b, V
   return r_norm <= target;
 }
 
-void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report) {
+template <class Prepare>
+void AsyncFactor::advance(FactorUpdateReport& report, Prepare&& prepare) {
   ++m_step;
   report = FactorUpdateReport{};
   const long s = m_step;
@@ -144,11 +143,6 @@ void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& 
     wait();
     report.wait_ms += ms_since(t0);
   };
-  if (!m_current->factor.is_analyzed()) {
-    // First step: one symbolic analysis for both factors.
-    m_current->factor.analyze(A);
-    m_work->factor = m_current->factor.copy_analysis();
-  }
   // (a) Take back the worker's factor: when it is due (deterministic schedule) or finished (latest).
   if (m_in_flight) {
     bool take = lag >= 0 && s - m_work->step >= lag;
@@ -158,23 +152,59 @@ void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& 
     }
     if (take) waited([this] { wait_and_take(); });
   }
-  // (b) Hand it this step's A when the schedule says so (latest: whenever it is idle).
-  if (!m_in_flight && (lag < 0 || m_last_submit < 0 || s - m_last_submit >= std::max(lag, 1))) submit(A, s);
+  // (b) Hand it this step's input when the schedule says so (latest: whenever it is idle).
+  if (!m_in_flight && (lag < 0 || m_last_submit < 0 || s - m_last_submit >= std::max(lag, 1))) {
+    prepare();  // the worker is idle: its input is the step's to write
+    submit(s);
+  }
   // (c) Lag 0, or no factor at all yet (the first step): wait for this one.
   const bool first = m_current->step < 0;
   if (m_in_flight && (first || (lag >= 0 && s - m_work->step >= lag))) waited([this] { wait_and_take(); });
   report.degraded = first;
+}
 
+void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report) {
+  if (!m_current->factor.is_analyzed()) {
+    // First step: one symbolic analysis for both factors.
+    m_current->factor.analyze(A);
+    m_work->factor = m_current->factor.copy_analysis();
+  }
+  advance(report, [&] {
+    SparseMatrix& input = m_work->matrix.A;
+    if (input.nonZeros() != A.nonZeros() || input.rows() != A.rows()) input = A;  // first use
+    else std::copy(A.valuePtr(), A.valuePtr() + A.nonZeros(), input.valuePtr());
+    m_assemble_from = nullptr;
+  });
+  const long s = m_step;
   if (m_current->step == s || m_options.solve == StaleSolve::direct) {
     // The factor of this very A (the direct solve, as `sync`), or a stale one used as it is.
     m_current->factor.solve(b, x);
   } else if (!conjugate_gradients(A, b, x, report)) {
     // CG did not converge within its cap: a fresh factor, here, then the direct solve.
-    waited([&] { refactorize_here(A); });
+    const auto t0 = Clock::now();
+    refactorize_here(A);
+    report.wait_ms += ms_since(t0);
     m_current->factor.solve(b, x);
     report.degraded = true;
   }
   report.factor_age = static_cast<int>(s - m_current->step);
+}
+
+const MatrixAssembly& AsyncFactor::begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                              FactorUpdateReport& report) {
+  ISONEEDLE_ASSERT(m_options.solve == StaleSolve::direct, "a matrix-free step solves with the stale factor directly");
+  if (!m_current->factor.is_analyzed()) {
+    // First step: A assembled here once for the symbolic analysis of both factors.
+    system.assemble_matrix(state, m_current->matrix);
+    m_current->factor.analyze(m_current->matrix.A);
+    m_work->factor = m_current->factor.copy_analysis();
+  }
+  advance(report, [&] {
+    m_snapshot = state;  // same sizes after the first step: no allocation
+    m_assemble_from = &system;
+  });
+  report.factor_age = static_cast<int>(m_step - m_current->step);
+  return m_current->matrix;
 }
 
 }  // namespace isoneedle::host

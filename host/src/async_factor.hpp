@@ -8,7 +8,9 @@
 #include <string>
 #include <thread>
 
+#include "isoneedle/core/implicit_euler.hpp"
 #include "isoneedle/core/sparse_factor.hpp"
+#include "isoneedle/core/state.hpp"
 #include "isoneedle/core/types.hpp"
 #include "isoneedle/host/cholmod_factorization.hpp"
 #include "isoneedle/host/factor_update.hpp"
@@ -19,7 +21,7 @@ namespace isoneedle::host {
 /// for the compliance backends) and `work` (written by the worker thread). A finished factor is
 /// handed over by swapping the two under the mutex, so the step never reads a factor being
 /// written. The matrix the worker factorizes is a copy of a step's A (values copied into a fixed
-/// pattern, no allocation).
+/// pattern, no allocation) or, matrix-free, assembled by the worker from a copy of a step's state.
 ///
 /// free_motion() is called once per step, from one thread at a time.
 class AsyncFactor {
@@ -36,6 +38,14 @@ public:
   /// Throws NumericalError naming the step whose matrix failed to factorize (in the worker or here).
   void free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
 
+  /// One matrix-free step (StaleSolve::direct; SystemSolver::begin_step): takes the newest factor
+  /// due, hands a copy of `state` to the worker when the schedule says so — the worker assembles
+  /// A from it (system.assemble_matrix()) and factorizes it — and returns the matrix the current
+  /// factor is of. The first call assembles A here once, for the symbolic analysis. Solve with
+  /// current() afterwards. Throws NumericalError as free_motion().
+  const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                   FactorUpdateReport& report);
+
   /// The factor the current step uses, and its view (extracted by the worker, off the step).
   /// Require a free_motion() first.
   const CholmodFactorization& current() const { return m_current->factor; }
@@ -46,19 +56,25 @@ private:
     explicit Slot(CholmodOptions options) : factor(options) {}
     CholmodFactorization factor;
     SparseFactor view;
+    MatrixAssembly matrix;  // the A this factor is of (and, matrix-free, its fixed columns)
     long step = -1;     // the step whose A this factor is of (−1: none)
     std::string error;  // worker: why the factorization failed (empty: it did not)
   };
 
   void work();
-  void submit(const SparseMatrix& A, long step);  // worker idle; copies A
+  template <class Prepare>
+  void advance(FactorUpdateReport& report, Prepare&& prepare);  // the schedule of one step
+  void submit(long step);  // worker idle, its input prepared: hands it over
   void wait_and_take();                            // worker in flight: waits, takes a newer factor
   void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
   bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
 
   FactorUpdateOptions m_options;
   std::unique_ptr<Slot> m_current, m_work;
-  SparseMatrix m_input;  // the worker's copy of A
+  // The worker's input, written by the step while the worker is idle: m_work->matrix.A (a copy of
+  // a step's A), or the state to assemble A from (m_assemble_from non-null).
+  const ImplicitEulerSystem* m_assemble_from = nullptr;
+  ObjectState m_snapshot;
   long m_step = -1;      // index of the current step (0 for the first free_motion())
   long m_last_submit = -1;
   VectorX m_r, m_z, m_p, m_q;  // CG workspace, `#dofs`

@@ -27,6 +27,16 @@ void CholmodSystemSolver::solve_free_motion(const SparseMatrix& A, const VectorX
   report = FactorUpdateReport{};
 }
 
+bool CholmodSystemSolver::assembles_matrix() const {
+  return m_async != nullptr && m_factor_update.solve == StaleSolve::direct;
+}
+
+const MatrixAssembly& CholmodSystemSolver::begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                                      FactorUpdateReport& report) {
+  ISONEEDLE_ASSERT(assembles_matrix(), "begin_step() needs async with the direct stale solve");
+  return m_async->begin_step(system, state, report);
+}
+
 void CholmodSystemSolver::solve(const Eigen::Ref<const VectorX>& rhs, Eigen::Ref<VectorX> x) const {
   factorization().solve(rhs, x);
 }

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <optional>
-#include <thread>
 
 #include "isoneedle/core/corotational_membrane.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
@@ -13,12 +12,6 @@
 
 namespace isoneedle::host {
 namespace {
-
-/// The scenario's "free_motion_threads": 0 means one per hardware thread.
-int free_motion_thread_count(int requested) {
-  if (requested > 0) return requested;
-  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
-}
 
 ConstraintSolverOptions solver_options(const ConstraintSolverSpec& spec) {
   ConstraintSolverOptions options;
@@ -97,7 +90,8 @@ struct InsertionSimulation::Impl {
 };
 
 InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBackendFactory backends)
-    : m_impl(std::make_unique<Impl>()), m_scenario(scenario) {
+    : m_impl(std::make_unique<Impl>()), m_scenario(scenario), m_threads(thread_budget(scenario, available_cpus())) {
+  apply_blas_threads(m_threads);
   if (!backends) backends = [](const std::string&) { return std::make_unique<CpuComplianceBackend>(); };
   Impl& s = *m_impl;
   const ImplicitEulerParameters& integration = scenario.integration;
@@ -135,9 +129,8 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     std::vector<std::unique_ptr<ForceField>> fields;
     fields.push_back(std::move(tets));
     t.object = make_simulated_object(ts.name, rest, std::move(fields), integration, factor_options, scenario.factor_update);
-    const int assembly_threads = scenario.assembly_threads > 0 ? scenario.assembly_threads : free_motion_thread_count(0);
-    if (assembly_threads > 1) {
-      t.assembly = std::make_unique<WorkerPool>(assembly_threads);
+    if (m_threads.assembly > 1) {
+      t.assembly = std::make_unique<WorkerPool>(m_threads.assembly);
       t.object->system().set_task_runner(t.assembly.get());
     }
     for (Index n : select_nodes(ts.fixed, t.mesh.vertices, t.mesh, where + "/fixed")) t.object->system().fix_node(n);
@@ -199,7 +192,7 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
                                     target - tetrahedron_point_position(s.tissues[i].mesh.vertices, p)};
     }
   }
-  const int threads = std::min(static_cast<int>(scene.objects.size()), free_motion_thread_count(scenario.free_motion_threads));
+  const int threads = std::min(static_cast<int>(scene.objects.size()), m_threads.free_motion);
   if (threads > 1) {
     s.free_motion_workers = std::make_unique<WorkerPool>(threads);
     scene.free_motion_runner = s.free_motion_workers.get();

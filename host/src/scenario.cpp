@@ -346,7 +346,8 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
                    "interaction", "trajectory", "solver", "control", "output", "factorization",
-                   "factorization_openmp", "free_motion_threads", "factor_update", "assembly_threads"});
+                   "factorization_openmp", "free_motion_threads", "factor_update", "assembly_threads",
+                   "blas_threads"});
 
   Scenario scenario;
   scenario.source = base_dir / name;
@@ -417,6 +418,7 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
     scenario.factorization_openmp = r.boolean(s.at("factorization_openmp"), s.path("factorization_openmp"));
   s.integer("free_motion_threads", scenario.free_motion_threads, 0, 1024);
   s.integer("assembly_threads", scenario.assembly_threads, 0, 1024);
+  s.integer("blas_threads", scenario.blas_threads, 0, 1024);
   if (s.has("factor_update")) {
     // "sync" | "async" | {"mode": "sync" | "async", "lag", "solve", "cg_tolerance", "cg_max_iterations"}.
     const Json& j = s.at("factor_update");

@@ -1,5 +1,7 @@
 #include "isoneedle/host/study.hpp"
 
+#include "isoneedle/host/thread_budget.hpp"
+
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -19,6 +21,7 @@
 #include "isoneedle/host/blas.hpp"
 #include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/thread_budget.hpp"
 #include "output_files.hpp"
 #include "plot_script.hpp"
 
@@ -141,9 +144,12 @@ StudyTrial run_study_trial(const Scenario& prepared, std::size_t scenario_index,
   job.trial = trial;
   try {
     Scenario scenario = prepared;
-    // Parallel runs share the cores: a run's automatic free-motion thread count gets its share.
-    if (parallel_runs > 1 && scenario.free_motion_threads == 0)
-      scenario.free_motion_threads = std::max(1, std::max(1, static_cast<int>(std::thread::hardware_concurrency())) / parallel_runs);
+    // Parallel runs share the cores: a run's automatic thread counts come from its share.
+    if (parallel_runs > 1) {
+      const ThreadBudget share = thread_budget(scenario, std::max(1, available_cpus() / parallel_runs));
+      scenario.free_motion_threads = share.free_motion;
+      scenario.assembly_threads = share.assembly;
+    }
     scenario.control.method = method;
     for (TissueSpec& t : scenario.tissues)  // trials differ by the phase of respiration
       if (t.respiration) t.respiration->phase += 2.0 * std::numbers::pi * trial / options.trials;

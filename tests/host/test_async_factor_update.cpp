@@ -119,24 +119,30 @@ TEST(AsyncFactorUpdate, AStaleFactorConvergesByCgToTheSyncFreeMotion) {
 }
 
 TEST(AsyncFactorUpdate, TheDirectStaleSolveIsTheSolveWithTheMatrixOfItsAge) {
-  // StaleSolve::direct: dx_free = A_{s−age}⁻¹ b_s, checked against a factorization of the matrix
-  // the sync twin assembled `age` steps earlier.
+  // StaleSolve::direct, matrix-free: dx_free = A_{s−age}⁻¹ b_s, with b_s this step's right-hand side
+  // whose Dirichlet terms are those of A_{s−age} — checked against a factorization of the matrix
+  // the sync twin's system assembles at the state of `age` steps earlier.
   FactorUpdateOptions async{.mode = FactorUpdateMode::async, .lag = 2, .solve = StaleSolve::direct};
   SwingingColumn sync({}), stale(async);
-  std::vector<SparseMatrix> history;
+  ASSERT_TRUE(stale.object->solver().assembles_matrix());
+  std::vector<MatrixAssembly> history;
   int stale_steps = 0;
   for (int k = 0; k < 12; ++k) {
     sync.prescribe(k);
     stale.prescribe(k);
     sync.object->compute_free_motion();
     stale.object->compute_free_motion();
-    history.push_back(sync.object->system_matrix());
+    sync.object->system().assemble_matrix(sync.object->state(), history.emplace_back());
     const FactorUpdateReport& r = stale.object->factor_update_report();
     ASSERT_LE(r.factor_age, k);
     EXPECT_EQ(r.cg_iterations, 0);
+    const MatrixAssembly& of_age = history[static_cast<std::size_t>(k - r.factor_age)];
+    EXPECT_TRUE((stale.object->system_matrix().toDense().array() == of_age.A.toDense().array()).all())
+        << "step " << k << ": system_matrix() is the matrix the step's factor is of";
     CholmodFactorization reference;
-    reference.factorize(history[static_cast<std::size_t>(k - r.factor_age)]);
-    VectorX b = stale.object->system_matrix() * sync.object->free_motion();  // this step's b
+    reference.factorize(of_age.A);
+    VectorX b;
+    sync.object->system().assemble_right_hand_side(sync.object->state(), VectorX(), of_age, b);
     VectorX expected(b.size());
     reference.solve(b, expected);
     const VectorX& got = stale.object->free_motion();

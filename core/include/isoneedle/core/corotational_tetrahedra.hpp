@@ -73,6 +73,7 @@ public:
   int entries_per_element() const override { return 144; }
   void add_force_and_stiffness_elements(const ObjectState& state, double scale, Index begin, Index end,
                                         Eigen::Ref<VectorX> f, Triplet* K) const override;
+  void add_force_elements(const ObjectState& state, Index begin, Index end, Eigen::Ref<VectorX> f) const override;
   /// m += ρV_e/4 on each of the 3 translation DOFs of each node of every element, kg.
   void add_lumped_mass(Eigen::Ref<VectorX> m) const override;
 

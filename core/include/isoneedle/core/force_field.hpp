@@ -43,6 +43,11 @@ public:
   /// own `f`: must not write shared state.
   virtual void add_force_and_stiffness_elements(const ObjectState& /*state*/, double /*scale*/, Index /*begin*/,
                                                 Index /*end*/, Eigen::Ref<VectorX> /*f*/, Triplet* /*K*/) const {}
+  /// ... and, for the matrix-free right-hand side (ImplicitEulerSystem::assemble_right_hand_side),
+  /// add the internal force of elements [begin, end) alone into `f` (`#dofs`), exactly as
+  /// add_force() gives it for them; called concurrently for disjoint ranges, each with its own `f`.
+  virtual void add_force_elements(const ObjectState& /*state*/, Index /*begin*/, Index /*end*/,
+                                  Eigen::Ref<VectorX> /*f*/) const {}
   /// m += lumped (diagonal) mass: kg for translations, kg·m² for rotations.
   virtual void add_lumped_mass(Eigen::Ref<VectorX> m) const = 0;
 };

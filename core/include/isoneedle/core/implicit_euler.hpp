@@ -20,6 +20,17 @@ struct ImplicitEulerParameters {
 /// Validates the parameters (finite, h > 0, α ≥ 0); throws InputError naming the field.
 void validate(const ImplicitEulerParameters& p);
 
+/// A system matrix assembled apart from its step's right-hand side (ImplicitEulerSystem::
+/// assemble_matrix), e.g. by a background factorization from a copy of the state: A with its
+/// Dirichlet rows and columns decoupled, and what a right-hand side needs of it.
+struct MatrixAssembly {
+  SparseMatrix A;  ///< `#dofs by #dofs`, the system's fixed pattern, N/m
+  /// The fixed DOFs' columns of A before decoupling, in pattern order (the coupling A_ji u_i that
+  /// a right-hand side moves across).
+  std::vector<double> fixed_columns;
+  Triplets triplets;  ///< scratch: stiffness entries, capacity kept
+};
+
 /// Assembles, for one object and one step, the linearized backward-Euler system
 ///
 ///   A dx = b,   A = (1/h² + α_M/h) M + (1 + α_K/h) K(x),   b = f(x) + f_ext + M v / h,
@@ -60,6 +71,27 @@ public:
   void assemble(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force, SparseMatrix& A,
                 VectorX& b);
 
+  /// True once the sparsity pattern of A exists (after the first assemble() or prepare_pattern()).
+  bool has_pattern() const { return m_pattern_built; }
+  /// Builds the fixed sparsity pattern of A from the force fields' stiffness topology at `state`,
+  /// without assembling values: what assemble_matrix() needs first.
+  void prepare_pattern(const ObjectState& state);
+
+  /// A alone at `state` (stiffness and mass, Dirichlet rows and columns decoupled as in
+  /// assemble(); bit-identical to assemble()'s A at the same state) into `out`. Const and
+  /// sequential: may run on another thread while the step calls assemble_right_hand_side() (it
+  /// touches only `out`). Requires has_pattern(); allocates only on `out`'s first use.
+  void assemble_matrix(const ObjectState& state, MatrixAssembly& out) const;
+
+  /// b alone at `state`, matrix-free: b = f(x) + f_ext + f_gravity + M v / h with the internal
+  /// force f(x) of the force fields (element rotations and forces, no stiffness; element-parallel
+  /// on the task runner), and the Dirichlet terms taken from `matrix` — the A the step's factor is
+  /// of: b_j −= A(j, i) u_i on free rows j, b_i = A(i, i) u_i on fixed rows i, so that dx_i = u_i
+  /// exactly with that factor. With `matrix` assembled at this very state, b equals assemble()'s
+  /// up to the rounding of the force summation. `b`: `#dofs`, N. Requires has_pattern().
+  void assemble_right_hand_side(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force,
+                                const MatrixAssembly& matrix, VectorX& b);
+
   /// ∂b/∂u_dof of the last assemble(): the right-hand side's response to the prescribed increment
   /// of fixed DOF `dof` (`#dofs`): −A(:, dof) on free rows, the kept diagonal d on row `dof`. The
   /// free motion responds to prescribed increments linearly, dx_free(u) = dx_free + A⁻¹ Σ r_dof u_dof
@@ -76,6 +108,12 @@ public:
 
 private:
   void build_pattern(SparseMatrix& A);
+  void add_internal_force(const ObjectState& state);  // m_force += f(x), element-parallel where offered
+  void scatter_values(const Triplets& triplets, double* values) const;
+  void finish_right_hand_side(const ObjectState& state, const Eigen::Ref<const VectorX>& external_force,
+                              const SparseMatrix& A, const double* fixed_columns, VectorX& b) const;
+  void decouple_fixed(double* values) const;
+  double stiffness_scale() const;
 
   std::vector<const ForceField*> m_force_fields;
   ImplicitEulerParameters m_parameters;
@@ -88,6 +126,7 @@ private:
   Triplets m_triplets;   // scratch: stiffness entries, capacity kept between steps
   TaskRunner* m_runner = nullptr;
   std::vector<VectorX> m_partial_force;  // scratch: one force vector per parallel range
+  std::vector<int> m_pattern_outer, m_pattern_inner;  // A's fixed pattern (CSC), for assemble_matrix()
   std::vector<int> m_slot_of_triplet;  // triplet k -> index into A.valuePtr()
   std::vector<int> m_diagonal_slot;    // dof i -> index of A(i,i)
   std::vector<double> m_fixed_column_values;  // values of fixed columns before decoupling, in pattern order

@@ -34,7 +34,10 @@ public:
   const std::vector<std::unique_ptr<ForceField>>& force_fields() const { return m_force_fields; }
 
   /// Assembles A and b at the current state and solves dx_free = A⁻¹ b (SystemSolver::
-  /// solve_free_motion; see factor_update_report()). `external_force`: `#dofs` (N, N·m) or empty.
+  /// solve_free_motion; see factor_update_report()). With a solver that assembles A itself
+  /// (SystemSolver::assembles_matrix(), the runtime's `async`), only b is computed here,
+  /// matrix-free, and solved with the factor the solver makes current: the step does no stiffness
+  /// assembly. `external_force`: `#dofs` (N, N·m) or empty.
   /// Throws NumericalError naming the object if A is not SPD or the assembly fails.
   void compute_free_motion(const Eigen::Ref<const VectorX>& external_force = VectorX());
   /// Adds `delta` (`#dofs`) to dx_free: a change of prescribed increments within the step, whose
@@ -42,8 +45,9 @@ public:
   void adjust_free_motion(const Eigen::Ref<const VectorX>& delta);
   /// dx_free of the current step (`#dofs`: m, rad).
   const VectorX& free_motion() const { return m_free_motion; }
-  /// A of the current step (`#dofs by #dofs`, N/m).
-  const SparseMatrix& system_matrix() const { return m_A; }
+  /// A of the current step (`#dofs by #dofs`, N/m): the matrix the step's factor is of (with a
+  /// solver that assembles A itself, that of an earlier state: factor_update_report().factor_age).
+  const SparseMatrix& system_matrix() const { return *m_step_matrix; }
   /// The solver of A, holding the factor the current step uses.
   const SystemSolver& solver() const { return *m_solver; }
   SystemSolver& solver() { return *m_solver; }
@@ -64,6 +68,7 @@ private:
   std::unique_ptr<SystemSolver> m_solver;
   FactorUpdateReport m_factor_report;
   SparseMatrix m_A;
+  const SparseMatrix* m_step_matrix = &m_A;  // m_A, or the solver's matrix (assembles_matrix())
   VectorX m_b;
   VectorX m_free_motion;
   VectorX m_increment;

@@ -9,7 +9,9 @@
 
 #include <Eigen/SparseCholesky>
 
+#include "isoneedle/core/implicit_euler.hpp"
 #include "isoneedle/core/sparse_factor.hpp"
+#include "isoneedle/core/state.hpp"
 #include "isoneedle/core/types.hpp"
 
 namespace isoneedle {
@@ -37,8 +39,21 @@ public:
   /// solve_free_motion() first.
   virtual void solve(const Eigen::Ref<const VectorX>& rhs, Eigen::Ref<VectorX> x) const = 0;
   /// The same factor as plain arrays (SparseFactor; its epochs tell a backend whether it changed).
-  /// Requires solve_free_motion() first.
+  /// Requires solve_free_motion() (or begin_step()) first.
   virtual const SparseFactor& factor_view() = 0;
+
+  /// True for a solver that assembles A itself, away from the step, from a copy of the state (the
+  /// runtime's `async` solver, whose worker assembles and factorizes). Its object then computes
+  /// only b, matrix-free (ImplicitEulerSystem::assemble_right_hand_side), and calls begin_step()
+  /// and solve() instead of solve_free_motion(). False (the default): A is assembled in the step.
+  virtual bool assembles_matrix() const { return false; }
+  /// assembles_matrix() solvers only. Starts the step at `state`: takes the factor the schedule
+  /// makes current and, when due, hands a copy of `state` to the assembly of A (from
+  /// `system`, borrowed until the solver is destroyed; its pattern must exist). Returns the
+  /// matrix that factor is of (for the Dirichlet terms of b), valid until the next begin_step();
+  /// `report` says how old it is. Throws NumericalError if a factorization failed.
+  virtual const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                           FactorUpdateReport& report);
 };
 
 /// The core reference: Eigen's simplicial LDLᵀ with its AMD ordering, refactorized every step,

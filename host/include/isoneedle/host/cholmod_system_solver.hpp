@@ -31,6 +31,11 @@ public:
   /// `sync`: extracted on the first call after solve_free_motion() and cached for the rest of the
   /// step; `async`: extracted by the worker.
   const SparseFactor& factor_view() override;
+  /// True for `async` with StaleSolve::direct: the worker assembles A from a copy of the state and
+  /// factorizes it; the step computes b matrix-free (docs/factorization.md "Matrix-free step").
+  bool assembles_matrix() const override;
+  const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                   FactorUpdateReport& report) override;
 
   /// The factor the current step uses (of this step's A with `sync`; of the A of
   /// FactorUpdateReport::factor_age steps ago with `async`).

@@ -15,6 +15,7 @@
 #include "isoneedle/core/coupled_step.hpp"
 #include "isoneedle/core/mesh.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "isoneedle/host/thread_budget.hpp"
 #include "isoneedle/host/cholmod_system_solver.hpp"
 
 namespace isoneedle::host {
@@ -91,6 +92,9 @@ public:
   double time() const;
   int step_count() const;
   const Scenario& scenario() const { return m_scenario; }
+  /// The threads this simulation uses (thread_budget() of the scenario on available_cpus(); the
+  /// BLAS team is applied process-wide when the simulation is made).
+  const ThreadBudget& threads() const { return m_threads; }
   const SimulatedObject& needle() const;
   std::size_t tissue_count() const;
   const SimulatedObject& tissue(std::size_t i) const;
@@ -119,6 +123,7 @@ private:
   struct Impl;
   std::unique_ptr<Impl> m_impl;
   Scenario m_scenario;
+  ThreadBudget m_threads;
 };
 
 /// Applies a placement (unit, scale, rotation, translation) to file-unit vertices: metres, world frame.

@@ -125,17 +125,20 @@ struct Scenario {
   /// Top-level "factorization_openmp" (default false): CholmodOptions::openmp of every object.
   bool factorization_openmp = false;
   /// Top-level "free_motion_threads" (default 0): threads computing the free motion of the objects
-  /// (needle, tissues, skin) in parallel, at most one per object; 0 = one per hardware thread,
+  /// (needle, tissues, skin) in parallel, at most one per object; 0 = automatic (thread_budget()),
   /// 1 = in order on the stepping thread. The results do not depend on it (bit-identical).
   int free_motion_threads = 0;
+  /// Top-level "blas_threads" (default 0): OpenBLAS's team, process-wide; 0 = automatic
+  /// (thread_budget(): 1, or the environment's OPENBLAS_NUM_THREADS).
+  int blas_threads = 0;
   /// Top-level "factor_update" (default "sync"): how the factor of each tissue follows A
   /// (FactorUpdateOptions; the needle's and the skin's factors are always refreshed in the step).
   /// "async" takes the factorization off the step's critical path (docs/factorization.md).
   FactorUpdateOptions factor_update;
-  /// Top-level "assembly_threads" (default 1): threads assembling each tissue's element forces and
-  /// stiffness (ImplicitEulerSystem::set_task_runner); 0 = one per hardware thread. Results are
-  /// bit-identical for a fixed count, equal to 1's up to rounding.
-  int assembly_threads = 1;
+  /// Top-level "assembly_threads" (default 0): threads assembling each tissue's element forces (and,
+  /// `sync`, its stiffness; ImplicitEulerSystem::set_task_runner); 0 = automatic (thread_budget():
+  /// 1 with `sync`). Results are bit-identical for a fixed count, equal to 1's up to rounding.
+  int assembly_threads = 0;
 };
 
 /// The largest scenario file load_scenario reads: 16 MiB. The environment variable

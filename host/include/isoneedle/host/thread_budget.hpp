@@ -1,0 +1,44 @@
+#pragma once
+/// One thread budget for a simulation: how many threads OpenBLAS, the objects' free motions and
+/// each tissue's element forces may use, chosen together from the CPUs this process may run on so
+/// that, with the background factorizations, they never oversubscribe them (docs/threads.md).
+#include <string>
+
+namespace isoneedle::host {
+
+struct Scenario;
+
+/// The threads of one simulation. Every count is ≥ 1.
+struct ThreadBudget {
+  int cpus = 1;         ///< CPUs this budget shares out (available_cpus(), or a study run's share)
+  int workers = 0;      ///< background factorizations (one thread each: the `async` tissues)
+  int blas = 1;         ///< OpenBLAS's team, process-wide (CHOLMOD's supernodal kernels)
+  int free_motion = 1;  ///< objects whose free motions run at once (1: in order on the stepping thread)
+  int assembly = 1;     ///< threads per tissue for its element forces (and, `sync`, its stiffness)
+  /// Where `blas` came from: "scenario", "OPENBLAS_NUM_THREADS" (the user's environment, kept),
+  /// or "automatic".
+  std::string blas_source = "automatic";
+};
+
+/// CPUs this process may run on: its affinity mask (sched_getaffinity; taskset, cgroup cpusets),
+/// else std::thread::hardware_concurrency(); at least 1.
+int available_cpus();
+
+/// The budget of `scenario` on `cpus` CPUs. A field the scenario sets (> 0: "blas_threads",
+/// "free_motion_threads", "assembly_threads") is kept as it is; an automatic one (0) is chosen:
+/// - blas: 1. The supernodes of these meshes are small, OpenBLAS's team spins while it waits, and
+///   on a shared machine a spinning team collapses the step (docs/threads.md). An
+///   OPENBLAS_NUM_THREADS (or GOTO_NUM_THREADS, OMP_NUM_THREADS) in the environment is the user's
+///   choice and is kept.
+/// - workers: the `async` tissues; they take their CPUs first.
+/// - free_motion: with at least 4 CPUs left, min(objects, 3) (the needle and the skin beside the
+///   largest tissue); else 1.
+/// - assembly: `sync`: 1 (the step is the factorization's; results stay those of one thread);
+///   `async`: the CPUs left beside the workers and the other free motions, at most 8.
+ThreadBudget thread_budget(const Scenario& scenario, int cpus);
+
+/// Applies the budget's BLAS team (set_blas_threads) unless it came from the environment; returns
+/// the previous count (−1 when the BLAS is not OpenBLAS or nothing changed).
+int apply_blas_threads(const ThreadBudget& budget);
+
+}  // namespace isoneedle::host

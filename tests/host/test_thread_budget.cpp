@@ -1,0 +1,127 @@
+// The thread budget (host/thread_budget.hpp, docs/threads.md): automatic thread counts that never
+// exceed the CPUs, explicit ones kept, the user's OPENBLAS_NUM_THREADS kept, and a simulation that
+// applies its BLAS team.
+#include <gtest/gtest.h>
+
+#include <sched.h>
+
+#include <cstdlib>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "isoneedle/host/blas.hpp"
+#include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/thread_budget.hpp"
+#include "support/insertion_scenarios.hpp"
+
+namespace isoneedle::host {
+namespace {
+
+/// Unsets the BLAS thread variables for the test's scope (ctest sets OPENBLAS_NUM_THREADS=1).
+class NoBlasEnvironment {
+public:
+  NoBlasEnvironment() {
+    for (const char* name : k_names) {
+      const char* v = std::getenv(name);
+      m_saved.push_back(v ? std::optional<std::string>(v) : std::nullopt);
+      unsetenv(name);
+    }
+  }
+  ~NoBlasEnvironment() {
+    for (std::size_t i = 0; i < m_saved.size(); ++i)
+      if (m_saved[i]) setenv(k_names[i], m_saved[i]->c_str(), 1);
+  }
+
+private:
+  static constexpr const char* k_names[] = {"OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS"};
+  std::vector<std::optional<std::string>> m_saved;
+};
+
+/// Threads a budget may keep busy at once: the stepping thread and its pools, the workers.
+int busy_threads(const ThreadBudget& b) { return b.free_motion + (b.assembly - 1) + b.workers; }
+
+Scenario scenario_with(FactorUpdateMode mode, bool skin) {
+  Scenario s = test::block_scenario(test::scratch_dir("thread_budget"));
+  s.factor_update.mode = mode;
+  if (!skin) s.skin.reset();
+  return s;
+}
+
+TEST(ThreadBudget, AutomaticCountsNeverExceedTheCpus) {
+  NoBlasEnvironment clean;
+  for (FactorUpdateMode mode : {FactorUpdateMode::sync, FactorUpdateMode::async})
+    for (int cpus : {1, 2, 3, 4, 8, 16, 64}) {
+      const ThreadBudget b = thread_budget(scenario_with(mode, false), cpus);
+      EXPECT_EQ(b.blas, 1) << cpus;
+      EXPECT_EQ(b.blas_source, "automatic");
+      EXPECT_GE(b.free_motion, 1);
+      EXPECT_GE(b.assembly, 1);
+      EXPECT_LE(busy_threads(b), std::max(cpus, 1 + b.workers)) << to_string(mode) << " on " << cpus << " CPUs";
+    }
+}
+
+TEST(ThreadBudget, TwoCoresRunTheStepOnOneThreadAndSixteenSpreadTheAsyncForces) {
+  NoBlasEnvironment clean;
+  const ThreadBudget small = thread_budget(scenario_with(FactorUpdateMode::async, false), 2);
+  EXPECT_EQ(small.workers, 1);
+  EXPECT_EQ(small.free_motion, 1);
+  EXPECT_EQ(small.assembly, 1);
+  const ThreadBudget big = thread_budget(scenario_with(FactorUpdateMode::async, false), 16);
+  EXPECT_EQ(big.free_motion, 2);  // needle and gel
+  EXPECT_EQ(big.assembly, 8);
+  const ThreadBudget big_sync = thread_budget(scenario_with(FactorUpdateMode::sync, false), 16);
+  EXPECT_EQ(big_sync.workers, 0);
+  EXPECT_EQ(big_sync.assembly, 1) << "sync keeps the one-thread force sums (results as before)";
+}
+
+TEST(ThreadBudget, ExplicitCountsAndTheUsersEnvironmentAreKept) {
+  NoBlasEnvironment clean;
+  Scenario s = scenario_with(FactorUpdateMode::async, false);
+  s.free_motion_threads = 5;
+  s.assembly_threads = 3;
+  s.blas_threads = 4;
+  ThreadBudget b = thread_budget(s, 2);
+  EXPECT_EQ(b.free_motion, 2) << "at most one per object";
+  EXPECT_EQ(b.assembly, 3);
+  EXPECT_EQ(b.blas, 4);
+  EXPECT_EQ(b.blas_source, "scenario");
+  s.blas_threads = 0;
+  setenv("OPENBLAS_NUM_THREADS", "3", 1);
+  b = thread_budget(s, 2);
+  EXPECT_EQ(b.blas, 3);
+  EXPECT_EQ(b.blas_source, "OPENBLAS_NUM_THREADS");
+  EXPECT_EQ(apply_blas_threads(b), -1) << "the environment's team is OpenBLAS's own choice";
+  setenv("OPENBLAS_NUM_THREADS", "many", 1);
+  EXPECT_EQ(thread_budget(s, 2).blas_source, "automatic") << "a value that is no count is not a choice";
+}
+
+TEST(ThreadBudget, TheCpusAreThoseThisProcessMayRunOn) {
+  const int cpus = available_cpus();
+  EXPECT_GE(cpus, 1);
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  ASSERT_EQ(sched_getaffinity(0, sizeof(set), &set), 0);
+  EXPECT_EQ(cpus, CPU_COUNT(&set));
+}
+
+TEST(ThreadBudget, ASimulationAppliesItsBlasTeam) {
+  ASSERT_GE(blas_threads(), 1) << "the project runs on OpenBLAS (scripts/bootstrap.sh installs it)";
+  NoBlasEnvironment clean;
+  const int before = set_blas_threads(2);
+  Scenario s = scenario_with(FactorUpdateMode::async, false);
+  {
+    InsertionSimulation simulation(s);
+    EXPECT_EQ(simulation.threads().blas, 1);
+    EXPECT_EQ(blas_threads(), 1) << "the automatic budget runs OpenBLAS on one thread";
+  }
+  s.blas_threads = 2;
+  {
+    InsertionSimulation simulation(s);
+    EXPECT_EQ(blas_threads(), 2);
+  }
+  set_blas_threads(before > 0 ? before : 1);
+}
+
+}  // namespace
+}  // namespace isoneedle::host

@@ -121,7 +121,8 @@ CorotationalTetrahedra::CorotationalTetrahedra(const Positions& rest_positions, 
   for (Index i = 0; i < m_rest.rows(); ++i)
     if (!m_rest.row(i).allFinite()) throw InputError("node " + std::to_string(i), "rest position is not finite");
 
-  const Mat6 C = hooke_matrix(material);
+  m_hooke = hooke_matrix(material);
+  const Mat6& C = m_hooke;
   const auto n = static_cast<std::size_t>(m_tets.rows());
   m_rest_shape_inverse.resize(n);
   m_volume.resize(n);
@@ -324,7 +325,7 @@ Mat3 CorotationalTetrahedra::element_stress(const ObjectState& state, Index e) c
   Vec12 u;
   element_kinematics(state, e, R, u);
   const auto k = static_cast<std::size_t>(e);
-  const Eigen::Matrix<double, 6, 1> sigma = hooke_matrix(m_material) * (m_strain_displacement[k] * u);
+  const Eigen::Matrix<double, 6, 1> sigma = m_hooke * (m_strain_displacement[k] * u);
   return voigt_to_tensor(sigma);
 }
 

@@ -116,6 +116,7 @@ private:
   std::vector<double> m_volume;            ///< V per element, m³
   std::vector<Mat12> m_stiffness;          ///< K₀ per element, N/m
   std::vector<Eigen::Matrix<double, 6, 12>> m_strain_displacement;  ///< B per element, 1/m
+  Eigen::Matrix<double, 6, 6> m_hooke;  ///< C (Voigt), Pa: the material's, made once
 };
 
 /// Polar rotation of a 3×3 deformation gradient: R ∈ SO(3) with F = R S, S symmetric. For

@@ -31,7 +31,7 @@ if ! ldconfig -p | grep -q libvulkan.so.1; then
 fi
 # The machine's own library path, for its python3 (CuPy, PyTorch) in the peers stage.
 HOST_LD_LIBRARY_PATH=${LD_LIBRARY_PATH-}
-export LD_LIBRARY_PATH=$B/lib OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-4} VK_LAYER_PATH=$B/layer
+export LD_LIBRARY_PATH=$B/lib VK_LAYER_PATH=$B/layer
 # NVIDIA's libnvidia-tls needs static TLS that the carried libraries (OpenBLAS, libgomp) leave too
 # small once loaded: "cannot allocate memory in static TLS block" at vkCreateInstance otherwise.
 export GLIBC_TUNABLES=${GLIBC_TUNABLES:-glibc.rtld.optional_static_tls=16384}
@@ -133,21 +133,21 @@ for stage in "${stages[@]}"; do
       echo "baseline $(cat "$B/baseline.txt" 2>/dev/null) rc=$r"
       cat "$OUT/bench_baseline_table.txt" ;;
     factor)
-      OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
+      "${X[@]}" "$B/bin/bench_factorization" scenarios/liver_timing_500.jsonc \
         scenarios/liver_timing_1000.jsonc scenarios/liver_timing_2000.jsonc scenarios/liver_timing_5000.jsonc \
         --repeats 20 --out "$OUT/bench_factorization.json" 2>&1 | tee "$OUT/factor_table.txt" ;;
     step)
       # bench_step (docs/BENCHMARKS.md "The real-time step"): STEP_SIZES, STEP_BACKENDS, STEP_MODES,
-      # STEP_IDLE_MS, STEP_ASSEMBLY (assembly threads).
+      # STEP_IDLE_MS, STEP_ASSEMBLY (assembly threads; 0 = the thread budget's, docs/threads.md).
       backends=${STEP_BACKENDS:-cpu,vulkan,auto}
       if no_vulkan && [[ -z ${STEP_BACKENDS:-} ]]; then
         backends=cpu
         echo "step: no Vulkan device on this machine (the probe stage's device.txt says why), the CPU backend only" | tee -a "$OUT/step_table.txt"
       fi
       for n in ${STEP_SIZES:-500 1000 2000}; do
-        OPENBLAS_NUM_THREADS=1 "${X[@]}" "$B/bin/bench_step" "scenarios/liver_timing_$n.jsonc" --modes "${STEP_MODES:-sync,async}" \
-          --backends "$backends" --idle-ms "${STEP_IDLE_MS:-0}" --assembly-threads "${STEP_ASSEMBLY:-1}" \
-          --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}_asm${STEP_ASSEMBLY:-1}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
+        "${X[@]}" "$B/bin/bench_step" "scenarios/liver_timing_$n.jsonc" --modes "${STEP_MODES:-sync,async}" \
+          --backends "$backends" --idle-ms "${STEP_IDLE_MS:-0}" --assembly-threads "${STEP_ASSEMBLY:-0}" \
+          --out "$OUT/bench_step_${n}_idle${STEP_IDLE_MS:-0}_asm${STEP_ASSEMBLY:-0}.json" 2>"$T/step_$n.err" | tee -a "$OUT/step_table.txt"
         tail -n 3 "$T/step_$n.err"
       done ;;
     runs)
@@ -183,7 +183,7 @@ for stage in "${stages[@]}"; do
       # as <study>.tar.xz: summary.json, the aggregate CSVs, command.txt and every run's steps.csv
       # reduced to the columns docs/RESULTS.md reads. Plot here afterwards (scripts/plot_study.py).
       printf '#!/bin/bash\nexec %s "%s" "$@"\n' "${X[*]}" "$I" >"$T/isoneedle" && chmod +x "$T/isoneedle"
-      OPENBLAS_NUM_THREADS=1 JOBS=${EXP_JOBS:-$(nproc)} STAGES=${EXP_STAGES:-liver} PLOTS=0 \
+      JOBS=${EXP_JOBS:-$(nproc)} STAGES=${EXP_STAGES:-liver} PLOTS=0 \
         bash scripts/run_experiments.sh "$T/isoneedle" "$T/exp" "${EXP_TRIALS:-50}" 2>&1 | tail -n 20 | tee -a "$OUT/experiments.txt"
       for d in "$T"/exp/*/; do
         n=$(basename "$d")

@@ -19,11 +19,18 @@ function(isoneedle_add_tests area)
     string(REPLACE "test_" "test_${area}_" target ${name})
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${ARGN} isoneedle_test_support GTest::gtest_main isoneedle_warnings)
-    gtest_discover_tests(${target} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
-                         PROPERTIES LABELS ${area}
-                         # ctest runs two test processes on two cores: BLAS/OpenMP threads that
-                         # spin-wait for a busy core only slow both down.
-                         ENVIRONMENT "${ISONEEDLE_TEST_ENVIRONMENT}")
+    gtest_discover_tests(${target} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${area})
+    # The environment is set by a script that ctest includes after the discovered tests: passed as
+    # gtest_discover_tests' PROPERTIES, the list would be flattened and every variable after the
+    # first would become a property name of its own (CMake's GoogleTestAddTests).
+    # ctest runs two test processes on two cores: BLAS/OpenMP threads that spin-wait for a busy
+    # core only slow both down.
+    set(environment_script ${CMAKE_CURRENT_BINARY_DIR}/${target}_environment.cmake)
+    file(WRITE ${environment_script}
+         "if(${target}_TESTS)\n"
+         "  set_tests_properties(\${${target}_TESTS} PROPERTIES ENVIRONMENT \"${ISONEEDLE_TEST_ENVIRONMENT}\")\n"
+         "endif()\n")
+    set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES ${environment_script})
   endforeach()
 endfunction()
 

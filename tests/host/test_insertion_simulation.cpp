@@ -117,7 +117,7 @@ CouplingRun run_coupling(double spacing, std::optional<double> offset, const std
   CouplingRun out;
   Index laid = 0;
   for (int k = 0; k < steps_of(s); ++k) {
-    const StepReport& r = sim.step(&system);
+    sim.step(&system);
     if (laid >= 2) {
       const Eigen::SelfAdjointEigenSolver<MatrixX> eig(system.W);
       out.worst_conditioning = std::min(out.worst_conditioning, eig.eigenvalues()[0] / eig.eigenvalues().maxCoeff());

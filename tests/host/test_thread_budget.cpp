@@ -42,7 +42,9 @@ private:
 int busy_threads(const ThreadBudget& b) { return b.free_motion + (b.assembly - 1) + b.workers; }
 
 Scenario scenario_with(FactorUpdateMode mode, bool skin) {
-  Scenario s = test::block_scenario(test::scratch_dir("thread_budget"));
+  // Each test its own folder: ctest runs them in parallel processes.
+  const std::string name = ::testing::UnitTest::GetInstance()->current_test_info()->name();
+  Scenario s = test::block_scenario(test::scratch_dir("thread_budget_" + name));
   s.factor_update.mode = mode;
   if (!skin) s.skin.reset();
   return s;

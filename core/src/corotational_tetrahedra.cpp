@@ -1,6 +1,7 @@
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 
 #include <Eigen/LU>
+#include <algorithm>
 #include <Eigen/SVD>
 #include <cmath>
 #include <string>
@@ -335,9 +336,16 @@ VectorX CorotationalTetrahedra::element_von_mises(const ObjectState& state) cons
   return out;
 }
 
-void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out) const {
+void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner) const {
   out.resize(m_tets.rows());
-  for (Index e = 0; e < m_tets.rows(); ++e) out(e) = von_mises_stress(element_stress(state, e));
+  const Index elements = m_tets.rows();
+  const int tasks = runner ? static_cast<int>(std::min<Index>(runner->threads(), elements / 1000)) : 1;
+  auto range = [&](int t) {
+    for (Index e = elements * t / std::max(tasks, 1); e < elements * (t + 1) / std::max(tasks, 1); ++e)
+      out(e) = von_mises_stress(element_stress(state, e));
+  };
+  if (tasks <= 1) range(0);
+  else runner->for_each(tasks, range);
 }
 
 }  // namespace isoneedle

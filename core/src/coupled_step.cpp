@@ -452,7 +452,8 @@ void CoupledStep::bookkeeping(StepReport& report) {
   Index tets = 0;
   for (std::size_t i = 0; i < m_scene.tissue_elements.size(); ++i) {
     const CorotationalTetrahedra& elements = *m_scene.tissue_elements[i];
-    elements.element_von_mises(object(1 + static_cast<int>(i)).state(), m_von_mises[i]);
+    const SimulatedObject& tissue = object(1 + static_cast<int>(i));
+    elements.element_von_mises(tissue.state(), m_von_mises[i], tissue.system().task_runner());
     stress_sum += m_von_mises[i].sum();
     tets += m_von_mises[i].size();
   }

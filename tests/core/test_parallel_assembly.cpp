@@ -87,5 +87,18 @@ TEST(ParallelAssembly, SmallModelsStaySequential) {
   EXPECT_EQ(runner.runs, 0) << "a task per 12 elements costs more than it saves";
 }
 
+// The stress metric's element values on several threads: each element's own, the same bits.
+TEST(ParallelAssembly, ElementVonMisesOnThreadsGivesTheSameBits) {
+  Block block;
+  VectorX sequential, parallel;
+  block.tets.element_von_mises(block.state, sequential);
+  ThreadPerTask runner(3);
+  block.tets.element_von_mises(block.state, parallel, &runner);
+  EXPECT_EQ(runner.runs, 1) << "the elements were not split over the runner";
+  ASSERT_EQ(parallel.size(), sequential.size());
+  EXPECT_TRUE((parallel.array() == sequential.array()).all());
+  EXPECT_GT(sequential.maxCoeff(), 0.0) << "a deformed block is stressed";
+}
+
 }  // namespace
 }  // namespace isoneedle

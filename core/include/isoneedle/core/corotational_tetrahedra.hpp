@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "isoneedle/core/force_field.hpp"
+#include "isoneedle/core/task_runner.hpp"
 #include "isoneedle/core/state.hpp"
 #include "isoneedle/core/types.hpp"
 
@@ -84,8 +85,10 @@ public:
   Mat3 element_stress(const ObjectState& state, Index e) const;
   /// von Mises stress (Pa) of `element_stress` for every element, `#T` entries.
   VectorX element_von_mises(const ObjectState& state) const;
-  /// Same, into `out` (resized to `#T` only if its size differs: no allocation per step).
-  void element_von_mises(const ObjectState& state, VectorX& out) const;
+  /// Same, into `out` (resized to `#T` only if its size differs: no allocation per step); with a
+  /// `runner`, the elements in ranges of at least 1000 on its threads (each element's value is its
+  /// own: the same bits for any thread count).
+  void element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner = nullptr) const;
 
   TetrahedronTangent tangent() const { return m_tangent; }
   void set_tangent(TetrahedronTangent tangent) { m_tangent = tangent; }

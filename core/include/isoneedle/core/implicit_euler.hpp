@@ -65,6 +65,8 @@ public:
   /// own force vector, summed in range order: bit-identical for a fixed T, equal to the sequential
   /// result up to rounding (docs/factorization.md "Parallel assembly").
   void set_task_runner(TaskRunner* runner) { m_runner = runner; }
+  /// The runner of set_task_runner() (null: none), for other per-element work of the object.
+  TaskRunner* task_runner() const { return m_runner; }
 
   /// Assembles A (`#dofs by #dofs`, full symmetric storage) and b (`#dofs`) at `state`.
   /// `external_force` (`#dofs`, N and N·m) is added to b, may be empty. Gravity is added here.

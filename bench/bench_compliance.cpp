@@ -305,14 +305,14 @@ int run(const Options& o) {
       VectorX lambda(m), dx_g, dx_c(n);
       for (int i = 0; i < m; ++i) lambda[i] = std::sin(1.0 + i);
       const host::CholmodFactorization& chol = host::cholmod_factorization(*object);
-      gpu_backend.correction(lambda, dx_g);
+      gpu_backend.device_correction(lambda, dx_g);
       chol.solve(VectorX(H.transpose() * lambda), dx_c);
       const double diff_dx = (dx_g - dx_c).cwiseAbs().maxCoeff() / dx_c.cwiseAbs().maxCoeff();
       all_ok = all_ok && diff_dx <= 1e-10;
       std::vector<double> corr_gpu, corr_wall, corr_cpu;
       for (int r = 0; r < o.repeats; ++r) {
         const auto t0 = Clock::now();
-        gpu_backend.correction(lambda, dx_g);
+        gpu_backend.device_correction(lambda, dx_g);
         corr_wall.push_back(ms_since(t0));
         corr_gpu.push_back(gpu_backend.last_correction_time_ms());
       }

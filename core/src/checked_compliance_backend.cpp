@@ -95,4 +95,14 @@ void FallbackComplianceBackend::compute(const SparseMatrix& H, const SparseMatri
   m_fallback->compute(H, H_O, W, W_O);
 }
 
+bool FallbackComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
+  if (fell_back()) return false;
+  try {
+    return m_primary->correction(lambda, dx);
+  } catch (const Error& e) {
+    fail_over(e);
+    return false;
+  }
+}
+
 }  // namespace isoneedle

@@ -410,8 +410,10 @@ void CoupledStep::correct(StepReport& report) {
     force.noalias() = H.transpose() * report.solution.lambda;
     VectorX& correction = m_correction[static_cast<std::size_t>(o)];
     // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
-    // the correction see one operator (docs/factorization.md "Asynchronous factor update").
-    obj.solver().solve(force, correction);
+    // the correction see one operator (docs/factorization.md "Asynchronous factor update"). On
+    // the device where the backend holds that factor and X, else with the object's solver.
+    if (!m_scene.backends[static_cast<std::size_t>(o)]->correction(report.solution.lambda, correction))
+      obj.solver().solve(force, correction);
     obj.finish_step(correction);
   }
   report.times.correction = ms_since(t0);

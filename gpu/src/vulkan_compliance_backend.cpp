@@ -166,6 +166,8 @@ struct VulkanComplianceBackend::Impl {
   std::uint32_t task_rows = 1;     // rows per solve pair (the solve's workgroup: task_rows × solve_parts)
   std::uint32_t reduction_columns = 1;  // columns per round of the parts' reduction (specialization constant 4)
   bool time_levels = false;        // a timestamp after every solve level (level_queries)
+  std::size_t correction_min_nonzeros = 0;  // VulkanBackendOptions::correction_min_factor_nonzeros
+  std::size_t factor_nonzeros = 0;          // nnz(L) of the held factor
   bool dataflow = false;           // every level in one dispatch (specialization constant 5)
   std::uint32_t prefetch_columns = 0;  // the solve_prefetched pipeline for at most this many columns (0: never)
   bool prefetched = false;         // the last compute()'s solve used it
@@ -352,6 +354,7 @@ VulkanComplianceBackend::VulkanComplianceBackend(std::shared_ptr<VulkanContext> 
   s.reduction_columns = sums_row == 0 ? s.task_columns : std::clamp(left / sums_row, 1u, s.task_columns);
   s.column_order = options.column_order;
   s.time_levels = options.time_levels;
+  s.correction_min_nonzeros = options.correction_min_factor_nonzeros;
   s.dataflow = options.solve_schedule == SolveSchedule::dataflow ||
                (options.solve_schedule == SolveSchedule::automatic && !options.time_levels &&
                 m_context->device_info().type != "cpu");
@@ -480,6 +483,7 @@ void VulkanComplianceBackend::set_factor(const SparseFactor& f) {
   const int n = f.n;
   const std::size_t nnz = f.values.size();
   if (n <= 0) throw InputError("SparseFactor", "n = " + std::to_string(n) + ", expected > 0");
+  s.factor_nonzeros = nnz;
   if (f.values.size() != f.row_index.size() || f.col_ptr.size() != static_cast<std::size_t>(n) + 1 ||
       (!f.diagonal.empty() && f.diagonal.size() != static_cast<std::size_t>(n)))
     validate_factor_pattern(f);  // names what is wrong
@@ -1051,9 +1055,16 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H_in, const SparseMatr
   }
 }
 
-void VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
+bool VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
+  const Impl& s = *m_impl;
+  if (!s.x_valid || s.factor_nonzeros < s.correction_min_nonzeros || lambda.size() != s.hm) return false;
+  device_correction(lambda, dx);
+  return true;
+}
+
+void VulkanComplianceBackend::device_correction(const VectorX& lambda, VectorX& dx) {
   Impl& s = *m_impl;
-  ISONEEDLE_ASSERT(s.x_valid, "VulkanComplianceBackend::correction() needs a compute() with rows on the held factor");
+  ISONEEDLE_ASSERT(s.x_valid, "VulkanComplianceBackend::device_correction() needs a compute() with rows on the held factor");
   ISONEEDLE_ASSERT(lambda.size() == s.hm, "lambda must have one entry per row of the last compute()'s H");
   s.finish_in_flight();
   s.last_correction_ms = k_nan;

@@ -87,6 +87,7 @@ public:
       m_gpu.reset();  // releases the device memory
     }
   }
+  bool correction(const VectorX& lambda, VectorX& dx) override { return m_chosen && m_chosen->correction(lambda, dx); }
   /// The backend kept, null while measuring; the measured totals (ms over the timed steps).
   const ComplianceBackend* chosen() const { return m_chosen.get(); }
   double cpu_ms() const { return m_cpu_ms; }

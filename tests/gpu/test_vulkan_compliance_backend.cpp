@@ -672,18 +672,44 @@ TEST_F(VulkanBackendTest, CorrectionMatchesTheFullSolve) {
   ASSERT_EQ(llt.info(), Eigen::Success);
   const VectorX expected = llt.solve(VectorX(H.transpose() * lambda));
   VectorX dx;
-  EXPECT_THROW(m_backend->correction(lambda, dx), ContractViolation) << "no compute() yet";
+  EXPECT_THROW(m_backend->device_correction(lambda, dx), ContractViolation) << "no compute() yet";
   for (const bool ldlt : {true, false}) {
     m_backend->set_factor(eigen_factor(A, amd_permutation(A), ldlt));
-    EXPECT_THROW(m_backend->correction(lambda, dx), ContractViolation) << "a new factor without compute()";
+    EXPECT_THROW(m_backend->device_correction(lambda, dx), ContractViolation) << "a new factor without compute()";
     MatrixX W, W_O;
     m_backend->compute(H, H_O, W, W_O);
-    m_backend->correction(lambda, dx);
+    m_backend->device_correction(lambda, dx);
     ASSERT_EQ(dx.size(), n);
     EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << (ldlt ? "LDLt" : "LLt");
     EXPECT_GT((dx.array() != 0.0).count(), n / 2) << "the correction reaches the whole object";
     EXPECT_TRUE(std::isfinite(m_backend->last_correction_time_ms()));
-    EXPECT_THROW(m_backend->correction(VectorX::Ones(29), dx), ContractViolation) << "one λ per row of H";
+    EXPECT_THROW(m_backend->device_correction(VectorX::Ones(29), dx), ContractViolation) << "one λ per row of H";
+  }
+}
+
+/// The step's correction (ComplianceBackend::correction) runs on the device from the factor size
+/// up that the options name, else declines (the caller solves on the CPU), and never without X.
+TEST_F(VulkanBackendTest, TheStepsCorrectionRunsOnTheDeviceFromItsThresholdUp) {
+  SEEDED_RNG(rng);
+  const auto [A, n, H, H_O] = random_problem(6, 6, 5, 30, 6, rng);
+  const SparseFactor f = eigen_factor(A, amd_permutation(A), true);
+  const VectorX lambda = VectorX::LinSpaced(30, -1.0, 2.0);
+  Eigen::SimplicialLLT<SparseMatrix> llt(A);
+  const VectorX expected = llt.solve(VectorX(H.transpose() * lambda));
+  for (const std::size_t threshold : {std::size_t{0}, f.values.size(), f.values.size() + 1}) {
+    VulkanBackendOptions o;
+    o.correction_min_factor_nonzeros = threshold;
+    VulkanComplianceBackend gpu(m_context, o);
+    gpu.set_factor(f);
+    VectorX dx = VectorX::Constant(n, 7.0);
+    EXPECT_FALSE(gpu.correction(lambda, dx)) << "no compute() on this factor yet";
+    MatrixX W, W_O;
+    gpu.compute(H, H_O, W, W_O);
+    const bool on_device = threshold <= f.values.size();
+    EXPECT_EQ(gpu.correction(lambda, dx), on_device) << "threshold " << threshold;
+    if (on_device) EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10);
+    else EXPECT_TRUE((dx.array() == 7.0).all()) << "a declined correction leaves dx alone";
+    EXPECT_FALSE(gpu.correction(VectorX::Ones(29), dx)) << "λ of another H: declined, not solved";
   }
 }
 
@@ -758,7 +784,7 @@ TEST_F(VulkanBackendTest, DataflowWaitThatRunsOutSolvesAgainByLevels) {
   EXPECT_LE(relative_difference(W, W_ref), 1e-10);
   EXPECT_LE(relative_difference(W_O, W_O_ref), 1e-10);
   VectorX dx;
-  gpu.correction(VectorX::Ones(H.rows()), dx);  // X is whole
+  gpu.device_correction(VectorX::Ones(H.rows()), dx);  // X is whole
   const VectorX expected = Eigen::SimplicialLDLT<SparseMatrix>(A).solve(VectorX(H.transpose() * VectorX::Ones(H.rows())));
   EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10);
   gpu.compute(H, H_O, W, W_O);  // the hook was for one compute()

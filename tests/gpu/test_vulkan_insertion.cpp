@@ -10,6 +10,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/gpu/vulkan_context.hpp"
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_run.hpp"
@@ -71,6 +72,55 @@ TEST(VulkanInsertion, VulkanRunFollowsTheCpuRun) {
   EXPECT_GT(max_rows, 4);
   for (const BackendSet::Report& r : vulkan.reports()) EXPECT_TRUE(r.fallback.empty()) << r.object << ": " << r.fallback;
   EXPECT_EQ(gpu::process_validation_error_count(), 0u);
+}
+
+/// Counts the corrections its Vulkan backend computed on the device.
+class CountingCorrections final : public ComplianceBackend {
+public:
+  CountingCorrections(std::unique_ptr<ComplianceBackend> inner, int* count) : m_inner(std::move(inner)), m_count(count) {}
+  std::string name() const override { return m_inner->name(); }
+  void set_factor(const SparseFactor& f) override { m_inner->set_factor(f); }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
+    m_inner->compute(H, H_O, W, W_O);
+  }
+  bool correction(const VectorX& lambda, VectorX& dx) override {
+    const bool done = m_inner->correction(lambda, dx);
+    *m_count += done;
+    return done;
+  }
+
+private:
+  std::unique_ptr<ComplianceBackend> m_inner;
+  int* m_count;
+};
+
+// The correction A⁻¹Hᵀλ on the device (every factor size) in the step: the run equals the CPU run
+// to 1e-10 at every step, and the device did the corrections.
+TEST(VulkanInsertion, TheDeviceCorrectionInTheStepFollowsTheCpuStep) {
+  if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
+  setenv("ISONEEDLE_VK_VALIDATION", "1", 1);
+  const auto dir = test::scratch_dir("vulkan_device_correction");
+  const Scenario scenario = closed_loop_block(dir);
+  auto context = std::make_shared<gpu::VulkanContext>();
+  int on_device = 0;
+  gpu::VulkanBackendOptions options;
+  options.correction_min_factor_nonzeros = 0;
+  auto vulkan = [&](const std::string&) -> std::unique_ptr<ComplianceBackend> {
+    return std::make_unique<CountingCorrections>(std::make_unique<gpu::VulkanComplianceBackend>(context, options), &on_device);
+  };
+  InsertionSimulation on_gpu(scenario, vulkan), on_cpu(scenario);
+  double worst = 0, worst_gel = 0;
+  while (on_cpu.time() < scenario.duration - 1e-9) {
+    const StepReport& g = on_gpu.step();
+    const StepReport& c = on_cpu.step();
+    ASSERT_EQ(g.constraint_count, c.constraint_count) << "step " << c.step;
+    worst = std::max(worst, (on_gpu.needle().state().positions - on_cpu.needle().state().positions).cwiseAbs().maxCoeff());
+    worst_gel = std::max(worst_gel, (on_gpu.tissue(0).state().positions - on_cpu.tissue(0).state().positions).cwiseAbs().maxCoeff());
+  }
+  EXPECT_LE(worst, 1e-10) << "m, needle Vulkan correction vs CPU";
+  EXPECT_LE(worst_gel, 1e-10) << "m, gel Vulkan correction vs CPU";
+  EXPECT_GT(on_device, 10) << "the corrections must have run on the device";
+  EXPECT_EQ(context->validation_error_count(), 0u);
 }
 
 // `auto` times the CPU and the Vulkan backend on each object's first steps and keeps the faster;

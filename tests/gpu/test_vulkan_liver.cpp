@@ -119,7 +119,7 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       VectorX lambda(H.rows());
       for (Index i = 0; i < lambda.size(); ++i) lambda[i] = std::sin(1.0 + static_cast<double>(i));
       VectorX dx, expected(n);
-      gpu.correction(lambda, dx);
+      gpu.device_correction(lambda, dx);
       host::cholmod_factorization(*object).solve(VectorX(H.transpose() * lambda), expected);
       EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
     }

@@ -45,6 +45,9 @@ public:
   std::string name() const override;
   void set_factor(const SparseFactor& factor) override;
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
+  /// The primary's, while it works; a failure switches to the fallback and returns false (the
+  /// caller solves on the CPU; the fallback's X is not the primary's).
+  bool correction(const VectorX& lambda, VectorX& dx) override;
   bool fell_back() const { return !m_failure.empty(); }
   const std::string& failure() const { return m_failure; }
 

@@ -23,6 +23,12 @@ public:
   /// `H`: `m by n` constraint Jacobian; `H_O`: `k by n` objective selector (k may be 0).
   /// Writes `W` (m by m) and `W_O` (k by m). Requires set_factor() first.
   virtual void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) = 0;
+  /// The correction dx = A⁻¹ Hᵀ λ (Algorithm 1 line 17; `lambda`: m, N → `dx`: n) with the factor
+  /// and the H of the last compute(), where this backend computes it faster than the object's own
+  /// solver (the Vulkan backend, from the X = L⁻¹ P Hᵀ it holds on the device, for a large factor).
+  /// Returns false, leaving `dx` alone, where it does not (the default): the caller then solves
+  /// with the object's factor. Either way the same factor, so the same dx to rounding.
+  virtual bool correction(const VectorX& /*lambda*/, VectorX& /*dx*/) { return false; }
 };
 
 }  // namespace isoneedle

@@ -69,6 +69,10 @@ struct VulkanBackendOptions {
   /// the scenario's m ≤ 26 (36 columns) up to 4864 vertices and 1.1–1.5× slower from 50 rows
   /// up (more tasks hold their registers while they wait; docs/BENCHMARKS.md "The sweep").
   std::uint32_t solve_prefetch_columns = 40;
+  /// The step's correction (ComplianceBackend::correction) runs on the device for a factor with at
+  /// least this many nonzeros in L, below it on the object's CPU solver (0: always on the device).
+  /// Measured crossover: docs/BENCHMARKS.md "The correction on the device".
+  std::size_t correction_min_factor_nonzeros = 1'000'000;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;
@@ -125,7 +129,11 @@ public:
   /// over the tree of L's panels (shaders/compliance_correction_rhs.comp,
   /// shaders/compliance_backward_solve.comp; docs/gpu.md). `lambda`: m (the rows of that H).
   /// ContractViolation without such a compute() since the last set_factor() with a new factor.
-  void correction(const VectorX& lambda, VectorX& dx);
+  void device_correction(const VectorX& lambda, VectorX& dx);
+  /// The step's correction: device_correction() for a factor of at least
+  /// VulkanBackendOptions::correction_min_factor_nonzeros nonzeros and a compute() with rows on it;
+  /// false (the caller solves on the CPU) otherwise.
+  bool correction(const VectorX& lambda, VectorX& dx) override;
   /// GPU time of the last correction() (ms; NaN as below).
   double last_correction_time_ms() const;
   /// GPU time of the last compute() between its first and last timestamp (ms; NaN if the queue

@@ -1,5 +1,12 @@
 #pragma once
 // Output folders and files of the runs (private to host/): failures are InputErrors naming the path.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -15,7 +22,12 @@ inline void create_output_folder(const std::filesystem::path& dir) {
   if (ec) throw InputError(dir.string(), "cannot create output folder: " + ec.message());
 }
 
+/// Opens `path` for writing (truncated). A symbolic link at `path` is refused, not followed: an
+/// output folder's files are never redirected to somewhere else (issue: planted links).
 inline std::ofstream open_output_file(const std::filesystem::path& path) {
+  std::error_code ec;
+  if (std::filesystem::is_symlink(std::filesystem::symlink_status(path, ec)))
+    throw InputError(path.string(), "is a symbolic link: refusing to write through it (remove it, or choose another --out)");
   std::ofstream out(path);
   if (!out) throw InputError(path.string(), "cannot open for writing");
   return out;
@@ -36,26 +48,40 @@ inline void close_output_file(std::ofstream& out, const std::filesystem::path& p
   if (out.fail()) throw InputError(path.string(), write_failed);
 }
 
-/// Writes `text` to `path` atomically: into `path`.tmp, flushed, closed and checked, then renamed
-/// over `path` (a reader sees the old file or the complete new one, never a part). On failure the
-/// .tmp file is removed and InputError names the file that failed.
+/// Writes `text` to `path` atomically: into a new temporary file in the same folder (mkstemp: an
+/// unpredictable name, created exclusively, so no planted file or link is followed), every write
+/// and the close checked, then renamed over `path` (a reader sees the old file or the complete new
+/// one, never a part; a link at `path` is replaced, not written through). On failure the temporary
+/// is removed and InputError names `path`.
 inline void write_file_atomically(const std::filesystem::path& path, std::string_view text) {
-  const std::filesystem::path tmp = path.string() + ".tmp";
-  std::error_code ec;
-  try {
-    std::ofstream out = open_output_file(tmp);
-    out.write(text.data(), static_cast<std::streamsize>(text.size()));
-    close_output_file(out, tmp);
-  } catch (...) {
-    std::filesystem::remove(tmp, ec);
-    throw;
-  }
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
+  const std::filesystem::path folder = path.has_parent_path() ? path.parent_path() : std::filesystem::path(".");
+  std::string tmp = (folder / path.filename()).string();
+  tmp.insert(tmp.size() - path.filename().string().size(), 1, '.');  // a hidden name beside the target
+  tmp.append(".XXXXXX");
+  const int fd = ::mkstemp(tmp.data());
+  if (fd < 0) throw InputError(path.string(), std::string("cannot create a temporary file beside it: ") + std::strerror(errno));
+  auto fail = [&](const std::string& why) {
     std::error_code ignored;
     std::filesystem::remove(tmp, ignored);
-    throw InputError(path.string(), "cannot rename " + tmp.filename().string() + " into place: " + ec.message());
+    throw InputError(path.string(), why);
+  };
+  ::fchmod(fd, 0644);  // mkstemp makes it 0600: results are for everyone who may read the folder
+  const char* p = text.data();
+  std::size_t left = text.size();
+  while (left > 0) {
+    const ssize_t n = ::write(fd, p, left);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int e = errno;
+      ::close(fd);
+      fail(std::string(write_failed) + ": " + std::strerror(e));
+    }
+    p += n;
+    left -= static_cast<std::size_t>(n);
   }
+  if (::close(fd) != 0) fail(std::string(write_failed) + ": " + std::strerror(errno));
+  if (::rename(tmp.c_str(), path.c_str()) != 0)
+    fail("cannot move the written file into place: " + std::string(std::strerror(errno)));
 }
 
 /// Removes `path` if it exists (a result of an earlier run that must not pass for this run's).

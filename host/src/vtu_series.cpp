@@ -5,12 +5,12 @@
 
 #include <cstdint>
 #include <cstring>
-#include <fstream>
 #include <iterator>
 #include <system_error>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
+#include "output_files.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -96,14 +96,6 @@ std::string xml_escape(const std::string& s) {
   return r;
 }
 
-void write_text_file(const std::filesystem::path& path, const std::string& text) {
-  std::ofstream file(path, std::ios::binary);
-  if (!file) throw InputError(path.string(), "cannot open the file for writing");
-  file.write(text.data(), static_cast<std::streamsize>(text.size()));
-  file.close();  // the last buffered bytes are written here: a full disk shows only now
-  if (!file) throw InputError(path.string(), "writing failed (no space left on the device, or an I/O error)");
-}
-
 }  // namespace
 
 void write_vtu(const std::filesystem::path& path, const VtuPiece& piece, VtuEncoding encoding) {
@@ -164,7 +156,7 @@ void write_vtu(const std::filesystem::path& path, const VtuPiece& piece, VtuEnco
     out += "      </CellData>\n";
   }
   out += "    </Piece>\n  </UnstructuredGrid>\n</VTKFile>\n";
-  write_text_file(path, out);
+  detail::write_file_atomically(path, out);
 }
 
 VtuSeries::VtuSeries(std::filesystem::path dir, std::string name, VtuEncoding encoding)
@@ -194,12 +186,8 @@ void VtuSeries::write_pvd() const {
     fmt::format_to(it, "    <DataSet timestep=\"{}\" group=\"\" part=\"0\" file=\"{}/frame_{:05d}.vtu\"/>\n", m_times[i],
                    xml_escape(m_name), i);
   out += "  </Collection>\n</VTKFile>\n";
-  // Write next to the target and rename: a reader never sees a half-written collection.
-  const std::filesystem::path tmp = m_pvd_path.string() + ".tmp";
-  write_text_file(tmp, out);
-  std::error_code ec;
-  std::filesystem::rename(tmp, m_pvd_path, ec);
-  if (ec) throw InputError(m_pvd_path.string(), "cannot replace the .pvd file: " + ec.message());
+  // Written beside the target and renamed: a reader never sees a half-written collection.
+  detail::write_file_atomically(m_pvd_path, out);
 }
 
 VtuPiece tissue_piece(const Positions& rest, const Positions& current, const Tetrahedra& tetrahedra,

@@ -3,10 +3,13 @@
 #include "isoneedle/host/insertion_run.hpp"
 
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 
 #include <cmath>
+#include <csignal>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -125,36 +128,75 @@ TEST(RunInsertion, RejectsARunOfNoStepBeforeWritingAnything) {
   EXPECT_FALSE(fs::exists(out / "summary.json.tmp"));
 }
 
+/// While alive, files of this process may not grow past `bytes` (RLIMIT_FSIZE; SIGXFSZ ignored, so
+/// a write past it fails with EFBIG): a full disk, injected.
+class FileSizeLimit {
+public:
+  explicit FileSizeLimit(rlim_t bytes) {
+    getrlimit(RLIMIT_FSIZE, &m_saved);
+    m_handler = std::signal(SIGXFSZ, SIG_IGN);
+    rlimit limit = m_saved;
+    limit.rlim_cur = bytes;
+    setrlimit(RLIMIT_FSIZE, &limit);
+  }
+  ~FileSizeLimit() {
+    setrlimit(RLIMIT_FSIZE, &m_saved);
+    std::signal(SIGXFSZ, m_handler);
+  }
+  FileSizeLimit(const FileSizeLimit&) = delete;
+  FileSizeLimit& operator=(const FileSizeLimit&) = delete;
+
+private:
+  rlimit m_saved{};
+  void (*m_handler)(int) = nullptr;
+};
+
 TEST(RunInsertion, AFullDiskIsAnInputErrorNamingTheFileAndLeavesNoSummary) {
-  if (!fs::exists("/dev/full")) GTEST_SKIP() << "no /dev/full";
   const fs::path out = scratch("full_csv");
   std::ofstream(out / "summary.json") << "{\"stale\": true}\n";  // an earlier run's: must not pass for this one's
-  fs::create_symlink("/dev/full", out / "steps.csv");
   InsertionSimulation simulation(minimal_scenario());
   RunOptions options;
   options.out_dir = out;
   options.duration = 0.1;
-  std::string where;
-  const std::string message = input_error([&] { run_insertion(simulation, options); }, &where);
+  std::string where, message;
+  {
+    const FileSizeLimit full(512);  // the header and a row or two of steps.csv
+    message = input_error([&] { run_insertion(simulation, options); }, &where);
+  }
   EXPECT_EQ(where, (out / "steps.csv").string()) << message;
   EXPECT_NE(message.find("writing failed"), std::string::npos) << message;
   EXPECT_FALSE(fs::exists(out / "summary.json"));
 }
 
-TEST(RunInsertion, SummaryIsWrittenAtomicallyAndAFailedWriteIsAnError) {
-  if (!fs::exists("/dev/full")) GTEST_SKIP() << "no /dev/full";
-  const fs::path out = scratch("full_summary");
-  fs::create_symlink("/dev/full", out / "summary.json.tmp");
-  InsertionSimulation simulation(minimal_scenario());
+TEST(RunInsertion, PlantedLinksAreNeitherFollowedNorWrittenThrough) {
+  const fs::path out = scratch("planted_links");
+  const fs::path victim = out.parent_path() / "planted_links_victim.txt";
+  std::ofstream(victim) << "precious\n";
+  auto victim_intact = [&] {
+    std::ifstream in(victim);
+    const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    return text == "precious\n";
+  };
   RunOptions options;
   options.out_dir = out;
   options.duration = 0.06;
+  // A link at a temporary name the writer once used: ignored, the summary lands beside it.
+  fs::create_symlink(victim, out / "summary.json.tmp");
+  {
+    InsertionSimulation simulation(minimal_scenario());
+    run_insertion(simulation, options);
+  }
+  EXPECT_TRUE(victim_intact());
+  EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(out / "summary.json")));
+  // A link in place of a streamed output: refused, naming it.
+  fs::remove(out / "steps.csv");
+  fs::create_symlink(victim, out / "steps.csv");
+  InsertionSimulation simulation(minimal_scenario());
   std::string where;
-  input_error([&] { run_insertion(simulation, options); }, &where);
-  EXPECT_EQ(where, (out / "summary.json.tmp").string());
-  EXPECT_FALSE(fs::exists(out / "summary.json"));
-  EXPECT_FALSE(fs::is_symlink(out / "summary.json.tmp")) << "the temporary file is removed";
-  EXPECT_TRUE(fs::exists(out / "steps.csv"));
+  const std::string message = input_error([&] { run_insertion(simulation, options); }, &where);
+  EXPECT_EQ(where, (out / "steps.csv").string()) << message;
+  EXPECT_NE(message.find("symbolic link"), std::string::npos) << message;
+  EXPECT_TRUE(victim_intact());
 }
 
 TEST(RunInsertion, FramesOfATissueWhoseNameIsNoFileNameAreAnInputError) {

@@ -1,8 +1,10 @@
 // Mesh writers (MSH 2.2 ASCII/binary, legacy VTK) round-tripped through the readers, and VTU/PVD
 // output checked with an independent reader: Python's meshio (Debian python3-meshio).
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 
 #include <array>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -125,6 +127,43 @@ TEST(MeshWriter, VtkLegacyRoundTripIsBitExact) {
   const Mesh r = host::read_mesh(p);
   // The legacy VTK reader keeps no regions (it stops at CELL_DATA): geometry and counts only.
   expect_same_geometry(m, r);
+}
+
+// A write that fails (the file may not grow: RLIMIT_FSIZE, SIGXFSZ ignored — a full disk,
+// injected) is an error naming the file, and leaves neither the file nor a temporary; a link at
+// the output's name is replaced by the file, never written through.
+TEST(MeshWriter, AFailedWriteLeavesNoFileAndALinkIsNotWrittenThrough) {
+  SEEDED_RNG(rng);
+  const Mesh m = random_mesh(rng);
+  const fs::path dir = scratch("failed_write");
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  for (const char* name : {"full.msh", "full.vtk", "full.stl"}) {
+    rlimit saved{};
+    getrlimit(RLIMIT_FSIZE, &saved);
+    const auto handler = std::signal(SIGXFSZ, SIG_IGN);
+    rlimit limit = saved;
+    limit.rlim_cur = 64;  // every format of this mesh is longer
+    setrlimit(RLIMIT_FSIZE, &limit);
+    std::string where;
+    try {
+      host::write_mesh(dir / name, m);
+      ADD_FAILURE() << name << ": a failed write reported success";
+    } catch (const InputError& e) {
+      where = e.where();
+    }
+    setrlimit(RLIMIT_FSIZE, &saved);
+    std::signal(SIGXFSZ, handler);
+    EXPECT_EQ(where, (dir / name).string());
+    EXPECT_FALSE(fs::exists(dir / name)) << name;
+  }
+  EXPECT_TRUE(fs::is_empty(dir)) << "no temporary may be left";
+  const fs::path victim = dir / "victim.txt";
+  std::ofstream(victim) << "precious";
+  fs::create_symlink(victim, dir / "linked.stl");
+  host::write_mesh(dir / "linked.stl", m);
+  EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(dir / "linked.stl")));
+  EXPECT_EQ(fs::file_size(victim), 8u) << "the link's target must be untouched";
 }
 
 TEST(MeshWriter, WriteMeshRejectsUnknownExtension) {

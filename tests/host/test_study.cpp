@@ -295,14 +295,12 @@ TEST(Study, AFailedWriteIsAnInputErrorAndLeavesNoSummary) {
     EXPECT_EQ(e.where(), (dir / "out" / "ok_none.csv").string()) << e.what();
   }
   EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
-  // summary.json itself, written through summary.json.tmp.
+  // summary.json: written to a fresh temporary and renamed, so a link planted at the name the
+  // writer once used is neither followed nor in the way.
   fs::remove(dir / "out" / "ok_none.csv");
   fs::create_symlink("/dev/full", dir / "out" / "summary.json.tmp");
-  EXPECT_THROW(run_study(options), InputError);
-  EXPECT_FALSE(fs::exists(dir / "out" / "summary.json"));
-  fs::remove(dir / "out" / "summary.json.tmp");
   EXPECT_NO_THROW(run_study(options));
-  EXPECT_TRUE(fs::exists(dir / "out" / "summary.json"));
+  EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(dir / "out" / "summary.json")));
 }
 
 TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {

@@ -3,13 +3,13 @@
 
 #include <cstdint>
 #include <cstring>
-#include <fstream>
 #include <iterator>
 #include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/mesh_writer.hpp"
+#include "../output_files.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -105,10 +105,7 @@ void write_msh22(const std::filesystem::path& path, const Mesh& mesh, bool binar
   }
   out += "$EndElements\n";
 
-  std::ofstream file(path, std::ios::binary);
-  if (!file) throw InputError(path.string(), "cannot open the file for writing");
-  file.write(out.data(), static_cast<std::streamsize>(out.size()));
-  if (!file) throw InputError(path.string(), "writing the MSH file failed");
+  detail::write_file_atomically(path, out);  // checked to the close; no partial file on failure
 }
 
 }  // namespace isoneedle::host

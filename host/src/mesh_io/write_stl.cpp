@@ -1,13 +1,13 @@
 // ASCII STL writer and the extension dispatch (see mesh_writer.hpp).
 #include <fmt/format.h>
 
-#include <fstream>
 #include <iterator>
 #include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/mesh_writer.hpp"
+#include "../output_files.hpp"
 
 namespace isoneedle::host {
 
@@ -29,10 +29,7 @@ void write_stl_ascii(const std::filesystem::path& path, const Mesh& mesh) {
     out += " endloop\nendfacet\n";
   }
   out += "endsolid isoneedle\n";
-  std::ofstream file(path, std::ios::binary);
-  if (!file) throw InputError(path.string(), "cannot open the file for writing");
-  file.write(out.data(), static_cast<std::streamsize>(out.size()));
-  if (!file) throw InputError(path.string(), "writing the STL file failed");
+  detail::write_file_atomically(path, out);  // checked to the close; no partial file on failure
 }
 
 void write_mesh(const std::filesystem::path& path, const Mesh& mesh, bool binary) {

@@ -1,13 +1,13 @@
 // Legacy VTK ASCII writer (see mesh_writer.hpp).
 #include <fmt/format.h>
 
-#include <fstream>
 #include <iterator>
 #include <string>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/mesh_writer.hpp"
+#include "../output_files.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -57,10 +57,7 @@ void write_vtk_legacy(const std::filesystem::path& path, const Mesh& mesh) {
     for (Index i = 0; i < ne; ++i) fmt::format_to(it, "{}\n", region_of(mesh.edge_regions, i));
   }
 
-  std::ofstream file(path, std::ios::binary);
-  if (!file) throw InputError(path.string(), "cannot open the file for writing");
-  file.write(out.data(), static_cast<std::streamsize>(out.size()));
-  if (!file) throw InputError(path.string(), "writing the VTK file failed");
+  detail::write_file_atomically(path, out);  // checked to the close; no partial file on failure
 }
 
 }  // namespace isoneedle::host

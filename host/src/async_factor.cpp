@@ -26,6 +26,11 @@ AsyncFactor::AsyncFactor(CholmodOptions factor_options, FactorUpdateOptions opti
 }
 
 AsyncFactor::~AsyncFactor() {
+  if (m_fork.forked()) {  // the worker stayed in the parent (and may hold the mutex there)
+    m_thread.detach();
+    (void)m_signals.release();  // see Signals
+    return;
+  }
   {
     std::lock_guard lock(m_mutex);
     m_stop = true;
@@ -134,6 +139,7 @@ bool AsyncFactor::conjugate_gradients(const SparseMatrix& A, const VectorX& b, V
 
 template <class Prepare>
 void AsyncFactor::advance(FactorUpdateReport& report, Prepare&& prepare) {
+  m_fork.check("this object's background factorization (factor_update async)");
   ++m_step;
   report = FactorUpdateReport{};
   const long s = m_step;

@@ -8,6 +8,7 @@
 #include <string>
 #include <thread>
 
+#include "fork_guard.hpp"
 #include "isoneedle/core/implicit_euler.hpp"
 #include "isoneedle/core/sparse_factor.hpp"
 #include "isoneedle/core/state.hpp"
@@ -80,10 +81,18 @@ private:
   VectorX m_r, m_z, m_p, m_q;  // CG workspace, `#dofs`
 
   std::mutex m_mutex;
-  std::condition_variable m_wake, m_finished;
+  // On the heap so that a forked child can leave them undestroyed (the parent's worker waits on
+  // them; destroying a condition variable waits for its waiters).
+  struct Signals {
+    std::condition_variable wake, finished;
+  };
+  std::unique_ptr<Signals> m_signals = std::make_unique<Signals>();
+  std::condition_variable& m_wake = m_signals->wake;
+  std::condition_variable& m_finished = m_signals->finished;
   bool m_in_flight = false;  // a job was handed to the worker and not yet taken back
   bool m_done = false;       // ... and the worker has finished it
   bool m_stop = false;
+  detail::ForkGuard m_fork;          // the worker exists only in the process that made it
   std::thread m_thread;      // last: started once everything above exists
 };
 

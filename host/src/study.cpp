@@ -102,6 +102,13 @@ std::vector<Scenario> load_study_scenarios(const StudyOptions& options) {
   if (options.scenarios.empty()) throw InputError("study", "expected at least one scenario");
   if (options.methods.empty()) throw InputError("--methods", "expected at least one method");
   if (options.trials < 1) throw InputError("--trials", "expected at least one trial");
+  const long long runs = static_cast<long long>(options.scenarios.size()) * static_cast<long long>(options.methods.size()) *
+                         options.trials;
+  if (runs > max_study_runs)
+    throw InputError("--trials", fmt::format("{} scenarios x {} methods x {} trials = {} runs; a study has at most {} "
+                                             "(split it into several)",
+                                             options.scenarios.size(), options.methods.size(), options.trials, runs,
+                                             max_study_runs));
   if (options.end_steps < 1) throw InputError("StudyOptions.end_steps", "expected at least one step");
   if (!(options.alignment_mm > 0) || !std::isfinite(options.alignment_mm))
     throw InputError("StudyOptions.alignment_mm", "expected a finite distance > 0 (mm)");

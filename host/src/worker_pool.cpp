@@ -11,6 +11,11 @@ WorkerPool::WorkerPool(int threads) {
 }
 
 WorkerPool::~WorkerPool() {
+  if (m_fork.forked()) {  // the workers stayed in the parent: nothing to wake or join here
+    for (std::thread& t : m_workers) t.detach();
+    (void)m_signals.release();  // see Signals
+    return;
+  }
   {
     std::lock_guard lock(m_mutex);
     m_stop = true;
@@ -56,6 +61,7 @@ void WorkerPool::work() {
 
 void WorkerPool::run_tasks(int count, void (*task)(void*, int), void* context) {
   if (count <= 0) return;
+  if (!m_workers.empty()) m_fork.check("this thread pool (free motion or assembly threads)");
   {
     // The mutex orders these writes before any worker's reads (workers read them after waking).
     std::lock_guard lock(m_mutex);

@@ -6,10 +6,12 @@
 #include <condition_variable>
 #include <cstdint>
 #include <exception>
+#include <memory>
 #include <mutex>
 #include <thread>
 #include <vector>
 
+#include "fork_guard.hpp"
 #include "isoneedle/core/task_runner.hpp"
 
 namespace isoneedle::host {
@@ -20,7 +22,8 @@ namespace isoneedle::host {
 /// when all have returned. A dispatch allocates nothing (a function pointer and a context), so a
 /// real-time step stays allocation-free. If tasks throw, every task still runs and run() rethrows
 /// the exception of the lowest index, on the caller's thread. run() is not reentrant and must be
-/// called from one thread at a time.
+/// called from one thread at a time. In a process forked after the pool was made, run() throws
+/// ContractViolation and the destructor leaves the (absent) workers alone.
 class WorkerPool final : public TaskRunner {
 public:
   /// threads ≥ 1 (1: run() calls the tasks in order on the caller's thread, no worker).
@@ -43,9 +46,17 @@ private:
   void drain();
   void work();
 
+  detail::ForkGuard m_fork;
   std::vector<std::thread> m_workers;
   std::mutex m_mutex;
-  std::condition_variable m_wake, m_done;
+  // On the heap so that a forked child can leave them undestroyed: the parent's workers wait on
+  // them, and destroying a condition variable waits for its waiters (forever, in the child).
+  struct Signals {
+    std::condition_variable wake, done;
+  };
+  std::unique_ptr<Signals> m_signals = std::make_unique<Signals>();
+  std::condition_variable& m_wake = m_signals->wake;
+  std::condition_variable& m_done = m_signals->done;
   std::uint64_t m_generation = 0;  // incremented by every run(); workers wake on a change
   bool m_stop = false;
   int m_running = 0;  // workers not yet finished with the current run

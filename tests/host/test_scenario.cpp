@@ -371,6 +371,14 @@ TEST(ScenarioMalformed, DuplicateTissueName) {
                         "duplicate tissue name 'a' (first used by /tissues/0)");
 }
 
+// A tissue named like another object's output series would write into its files (vtu/needle/,
+// A_skin.mtx) and lose them.
+TEST(ScenarioMalformed, ATissueNameReservedForAnotherObjectsOutputs) {
+  for (const char* reserved : {"needle", "skin", "constraint_points"})
+    expect_document_error([&](Json& d) { d["tissues"][0]["name"] = reserved; }, "/tissues/0/name",
+                          std::string("tissue name '") + reserved + "' is reserved");
+}
+
 TEST(ScenarioMalformed, NonUnitQuaternionIsNotNormalisedSilently) {
   expect_document_error([](Json& d) { d["tissues"][0]["mesh"]["quaternion_wxyz"] = {1.0, 0.0, 0.0, 0.01}; },
                         "/tissues/0/mesh/quaternion_wxyz", "expected a unit quaternion (|q| = 1 within 1e-6)");

@@ -173,6 +173,22 @@ TEST(Study, RejectsBadOptionsBeforeRunning) {
   options.alignment_mm = 1.0;
   options.backend = "quantum";
   EXPECT_THROW(run_study(options), InputError);
+  options.backend = "cpu";
+  // More runs than a study takes: refused at once, naming the product (not a bad_alloc after
+  // reserving two billion trials, not a hang submitting them).
+  options.methods = {ControlMethod::iso, ControlMethod::virtual_rows};
+  options.trials = 2'000'000'000;
+  try {
+    load_study_scenarios(options);
+    ADD_FAILURE() << "two billion trials accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.where(), "--trials");
+    EXPECT_NE(std::string(e.what()).find("4000000000 runs"), std::string::npos) << e.what();
+  }
+  options.trials = static_cast<int>(max_study_runs / 2);
+  EXPECT_NO_THROW(load_study_scenarios(options)) << "the bound itself is a study";
+  options.trials = static_cast<int>(max_study_runs / 2) + 1;
+  EXPECT_THROW(load_study_scenarios(options), InputError);
   EXPECT_FALSE(fs::exists(options.out_dir / "summary.json"));
 }
 

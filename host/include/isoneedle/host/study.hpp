@@ -96,6 +96,11 @@ struct StudyTrial {
 /// that need one) and the backend. Throws InputError before anything is run or written.
 std::vector<Scenario> load_study_scenarios(const StudyOptions& options);
 
+/// The most runs (scenarios × methods × trials) one study takes: a day of runs of a second each on
+/// one core, and far beyond the paper's 50 trials. More is refused before anything is loaded or
+/// submitted (InputError on "--trials").
+inline constexpr long long max_study_runs = 100'000;
+
 /// The folder of one trial's run: `root`/runs/<scenario>/<method>/trial_<k>; InputError unless
 /// `scenario` is one plain path component (check_output_name) and the folder inside `root`.
 std::filesystem::path study_trial_folder(const std::filesystem::path& root, const std::string& scenario, ControlMethod method, int trial);

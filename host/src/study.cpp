@@ -423,13 +423,22 @@ nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Sc
   } else if (options.plots) {
     const auto script = options.out_dir / "plot_study.py";
     detail::write_file_atomically(script, detail::plot_study_script);
-    const std::string command = fmt::format("/usr/bin/python3 {} {} > {} 2>&1", shell_quoted(script.string()),
+    // Isolated (-I): neither the script's folder — the output folder, whose files anyone may have
+    // put there — nor the working directory, the user's site-packages or PYTHON* variables reach
+    // sys.path: only the system's modules are imported.
+    const std::string command = fmt::format("/usr/bin/python3 -I {} {} > {} 2>&1", shell_quoted(script.string()),
                                             shell_quoted(options.out_dir.string()),
                                             shell_quoted((options.out_dir / "plot_study.log").string()));
     if (std::system(command.c_str()) != 0)
       throw Error("plotting failed (needs /usr/bin/python3 with matplotlib): see " + (options.out_dir / "plot_study.log").string());
-    summary["figures"] = {"timing.png", "end_errors.png"};
-    for (const Scenario& s : scenarios) summary["figures"].push_back(s.name + "_errors.png");
+    // Only the figures the script wrote.
+    summary["figures"] = nlohmann::json::array();
+    std::vector<std::string> expected{"timing.png", "end_errors.png"};
+    for (const Scenario& s : scenarios) expected.push_back(s.name + "_errors.png");
+    for (const std::string& f : expected) {
+      std::error_code ec;
+      if (std::filesystem::is_regular_file(std::filesystem::symlink_status(options.out_dir / f, ec))) summary["figures"].push_back(f);
+    }
     detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
   }
   return summary;

@@ -31,6 +31,10 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
   options.duration = 0.2;
   options.jobs = 2;
   options.out_dir = out;
+  // Modules planted in the output folder: the plotting script must not import them.
+  fs::create_directories(out);
+  for (const char* module : {"csv.py", "json.py", "matplotlib.py"})
+    std::ofstream(out / module) << "open(" << nlohmann::json((out / "planted_code_ran").string()).dump() << ", 'w').close()\n";
   // Two runs at once: OpenBLAS runs single-threaded during the study (set_blas_threads), and
   // gets its thread count back afterwards.
   const int blas_before = set_blas_threads(2);
@@ -82,6 +86,9 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
                         "runs/gel_curve/iso/trial_1/steps.csv", "runs/gel_curve/virtual/trial_0/summary.json"})
     EXPECT_TRUE(fs::exists(out / f)) << f;
   EXPECT_GT(fs::file_size(out / "timing.png"), 1000u);
+  EXPECT_FALSE(fs::exists(out / "planted_code_ran")) << "the plotting script imported a module from the output folder";
+  ASSERT_EQ(s["figures"].size(), 3u);
+  for (const auto& f : s["figures"]) EXPECT_TRUE(fs::is_regular_file(out / f.get<std::string>())) << f;
 }
 
 TEST(Study, NoPriorityRunsThePapersSingleLeastSquares) {

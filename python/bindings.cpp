@@ -255,12 +255,7 @@ py::object python_from_json(const nlohmann::json& value) {
 }
 
 /// The series of one trial by name, in the order of TrialSeries (the keys of the "series" dict).
-const std::pair<const char*, std::vector<double> host::TrialSeries::*> trial_series_members[] = {
-    {"time", &host::TrialSeries::time},     {"distance_mm", &host::TrialSeries::distance_mm},
-    {"angle", &host::TrialSeries::angle},   {"rcm_mm", &host::TrialSeries::rcm_mm},
-    {"stress", &host::TrialSeries::stress}, {"mm", &host::TrialSeries::mm},
-    {"inv", &host::TrialSeries::inv},       {"fe", &host::TrialSeries::fe},
-    {"constraints", &host::TrialSeries::constraints}};
+using host::trial_series_members;
 
 /// StudyOptions from a dict with the keys of `isoneedle study`'s options: scenarios (list of
 /// paths), methods (list of names), trials, duration, jobs, backend, factor_update (None or
@@ -309,20 +304,41 @@ py::dict trial_dict(const host::StudyTrial& t) {
   return d;
 }
 
-/// A trial from the dict of trial_dict; a failed one needs only scenario, method, trial and error.
-host::StudyTrial trial_from(const py::handle& handle) {
+/// `d[key]` as a T; InputError naming the trial and the key when it is missing or of another type.
+template <class T>
+T trial_field(const py::dict& d, const char* key, const std::string& where) {
+  if (!d.contains(key)) throw InputError(where, std::string("missing key '") + key + "'");
+  try {
+    return d[key].cast<T>();
+  } catch (const py::cast_error&) {
+    throw InputError(where + ": " + key, "has the wrong type (" +
+                                             py::str(py::type::handle_of(d[key]).attr("__name__")).cast<std::string>() +
+                                             "); expected that of run_study_trial's dict");
+  }
+}
+
+/// A trial from the dict of trial_dict (the `index`-th of the list); a failed one needs only
+/// scenario, method, trial and error. Anything else is an InputError naming the trial and the key.
+host::StudyTrial trial_from(const py::handle& handle, std::size_t index) {
+  const std::string where = "aggregate_study: trials[" + std::to_string(index) + "]";
+  if (!py::isinstance<py::dict>(handle))
+    throw InputError(where, "expected a dict (of run_study_trial), got " +
+                                py::str(py::type::handle_of(handle).attr("__name__")).cast<std::string>());
   const py::dict d = py::reinterpret_borrow<py::dict>(handle);
   host::StudyTrial t;
-  t.scenario = d["scenario"].cast<std::size_t>();
-  t.method = host::control_method_from_string(d["method"].cast<std::string>(), "trial method");
-  t.trial = d["trial"].cast<int>();
-  if (d.contains("error")) t.error = d["error"].cast<std::string>();
-  if (d.contains("vertices")) t.vertices = d["vertices"].cast<long>();
-  if (d.contains("organ_entry")) t.organ_entry = d["organ_entry"].cast<long>();
-  if (d.contains("series"))
-    for (const auto& [name, member] : trial_series_members) t.series.*member = d["series"][name].cast<std::vector<double>>();
+  t.scenario = trial_field<std::size_t>(d, "scenario", where);
+  t.method = host::control_method_from_string(trial_field<std::string>(d, "method", where), where + ": method");
+  t.trial = trial_field<int>(d, "trial", where);
+  if (d.contains("error")) t.error = trial_field<std::string>(d, "error", where);
+  if (d.contains("vertices")) t.vertices = trial_field<long>(d, "vertices", where);
+  if (d.contains("organ_entry")) t.organ_entry = trial_field<long>(d, "organ_entry", where);
+  if (d.contains("series")) {
+    const auto series = trial_field<py::dict>(d, "series", where);
+    for (const auto& [name, member] : trial_series_members)
+      t.series.*member = trial_field<std::vector<double>>(series, name, where + ": series");
+  }
   if (t.error.empty() && t.series.time.empty())
-    throw InputError("aggregate_study", "trial " + std::to_string(t.trial) + " has neither steps nor an error");
+    throw InputError(where, "trial " + std::to_string(t.trial) + " has neither steps nor an error");
   return t;
 }
 
@@ -595,7 +611,7 @@ PYBIND11_MODULE(_isoneedle, m) {
       [](const py::dict& options, const py::list& trials, int jobs, const py::object& extra) {
         const host::StudyOptions o = study_options_from(options);
         std::vector<host::StudyTrial> all;
-        for (const auto& t : trials) all.push_back(trial_from(t));
+        for (std::size_t i = 0; i < trials.size(); ++i) all.push_back(trial_from(trials[i], i));
         const nlohmann::json more = extra.is_none() ? nlohmann::json(nullptr) : json_from_python(extra);
         nlohmann::json summary;
         {

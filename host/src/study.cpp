@@ -285,8 +285,21 @@ nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Sc
     if (!slots[i])
       throw InputError("aggregate_study", fmt::format("trial {} of {} with method {} is missing", k, scenarios[s].name,
                                                       to_string(options.methods[m])));
-    if (!slots[i]->error.empty())
+    if (!slots[i]->error.empty()) {
       failed.push_back({{"scenario", scenarios[s].name}, {"method", to_string(options.methods[m])}, {"trial", k}, {"error", slots[i]->error}});
+      continue;
+    }
+    // A trial record may come from elsewhere (a Dask worker, Python): checked before any index is read.
+    const StudyTrial& t = *slots[i];
+    const std::string which = fmt::format("trial {} of {} with method {}", k, scenarios[s].name, to_string(options.methods[m]));
+    const std::size_t n = t.series.time.size();
+    if (n == 0) throw InputError("aggregate_study", which + ": no steps and no error");
+    for (const auto& [name, member] : trial_series_members)
+      if ((t.series.*member).size() != n)
+        throw InputError("aggregate_study", fmt::format("{}: series '{}' has {} entries and 'time' {}; expected one per step",
+                                                        which, name, (t.series.*member).size(), n));
+    if (t.organ_entry < -1 || t.organ_entry >= static_cast<std::ptrdiff_t>(n))
+      throw InputError("aggregate_study", fmt::format("{}: organ_entry {} is not a step of its {} (or -1)", which, t.organ_entry, n));
   }
   const std::filesystem::path summary_path = options.out_dir / "summary.json";
 

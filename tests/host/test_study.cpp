@@ -374,6 +374,22 @@ TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {
   const nlohmann::json none = aggregate_study(options, scenarios, {failed0, failed}, 1);
   EXPECT_EQ(none["failed_trials"].size(), 2u);
   EXPECT_TRUE(none["scenarios"][0]["methods"].empty());
+  // A record whose series disagree with its steps, or whose organ entry is no step: an InputError
+  // naming the trial and the series, before any index is read.
+  StudyTrial short_series = ok;
+  short_series.series.angle.resize(1);
+  try {
+    aggregate_study(options, scenarios, {short_series, failed}, 1);
+    ADD_FAILURE() << "a series shorter than the steps was aggregated";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("series 'angle' has 1 entries and 'time' 5"), std::string::npos) << e.what();
+  }
+  StudyTrial far_entry = ok;
+  far_entry.organ_entry = 5;
+  EXPECT_THROW(aggregate_study(options, scenarios, {far_entry, failed}, 1), InputError);
+  StudyTrial no_steps = ok;
+  for (const auto& [name, member] : trial_series_members) (no_steps.series.*member).clear();
+  EXPECT_THROW(aggregate_study(options, scenarios, {no_steps, failed}, 1), InputError);
 }
 
 }  // namespace

@@ -7,6 +7,7 @@ pointing at the built module; the scenario is test_bindings.py's small box.
 - every C++ exception reaches Python as a Python exception with a non-empty, valid message, and
   an index out of range is an IndexError naming the index and the count.
 """
+import os
 import tempfile
 import threading
 import unittest
@@ -134,6 +135,43 @@ class ErrorMessageTest(unittest.TestCase):
             with self.assertRaises(isoneedle.Error) as ctx:
                 case()
             self.assertTrue(str(ctx.exception))
+
+
+class AggregateStudyInputTest(unittest.TestCase):
+    """aggregate_study takes trial records from anywhere (Dask workers): each is checked first."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.path, _ = write_scenario(self.tmp.name)
+        self.options = {"scenarios": [self.path], "methods": ["none"], "trials": 1, "plots": False,
+                        "duration": 0.06, "out_dir": self.tmp.name + "/study"}
+        os.makedirs(self.options["out_dir"])
+        self.trial = isoneedle.run_study_trial(self.options, 0, "none", 0, self.tmp.name + "/worker", 1)
+        self.assertFalse(self.trial["error"], self.trial["error"])
+
+    def tearDown(self):
+        self.tmp.cleanup()
+
+    def expect_input_error(self, trials, *fragments):
+        with self.assertRaises(isoneedle.InputError) as ctx:
+            isoneedle.aggregate_study(self.options, trials, 1)
+        for fragment in fragments:
+            self.assertIn(fragment, str(ctx.exception))
+
+    def test_a_record_that_is_no_dict_is_named(self):
+        self.expect_input_error([[("scenario", 0)]], "trials[0]", "expected a dict")
+
+    def test_a_key_of_the_wrong_type_is_named(self):
+        self.trial["trial"] = "zero"
+        self.expect_input_error([self.trial], "trials[0]: trial", "wrong type")
+
+    def test_a_series_shorter_than_the_steps_is_refused(self):
+        self.trial["series"]["angle"] = self.trial["series"]["angle"][:1]
+        self.expect_input_error([self.trial], "series 'angle' has 1 entries")
+
+    def test_a_good_record_is_aggregated(self):
+        summary = isoneedle.aggregate_study(self.options, [self.trial], 1)
+        self.assertEqual(summary["status"], "complete")
 
 
 if __name__ == "__main__":

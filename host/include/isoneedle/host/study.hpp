@@ -75,6 +75,14 @@ struct TrialSeries {
   std::vector<double> constraints;  ///< constraint count
 };
 
+/// Every series of TrialSeries by its name (the keys of the Python trial dicts; all one entry per step).
+inline constexpr std::pair<const char*, std::vector<double> TrialSeries::*> trial_series_members[] = {
+    {"time", &TrialSeries::time},     {"distance_mm", &TrialSeries::distance_mm},
+    {"angle", &TrialSeries::angle},   {"rcm_mm", &TrialSeries::rcm_mm},
+    {"stress", &TrialSeries::stress}, {"mm", &TrialSeries::mm},
+    {"inv", &TrialSeries::inv},       {"fe", &TrialSeries::fe},
+    {"constraints", &TrialSeries::constraints}};
+
 /// One trial of a study: trial `trial` of scenario `scenario` (an index into StudyOptions::scenarios)
 /// with `method`, and what its run gave.
 struct StudyTrial {

@@ -189,16 +189,23 @@ std::string strip_nlohmann_prefix(const std::string& what) {
   return s;
 }
 
+/// How deep a document may nest objects and arrays (json_input::parse_json).
+constexpr int k_max_json_depth = 64;
+
 /// Tracks the JSON pointer of the parser's position so duplicate keys (which nlohmann would
 /// silently collapse to the last one) can be reported with their path.
 class DuplicateKeyCheck {
 public:
   explicit DuplicateKeyCheck(const Reader& reader) : m_reader(reader) {}
 
-  bool operator()(int /*depth*/, Json::parse_event_t event, Json& parsed) {
+  bool operator()(int depth, Json::parse_event_t event, Json& parsed) {
     switch (event) {
       case Json::parse_event_t::object_start:
       case Json::parse_event_t::array_start:
+        // A scenario nests a few levels; a document nested thousands deep is refused here, before
+        // anything deep is built (and so is the cost of naming a position inside it).
+        if (depth >= k_max_json_depth)
+          m_reader.fail(path(), "nested deeper than " + std::to_string(k_max_json_depth) + " levels (a scenario needs fewer than 10)");
         element_started();
         m_frames.push_back({event == Json::parse_event_t::array_start, 0, {}, {}});
         break;
@@ -211,7 +218,7 @@ public:
         Frame& f = m_frames.back();
         f.key = parsed.get<std::string>();
         if (!f.keys.insert(f.key).second)
-          m_reader.fail(path(), "duplicate field '" + f.key + "' (JSON keys must be unique)");
+          m_reader.fail(path(), "duplicate field '" + capped(f.key) + "' (JSON keys must be unique)");
         break;
       }
       case Json::parse_event_t::value:
@@ -232,10 +239,15 @@ private:
   void element_started() {
     if (!m_frames.empty() && m_frames.back().array) ++m_frames.back().count;
   }
+  /// The position's JSON pointer, each key at most 64 bytes long (a message quotes no megabytes).
   std::string path() const {
     std::string p;
-    for (const Frame& f : m_frames) p = f.array ? child(p, f.count == 0 ? 0 : f.count - 1) : child(p, f.key);
+    for (const Frame& f : m_frames) p = f.array ? child(p, f.count == 0 ? 0 : f.count - 1) : child(p, capped(f.key));
     return p;
+  }
+  static std::string capped(const std::string& key) {
+    constexpr std::size_t k_max = 64;
+    return key.size() <= k_max ? key : key.substr(0, k_max) + "…(" + std::to_string(key.size()) + " bytes)";
   }
 
   const Reader& m_reader;

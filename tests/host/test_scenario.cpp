@@ -366,6 +366,34 @@ TEST(ScenarioMalformed, UnknownTargetTissue) {
                         "target_tissue 'tumour' is not one of the tissues (a)");
 }
 
+// Hostile nesting and long keys: refused at the 64th level with a short message (the error's cost
+// is that of reading to the refusal, not quadratic in the depth), and a duplicate key of a megabyte
+// is quoted in 64 bytes.
+TEST(ScenarioMalformed, DeepNestingAndHugeKeysGiveShortErrors) {
+  for (const char open : {'[', '{'}) {
+    std::string text;
+    const int depth = 200000;
+    for (int i = 0; i < depth; ++i) text += open == '[' ? "[" : "{\"a\":";
+    text += "1";
+    try {
+      parse_scenario(text, "deep.jsonc", k_data);
+      ADD_FAILURE() << "a document nested " << depth << " deep was accepted";
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find("nested deeper than 64 levels"), std::string::npos) << std::string(e.what()).substr(0, 300);
+      EXPECT_LT(std::string(e.what()).size(), 1200u);
+    }
+  }
+  const std::string key(1 << 20, 'k');
+  const std::string text = "{\"" + key + "\": 1, \"" + key + "\": 2}";
+  try {
+    parse_scenario(text, "keys.jsonc", k_data);
+    ADD_FAILURE() << "a duplicate key was accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("duplicate field"), std::string::npos);
+    EXPECT_LT(std::string(e.what()).size(), 600u) << "a megabyte key quoted whole";
+  }
+}
+
 TEST(ScenarioMalformed, DuplicateTissueName) {
   expect_document_error([](Json& d) { d["tissues"].push_back(d["tissues"][0]); }, "/tissues/1/name",
                         "duplicate tissue name 'a' (first used by /tissues/0)");

@@ -7,12 +7,14 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 #include <system_error>
 #include <vector>
 
 #include "isoneedle/core/assert.hpp"
+#include "isoneedle/core/error.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -107,6 +109,28 @@ int set_blas_threads(int threads) {
   const int previous = blas_threads();
   set(threads);
   return previous;
+}
+
+void reserve_blas_buffer() {
+  thread_local bool reserved = false;
+  if (reserved) return;
+  using Potrf = void (*)(const char*, const int*, double*, const int*, int*);
+  static const auto potrf = reinterpret_cast<Potrf>(openblas_symbol("openblas_get_config") ? dlsym(RTLD_DEFAULT, "dpotrf_") : nullptr);
+  if (potrf != nullptr) {
+    // OpenBLAS's BUFFER_SIZE (32 << 22 bytes on x86_64) and the page it adds for alignment.
+    constexpr std::size_t k_buffer = (std::size_t{32} << 22) + (std::size_t{1} << 16);
+    void* room = std::malloc(k_buffer);
+    if (room == nullptr)
+      throw Error("out of memory: OpenBLAS needs " + std::to_string(k_buffer >> 20) +
+                  " MiB of address space for this thread's buffer and the process cannot get it (a `ulimit -v` "
+                  "limit?); raise the limit, or use \"factorization\": \"simplicial\" (no BLAS)");
+    std::free(room);
+    double one = 1.0;
+    const int n = 1;
+    int info = 0;
+    potrf("L", &n, &one, &n, &info);  // OpenBLAS takes this thread's buffer here, while there is room
+  }
+  reserved = true;
 }
 
 bool blas_is_optimized() {

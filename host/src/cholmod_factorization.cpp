@@ -244,6 +244,7 @@ FactorStatus CholmodFactorization::try_factorize(const SparseMatrix& A) {
   s.factorized = false;
   const int stype = m_options.triangle == StoredTriangle::lower ? -1 : 1;
   cholmod_sparse a = view_of(A, stype);
+  if (s.factor->is_super) reserve_blas_buffer();  // an Error instead of OpenBLAS's endless retry
   int ok = 0;
   if (m_options.openmp) {
     ok = cholmod_factorize(&a, s.factor, &s.common);

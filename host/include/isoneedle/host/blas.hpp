@@ -24,4 +24,11 @@ int blas_threads();
 /// threads at once contends for its thread team (docs/BENCHMARKS.md "Studies").
 int set_blas_threads(int threads);
 
+/// Makes sure the calling thread has OpenBLAS's working buffer before CHOLMOD's supernodal kernels
+/// need it, or throws isoneedle::Error: OpenBLAS retries a failed allocation of that buffer
+/// (128 MiB of address space per thread) forever, so a process under a tight `ulimit -v` hung
+/// inside the factorization. Checks that the allocation can succeed, then has OpenBLAS take its
+/// buffer now (a 1 × 1 dpotrf); once per thread, nothing to do for another BLAS.
+void reserve_blas_buffer();
+
 }  // namespace isoneedle::host

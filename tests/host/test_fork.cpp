@@ -38,7 +38,7 @@ int step_in_a_child(std::unique_ptr<InsertionSimulation>& simulation) {
   return WEXITSTATUS(status);
 }
 
-TEST(Fork, ASimulationMadeBeforeAForkRefusesToStepInTheChildAndThePartentGoesOn) {
+TEST(Fork, ASimulationMadeBeforeAForkRefusesToStepInTheChildAndTheParentGoesOn) {
   for (const int free_motion_threads : {2, 1}) {  // the pool is met first, then the async worker
     Scenario s = test::block_scenario(test::scratch_dir("fork_" + std::to_string(free_motion_threads)));
     s.factor_update.mode = FactorUpdateMode::async;

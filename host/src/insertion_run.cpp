@@ -113,6 +113,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
       check_output_name(scenario.tissues[i].name,
                         fmt::format("{}:/tissues/{}/name", scenario.source.empty() ? scenario.name : scenario.source.string(), i));
   detail::create_output_folder(options.out_dir);
+  detail::claim_output_folder(options.out_dir, "run");
   const std::filesystem::path summary_path = options.out_dir / "summary.json";
   detail::remove_stale_output(summary_path);
   const std::filesystem::path csv_path = options.out_dir / "steps.csv";

@@ -12,6 +12,8 @@
 #include <string>
 #include <string_view>
 
+#include <nlohmann/json.hpp>
+
 #include "isoneedle/core/error.hpp"
 
 namespace isoneedle::host::detail {
@@ -82,6 +84,27 @@ inline void write_file_atomically(const std::filesystem::path& path, std::string
   if (::close(fd) != 0) fail(std::string(write_failed) + ": " + std::strerror(errno));
   if (::rename(tmp.c_str(), path.c_str()) != 0)
     fail("cannot move the written file into place: " + std::string(std::strerror(errno)));
+}
+
+/// Refuses to write `command`'s results ("run" or "study") into `dir` when its summary.json is the
+/// other command's (a study's has "trials" and "scenarios", a run's "planned_steps"): a run would
+/// replace a study's summary, a study would mix its trials with a run's files. A summary.json that
+/// is neither (unreadable, not JSON, larger than 16 MiB) is left to remove_stale_output().
+inline void claim_output_folder(const std::filesystem::path& dir, const std::string& command) {
+  const std::filesystem::path summary = dir / "summary.json";
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(std::filesystem::symlink_status(summary, ec))) return;
+  const auto bytes = std::filesystem::file_size(summary, ec);
+  if (ec || bytes > (std::uintmax_t{16} << 20)) return;
+  std::ifstream in(summary, std::ios::binary);
+  const nlohmann::json j = nlohmann::json::parse(in, nullptr, /*allow_exceptions=*/false);
+  if (!j.is_object()) return;
+  const std::string owner = j.contains("trials") && j.contains("scenarios") ? "study"
+                            : j.contains("planned_steps")                   ? "run"
+                                                                            : "";
+  if (!owner.empty() && owner != command)
+    throw InputError(dir.string(), "holds the results of an `isoneedle " + owner + "` (its summary.json); an `isoneedle " +
+                                       command + "` would replace or mix with them: choose another --out, or remove the folder");
 }
 
 /// Removes `path` if it exists (a result of an earlier run that must not pass for this run's).

@@ -205,6 +205,7 @@ StudyTrial run_study_trial(const Scenario& prepared, std::size_t scenario_index,
 nlohmann::json run_study(const StudyOptions& options) {
   const std::vector<Scenario> scenarios = load_study_scenarios(options);
   detail::create_output_folder(options.out_dir);
+  detail::claim_output_folder(options.out_dir, "study");
   const std::filesystem::path summary_path = options.out_dir / "summary.json";
   detail::remove_stale_output(summary_path);  // summary.json appears only when this study succeeded
 

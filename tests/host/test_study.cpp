@@ -14,6 +14,7 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/cholmod_factorization.hpp"
+#include "isoneedle/host/insertion_run.hpp"
 #include "isoneedle/host/study.hpp"
 
 namespace isoneedle::host {
@@ -324,6 +325,38 @@ TEST(Study, AFailedWriteIsAnInputErrorAndLeavesNoSummary) {
   fs::create_symlink("/dev/full", dir / "out" / "summary.json.tmp");
   EXPECT_NO_THROW(run_study(options));
   EXPECT_TRUE(fs::is_regular_file(fs::symlink_status(dir / "out" / "summary.json")));
+}
+
+// A run into a study's folder would replace its summary.json; a study into a run's folder would mix
+// with its files: both refused, naming the folder, and nothing of the other is touched.
+TEST(Study, ARunAndAStudyNeverShareAnOutputFolder) {
+  const fs::path dir = study_scratch("owners");
+  StudyOptions options = quick_study(dir / "study");
+  options.scenarios = {write_named_scenario(dir, "ok.json", "ok")};
+  run_study(options);
+  const auto study_summary = fs::last_write_time(dir / "study" / "summary.json");
+  {
+    InsertionSimulation simulation(load_scenario(options.scenarios[0]));
+    RunOptions run;
+    run.out_dir = dir / "study";
+    try {
+      run_insertion(simulation, run);
+      ADD_FAILURE() << "a run wrote into a study's folder";
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.where(), (dir / "study").string());
+      EXPECT_NE(std::string(e.what()).find("isoneedle study"), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(fs::last_write_time(dir / "study" / "summary.json"), study_summary);
+    EXPECT_FALSE(fs::exists(dir / "study" / "steps.csv"));
+    run.out_dir = dir / "run";
+    run_insertion(simulation, run);
+  }
+  options.out_dir = dir / "run";
+  EXPECT_THROW(run_study(options), InputError) << "a study wrote into a run's folder";
+  EXPECT_TRUE(fs::exists(dir / "run" / "summary.json"));
+  EXPECT_FALSE(fs::exists(dir / "run" / "runs"));
+  options.out_dir = dir / "study";
+  EXPECT_NO_THROW(run_study(options)) << "a study may replace its own";
 }
 
 TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {

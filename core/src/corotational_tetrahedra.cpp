@@ -339,9 +339,9 @@ VectorX CorotationalTetrahedra::element_von_mises(const ObjectState& state) cons
 void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner) const {
   out.resize(m_tets.rows());
   const Index elements = m_tets.rows();
-  const int tasks = runner ? static_cast<int>(std::min<Index>(runner->threads(), elements / 1000)) : 1;
+  const int tasks = element_task_count(runner, elements);
   auto range = [&](int t) {
-    for (Index e = elements * t / std::max(tasks, 1); e < elements * (t + 1) / std::max(tasks, 1); ++e)
+    for (Index e = elements * t / tasks; e < elements * (t + 1) / tasks; ++e)
       out(e) = von_mises_stress(element_stress(state, e));
   };
   if (tasks <= 1) range(0);

@@ -406,14 +406,15 @@ void CoupledStep::correct(StepReport& report) {
       obj.finish_step();
       continue;
     }
-    VectorX& force = m_constraint_force[static_cast<std::size_t>(o)];
-    force.noalias() = H.transpose() * report.solution.lambda;
     VectorX& correction = m_correction[static_cast<std::size_t>(o)];
     // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
     // the correction see one operator (docs/factorization.md "Asynchronous factor update"). On
     // the device where the backend holds that factor and X, else with the object's solver.
-    if (!m_scene.backends[static_cast<std::size_t>(o)]->correction(report.solution.lambda, correction))
+    if (!m_scene.backends[static_cast<std::size_t>(o)]->correction(report.solution.lambda, correction)) {
+      VectorX& force = m_constraint_force[static_cast<std::size_t>(o)];
+      force.noalias() = H.transpose() * report.solution.lambda;
       obj.solver().solve(force, correction);
+    }
     obj.finish_step(correction);
   }
   report.times.correction = ms_since(t0);

@@ -59,11 +59,6 @@ void ImplicitEulerSystem::set_prescribed_increment(Index dof, double value) {
   m_prescribed[dof] = value;
 }
 
-namespace {
-// Ranges of at least this many elements are worth a task (measured: docs/BENCHMARKS.md).
-constexpr Index k_min_elements_per_task = 1000;
-}  // namespace
-
 double ImplicitEulerSystem::stiffness_scale() const { return 1.0 + m_parameters.rayleigh_stiffness / m_parameters.time_step; }
 
 void ImplicitEulerSystem::build_pattern(SparseMatrix& A) {
@@ -179,7 +174,7 @@ void ImplicitEulerSystem::assemble(const ObjectState& state, const Eigen::Ref<co
   m_force.setZero();
   for (const ForceField* f : m_force_fields) {
     const Index elements = f->parallel_element_count();
-    const int tasks = m_runner ? static_cast<int>(std::min<Index>(m_runner->threads(), elements / k_min_elements_per_task)) : 1;
+    const int tasks = element_task_count(m_runner, elements);
     if (tasks <= 1) {
       f->add_force_and_stiffness(state, scale, m_force, m_triplets);
       continue;
@@ -240,7 +235,7 @@ void ImplicitEulerSystem::assemble_matrix(const ObjectState& state, MatrixAssemb
 void ImplicitEulerSystem::add_internal_force(const ObjectState& state) {
   for (const ForceField* f : m_force_fields) {
     const Index elements = f->parallel_element_count();
-    const int tasks = m_runner ? static_cast<int>(std::min<Index>(m_runner->threads(), elements / k_min_elements_per_task)) : 1;
+    const int tasks = element_task_count(m_runner, elements);
     if (tasks <= 1) {
       f->add_force(state, m_force);
       continue;

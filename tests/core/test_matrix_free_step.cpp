@@ -16,24 +16,12 @@
 #include "isoneedle/core/simulated_object.hpp"
 #include "isoneedle/core/state.hpp"
 #include "isoneedle/core/timoshenko_beam.hpp"
+#include "support/thread_per_task.hpp"
 
 namespace isoneedle {
 namespace {
 
-/// A TaskRunner on real threads, one per task.
-class ThreadPerTask final : public TaskRunner {
-public:
-  explicit ThreadPerTask(int threads) : m_threads(threads) {}
-  int threads() const override { return m_threads; }
-  void run(int count, void (*task)(void*, int), void* context) override {
-    std::vector<std::thread> team;
-    for (int i = 0; i < count; ++i) team.emplace_back([=] { task(context, i); });
-    for (auto& t : team) t.join();
-  }
-
-private:
-  int m_threads;
-};
+using test::ThreadPerTask;
 
 /// ‖x − y‖∞ / max(‖y‖∞, tiny).
 double relative_difference(const VectorX& x, const VectorX& y) {

@@ -2,34 +2,17 @@
 // the same A and b as the sequential assembly, up to the rounding of the force sums.
 #include <gtest/gtest.h>
 
-#include <thread>
-#include <vector>
 
 #include "isoneedle/core/box_mesh.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
 #include "isoneedle/core/implicit_euler.hpp"
 #include "isoneedle/core/state.hpp"
+#include "support/thread_per_task.hpp"
 
 namespace isoneedle {
 namespace {
 
-/// A TaskRunner on real threads: one std::thread per task (test only; the runtime's pool reuses
-/// its threads). `threads_reported` is what threads() says, so ranges are split that many ways.
-class ThreadPerTask final : public TaskRunner {
-public:
-  explicit ThreadPerTask(int threads_reported) : m_threads(threads_reported) {}
-  int threads() const override { return m_threads; }
-  void run(int count, void (*task)(void*, int), void* context) override {
-    std::vector<std::thread> team;
-    for (int i = 0; i < count; ++i) team.emplace_back([=] { task(context, i); });
-    for (auto& t : team) t.join();
-    ++runs;
-  }
-  int runs = 0;
-
-private:
-  int m_threads;
-};
+using test::ThreadPerTask;
 
 struct Block {
   Mesh mesh = box_tetrahedra(Vec3(0, 0, 0), Vec3(0.04, 0.03, 0.05), 10, 8, 12);  // 5760 tetrahedra

@@ -3,10 +3,8 @@
 #include "isoneedle/host/insertion_run.hpp"
 
 #include <gtest/gtest.h>
-#include <sys/resource.h>
 
 #include <cmath>
-#include <csignal>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -17,6 +15,7 @@
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/scenario.hpp"
+#include "support/file_size_limit.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -128,28 +127,7 @@ TEST(RunInsertion, RejectsARunOfNoStepBeforeWritingAnything) {
   EXPECT_FALSE(fs::exists(out / "summary.json.tmp"));
 }
 
-/// While alive, files of this process may not grow past `bytes` (RLIMIT_FSIZE; SIGXFSZ ignored, so
-/// a write past it fails with EFBIG): a full disk, injected.
-class FileSizeLimit {
-public:
-  explicit FileSizeLimit(rlim_t bytes) {
-    getrlimit(RLIMIT_FSIZE, &m_saved);
-    m_handler = std::signal(SIGXFSZ, SIG_IGN);
-    rlimit limit = m_saved;
-    limit.rlim_cur = bytes;
-    setrlimit(RLIMIT_FSIZE, &limit);
-  }
-  ~FileSizeLimit() {
-    setrlimit(RLIMIT_FSIZE, &m_saved);
-    std::signal(SIGXFSZ, m_handler);
-  }
-  FileSizeLimit(const FileSizeLimit&) = delete;
-  FileSizeLimit& operator=(const FileSizeLimit&) = delete;
-
-private:
-  rlimit m_saved{};
-  void (*m_handler)(int) = nullptr;
-};
+using test::FileSizeLimit;
 
 TEST(RunInsertion, AFullDiskIsAnInputErrorNamingTheFileAndLeavesNoSummary) {
   const fs::path out = scratch("full_csv");

@@ -1,10 +1,8 @@
 // Mesh writers (MSH 2.2 ASCII/binary, legacy VTK) round-tripped through the readers, and VTU/PVD
 // output checked with an independent reader: Python's meshio (Debian python3-meshio).
 #include <gtest/gtest.h>
-#include <sys/resource.h>
 
 #include <array>
-#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -16,6 +14,7 @@
 #include "isoneedle/host/mesh_reader.hpp"
 #include "isoneedle/host/mesh_writer.hpp"
 #include "isoneedle/host/vtu_series.hpp"
+#include "support/file_size_limit.hpp"
 #include "support/seeded.hpp"
 
 namespace fs = std::filesystem;
@@ -139,21 +138,16 @@ TEST(MeshWriter, AFailedWriteLeavesNoFileAndALinkIsNotWrittenThrough) {
   fs::remove_all(dir);
   fs::create_directories(dir);
   for (const char* name : {"full.msh", "full.vtk", "full.stl"}) {
-    rlimit saved{};
-    getrlimit(RLIMIT_FSIZE, &saved);
-    const auto handler = std::signal(SIGXFSZ, SIG_IGN);
-    rlimit limit = saved;
-    limit.rlim_cur = 64;  // every format of this mesh is longer
-    setrlimit(RLIMIT_FSIZE, &limit);
     std::string where;
-    try {
-      host::write_mesh(dir / name, m);
-      ADD_FAILURE() << name << ": a failed write reported success";
-    } catch (const InputError& e) {
-      where = e.where();
+    {
+      const test::FileSizeLimit full(64);  // every format of this mesh is longer
+      try {
+        host::write_mesh(dir / name, m);
+        ADD_FAILURE() << name << ": a failed write reported success";
+      } catch (const InputError& e) {
+        where = e.where();
+      }
     }
-    setrlimit(RLIMIT_FSIZE, &saved);
-    std::signal(SIGXFSZ, handler);
     EXPECT_EQ(where, (dir / name).string());
     EXPECT_FALSE(fs::exists(dir / name)) << name;
   }

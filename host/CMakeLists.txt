@@ -2,9 +2,12 @@
 file(GLOB_RECURSE ISONEEDLE_HOST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(isoneedle_host ${ISONEEDLE_HOST_SOURCES})
 add_library(isoneedle::host ALIAS isoneedle_host)
-file(READ ${PROJECT_SOURCE_DIR}/scripts/plot_study.py ISONEEDLE_PLOT_SCRIPT)
-configure_file(src/plot_script.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/generated/plot_script.hpp @ONLY)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/scripts/plot_study.py)
+# The package's Python tools, embedded (host/src/python_tool.hpp): `python3 -m isoneedle.plot|view`.
+file(READ ${PROJECT_SOURCE_DIR}/python/isoneedle/plot.py ISONEEDLE_PLOT_MODULE)
+file(READ ${PROJECT_SOURCE_DIR}/python/isoneedle/view.py ISONEEDLE_VIEW_MODULE)
+configure_file(src/python_tools.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/generated/python_tools.hpp @ONLY)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+  ${PROJECT_SOURCE_DIR}/python/isoneedle/plot.py ${PROJECT_SOURCE_DIR}/python/isoneedle/view.py)
 target_include_directories(isoneedle_host PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 set_target_properties(isoneedle_host PROPERTIES EXPORT_NAME host OUTPUT_NAME isoneedle_host)
 target_include_directories(isoneedle_host PUBLIC

@@ -15,11 +15,12 @@ if(NOT Python3_FOUND OR NOT pybind11_FOUND)
 endif()
 
 # The package `isoneedle` (python/isoneedle/): __init__.py re-exports the extension
-# `isoneedle._isoneedle`; study.py is `python3 -m isoneedle.study` (Dask, docs/studies.md). In the
+# `isoneedle._isoneedle`; study.py is `python3 -m isoneedle.study` (Dask, docs/studies.md); plot.py
+# and view.py draw a study's figures and a run's 3D picture (also embedded in the host library). In the
 # build tree it is build/python/isoneedle/ (PYTHONPATH=build/python): the .py files are copied there
 # whenever they change, before the extension is linked.
 set(ISONEEDLE_PYTHON_PACKAGE_DIR ${PROJECT_BINARY_DIR}/python/isoneedle)
-set(ISONEEDLE_PYTHON_SOURCES __init__.py study.py)
+set(ISONEEDLE_PYTHON_SOURCES __init__.py study.py plot.py view.py)
 set(ISONEEDLE_PYTHON_COPIES)
 foreach(file IN LISTS ISONEEDLE_PYTHON_SOURCES)
   add_custom_command(OUTPUT ${ISONEEDLE_PYTHON_PACKAGE_DIR}/${file}
@@ -60,6 +61,15 @@ if(ISONEEDLE_BUILD_TESTS)
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
   set_tests_properties(python.robustness PROPERTIES LABELS python TIMEOUT 300
     ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  # A run's VTU frames, its 3D picture (python3 -m isoneedle.view) and its ParaView script: meshio
+  # reads every frame, the needle is drawn where it projects (Debian python3-meshio).
+  if(TARGET isoneedle)
+    add_test(NAME python.view
+             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_view
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+    set_tests_properties(python.view PROPERTIES LABELS python TIMEOUT 600
+      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>")
+  endif()
   # Distributed studies (python3 -m isoneedle.study, docs/studies.md): a dask-scheduler and two
   # dask-worker processes on 127.0.0.1, a study equal to `isoneedle study` of the same inputs, a
   # worker killed mid-study, the local cluster, a failed trial, bad options. Debian python3-dask,

@@ -181,7 +181,7 @@ for stage in "${stages[@]}"; do
       # The paper's experiments on the machine's cores (scripts/run_experiments.sh): EXP_STAGES (default
       # "liver"), EXP_TRIALS (default 50), EXP_JOBS (default: the cores). Each study folder comes back
       # as <study>.tar.xz: summary.json, the aggregate CSVs, command.txt and every run's steps.csv
-      # reduced to the columns docs/RESULTS.md reads. Plot here afterwards (scripts/plot_study.py).
+      # reduced to the columns docs/RESULTS.md reads. Plot here afterwards (python3 -m isoneedle.plot).
       printf '#!/bin/bash\nexec %s "%s" "$@"\n' "${X[*]}" "$I" >"$T/isoneedle" && chmod +x "$T/isoneedle"
       JOBS=${EXP_JOBS:-$(nproc)} STAGES=${EXP_STAGES:-liver} PLOTS=0 \
         bash scripts/run_experiments.sh "$T/isoneedle" "$T/exp" "${EXP_TRIALS:-50}" 2>&1 | tail -n 20 | tee -a "$OUT/experiments.txt"

@@ -13,7 +13,7 @@
 #                   timing       the timing scenarios, iso and virtual
 #                   results      docs/RESULTS.md from whatever study folders exist
 #   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
-#                 scripts/plot_study.py FOLDER)
+#                 python3 -m isoneedle.plot FOLDER)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${1:-build/host/isoneedle}

@@ -52,6 +52,7 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
   const SimulatedObject& needle = *objects[0];
   rows.clear();
   m_contacts.clear();
+  m_coupling_rows.clear();
   free_positions(needle, m_needle_free);
   const Positions& x = needle.state().positions;
   const Index tip_node = m_needle_free.rows() - 1;
@@ -109,12 +110,16 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
     }
     // Shaft coupling points: the needle slides through them, 2 rows orthogonal to the needle.
     for (const PointInTetrahedron& c : t.couplings) {
+      const std::size_t index = static_cast<std::size_t>(&c - t.couplings.data());
       const Vec3 p = tetrahedron_point_position(t.free, c);
       const PolylinePoint q = closest_point_on_polyline(m_needle_free, p);
       if (q.segment == tip_node - 1 && q.s >= 1.0 - 1e-9) continue;  // behind the tip: handled by the tip rows
       const Vec3 axis = (m_needle_free.row(q.segment + 1) - m_needle_free.row(q.segment)).transpose().normalized();
       const auto dirs = lateral(axis);
-      rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, t.object, c, p, dirs);
+      CouplingRows& coupling = m_coupling_rows.emplace_back(CouplingRows{
+          static_cast<int>(i), index,
+          rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, t.object, c, p, dirs), 2,
+          {dirs[0], dirs[1], axis}});
       counts.shaft_rows += 2;
       if (m_law.friction > 0) {
         // Axial friction: the needle material point that faced the coupling point at the start of
@@ -124,6 +129,7 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
         const PointOnNeedle start{q0.segment, q0.s};
         rows.add_point_pair_row(RowKind::friction, 0, start, needle_point_position(m_needle_free, start), t.object, c, p,
                                 axis, -1, m_law.friction);
+        coupling.count = 3;
         ++counts.shaft_rows;
       }
     }
@@ -133,7 +139,9 @@ void NeedleTissueInteraction::build_rows(const std::vector<SimulatedObject*>& ob
     const PolylinePoint q = closest_point_on_polyline(m_needle_free, p);
     const Vec3 axis = (m_needle_free.row(q.segment + 1) - m_needle_free.row(q.segment)).transpose().normalized();
     const auto dirs = lateral(axis);
-    rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, m_skin->object, *m_skin->entry, p, dirs);
+    m_coupling_rows.push_back(CouplingRows{
+        -1, 0, rows.add_point_coincidence_rows(0, PointOnNeedle{q.segment, q.s}, q.point, m_skin->object, *m_skin->entry, p, dirs),
+        2, {dirs[0], dirs[1], axis}});
     counts.skin_rows += 2;
   }
 }
@@ -213,6 +221,26 @@ Positions NeedleTissueInteraction::coupling_points(const std::vector<SimulatedOb
     points.push_back(triangle_point_position(objects[static_cast<std::size_t>(m_skin->object)]->state().positions, *m_skin->entry));
   Positions out(static_cast<Index>(points.size()), 3);
   for (std::size_t k = 0; k < points.size(); ++k) out.row(static_cast<Index>(k)) = points[k].transpose();
+  return out;
+}
+
+Positions NeedleTissueInteraction::coupling_forces(const VectorX& lambda) const {
+  std::vector<Index> first_point;  // per tissue, its first coupling point's row in coupling_points()
+  Index count = 0;
+  for (const auto& t : m_tissues) {
+    first_point.push_back(count);
+    count += static_cast<Index>(t->couplings.size());
+  }
+  const Index skin_point = count;
+  if (m_skin && m_skin->entry) ++count;
+  Positions out = Positions::Zero(count, 3);
+  for (const CouplingRows& c : m_coupling_rows) {
+    const Index point = c.tissue < 0 ? skin_point : first_point[static_cast<std::size_t>(c.tissue)] + static_cast<Index>(c.index);
+    if (point >= count) continue;
+    for (int r = 0; r < c.count; ++r)
+      if (c.first + r < lambda.size())
+        out.row(point) -= lambda[c.first + r] * c.directions[static_cast<std::size_t>(r)].transpose();
+  }
   return out;
 }
 

@@ -14,6 +14,7 @@
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_run.hpp"
+#include "isoneedle/host/run_view.hpp"
 #include "isoneedle/host/scenario.hpp"
 #include "isoneedle/host/study.hpp"
 
@@ -68,8 +69,9 @@ void add_run_commands(CLI::App& app) {
     double duration = -1;
     std::optional<int> latency_steps;
     std::optional<double> gain;
-    bool vtu = false, no_priority = false, no_predictor = false;
+    bool vtu = false, no_priority = false, no_predictor = false, no_view = false;
     std::string replica;  // empty: the controller in the world's step
+    std::string python = "/usr/bin/python3";
   };
   auto run = std::make_shared<RunArgs>();
   CLI::App* cmd = app.add_subcommand("run", "Run a scenario (open-loop insertion) and write per-step results");
@@ -82,7 +84,10 @@ void add_run_commands(CLI::App& app) {
   cmd->add_option("--factor-update", run->factor_update,
                   "Factor of the tissues: sync (refactorized in every step) | async (a background worker "
                   "refactorizes, the step uses the newest factor; default: the scenario's)");
-  cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView");
+  cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView, and the 3D picture view.png");
+  cmd->add_flag("--no-view", run->no_view, "With frames: no view.png (isoneedle view draws it later)");
+  cmd->add_option("--python", run->python, "The python3 (with matplotlib, numpy and meshio) that draws view.png")
+      ->capture_default_str();
   cmd->add_flag("--no-priority", run->no_priority,
                 "One weighted least squares over all objectives (the paper's controller) instead of the scenario's control.priority");
   cmd->add_option("--method", run->method, "Inverse controller: none|iso|virtual|linearized|reprojection (default: the scenario's)");
@@ -149,6 +154,14 @@ void add_run_commands(CLI::App& app) {
         if (!b.fallback.empty()) fmt::print("  inverse {}: fell back to the CPU: {}\n", b.object, b.fallback);
       }
     fmt::print("results written to {}\n", run->out);
+    // The picture of a complete run with frames (its results are kept if the drawing fails).
+    if ((run->vtu || scenario.output.vtu) && !run->no_view && s["status"] == "complete") {
+      host::ViewOptions view;
+      view.run_dir = run->out;
+      view.python = run->python;
+      view.stop = options.stop;
+      fmt::print("3D picture written to {}\n", host::write_view(view).string());
+    }
   });
 
   struct StudyArgs {

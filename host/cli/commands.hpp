@@ -12,6 +12,8 @@ void add_demo_command(CLI::App& app);
 /// `isoneedle run SCENARIO`, `isoneedle export-system SCENARIO --step K` and
 /// `isoneedle study SCENARIO...` (trials × methods, aggregated, with figures).
 void add_run_commands(CLI::App& app);
+/// `isoneedle view RUN_DIR`: the 3D picture of a run's VTU frames.
+void add_view_command(CLI::App& app);
 /// `isoneedle info`: version, BLAS, Vulkan devices.
 void add_info_command(CLI::App& app);
 

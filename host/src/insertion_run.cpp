@@ -11,6 +11,7 @@
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/vtu_series.hpp"
 #include "output_files.hpp"
+#include "run_frames.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -124,15 +125,8 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
          "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated,"
          "factor_age,cg_iterations,rcm_mm\n";
 
-  std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
-  std::unique_ptr<VtuSeries> needle_frames, coupling_frames, skin_frames;
-  if (frames) {
-    for (std::size_t i = 0; i < simulation.tissue_count(); ++i)
-      tissue_frames.push_back(std::make_unique<VtuSeries>(options.out_dir / "vtu", scenario.tissues[i].name));
-    needle_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "needle");
-    coupling_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "constraint_points");
-    if (simulation.skin()) skin_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "skin");
-  }
+  std::unique_ptr<detail::RunFrames> run_frames;
+  if (frames) run_frames = std::make_unique<detail::RunFrames>(simulation, options.out_dir / "vtu");
 
   nlohmann::json events = nlohmann::json::array();
   std::vector<double> totals;
@@ -159,22 +153,7 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
     cg_iterations += r.cg_iterations;
     factor_degraded += r.factor_degraded;
     const bool frame_now = frames && (k % std::max(1, scenario.output.frames_every) == 0 || k + 1 == steps);
-    if (frame_now) {
-      for (std::size_t i = 0; i < simulation.tissue_count(); ++i) {
-        const Mesh& mesh = simulation.tissue_mesh(i);
-        tissue_frames[i]->add_frame(r.time, tissue_piece(mesh.vertices, simulation.tissue(i).state().positions,
-                                                         mesh.tetrahedra, simulation.tissue_von_mises(i)));
-      }
-      needle_frames->add_frame(r.time, needle_piece(simulation.needle().state().positions, simulation.needle().state().orientations));
-      coupling_frames->add_frame(r.time, point_cloud_piece(simulation.coupling_points()));
-      if (skin_frames) {
-        VtuPiece skin;
-        skin.points = simulation.skin()->state().positions;
-        skin.triangles = simulation.skin_mesh()->triangles;
-        skin.point_data.emplace_back("displacement", MatrixX(skin.points - simulation.skin_mesh()->vertices));
-        skin_frames->add_frame(r.time, skin);
-      }
-    }
+    if (frame_now) run_frames->add(simulation, r);
     if (options.on_step) options.on_step(r, steps);
     if (options.stop && options.stop->load()) {
       done = k + 1;

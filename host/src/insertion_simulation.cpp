@@ -281,5 +281,6 @@ bool InsertionSimulation::tissue_punctured(std::size_t i) const { return m_impl-
 std::string InsertionSimulation::backend_name() const { return m_impl->needle_backend->name(); }
 Positions InsertionSimulation::current_path() const { return m_impl->step->current_path(); }
 Positions InsertionSimulation::coupling_points() const { return m_impl->step->coupling_points(); }
+Positions InsertionSimulation::coupling_forces() const { return m_impl->step->coupling_forces(); }
 
 }  // namespace isoneedle::host

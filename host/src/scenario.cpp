@@ -420,11 +420,11 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
     const std::string path = child(s.path("tissues"), i);
     scenario.tissues.push_back(read_tissue(r, tissues[i], path));
     // The objects' names key their outputs (vtu/<name>/, A_<name>.mtx): none may be another's.
-    for (const char* reserved : {"needle", "skin", "constraint_points"})
+    for (const char* reserved : {"needle", "skin", "markers", "path", "run"})
       if (scenario.tissues.back().name == reserved)
         r.fail(child(path, "name"),
-               fmt::format("tissue name '{}' is reserved (the needle, the skin and the constraint points' outputs "
-                           "use it); expected another name",
+               fmt::format("tissue name '{}' is reserved (the needle's, the skin's, the markers', the path's or the "
+                           "run's collection of VTU frames uses it); expected another name",
                            reserved));
     const auto [it, inserted] = first_index.emplace(scenario.tissues.back().name, i);
     if (!inserted)

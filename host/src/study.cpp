@@ -25,7 +25,7 @@
 #include "isoneedle/host/thread_budget.hpp"
 #include "child_process.hpp"
 #include "output_files.hpp"
-#include "plot_script.hpp"
+#include "python_tool.hpp"
 
 namespace isoneedle::host {
 namespace {
@@ -513,18 +513,14 @@ nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Sc
     summary["figures"] = nlohmann::json::array();
     detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
   } else if (options.plots) {
-    const auto script = options.out_dir / "plot_study.py";
-    detail::write_file_atomically(script, detail::plot_study_script);
-    // Isolated (-I): neither the script's folder — the output folder, whose files anyone may have
-    // put there — nor the working directory, the user's site-packages or PYTHON* variables reach
-    // sys.path: only the system's modules are imported.
     const std::filesystem::path log = options.out_dir / "plot_study.log";
-    detail::ChildRun plotter;
-    plotter.args = {options.python, "-I", script.string(), options.out_dir.string()};
+    detail::PythonToolRun plotter;
+    plotter.tool = detail::PythonTool::plot;
+    plotter.python = options.python;
+    plotter.args = {options.out_dir.string()};
     plotter.log = log;
     plotter.stop = options.stop;
     plotter.name = "the plotter";
-    plotter.hint = ": set --python to a python3 with matplotlib (Debian's python3-matplotlib)";
     plotter.interrupted = "plotting interrupted (stop requested)";
     // A failed or interrupted plot leaves no summary that says "complete": the failure is written
     // into it (status "incomplete"), an interruption removes it like any interrupted study's.
@@ -535,9 +531,9 @@ nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Sc
       detail::write_file_atomically(summary_path, summary.dump(2) + '\n');
       throw Error("plotting failed: " + why);
     };
-    detail::ChildEnd end;
+    std::string failure;
     try {
-      end = detail::run_child(plotter);
+      failure = detail::run_python_tool(plotter);
     } catch (const Error& e) {
       if (options.stop != nullptr && options.stop->load()) {
         detail::remove_stale_output(summary_path);
@@ -546,15 +542,7 @@ nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Sc
       }
       fail(e.what());
     }
-    if (end.kind != detail::ChildEnd::Kind::exited || end.value != 0) {
-      std::string tail = detail::read_log_head(log);
-      if (tail.size() > 600) tail = "..." + tail.substr(tail.size() - 600);
-      const std::string how = end.kind == detail::ChildEnd::Kind::exited      ? fmt::format("exit code {}", end.value)
-                              : end.kind == detail::ChildEnd::Kind::signaled ? fmt::format("killed by signal {}", end.value)
-                              : end.kind == detail::ChildEnd::Kind::timed_out ? std::string("ran longer than 600 s")
-                                                                               : std::string("wrote more than 16 MiB of log");
-      fail(fmt::format("{} ({}); {}: {}", options.python, how, log.string(), tail));
-    }
+    if (!failure.empty()) fail(failure);
     // Only the figures the script wrote.
     summary["figures"] = nlohmann::json::array();
     std::vector<std::string> expected{"timing.png", "end_errors.png"};

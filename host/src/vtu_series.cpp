@@ -82,6 +82,8 @@ std::vector<double> row_major(const MatrixX& m) {
   return v;
 }
 
+}  // namespace
+
 std::string xml_escape(const std::string& s) {
   std::string r;
   for (char c : s) {
@@ -96,7 +98,6 @@ std::string xml_escape(const std::string& s) {
   return r;
 }
 
-}  // namespace
 
 void write_vtu(const std::filesystem::path& path, const VtuPiece& piece, VtuEncoding encoding) {
   const Index np = piece.points.rows();
@@ -169,8 +170,10 @@ VtuSeries::VtuSeries(std::filesystem::path dir, std::string name, VtuEncoding en
   write_pvd();
 }
 
+std::string VtuSeries::frame_file(Index frame) const { return fmt::format("{}/frame_{:05d}.vtu", m_name, frame); }
+
 std::filesystem::path VtuSeries::add_frame(double time, const VtuPiece& piece) {
-  const std::filesystem::path path = m_dir / m_name / fmt::format("frame_{:05d}.vtu", m_times.size());
+  const std::filesystem::path path = m_dir / frame_file(static_cast<Index>(m_times.size()));
   write_vtu(path, piece, m_encoding);
   m_times.push_back(time);
   write_pvd();
@@ -183,8 +186,8 @@ void VtuSeries::write_pvd() const {
   out += "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n";
   out += "  <Collection>\n";
   for (std::size_t i = 0; i < m_times.size(); ++i)
-    fmt::format_to(it, "    <DataSet timestep=\"{}\" group=\"\" part=\"0\" file=\"{}/frame_{:05d}.vtu\"/>\n", m_times[i],
-                   xml_escape(m_name), i);
+    fmt::format_to(it, "    <DataSet timestep=\"{}\" group=\"\" part=\"0\" file=\"{}\"/>\n", m_times[i],
+                   xml_escape(frame_file(static_cast<Index>(i))));
   out += "  </Collection>\n</VTKFile>\n";
   // Written beside the target and renamed: a reader never sees a half-written collection.
   detail::write_file_atomically(m_pvd_path, out);

@@ -2,8 +2,9 @@
 
 The package re-exports the compiled extension `isoneedle._isoneedle` (python/bindings.cpp): scenario
 loading, the direct simulation, the control loop, and the study's trial and aggregation. Its
-submodule `isoneedle.study` runs studies on a Dask cluster (`python3 -m isoneedle.study`,
-docs/studies.md); it is imported only when asked for, so `import isoneedle` needs no Dask.
+submodules are imported only when asked for: `isoneedle.study` runs studies on a Dask cluster
+(`python3 -m isoneedle.study`, docs/studies.md), `isoneedle.plot` draws a study's figures and
+`isoneedle.view` a run's 3D picture (matplotlib; docs/outputs.md).
 """
 try:
     import numpy as _numpy  # noqa: F401  (the extension returns and takes numpy arrays)

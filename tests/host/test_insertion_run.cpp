@@ -167,7 +167,7 @@ TEST(RunInsertion, AShorterRunLeavesNoFrameOfALongerOne) {
   run(0.1, false);
   EXPECT_EQ(frames_of("needle"), std::vector<std::string>{"notes.txt"});
   EXPECT_FALSE(fs::exists(out / "vtu" / "needle.pvd"));
-  EXPECT_FALSE(fs::exists(out / "vtu" / "constraint_points")) << "an emptied series folder is removed";
+  EXPECT_FALSE(fs::exists(out / "vtu" / "markers")) << "an emptied series folder is removed";
 }
 
 TEST(InsertionSimulation, AMeshErrorNamesTheFileAndTheObject) {

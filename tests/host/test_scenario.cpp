@@ -402,7 +402,7 @@ TEST(ScenarioMalformed, DuplicateTissueName) {
 // A tissue named like another object's output series would write into its files (vtu/needle/,
 // A_skin.mtx) and lose them.
 TEST(ScenarioMalformed, ATissueNameReservedForAnotherObjectsOutputs) {
-  for (const char* reserved : {"needle", "skin", "constraint_points"})
+  for (const char* reserved : {"needle", "skin", "markers", "path", "run"})
     expect_document_error([&](Json& d) { d["tissues"][0]["name"] = reserved; }, "/tissues/0/name",
                           std::string("tissue name '") + reserved + "' is reserved");
 }

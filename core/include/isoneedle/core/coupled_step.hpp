@@ -207,6 +207,9 @@ public:
   /// The controller (with a trajectory), or null.
   const InverseController* controller() const { return m_controller ? &*m_controller : nullptr; }
   Positions coupling_points() const { return m_interaction->coupling_points(m_scene.objects); }
+  /// The force the needle exerts on the tissue at each coupling point in the last step (N, rows as in
+  /// coupling_points(); NeedleTissueInteraction::coupling_forces).
+  Positions coupling_forces() const { return m_interaction->coupling_forces(m_report.solution.lambda); }
   /// The planned trajectory as it is now (0 rows without a trajectory).
   Positions current_path() const;
 

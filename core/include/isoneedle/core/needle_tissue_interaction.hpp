@@ -4,6 +4,7 @@
 /// surface not yet punctured, the tip cutting into a punctured tissue, the shaft's coupling points
 /// and the skin's entry point — and, after the constraint solve, puncture, tip anchoring and new
 /// coupling points from λ.
+#include <array>
 #include <memory>
 #include <optional>
 #include <string>
@@ -91,6 +92,11 @@ public:
   bool skin_punctured() const { return m_skin && m_skin->punctured; }
   /// Coupling points (world, m) of every tissue and the skin's entry point, at the objects' positions.
   Positions coupling_points(const std::vector<SimulatedObject*>& objects) const;
+  /// The force the needle exerts on the tissue at each coupling point (N, world; rows as in
+  /// coupling_points()): −Σ λ_r n_r over the point's rows of the last build_rows (lateral rows and
+  /// the friction row), `lambda` being that step's solution. Zero for a point without rows (behind
+  /// the tip, or placed after the rows were built).
+  Positions coupling_forces(const VectorX& lambda) const;
   /// A locator over tissue i's tetrahedra (at its rest positions until the tissue is punctured).
   const TetrahedronLocator& tissue_locator(std::size_t i) const { return *m_tissues.at(i)->locator; }
 
@@ -119,6 +125,16 @@ private:
     std::optional<PointOnTriangle> entry;
     Positions free;  // scratch
   };
+  // The rows of one coupling point in this step (coupling_forces): the point (tissue i's coupling
+  // `index`, or tissue −1: the skin's entry), the first row, their count, each one's direction on
+  // the needle side.
+  struct CouplingRows {
+    int tissue = -1;
+    std::size_t index = 0;
+    Index first = 0;
+    int count = 0;
+    std::array<Vec3, 3> directions{};
+  };
   // A contact row of this step: (row, surface: −1 skin, i tissue i, triangle point).
   struct ContactRow {
     Index row;
@@ -131,6 +147,7 @@ private:
   std::vector<std::unique_ptr<Tissue>> m_tissues;
   std::unique_ptr<Skin> m_skin;
   std::vector<ContactRow> m_contacts;
+  std::vector<CouplingRows> m_coupling_rows;  // in coupling_points() order
   Positions m_needle_free;  // scratch
   Vec3 m_tip_axis = Vec3::UnitZ();  // the tip element's axis at the start of the step (build_rows)
 };

@@ -108,6 +108,9 @@ public:
   bool tissue_punctured(std::size_t i) const;
   /// Coupling points (world positions, m) of all tissues and the skin, for output.
   Positions coupling_points() const;
+  /// The force the needle exerts on the tissue at each coupling point in the last step (N, world;
+  /// rows as in coupling_points(), zero for a point the last step had no rows for).
+  Positions coupling_forces() const;
   /// The planned trajectory as it is now (docs/inverse_control.md "The moving path"): its planned
   /// points moved by the similarity that pins the first at the entry point and the last at the
   /// tumour's material point (a measured target holds for its step only), one row per point; 0 rows

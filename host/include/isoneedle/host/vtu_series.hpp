@@ -50,6 +50,9 @@ public:
 
   const std::filesystem::path& pvd_path() const { return m_pvd_path; }
   Index frame_count() const { return static_cast<Index>(m_times.size()); }
+  const std::string& name() const { return m_name; }
+  /// Frame `frame`'s file, relative to `dir`: "name/frame_%05d.vtu".
+  std::string frame_file(Index frame) const;
 
 private:
   void write_pvd() const;
@@ -60,6 +63,9 @@ private:
   std::filesystem::path m_pvd_path;
   std::vector<double> m_times;
 };
+
+/// `s` with XML's five special characters escaped (&, <, >, ", as entities), for attribute values.
+std::string xml_escape(const std::string& s);
 
 /// A deformable tissue frame: current positions `x` (`#V by 3`), tetrahedra (`#T by 4`),
 /// point data "displacement" = x - rest (`#V by 3`) and cell data "von_mises" (`#T`, Pa).

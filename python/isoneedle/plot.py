@@ -1,6 +1,6 @@
-#!/usr/bin/env python3
-"""Figures of an isoneedle study (called by `isoneedle study`; also runnable by hand):
-   plot_study.py OUT_DIR  -- reads OUT_DIR/summary.json and the per-method aggregate CSVs.
+"""Figures of an isoneedle study: `python3 -m isoneedle.plot OUT_DIR` (`isoneedle study` runs it).
+   Reads OUT_DIR/summary.json and the per-method aggregate CSVs; needs matplotlib only (no part of
+   the compiled extension).
    <scenario>_errors.png: tip-target distance (mm), tip angle (rad), mean von Mises stress (Pa) vs time
    (and the net stress, Pa, when the scenario has output.net_stress),
        mean and +-1 standard deviation over trials, one line per method (the paper's Fig. 6 and 8);
@@ -136,4 +136,7 @@ def main(out_dir):
 
 
 if __name__ == "__main__":
+    if len(sys.argv) != 2 or sys.argv[1].startswith("-"):
+        print("usage: python3 -m isoneedle.plot OUT_DIR  (a study's output folder)", file=sys.stderr)
+        sys.exit(2)
     main(sys.argv[1])

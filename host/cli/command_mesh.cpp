@@ -175,10 +175,20 @@ void print_info(const nlohmann::json& j) {
   for (const auto& p : problems) std::cout << "  problem: " << p << '\n';
 }
 
-/// make_tetrahedral_mesh with SIGINT, SIGTERM and SIGHUP turned into its stop request.
-Mesh make_tetrahedral_mesh_interruptibly(const Mesh& surface, host::TetMeshOptions options, host::TetMeshReport& report) {
+/// make_tetrahedral_mesh with SIGINT, SIGTERM and SIGHUP turned into its stop request, printing
+/// each gmsh run as it ends (a search takes minutes on a large surface).
+Mesh make_tetrahedral_mesh_interruptibly(const Mesh& surface, host::TetMeshOptions options, host::TetMeshReport& report,
+                                         const std::string& unit) {
   const StopOnSignals signals;
   options.stop = StopOnSignals::flag();
+  options.on_run = [&unit](const host::GmshRun& run, int k) {
+    if (run.ok)
+      std::cout << fmt::format("  gmsh run {}, size {:.6g} {}: {} vertices, {} tetrahedra", k + 1, run.mesh_size, unit,
+                               run.vertices, run.tetrahedra)
+                << std::endl;
+    else
+      std::cout << fmt::format("  gmsh run {}, size {:.6g} {}: failed: {}", k + 1, run.mesh_size, unit, run.error) << std::endl;
+  };
   return host::make_tetrahedral_mesh(surface, options, &report);
 }
 
@@ -193,12 +203,6 @@ void check_unit(const std::string& unit) {
 
 void print_make_report(const host::TetMeshReport& r, const Mesh& mesh, Index target, const std::string& unit) {
   for (const auto& line : r.cleaning.log) std::cout << "  cleaning: " << line << '\n';
-  for (const auto& run : r.runs) {
-    if (run.ok)
-      std::cout << fmt::format("  gmsh size {:.6g} {}: {} vertices, {} tetrahedra\n", run.mesh_size, unit, run.vertices, run.tetrahedra);
-    else
-      std::cout << fmt::format("  gmsh size {:.6g} {}: failed: {}\n", run.mesh_size, unit, run.error);
-  }
   std::cout << fmt::format("  result: size {:.6g} {}, {} vertices (target {}, {:+.1f} %), {} tetrahedra, {} boundary triangles{}\n",
                            r.mesh_size, unit, mesh.vertices.rows(), target,
                            100.0 * (static_cast<double>(mesh.vertices.rows()) - static_cast<double>(target)) / static_cast<double>(target),
@@ -217,7 +221,7 @@ void add_mesh_commands(CLI::App& app) {
   auto* info = mesh->add_subcommand("info", "Counts, bounding box, volume, element quality and problems of a mesh file");
   auto info_file = std::make_shared<std::string>();
   auto info_json = std::make_shared<bool>(false);
-  info->add_option("FILE", *info_file, "mesh file (.msh, .vtk, .vtu, .obj)")->required();
+  info->add_option("FILE", *info_file, "mesh file (.msh, .vtk, .vtu, .obj, .stl)")->required();
   info->add_flag("--json", *info_json, "print JSON instead of text");
   info->callback([info_file, info_json] {
     const nlohmann::json j = mesh_info(*info_file);
@@ -236,14 +240,14 @@ void add_mesh_commands(CLI::App& app) {
   };
   auto make_args = std::make_shared<MakeArgs>();
   auto* make = mesh->add_subcommand("make", "Tetrahedral mesh of about N vertices inside a closed surface, by running gmsh");
-  make->add_option("INPUT", make_args->input, "closed triangle surface (.vtk, .vtu, .obj, .msh)")->required();
+  make->add_option("INPUT", make_args->input, "closed triangle surface (.vtk, .vtu, .obj, .stl, .msh)")->required();
   make->add_option("--vertices,-n", make_args->vertices, "target vertex count N")->required();
-  make->add_option("--out,-o", make_args->out, "output mesh (.msh = MSH 2.2, .vtk = legacy VTK)")->required();
+  make->add_option("--out,-o", make_args->out, "output mesh (.msh = MSH 2.2, .vtk = legacy VTK, .vtu = VTK XML)")->required();
   make->add_option("--unit", make_args->unit, "unit of the input coordinates, for the report only (m, cm, mm); the output keeps them");
   make->add_option("--seed", make_args->options.seed, "gmsh Mesh.RandomSeed (0 = gmsh's default)");
   make->add_option("--tolerance", make_args->options.tolerance, "relative tolerance on the vertex count, in (0, 1) (default 0.05)");
   make->add_option("--max-runs", make_args->options.max_runs, "gmsh runs at most, 1 to 100 (default 14)");
-  make->add_option("--feature-angle", make_args->options.feature_angle_deg, "gmsh ClassifySurfaces angle in degrees, 0 to 180 (default 40)");
+  make->add_option("--feature-angle", make_args->options.feature_angle_deg, "gmsh ClassifySurfaces angle in degrees, 0 to 180 (default 90)");
   make->add_option("--initial-size", make_args->options.initial_size, "first mesh size tried, file units, > 0 (default (2V/N)^(1/3))");
   make->add_option("--gmsh", make_args->options.gmsh, "gmsh executable (default: gmsh on PATH)");
   make->add_option("--run-timeout", make_args->options.run_timeout_s, "seconds per gmsh run, >= 1 (default 600); a run killed for it ends the search");
@@ -257,7 +261,7 @@ void add_mesh_commands(CLI::App& app) {
     host::check_mesh_output(make_args->out, "--out");  // before meshing
     const Mesh surface = host::read_mesh(make_args->input);
     host::TetMeshReport report;
-    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, make_args->options, report);
+    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, make_args->options, report, make_args->unit);
     host::write_mesh(make_args->out, result, make_args->binary);
     std::cout << fmt::format("{} -> {}\n", make_args->input, make_args->out);
     print_make_report(report, result, make_args->vertices, make_args->unit);
@@ -288,11 +292,14 @@ void add_mesh_commands(CLI::App& app) {
     check_unit(box_args->unit);
     if (box_args->vertices < 10) throw InputError("--vertices", "expected at least 10 vertices");
     box_args->options.target_vertices = box_args->vertices;
+    // A box's faces meet at exactly 90 degrees: below that angle its edges stay sharp and its faces
+    // planar (at the organ surfaces' default of 90 they would be rounded off).
+    box_args->options.feature_angle_deg = 40.0;
     host::check_tet_mesh_options(box_args->options);
     host::check_mesh_output(box_args->out, "--out");
     const Mesh surface = host::box_surface(parse_vec3(box_args->lo, "--lo"), parse_vec3(box_args->hi, "--hi"));
     host::TetMeshReport report;
-    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, box_args->options, report);
+    const Mesh result = make_tetrahedral_mesh_interruptibly(surface, box_args->options, report, box_args->unit);
     host::write_mesh(box_args->out, result, box_args->binary);
     std::cout << fmt::format("box -> {}\n", box_args->out);
     print_make_report(report, result, box_args->vertices, box_args->unit);
@@ -332,16 +339,21 @@ void add_mesh_commands(CLI::App& app) {
 
   // --- convert ---
   struct ConvertArgs {
-    std::string input, out;
+    std::string input, out, out_option;
     bool binary = false;
   };
   auto convert_args = std::make_shared<ConvertArgs>();
   auto* convert = mesh->add_subcommand("convert", "Convert a mesh between formats (coordinates unchanged)");
-  convert->add_option("INPUT", convert_args->input, "mesh file (.msh, .vtk, .vtu, .obj)")->required();
-  convert->add_option("OUTPUT", convert_args->out, "output (.msh, .vtk or .stl)")->required();
+  convert->add_option("INPUT", convert_args->input, "mesh file (.msh, .vtk, .vtu, .obj, .stl)")->required();
+  convert->add_option("OUTPUT", convert_args->out, "output (.msh, .vtk, .vtu or .stl), or give it with --out");
+  convert->add_option("--out,-o", convert_args->out_option, "output (.msh, .vtk, .vtu or .stl), as every mesh command takes it");
   convert->add_flag("--binary", convert_args->binary, "write MSH 2.2 binary");
   convert->callback([convert_args] {
-    host::check_mesh_output(convert_args->out, "OUTPUT");
+    if (convert_args->out.empty() == convert_args->out_option.empty())
+      throw InputError("OUTPUT", "expected the output once: as the second argument or with --out/-o");
+    const char* option = convert_args->out.empty() ? "--out" : "OUTPUT";
+    if (convert_args->out.empty()) convert_args->out = convert_args->out_option;
+    host::check_mesh_output(convert_args->out, option);
     const Mesh m = host::read_mesh(convert_args->input);
     host::write_mesh(convert_args->out, m, convert_args->binary);
     std::cout << fmt::format("{} -> {}: {} vertices, {} tetrahedra, {} triangles, {} edges\n", convert_args->input,

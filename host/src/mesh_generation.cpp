@@ -368,6 +368,7 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
     GmshRun& run = r.runs.back();
     Index reoriented = 0;
     Mesh mesh = run_gmsh(r.work_dir, options, s, k, run, reoriented);
+    if (options.on_run) options.on_run(run, k);
     double next;
     if (run.ok) {
       const double n = static_cast<double>(run.vertices);
@@ -414,6 +415,10 @@ Mesh make_tetrahedral_mesh(const Mesh& surface, const TetMeshOptions& options, T
     for (const auto& run : r.runs) errors += fmt::format("\n  size {:.6g}: {}", run.mesh_size, run.error);
     errors += options.keep_temporary ? fmt::format("\n  gmsh files kept in {}", r.work_dir.string())
                                      : std::string("\n  (--keep-temp keeps gmsh's logs)");
+    if (options.feature_angle_deg < 180)
+      errors += fmt::format("\n  hint: the surface was cut into patches at dihedral angles above {} degrees; a larger "
+                            "--feature-angle (up to 180: one patch) often meshes where gmsh reports a wrong topology",
+                            options.feature_angle_deg);
     throw Error(fmt::format("gmsh produced no usable mesh of {} in {} runs:{}", surface.source, r.runs.size(), errors));
   }
   r.within_tolerance = best_error <= options.tolerance;

@@ -185,6 +185,25 @@ TEST(Cli, MeshInfoReportsAnUnusedVertex) {
   EXPECT_EQ(r.output.find("no problems"), std::string::npos) << r.output;
 }
 
+// `mesh convert` takes its output as every mesh command does (-o) or as its second argument, once;
+// what it writes it reads (STL in, VTU out).
+TEST(Cli, MeshConvertTakesDashOAndReadsWhatItWrites) {
+  const fs::path dir = scratch("convert");
+  const std::string gel = quoted((fs::path(ISONEEDLE_SOURCE_DIR) / "data" / "meshes" / "gel_block.msh").string());
+  const std::string stl = quoted((dir / "gel.stl").string()), vtu = quoted((dir / "gel.vtu").string());
+  Result r = run_cli("mesh convert " + gel + " -o " + stl);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_cli("mesh convert " + stl + " " + vtu);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_cli("mesh info " + vtu);
+  EXPECT_NE(r.output.find("surface: closed, consistently oriented"), std::string::npos) << r.output;
+  r = run_cli("mesh convert " + gel + " " + stl + " -o " + vtu);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("OUTPUT: expected the output once"), std::string::npos) << r.output;
+  r = run_cli("mesh convert " + gel);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+}
+
 TEST(Cli, ShortValidRunExitsZeroWithItsSummary) {
   const fs::path dir = scratch("valid");
   const fs::path out = dir / "out";

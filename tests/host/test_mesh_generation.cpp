@@ -87,6 +87,7 @@ TEST(MeshMake, BoxHitsVertexTargetWithPositiveTetrahedra) {
   host::TetMeshOptions options;
   options.target_vertices = 350;  // away from the jump at 4|5 edge segments (~250|~350)
   options.tolerance = 0.1;
+  options.feature_angle_deg = 40;  // as `mesh box`: the box's 90-degree edges stay sharp
   host::TetMeshReport report;
   const Mesh m = host::make_tetrahedral_mesh(host::box_surface(Vec3::Zero(), Vec3(2, 1, 1)), options, &report);
   EXPECT_TRUE(report.within_tolerance);

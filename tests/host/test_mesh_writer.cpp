@@ -2,6 +2,7 @@
 // output checked with an independent reader: Python's meshio (Debian python3-meshio).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <filesystem>
@@ -224,4 +225,87 @@ TEST(MeshWriter, PvdSeriesListsEveryFrameAndIsValidXml) {
       "last = meshio.read(os.path.join('" + dir.string() + "', sets[-1].get('file')))\n"
       "print(float(last.points[1][0]))\n");
   EXPECT_EQ(out, "Collection 3 0 0.25 0.5\n3.0\n");
+}
+
+// `mesh convert` reads what it writes: STL (its triangles, vertices welded) and VTU (every cell
+// kind, the regions as cell data "region").
+TEST(MeshWriter, StlAndVtuRoundTrips) {
+  SEEDED_RNG(rng);
+  Mesh m = random_mesh(rng);
+  const fs::path vtu = scratch("round_trip.vtu");
+  host::write_mesh(vtu, m);
+  const Mesh r = host::read_mesh(vtu);
+  expect_same_geometry(m, r);
+  // STL keeps triangles only, with 17 significant digits: the triangles' vertices come back, each once.
+  const fs::path stl = scratch("round_trip.stl");
+  host::write_mesh(stl, m);
+  host::MeshReadInfo info;
+  const Mesh s = host::read_mesh(stl, &info);
+  EXPECT_EQ(info.format, "STL ASCII");
+  ASSERT_EQ(s.triangles.rows(), m.triangles.rows());
+  EXPECT_EQ(s.tetrahedra.rows(), 0);
+  for (Index f = 0; f < m.triangles.rows(); ++f)
+    for (int k = 0; k < 3; ++k)
+      EXPECT_EQ(s.vertices.row(s.triangles(f, k)), m.vertices.row(m.triangles(f, k))) << "triangle " << f << " corner " << k;
+  std::vector<int> used(m.triangles.data(), m.triangles.data() + m.triangles.size());
+  std::sort(used.begin(), used.end());
+  EXPECT_EQ(s.vertices.rows(), std::unique(used.begin(), used.end()) - used.begin()) << "shared vertices welded";
+}
+
+namespace {
+
+/// A binary STL of the unit tetrahedron's four faces (normals zero, as many exporters write).
+std::string binary_stl_tetrahedron(std::uint32_t declared_facets, const std::string& header = "solid but binary") {
+  const std::array<std::array<float, 3>, 4> p{{{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}}};
+  const std::array<std::array<int, 3>, 4> faces{{{0, 2, 1}, {0, 1, 3}, {0, 3, 2}, {1, 2, 3}}};
+  std::string out = header;
+  out.resize(80, ' ');
+  auto put = [&out](const auto& v) { out.append(reinterpret_cast<const char*>(&v), sizeof(v)); };
+  put(declared_facets);
+  for (const auto& f : faces) {
+    for (int k = 0; k < 3; ++k) put(0.0f);
+    for (const int v : f)
+      for (const float x : p[static_cast<std::size_t>(v)]) put(x);
+    put(std::uint16_t{0});
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST(MeshReader, BinaryStlIsReadAndItsVerticesWelded) {
+  host::MeshReadInfo info;
+  const std::string bytes = binary_stl_tetrahedron(4);
+  const Mesh m = host::read_mesh_from_memory(bytes, host::MeshFormat::stl, "tet.stl", &info);
+  EXPECT_EQ(info.format, "STL binary");
+  EXPECT_EQ(m.vertices.rows(), 4);
+  EXPECT_EQ(m.triangles.rows(), 4);
+  EXPECT_EQ(m.vertices.row(3), Eigen::RowVector3d(0, 0, 1));
+}
+
+TEST(MeshReader, MalformedStlNamesThePlace) {
+  auto where = [](const std::string& bytes) {
+    try {
+      (void)host::read_mesh_from_memory(bytes, host::MeshFormat::stl, "bad.stl");
+    } catch (const InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  // A binary file whose facet count does not match its size.
+  EXPECT_NE(where(binary_stl_tetrahedron(5, "exported")).find("bad.stl@byte 84: a binary STL file of 5 facets has 84 + 50 x 5 = 334 bytes, this one 284"),
+            std::string::npos)
+      << where(binary_stl_tetrahedron(5, "exported"));
+  EXPECT_NE(where("exported").find("expected 84 bytes"), std::string::npos) << where("exported");
+  const std::string facet = "facet normal 0 0 1\n outer loop\n  vertex 0 0 0\n  vertex 1 0 0\n  vertex 0 1 0\n endloop\nendfacet\n";
+  EXPECT_EQ(where("solid s\n" + facet + "endsolid s\n"), "no error");  // one triangle: an open surface is still a mesh
+  EXPECT_NE(where("solid s\n" + facet).find("expected 'facet' or 'endsolid', file ends"), std::string::npos);
+  std::string four = facet;
+  four.replace(four.find(" endloop"), 0, "  vertex 1 1 0\n");
+  EXPECT_NE(where("solid s\n" + four + "endsolid\n").find("bad.stl:7: expected endloop in facet 1 (a facet has 3 vertices)"),
+            std::string::npos)
+      << where("solid s\n" + four + "endsolid\n");
+  std::string nan = facet;
+  nan.replace(nan.find("vertex 1 0 0"), 12, "vertex nan 0 0");
+  EXPECT_NE(where("solid s\n" + nan + "endsolid\n").find("bad.stl:5: coordinate is NaN"), std::string::npos) << where("solid s\n" + nan + "endsolid\n");
 }

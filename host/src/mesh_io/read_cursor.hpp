@@ -180,5 +180,6 @@ Mesh parse_msh(std::string_view bytes, const std::string& name, MeshReadInfo& in
 Mesh parse_vtk(std::string_view bytes, const std::string& name, MeshReadInfo& info);
 Mesh parse_vtu(std::string_view bytes, const std::string& name, MeshReadInfo& info);
 Mesh parse_obj(std::string_view bytes, const std::string& name, MeshReadInfo& info);
+Mesh parse_stl(std::string_view bytes, const std::string& name, MeshReadInfo& info);
 
 }  // namespace isoneedle::host::detail

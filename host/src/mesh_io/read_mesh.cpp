@@ -24,8 +24,9 @@ MeshFormat mesh_format_from_extension(const std::filesystem::path& file) {
   if (ext == ".vtk") return MeshFormat::vtk;
   if (ext == ".vtu") return MeshFormat::vtu;
   if (ext == ".obj") return MeshFormat::obj;
+  if (ext == ".stl") return MeshFormat::stl;
   throw InputError(file.string(), "unknown mesh file extension '" + file.extension().string() +
-                                      "': expected .msh, .vtk, .vtu or .obj");
+                                      "': expected .msh, .vtk, .vtu, .obj or .stl");
 }
 
 Mesh read_mesh(const std::filesystem::path& file, MeshReadInfo* info) {
@@ -45,6 +46,7 @@ Mesh read_mesh_from_memory(std::string_view bytes, MeshFormat format, std::strin
     case MeshFormat::vtk: return detail::parse_vtk(bytes, name, sink);
     case MeshFormat::vtu: return detail::parse_vtu(bytes, name, sink);
     case MeshFormat::obj: return detail::parse_obj(bytes, name, sink);
+    case MeshFormat::stl: return detail::parse_stl(bytes, name, sink);
   }
   throw InputError(name, "unknown mesh format");
 }

@@ -7,6 +7,7 @@
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/mesh_writer.hpp"
+#include "isoneedle/host/vtu_series.hpp"
 #include "../output_files.hpp"
 
 namespace isoneedle::host {
@@ -32,18 +33,40 @@ void write_stl_ascii(const std::filesystem::path& path, const Mesh& mesh) {
   detail::write_file_atomically(path, out);  // checked to the close; no partial file on failure
 }
 
+namespace {
+
+/// VTK XML UnstructuredGrid (the VTU frames' writer): tetrahedra, triangles and edges, with each
+/// cell's region as cell data "region".
+void write_vtu_mesh(const std::filesystem::path& path, const Mesh& mesh) {
+  VtuPiece piece;
+  piece.points = mesh.vertices;
+  piece.tetrahedra = mesh.tetrahedra;
+  piece.triangles = mesh.triangles;
+  piece.lines = mesh.edges;
+  MatrixX region(piece.cell_count(), 1);
+  Index k = 0;
+  for (const auto* regions : {&mesh.tetrahedron_regions, &mesh.triangle_regions, &mesh.edge_regions})
+    for (const int r : *regions) region(k++, 0) = r;
+  if (k == region.rows()) piece.cell_data.emplace_back("region", std::move(region));
+  write_vtu(path, piece);
+}
+
+}  // namespace
+
 void write_mesh(const std::filesystem::path& path, const Mesh& mesh, bool binary) {
   const std::string ext = path.extension().string();
   if (ext == ".vtk") return write_vtk_legacy(path, mesh);
   if (ext == ".msh") return write_msh22(path, mesh, binary);
   if (ext == ".stl") return write_stl_ascii(path, mesh);
-  throw InputError(path.string(), "unknown mesh output extension '" + ext + "' (expected .msh, .vtk or .stl)");
+  if (ext == ".vtu") return write_vtu_mesh(path, mesh);
+  throw InputError(path.string(), "unknown mesh output extension '" + ext + "' (expected .msh, .vtk, .vtu or .stl)");
 }
 
 void check_mesh_output(const std::filesystem::path& path, const std::string& option) {
   const std::string ext = path.extension().string();
-  if (ext != ".vtk" && ext != ".msh" && ext != ".stl")
-    throw InputError(option, fmt::format("'{}': unknown mesh output extension '{}' (expected .msh, .vtk or .stl)", path.string(), ext));
+  if (ext != ".vtk" && ext != ".msh" && ext != ".stl" && ext != ".vtu")
+    throw InputError(option,
+                     fmt::format("'{}': unknown mesh output extension '{}' (expected .msh, .vtk, .vtu or .stl)", path.string(), ext));
   const std::filesystem::path folder = path.parent_path().empty() ? std::filesystem::path(".") : path.parent_path();
   std::error_code ec;
   if (!std::filesystem::is_directory(folder, ec))

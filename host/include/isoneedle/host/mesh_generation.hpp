@@ -5,6 +5,7 @@
 /// draped over an organ. Everything stays in file units (the unit of the input surface).
 #include <atomic>
 #include <filesystem>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -45,7 +46,10 @@ struct TetMeshOptions {
   Index target_vertices = 1000;      ///< N, the wanted vertex count of the tetrahedral mesh, 10 to max_target_vertices
   double tolerance = 0.05;           ///< stop once |#V - N| <= tolerance·N; in (0, 1)
   int max_runs = 14;                 ///< gmsh runs at most, 1 to 100
-  double feature_angle_deg = 40.0;   ///< ClassifySurfaces angle: dihedral angles above it stay sharp edges; [0, 180]
+  /// ClassifySurfaces angle: dihedral angles above it stay sharp edges; [0, 180]. 90 keeps a box's
+  /// edges and leaves an organ's smooth, dense surface in one piece (a smaller angle cuts it into
+  /// patches that gmsh often cannot parametrize: "Wrong topology of boundary mesh").
+  double feature_angle_deg = 90.0;
   double initial_size = 0.0;         ///< first mesh size tried, finite; 0 = (2 V / N)^(1/3)
   int seed = 0;                      ///< Mesh.RandomSeed given to gmsh (0 = gmsh's default)
   std::string gmsh = "gmsh";         ///< the executable (a path, or a name looked up in PATH as execvp does; no shell)
@@ -57,6 +61,9 @@ struct TetMeshOptions {
   /// keep_temporary) and make_tetrahedral_mesh throws Error("mesh generation interrupted ...").
   /// The CLI's `mesh make` and `mesh box` set it on SIGINT, SIGTERM and SIGHUP. Polled every 20 ms.
   const std::atomic<bool>* stop = nullptr;
+  /// Called after every gmsh run with the run (its size, result or error) and its index from 0:
+  /// the CLI prints the search as it goes.
+  std::function<void(const struct GmshRun&, int)> on_run;
 };
 
 /// Throws InputError, naming the CLI option ("--vertices", "--tolerance", "--max-runs",

@@ -32,7 +32,7 @@ namespace isoneedle::host {
 inline constexpr std::uint64_t max_mesh_file_bytes = std::uint64_t{2} << 30;
 
 /// The file formats the readers understand.
-enum class MeshFormat { msh, vtk, vtu, obj };
+enum class MeshFormat { msh, vtk, vtu, obj, stl };
 
 /// What a reader saw besides the mesh: the exact variant and the elements it skipped.
 struct MeshReadInfo {
@@ -45,7 +45,7 @@ struct MeshReadInfo {
   }
 };
 
-/// The format of `file` from its extension (.msh, .vtk, .vtu, .obj; case-insensitive).
+/// The format of `file` from its extension (.msh, .vtk, .vtu, .obj, .stl; case-insensitive).
 /// Throws InputError (where() = the file name) for any other extension.
 MeshFormat mesh_format_from_extension(const std::filesystem::path& file);
 

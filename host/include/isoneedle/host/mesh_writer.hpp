@@ -32,7 +32,8 @@ void write_msh22(const std::filesystem::path& path, const Mesh& mesh, bool binar
 void write_stl_ascii(const std::filesystem::path& path, const Mesh& mesh);
 
 /// Chooses the writer by extension: ".vtk" -> write_vtk_legacy, ".msh" -> write_msh22 (ASCII unless
-/// `binary`), ".stl" -> write_stl_ascii. Throws InputError for any other extension.
+/// `binary`), ".stl" -> write_stl_ascii, ".vtu" -> a VTK XML UnstructuredGrid (cell data "region").
+/// Throws InputError for any other extension.
 void write_mesh(const std::filesystem::path& path, const Mesh& mesh, bool binary = false);
 
 /// Throws InputError (naming `option` and the path) unless write_mesh could write `path`: a known

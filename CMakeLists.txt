@@ -35,6 +35,9 @@ target_compile_options(isoneedle_warnings INTERFACE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -Wno-deprecated-copy>
   $<$<AND:$<BOOL:${ISONEEDLE_WARNINGS_AS_ERRORS}>,$<CXX_COMPILER_ID:GNU,Clang>>:-Werror>)
 
+# Where the shipped scenarios and meshes are installed (the CLI's `info --selftest` looks there).
+set(ISONEEDLE_INSTALL_DATADIR ${CMAKE_INSTALL_DATADIR}/isoneedle)
+set(ISONEEDLE_INSTALL_SCENARIODIR ${ISONEEDLE_INSTALL_DATADIR}/scenarios)
 add_subdirectory(core)
 if(ISONEEDLE_BUILD_GPU)
   add_subdirectory(gpu)
@@ -53,8 +56,6 @@ endif()
 include(CMakePackageConfigHelpers)
 install(EXPORT isoneedleTargets NAMESPACE isoneedle:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/isoneedle)
 # The shipped scenarios and meshes, keeping their relative layout (scenarios refer to ../data/meshes).
-set(ISONEEDLE_INSTALL_DATADIR ${CMAKE_INSTALL_DATADIR}/isoneedle)
-set(ISONEEDLE_INSTALL_SCENARIODIR ${ISONEEDLE_INSTALL_DATADIR}/scenarios)
 install(DIRECTORY scenarios/ DESTINATION ${ISONEEDLE_INSTALL_SCENARIODIR} FILES_MATCHING PATTERN "*.jsonc")
 install(DIRECTORY data/meshes/ DESTINATION ${ISONEEDLE_INSTALL_DATADIR}/data/meshes PATTERN "*.log" EXCLUDE)
 install(FILES LICENSE CHANGELOG.md DESTINATION ${CMAKE_INSTALL_DOCDIR} OPTIONAL)

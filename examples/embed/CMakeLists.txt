@@ -9,7 +9,7 @@ find_package(isoneedle 0.1 CONFIG REQUIRED)
 add_executable(embed main.cpp)
 target_compile_features(embed PRIVATE cxx_std_20)
 target_link_libraries(embed PRIVATE isoneedle::host)
-# The scenario shipped with the package (the paper's curved trajectory, closed loop), used when no
-# path is given on the command line.
+# The scenario shipped with the package that shows contact, puncture and a bend within seconds
+# (quickstart.jsonc), used when no path is given on the command line.
 target_compile_definitions(embed PRIVATE
-  EMBED_DEFAULT_SCENARIO="${isoneedle_SCENARIO_DIR}/gel_curve.jsonc")
+  EMBED_DEFAULT_SCENARIO="${isoneedle_SCENARIO_DIR}/quickstart.jsonc")

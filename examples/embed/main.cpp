@@ -1,5 +1,7 @@
 // A 50 Hz robot control loop embedding isoneedle's inverse controller (docs/api.md, "Control loop").
 // Usage: embed [scenario.jsonc] [periods] [method: iso|virtual|linearized|reprojection] [factor update: async|sync]
+// Without arguments: the shipped quickstart scenario (4 s, 200 periods: contact at once, the gel
+// punctured at 0.76 s, a curved path), a few seconds of wall time.
 //
 // The factor update defaults to `async` (docs/factorization.md): the tissue's refactorization runs
 // beside the loop, off its critical path; its accuracy against `sync` is in docs/BENCHMARKS.md
@@ -82,7 +84,7 @@ int main(int argc, char** argv) {
     const Vec3 axis = scenario.needle.direction.normalized();
     const Vec3 tip0 = loop.last_output().tip;
     double first_error = -1;
-    int degraded = 0;
+    int unsafe = 0, late_after_first_second = 0;
     for (int k = 0; k < periods; ++k) {
       host::Measurement m;  // 1. measure
       m.time = (k + 1) * period;
@@ -91,17 +93,20 @@ int main(int argc, char** argv) {
       robot.send(out.command);                          // 3. command the robot
       robot.advance(period);                            // (a real program waits for the next tick)
       if (first_error < 0) first_error = out.tip_target_distance;
-      degraded += out.degraded.any();
+      unsafe += out.degraded.unsafe();  // numerics not to be trusted: a real program holds the robot
+      late_after_first_second += out.degraded.late() && out.time > 1.0;
       if (k % 10 == 0 || k + 1 == periods)
         std::printf("t=%6.2f s  tip-target=%7.2f mm  angle=%6.3f rad  rows=%3d  solver=%s%s  update=%6.2f ms\n",
                     out.time, 1e3 * out.tip_target_distance, out.tip_angle, static_cast<int>(out.constraint_count),
-                    std::string(to_string(out.solver_status)).c_str(), out.degraded.any() ? " (degraded)" : "",
+                    std::string(to_string(out.solver_status)).c_str(),
+                    out.degraded.unsafe() ? " (unsafe)" : out.degraded.late() ? " (late)" : "",
                     out.update_ms);
     }
     const host::ControlOutput& last = loop.last_output();
     const host::TimingStatistics t = loop.timing();
-    std::printf("update time p50 %.2f ms, p99 %.2f ms, max %.2f ms; %zu of %zu over the %.0f ms deadline; %d degraded\n",
-                t.p50_ms, t.p99_ms, t.max_ms, t.overruns, t.steps, t.deadline_ms, degraded);
+    std::printf("update time p50 %.2f ms, p99 %.2f ms, max %.2f ms; %zu of %zu over the %.0f ms deadline (%d after the "
+                "first second); %d unsafe\n",
+                t.p50_ms, t.p99_ms, t.max_ms, t.overruns, t.steps, t.deadline_ms, late_after_first_second, unsafe);
     std::printf("tip-target error %.2f mm -> %.2f mm\n", 1e3 * first_error, 1e3 * last.tip_target_distance);
     const double advance = (last.tip - tip0).dot(axis);
     std::printf("tip advanced %.2f mm in %d periods\n", 1e3 * advance, periods);

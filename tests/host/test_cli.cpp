@@ -204,6 +204,22 @@ TEST(Cli, MeshConvertTakesDashOAndReadsWhatItWrites) {
   EXPECT_EQ(r.exit_code, 2) << r.output;
 }
 
+// `info --selftest` runs the quickstart for 2 s and checks its events; a scenario whose contact
+// comes later fails the check (exit 1), and the speed is reported, never judged.
+TEST(Cli, InfoSelftestChecksTheQuickstartsEvents) {
+  Result r = run_cli("info --selftest");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("first contact row at 0.02 s, puncture at 0.76 s"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("step p50 "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("selftest passed"), std::string::npos) << r.output;
+  const std::string gel = quoted((fs::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "gel_straight.jsonc").string());
+  r = run_cli("info --selftest --scenario " + gel);  // contact at 1.42 s
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find("selftest failed: expected contact within 0.2 s"), std::string::npos) << r.output;
+  r = run_cli("info --scenario " + gel);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+}
+
 TEST(Cli, ShortValidRunExitsZeroWithItsSummary) {
   const fs::path dir = scratch("valid");
   const fs::path out = dir / "out";

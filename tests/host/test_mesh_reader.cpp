@@ -158,7 +158,8 @@ TEST(MeshReader, ExtensionDispatchIsCaseInsensitive) {
   EXPECT_EQ(mesh_format_from_extension("x.Vtu"), MeshFormat::vtu);
   EXPECT_EQ(mesh_format_from_extension("x.OBJ"), MeshFormat::obj);
   EXPECT_EQ(mesh_format_from_extension("x.vtk"), MeshFormat::vtk);
-  EXPECT_THROW(mesh_format_from_extension("x.stl"), InputError);
+  EXPECT_EQ(mesh_format_from_extension("x.Stl"), MeshFormat::stl);
+  EXPECT_THROW(mesh_format_from_extension("x.ply"), InputError);
   EXPECT_THROW(read_mesh(k_data / "does_not_exist.msh"), InputError);
 }
 

@@ -1,0 +1,103 @@
+"""The comparison of the methods for docs/RESULTS.md (scripts/make_results.py --compare LABEL=DIR ...).
+
+Each DIR is an `isoneedle study` folder whose methods include iso. For every scenario of it and every
+other method, the per-trial values of summary.json (`per_trial`: the same trials, so the same
+respiration phases, for every method) give paired differences d_k = other_k - iso_k; their mean and
+sample standard deviation give the verdict of the row:
+  "iso better"      mean(d) > std(d)   (iso's error is smaller by more than the paired std)
+  "<other> better"  mean(d) < -std(d)
+  "tie"             otherwise.
+With one trial (a scenario without respiration: its trials are the same run) there is no std; the
+verdict then needs |d| > 0.01 mm (0.001 rad for the angle), the resolution the tables print.
+"""
+import math
+
+METRICS = [  # (key in per_trial, label, unit, one-trial resolution)
+    ("final_distance_mm", "final tip-target distance", "mm", 0.01),
+    ("window_mean_distance_mm", "window-mean distance", "mm", 0.01),
+    ("final_angle_rad", "final tip angle", "rad", 0.001),
+    ("max_rcm_mm_in_window", "max RCM distance in the window", "mm", 0.01),
+]
+LABEL = {"iso": "iso", "virtual": "[15]", "linearized": "linearized", "reprojection": "[16] reprojection"}
+DASH = "—"
+
+
+def mean_std(values):
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    if not values:
+        return None, None
+    m = sum(values) / len(values)
+    if len(values) < 2:
+        return m, None
+    return m, math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1))
+
+
+def paired(iso_trials, other_trials, key):
+    """Per-trial differences other - iso, matched by trial index."""
+    iso = {t["trial"]: t.get(key) for t in iso_trials}
+    d = []
+    for t in other_trials:
+        a, b = iso.get(t["trial"]), t.get(key)
+        if a is not None and b is not None:
+            d.append(b - a)
+    return d
+
+
+def verdict(d, other, resolution):
+    m, s = mean_std(d)
+    if m is None:
+        return DASH
+    name = LABEL.get(other, other)
+    bound = s if s is not None else resolution
+    if m > bound:
+        return "iso better"
+    if m < -bound:
+        return name + " better"
+    return "tie"
+
+
+def number(m, s=None, digits=3):
+    if m is None:
+        return DASH
+    text = "%.*f" % (digits, m)
+    return text + (" ± %.*f" % (digits, s) if s is not None else "")
+
+
+def setup_rows(label, summary):
+    """Markdown rows of one set-up: per scenario, per metric, per other method."""
+    rows = []
+    for scenario in summary["scenarios"]:
+        methods = {m["method"]: m for m in scenario["methods"]}
+        if "iso" not in methods:
+            continue
+        trials = len(methods["iso"].get("per_trial", []))
+        for key, metric, unit, resolution in METRICS:
+            iso_m, iso_s = mean_std([t.get(key) for t in methods["iso"]["per_trial"]])
+            for other, data in methods.items():
+                if other == "iso":
+                    continue
+                o_m, o_s = mean_std([t.get(key) for t in data.get("per_trial", [])])
+                d = paired(methods["iso"]["per_trial"], data.get("per_trial", []), key)
+                d_m, d_s = mean_std(d)
+                rows.append("| %s | %s (%d) | %s (%s) | %s | %s | %s | %s | %s |" % (
+                    label, scenario["name"], trials, metric, unit, number(iso_m, iso_s), LABEL.get(other, other),
+                    number(o_m, o_s), number(d_m, d_s), verdict(d, other, resolution)))
+    return rows
+
+
+def section(setups):
+    """The comparison section: `setups` is a list of (label, description, summary, command)."""
+    out = ["## The comparison of the methods", "",
+           "Every method runs the same trials (the same respiration phases, trial k of n at 2πk/n) of the same",
+           "scenario with the same objectives, angle convention, weights and limits; the tables give the mean ± std",
+           "over the trials of each method and of the paired difference (other − iso, per trial), and the verdict",
+           "of scripts/comparison.py: \"iso better\" when the difference's mean exceeds its std, \"tie\" when it",
+           "does not, \"[15] better\" when it is below minus its std (with one trial: beyond the printed resolution).",
+           "The number after the scenario is the trial count.", ""]
+    for label, description, summary, command in setups:
+        out += ["### %s" % label, "", description, "", "```sh", command, "```", ""]
+        out += ["| set-up | scenario (trials) | metric | iso | other | other's value | other − iso (paired) | verdict |",
+                "|---|---|---|---|---|---|---|---|"]
+        out += setup_rows(label, summary)
+        out.append("")
+    return out

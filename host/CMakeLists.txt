@@ -10,7 +10,7 @@ set_target_properties(isoneedle_host PROPERTIES EXPORT_NAME host OUTPUT_NAME iso
 target_include_directories(isoneedle_host PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(isoneedle_host
-  # nlohmann-json is public: run summaries are returned as nlohmann::json (insertion_run.hpp).
+  # nlohmann-json is public: the results' to_json/from_json (results.hpp), export_system's index.
   PUBLIC isoneedle::core nlohmann_json::nlohmann_json
   PRIVATE CHOLMOD::CHOLMOD fmt::fmt Threads::Threads $<BUILD_INTERFACE:isoneedle_warnings>)
 if(TARGET isoneedle_gpu)

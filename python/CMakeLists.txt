@@ -31,7 +31,7 @@ add_custom_target(isoneedle_python_package ALL DEPENDS ${ISONEEDLE_PYTHON_COPIES
 
 # NO_EXTRAS: no link-time optimization (nothing to gain for a binding layer, and GCC's LTO link
 # warns that it serializes its jobs) and no strip (debuggers keep the symbols).
-pybind11_add_module(isoneedle_python MODULE NO_EXTRAS bindings.cpp)
+pybind11_add_module(isoneedle_python MODULE NO_EXTRAS bindings.cpp result_classes.cpp)
 set_target_properties(isoneedle_python PROPERTIES OUTPUT_NAME _isoneedle
   LIBRARY_OUTPUT_DIRECTORY ${ISONEEDLE_PYTHON_PACKAGE_DIR})
 add_dependencies(isoneedle_python isoneedle_python_package)

@@ -2,8 +2,8 @@
 // by the package `isoneedle`; docs/api.md "Python API"), and the study's trial and aggregation
 // (run by `python3 -m isoneedle.study` on Dask workers and its client; docs/studies.md).
 //
-// Results are copied into Python objects (dicts, numpy arrays): nothing returned aliases the
-// simulation's memory, so stepping never invalidates an array the caller holds.
+// Results are copied into Python objects (dicts, numpy arrays, the result classes of result_classes.cpp):
+// nothing returned aliases the simulation's memory, so stepping never invalidates what the caller holds.
 //
 // Threads: step() and update() release the GIL. Each InsertionSimulation and ControlLoop object
 // has a mutex that every method touching its state holds, so calls on one object from several
@@ -32,12 +32,14 @@
 #include "isoneedle/host/scenario.hpp"
 #include "isoneedle/host/study.hpp"
 #include "isoneedle/host/version.hpp"
+#include "result_classes.hpp"
 
 namespace py = pybind11;
 using namespace isoneedle;
 using host::ControlLoop;
 using host::InsertionSimulation;
 using host::Scenario;
+using isoneedle::python::json_value_of;
 
 namespace {
 
@@ -256,15 +258,7 @@ std::unique_ptr<LockedSimulation> make_simulation(const Scenario& scenario, cons
       scenario, [backend](const std::string&) { return host::make_compliance_backend(backend); });
 }
 
-// ---- studies: the options as a dict, JSON documents through Python's json -----------------------
-
-nlohmann::json json_from_python(const py::handle& value) {
-  return nlohmann::json::parse(py::module_::import("json").attr("dumps")(value).cast<std::string>());
-}
-
-py::object python_from_json(const nlohmann::json& value) {
-  return py::module_::import("json").attr("loads")(value.dump());
-}
+// ---- studies: the options as a dict --------------------------------------------------------------
 
 /// The series of one trial by name, in the order of TrialSeries (the keys of the "series" dict).
 using host::trial_series_members;
@@ -320,7 +314,7 @@ py::dict trial_dict(const host::StudyTrial& t) {
   d["trial"] = t.trial;
   for (const auto& [name, member] : trial_series_members) series[name] = t.series.*member;
   d["series"] = series;
-  d["summary"] = python_from_json(t.summary);
+  d["summary"] = t.summary.status.empty() ? py::none() : py::cast(t.summary);  // a RunSummary; None when the run failed
   d["error"] = t.error;
   d["input_error"] = t.input_error;
   d["interrupted"] = t.interrupted;
@@ -361,52 +355,8 @@ host::StudyTrial trial_from(const py::handle& handle, std::size_t index) {
   return t;
 }
 
-}  // namespace
-
-PYBIND11_MODULE(_isoneedle, m) {
-  m.doc() = "isoneedle: real-time flexible needle insertion by FE simulation (direct simulation API)";
-  m.attr("__version__") = host::version();
-
-  // Typed errors: isoneedle.Error (a RuntimeError), InputError (also a ValueError), NumericalError.
-  // Plain PyObject* kept for the life of the process (no destructor runs after finalisation).
-  static PyObject* error = PyErr_NewException("isoneedle.Error", PyExc_RuntimeError, nullptr);
-  static PyObject* input_error = [] {
-    PyObject* bases = PyTuple_Pack(2, error, PyExc_ValueError);
-    PyObject* type = PyErr_NewException("isoneedle.InputError", bases, nullptr);
-    Py_XDECREF(bases);
-    return type;
-  }();
-  static PyObject* numerical_error = PyErr_NewException("isoneedle.NumericalError", error, nullptr);
-  if (!error || !input_error || !numerical_error) throw py::error_already_set();
-  m.attr("Error") = py::handle(error);
-  m.attr("InputError") = py::handle(input_error);
-  m.attr("NumericalError") = py::handle(numerical_error);
-  // Every C++ exception becomes a Python one with a valid, non-empty message (set_python_error);
-  // pybind11's own (py::index_error, error_already_set, ...) go on to pybind11's translator.
-  py::register_exception_translator([](std::exception_ptr p) {
-    try {
-      if (p) std::rethrow_exception(p);
-    } catch (const py::builtin_exception&) {
-      throw;
-    } catch (const py::error_already_set&) {
-      throw;
-    } catch (const InputError& e) {
-      set_python_error(input_error, e.what(), "invalid input");
-    } catch (const NumericalError& e) {
-      set_python_error(numerical_error, e.what(), "numerical failure");
-    } catch (const Error& e) {
-      set_python_error(error, e.what(), "isoneedle error");
-    } catch (const std::out_of_range& e) {
-      set_python_error(PyExc_IndexError, e.what(), "index out of range");
-    } catch (const std::invalid_argument& e) {
-      set_python_error(PyExc_ValueError, e.what(), "invalid argument");
-    } catch (const std::bad_alloc&) {
-      PyErr_SetString(PyExc_MemoryError, "out of memory");
-    } catch (const std::exception& e) {
-      set_python_error(PyExc_RuntimeError, e.what(), "C++ exception without a message");
-    }
-  });
-
+/// Scenario, scenario loading and the backends.
+void bind_scenarios(py::module_& m) {
   py::class_<Scenario>(m, "Scenario", "A loaded and validated scenario (docs/scenario.md)")
       .def_readonly("name", &Scenario::name)
       .def_readonly("duration", &Scenario::duration, "s")
@@ -434,7 +384,10 @@ PYBIND11_MODULE(_isoneedle, m) {
     const bool ok = host::vulkan_available(&reason);
     return py::make_tuple(ok, reason);
   }, "(available, reason)");
+}
 
+/// InsertionSimulation: the direct simulation.
+void bind_simulation(py::module_& m) {
   py::class_<LockedSimulation>(m, "InsertionSimulation",
                                "The direct simulation: needle held by the end effector, tissues, skin. Calls from "
                                "several threads on one object take turns.")
@@ -463,6 +416,9 @@ PYBIND11_MODULE(_isoneedle, m) {
            "saturated to the robot's rate limits.")
       .def("last_report",
            [](LockedSimulation& sim) { return report_dict(locked(sim, [&] { return sim.last_report(); })); })
+      .def("last_record",
+           [](LockedSimulation& sim) { return locked(sim, [&] { return host::StepRecord::from(sim.last_report()); }); },
+           "The last step as its row of steps.csv (StepRecord).")
       .def("__repr__",
            [](LockedSimulation& sim) {
              return locked(sim, [&] {
@@ -513,6 +469,10 @@ PYBIND11_MODULE(_isoneedle, m) {
       .def("coupling_points", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.coupling_points(); }); },
            "Coupling points of all tissues and the skin, (K, 3), m.");
 
+}
+
+/// ControlLoop: the embedding facade.
+void bind_control_loop(py::module_& m) {
   py::class_<LockedControlLoop>(m, "ControlLoop",
                                 "The embedding facade: one update() per control period (docs/api.md, 'Control loop'). "
                                 "Calls from several threads on one object take turns.")
@@ -570,6 +530,9 @@ PYBIND11_MODULE(_isoneedle, m) {
       .def("last_output", [](LockedControlLoop& loop) { return output_dict(locked(loop, [&] { return loop.last_output(); })); })
       .def("last_report", [](LockedControlLoop& loop) { return report_dict(locked(loop, [&] { return loop.last_report(); })); },
            "The StepReport dict, with objectives and objective_jacobian (#objectives, 6).")
+      .def("last_record",
+           [](LockedControlLoop& loop) { return locked(loop, [&] { return host::StepRecord::from(loop.last_report()); }); },
+           "The last step as its row of steps.csv (StepRecord).")
       .def("system", [](LockedControlLoop& loop) { return system_dict(locked(loop, [&] { return loop.last_system(); })); },
            "The last step's matrices (record_system=True): A, H, H_O (CSC tuples), W, W_O, delta, lambda.")
       .def_property_readonly("initial_end_effector_position",
@@ -585,7 +548,10 @@ PYBIND11_MODULE(_isoneedle, m) {
            },
            py::arg("i"), "Node positions of tissue i, (N, 3), m. IndexError for i out of range.");
 
-  // ---- studies (docs/studies.md): the C++ study's trial and aggregation, for distributed studies ----
+}
+
+/// The study's pieces (docs/studies.md).
+void bind_study(py::module_& m) {
   m.def(
       "load_study",
       [](const py::dict& options) {
@@ -639,26 +605,79 @@ PYBIND11_MODULE(_isoneedle, m) {
       "Runs trial `trial` of the study's scenario number `scenario` with `method`, writing "
       "out_root/runs/<scenario>/<method>/trial_<k>/{steps.csv, summary.json}; releases the GIL. "
       "Returns {scenario, method, trial, series {time, distance_mm, angle, rcm_mm, stress, mm, inv, fe, "
-      "constraints}, summary, error, input_error, interrupted, vertices, organ_entry}; a failed run has "
-      "a non-empty error (nothing is raised for it). Raises InputError for bad options.");
+      "constraints}, summary (a RunSummary; None for a failed run), error, input_error, interrupted, vertices, "
+      "organ_entry}; a failed run has a non-empty error (nothing is raised for it). Raises InputError for bad options.");
   m.def(
       "aggregate_study",
       [](const py::dict& options, const py::list& trials, int jobs, const py::object& extra) {
         const host::StudyOptions o = study_options_from(options);
         std::vector<host::StudyTrial> all;
         for (std::size_t i = 0; i < trials.size(); ++i) all.push_back(trial_from(trials[i], i));
-        const nlohmann::json more = extra.is_none() ? nlohmann::json(nullptr) : json_from_python(extra);
-        nlohmann::json summary;
+        const nlohmann::json more = json_value_of(extra, "aggregate_study: extra");
+        host::StudySummary summary;
         {
           py::gil_scoped_release release;
           const std::vector<Scenario> scenarios = host::load_study_scenarios(o);
           summary = host::aggregate_study(o, scenarios, all, jobs, more);
         }
-        return python_from_json(summary);
+        return summary;
       },
       py::arg("options"), py::arg("trials"), py::arg("jobs"), py::arg("extra") = py::none(),
       "Writes the study's aggregates into options['out_dir'] (<scenario>_<method>.csv, summary.json, the "
       "figures with plots) from every trial exactly once (dicts of run_study_trial; a failed one needs "
-      "scenario, method, trial and error), as `isoneedle study` does; returns the summary. extra: keys "
-      "added to the summary.");
+      "scenario, method, trial and error), as `isoneedle study` does; returns the StudySummary. extra: a dict "
+      "whose keys are added to the summary (StudySummary.extra), none of the summary's own.");
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_isoneedle, m) {
+  m.doc() = "isoneedle: real-time flexible needle insertion by FE simulation (direct simulation API)";
+  m.attr("__version__") = host::version();
+
+  // Typed errors: isoneedle.Error (a RuntimeError), InputError (also a ValueError), NumericalError.
+  // Plain PyObject* kept for the life of the process (no destructor runs after finalisation).
+  static PyObject* error = PyErr_NewException("isoneedle.Error", PyExc_RuntimeError, nullptr);
+  static PyObject* input_error = [] {
+    PyObject* bases = PyTuple_Pack(2, error, PyExc_ValueError);
+    PyObject* type = PyErr_NewException("isoneedle.InputError", bases, nullptr);
+    Py_XDECREF(bases);
+    return type;
+  }();
+  static PyObject* numerical_error = PyErr_NewException("isoneedle.NumericalError", error, nullptr);
+  if (!error || !input_error || !numerical_error) throw py::error_already_set();
+  m.attr("Error") = py::handle(error);
+  m.attr("InputError") = py::handle(input_error);
+  m.attr("NumericalError") = py::handle(numerical_error);
+  // Every C++ exception becomes a Python one with a valid, non-empty message (set_python_error);
+  // pybind11's own (py::index_error, error_already_set, ...) go on to pybind11's translator.
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const py::builtin_exception&) {
+      throw;
+    } catch (const py::error_already_set&) {
+      throw;
+    } catch (const InputError& e) {
+      set_python_error(input_error, e.what(), "invalid input");
+    } catch (const NumericalError& e) {
+      set_python_error(numerical_error, e.what(), "numerical failure");
+    } catch (const Error& e) {
+      set_python_error(error, e.what(), "isoneedle error");
+    } catch (const std::out_of_range& e) {
+      set_python_error(PyExc_IndexError, e.what(), "index out of range");
+    } catch (const std::invalid_argument& e) {
+      set_python_error(PyExc_ValueError, e.what(), "invalid argument");
+    } catch (const std::bad_alloc&) {
+      PyErr_SetString(PyExc_MemoryError, "out of memory");
+    } catch (const std::exception& e) {
+      set_python_error(PyExc_RuntimeError, e.what(), "C++ exception without a message");
+    }
+  });
+
+  isoneedle::python::bind_results(m);  // first: the functions below return these classes
+  bind_scenarios(m);
+  bind_simulation(m);
+  bind_control_loop(m);
+  bind_study(m);
 }

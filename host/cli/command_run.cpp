@@ -60,9 +60,8 @@ void apply_control_options(host::Scenario& scenario, const std::optional<int>& l
   if (no_predictor) scenario.control.predictor = false;
 }
 
-}  // namespace
-
-void add_run_commands(CLI::App& app) {
+/// `isoneedle run SCENARIO`: one run, its steps.csv and summary.json (host::run_insertion).
+void add_run_command(CLI::App& app) {
   struct RunArgs {
     std::string scenario, out = "out/run", backend = "cpu", method, inverse_backend, factor_update;
     double duration = -1;
@@ -127,14 +126,12 @@ void add_run_commands(CLI::App& app) {
     // process then ends by that signal (exit status 128 + n).
     const StopOnSignals signals;
     options.stop = StopOnSignals::flag();
-    const nlohmann::json s = host::run_insertion(simulation, options);
-    if (s["status"] == "interrupted")
-      std::fprintf(stderr, "isoneedle: interrupted after %d of %d steps; results so far written to %s\n",
-                   s["steps"].get<int>(), s["planned_steps"].get<int>(), run->out.c_str());
+    const host::RunSummary s = host::run_insertion(simulation, options);
+    if (s.interrupted())
+      std::fprintf(stderr, "isoneedle: interrupted after %d of %d steps; results so far written to %s\n", s.steps,
+                   s.planned_steps, run->out.c_str());
     fmt::print("{}: {} steps on {}; final tip-target distance {:.3f} mm, max {} constraint rows, p50 {:.2f} ms/step\n",
-               scenario.name, s["steps"].get<int>(), s["backend"].get<std::string>(),
-               s["final"]["distance_mm"].get<double>(), s["max_constraints"].get<int>(),
-               s["step_ms"]["p50"].get<double>());
+               scenario.name, s.steps, s.backend, s.final.distance_mm, s.max_constraints, s.step_ms.p50);
     for (const host::BackendSet::Report& b : backends.reports()) {
       if (b.W && b.W_O)
         fmt::print("  {}: {} max |dW| {:.2e} (relative {:.2e}), max |dW_O| {:.2e} (relative {:.2e})\n", b.object,
@@ -151,6 +148,10 @@ void add_run_commands(CLI::App& app) {
     fmt::print("results written to {}\n", run->out);
   });
 
+}
+
+/// `isoneedle study SCENARIO...`: trials x methods, aggregated, with figures (host::run_study).
+void add_study_command(CLI::App& app) {
   struct StudyArgs {
     std::vector<std::string> scenarios;
     std::string methods = "iso,virtual", out = "out/study", backend = "cpu", factor_update, python = "/usr/bin/python3", replica;
@@ -215,23 +216,25 @@ void add_run_commands(CLI::App& app) {
     // summary is written, and the process ends by the signal (exit status 128 + n).
     const StopOnSignals signals;
     options.stop = StopOnSignals::flag();
-    const nlohmann::json s = host::run_study(options);
-    if (s["status"] == "interrupted") {
+    const host::StudySummary s = host::run_study(options);
+    if (s.interrupted()) {
       std::fprintf(stderr, "isoneedle: study interrupted after %d of %d runs; no summary written, the runs are in %s/runs\n",
-                   s["runs_done"].get<int>(), s["runs"].get<int>(), study->out.c_str());
+                   s.runs_done.value_or(0), s.runs.value_or(0), study->out.c_str());
       return;
     }
-    for (const auto& sc : s["scenarios"])
-      for (const auto& m : sc["methods"])
+    for (const host::ScenarioSummary& sc : s.scenarios)
+      for (const host::MethodSummary& m : sc.methods)
         fmt::print("{:<20} {:<13} final distance {:.3f} mm, mean in window {:.3f} mm, final angle {:.4f} rad, "
                    "final stress {:.1f} Pa, end step MM/Inv/FE {:.2f}/{:.3f}/{:.3f} ms\n",
-                   sc["name"].get<std::string>(), m["method"].get<std::string>(), m["final_distance_mm"]["mean"].get<double>(),
-                   m["window_mean_distance_mm"]["mean"].get<double>(), m["final_angle_rad"]["mean"].get<double>(),
-                   m["final_mean_von_mises_Pa"]["mean"].get<double>(), m["step_ms_end_p50"]["MM"].get<double>(),
-                   m["step_ms_end_p50"]["Inv"].get<double>(), m["step_ms_end_p50"]["FE"].get<double>());
+                   sc.name, m.method, m.final_distance_mm.mean, m.window_mean_distance_mm.mean, m.final_angle_rad.mean,
+                   m.final_mean_von_mises_Pa.mean, m.step_ms_end_p50.mm, m.step_ms_end_p50.inv, m.step_ms_end_p50.fe);
     fmt::print("results and figures written to {}\n", study->out);
   });
 
+}
+
+/// `isoneedle export-system SCENARIO --step K`: the matrices of one step (host::export_system).
+void add_export_command(CLI::App& app) {
   struct ExportArgs {
     std::string scenario, out = "out/system";
     int step = 1;
@@ -252,6 +255,14 @@ void add_run_commands(CLI::App& app) {
     fmt::print("step {}: {} constraint rows; matrices and index.json written to {}\n", exp->step,
                index["constraints"].get<long long>(), exp->out);
   });
+}
+
+}  // namespace
+
+void add_run_commands(CLI::App& app) {
+  add_run_command(app);
+  add_study_command(app);
+  add_export_command(app);
 }
 
 }  // namespace isoneedle::cli

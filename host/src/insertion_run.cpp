@@ -6,7 +6,9 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <memory>
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "isoneedle/core/error.hpp"
 #include "isoneedle/host/vtu_series.hpp"
@@ -104,7 +106,114 @@ void write_matrix_market(const std::filesystem::path& file, const MatrixX& matri
   detail::close_output_file(out, file);
 }
 
-nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& options) {
+namespace {
+
+/// The VTU/PVD series of a run with frames: one per tissue, the needle, the coupling points, the skin.
+class RunFrames {
+public:
+  RunFrames(InsertionSimulation& simulation, const std::filesystem::path& dir) : m_simulation(simulation) {
+    const Scenario& scenario = simulation.scenario();
+    for (std::size_t i = 0; i < simulation.tissue_count(); ++i)
+      m_tissues.push_back(std::make_unique<VtuSeries>(dir, scenario.tissues[i].name));
+    m_needle = std::make_unique<VtuSeries>(dir, "needle");
+    m_coupling = std::make_unique<VtuSeries>(dir, "constraint_points");
+    if (simulation.skin()) m_skin = std::make_unique<VtuSeries>(dir, "skin");
+  }
+
+  void add(double time) {
+    InsertionSimulation& sim = m_simulation;
+    for (std::size_t i = 0; i < sim.tissue_count(); ++i) {
+      const Mesh& mesh = sim.tissue_mesh(i);
+      m_tissues[i]->add_frame(time, tissue_piece(mesh.vertices, sim.tissue(i).state().positions, mesh.tetrahedra,
+                                                 sim.tissue_von_mises(i)));
+    }
+    m_needle->add_frame(time, needle_piece(sim.needle().state().positions, sim.needle().state().orientations));
+    m_coupling->add_frame(time, point_cloud_piece(sim.coupling_points()));
+    if (m_skin) {
+      VtuPiece skin;
+      skin.points = sim.skin()->state().positions;
+      skin.triangles = sim.skin_mesh()->triangles;
+      skin.point_data.emplace_back("displacement", MatrixX(skin.points - sim.skin_mesh()->vertices));
+      m_skin->add_frame(time, skin);
+    }
+  }
+
+private:
+  InsertionSimulation& m_simulation;
+  std::vector<std::unique_ptr<VtuSeries>> m_tissues;
+  std::unique_ptr<VtuSeries> m_needle, m_coupling, m_skin;
+};
+
+/// What the summary adds up over the steps.
+struct RunTally {
+  std::vector<RunEvent> events;
+  std::vector<double> totals;  ///< total_ms per step
+  double distance_sum = 0;     ///< m
+  int degraded = 0, max_constraints = 0, max_factor_age = 0, factor_degraded = 0;
+  long cg_iterations = 0;
+
+  void add(const StepReport& r) {
+    for (const auto& e : r.events) events.push_back({r.time, r.step, e.text()});
+    totals.push_back(r.times.total());
+    distance_sum += r.tip_target_distance;
+    degraded += r.constraint_count > 0 && r.solution.degraded();
+    max_constraints = std::max<int>(max_constraints, static_cast<int>(r.constraint_count));
+    max_factor_age = std::max(max_factor_age, r.factor_age);
+    cg_iterations += r.cg_iterations;
+    factor_degraded += r.factor_degraded;
+  }
+};
+
+std::optional<double> finite_or_none(double v) { return std::isfinite(v) ? std::optional<double>(v) : std::nullopt; }
+
+FinalState final_state(const StepReport& last) {
+  FinalState f;
+  f.tip_m = {last.tip.x(), last.tip.y(), last.tip.z()};
+  f.distance_mm = 1e3 * last.tip_target_distance;
+  f.angle_rad = last.tip_angle;
+  f.rcm_mm = 1e3 * last.rcm_distance;
+  f.mean_von_mises_Pa = last.mean_von_mises;
+  f.mean_von_mises_net_Pa = finite_or_none(last.mean_von_mises_net);
+  f.mean_von_mises_reference_Pa = finite_or_none(last.mean_von_mises_reference);
+  f.constraints = last.constraint_count;
+  f.insertion_depth_mm = 1e3 * last.insertion_depth;
+  return f;
+}
+
+std::vector<BackendSummary> backend_summaries(const BackendSet& set) {
+  std::vector<BackendSummary> out;
+  const auto precision = [](const std::optional<PrecisionReport>& p) {
+    return p ? std::optional<BackendPrecision>(BackendPrecision{p->max_absolute, p->max_relative}) : std::nullopt;
+  };
+  for (const BackendSet::Report& b : set.reports()) out.push_back({b.object, b.backend, precision(b.W), precision(b.W_O), b.fallback});
+  return out;
+}
+
+RunSummary make_summary(const InsertionSimulation& simulation, const RunTally& tally, int done, int steps, const BackendSet* backends) {
+  const Scenario& scenario = simulation.scenario();
+  RunSummary s;
+  s.scenario = scenario.name;
+  s.status = done < steps ? "interrupted" : "complete";
+  s.steps = done;
+  s.planned_steps = steps;
+  s.time_step_s = scenario.integration.time_step;
+  s.backend = simulation.backend_name();
+  s.final = final_state(simulation.last_report());
+  s.mean_distance_mm = done ? 1e3 * tally.distance_sum / done : 0.0;
+  s.max_constraints = tally.max_constraints;
+  s.degraded_solves = tally.degraded;
+  s.step_ms = {percentile(tally.totals, 0.5), percentile(tally.totals, 0.99), percentile(tally.totals, 1.0)};
+  s.factor_update = {to_string(scenario.factor_update.mode), scenario.factor_update.lag, tally.max_factor_age,
+                     tally.cg_iterations, tally.factor_degraded};
+  s.skin_punctured = simulation.skin_punctured();
+  s.events = tally.events;
+  if (backends) s.backends = backend_summaries(*backends);
+  return s;
+}
+
+}  // namespace
+
+RunSummary run_insertion(InsertionSimulation& simulation, const RunOptions& options) {
   const Scenario& scenario = simulation.scenario();
   const int steps = run_step_count(scenario, options.duration);
   const bool frames = options.write_frames || scenario.output.vtu;
@@ -119,62 +228,18 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
   detail::remove_stale_frames(options.out_dir / "vtu");
   const std::filesystem::path csv_path = options.out_dir / "steps.csv";
   std::ofstream csv = detail::open_output_file(csv_path);
-  csv << "time_s,tip_x_m,tip_y_m,tip_z_m,distance_mm,angle_rad,mean_von_mises_Pa,constraints,solver_iterations,"
-         "solver_status,contact_force_N,free_motion_ms,collision_ms,compliance_ms,solve_ms,correction_ms,total_ms,"
-         "inverse_ms,command_dx_m,command_dy_m,command_dz_m,command_rx_rad,command_ry_rad,command_rz_rad,command_saturated,"
-         "factor_age,cg_iterations,rcm_mm\n";
+  csv << steps_csv_header();
+  std::optional<RunFrames> run_frames;
+  if (frames) run_frames.emplace(simulation, options.out_dir / "vtu");
 
-  std::vector<std::unique_ptr<VtuSeries>> tissue_frames;
-  std::unique_ptr<VtuSeries> needle_frames, coupling_frames, skin_frames;
-  if (frames) {
-    for (std::size_t i = 0; i < simulation.tissue_count(); ++i)
-      tissue_frames.push_back(std::make_unique<VtuSeries>(options.out_dir / "vtu", scenario.tissues[i].name));
-    needle_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "needle");
-    coupling_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "constraint_points");
-    if (simulation.skin()) skin_frames = std::make_unique<VtuSeries>(options.out_dir / "vtu", "skin");
-  }
-
-  nlohmann::json events = nlohmann::json::array();
-  std::vector<double> totals;
-  double distance_sum = 0;
-  int degraded = 0, max_constraints = 0, max_factor_age = 0, factor_degraded = 0;
-  long cg_iterations = 0;
+  RunTally tally;
   int done = steps;  // steps made (fewer when stopped)
   for (int k = 0; k < steps; ++k) {
     const StepReport& r = options.step ? options.step() : simulation.step();
-    const PhaseTimes& t = r.times;
-    csv << fmt::format("{:.4f},{:.9e},{:.9e},{:.9e},{:.6f},{:.6f},{:.6e},{},{},{},{:.6f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.3f},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:d},{},{},{:.6f}\n",
-                       r.time, r.tip.x(), r.tip.y(), r.tip.z(), 1e3 * r.tip_target_distance, r.tip_angle,
-                       r.mean_von_mises, r.constraint_count, r.solution.iterations, to_string(r.solution.status), r.contact_force,
-                       t.free_motion, t.collision, t.compliance, t.solve, t.correction, t.total(), t.inverse, r.command[0],
-                       r.command[1], r.command[2], r.command[3], r.command[4], r.command[5], r.command_saturated ? 1 : 0,
-                       r.factor_age, r.cg_iterations, 1e3 * r.rcm_distance);
+    csv << steps_csv_row(StepRecord::from(r));
     detail::check_output_file(csv, csv_path);  // a full disk stops the run at once, not at its end
-    for (const auto& e : r.events) events.push_back({{"time_s", r.time}, {"step", r.step}, {"event", e.text()}});
-    totals.push_back(t.total());
-    distance_sum += r.tip_target_distance;
-    degraded += r.constraint_count > 0 && r.solution.degraded();
-    max_constraints = std::max<int>(max_constraints, static_cast<int>(r.constraint_count));
-    max_factor_age = std::max(max_factor_age, r.factor_age);
-    cg_iterations += r.cg_iterations;
-    factor_degraded += r.factor_degraded;
-    const bool frame_now = frames && (k % std::max(1, scenario.output.frames_every) == 0 || k + 1 == steps);
-    if (frame_now) {
-      for (std::size_t i = 0; i < simulation.tissue_count(); ++i) {
-        const Mesh& mesh = simulation.tissue_mesh(i);
-        tissue_frames[i]->add_frame(r.time, tissue_piece(mesh.vertices, simulation.tissue(i).state().positions,
-                                                         mesh.tetrahedra, simulation.tissue_von_mises(i)));
-      }
-      needle_frames->add_frame(r.time, needle_piece(simulation.needle().state().positions, simulation.needle().state().orientations));
-      coupling_frames->add_frame(r.time, point_cloud_piece(simulation.coupling_points()));
-      if (skin_frames) {
-        VtuPiece skin;
-        skin.points = simulation.skin()->state().positions;
-        skin.triangles = simulation.skin_mesh()->triangles;
-        skin.point_data.emplace_back("displacement", MatrixX(skin.points - simulation.skin_mesh()->vertices));
-        skin_frames->add_frame(r.time, skin);
-      }
-    }
+    tally.add(r);
+    if (frames && (k % std::max(1, scenario.output.frames_every) == 0 || k + 1 == steps)) run_frames->add(r.time);
     if (options.on_step) options.on_step(r, steps);
     if (options.stop && options.stop->load()) {
       done = k + 1;
@@ -182,53 +247,9 @@ nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& 
     }
   }
   detail::close_output_file(csv, csv_path);
-  const StepReport& last = simulation.last_report();
-  auto number_or_null = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); };
-  nlohmann::json summary = {
-      {"scenario", scenario.name},
-      {"status", done < steps ? "interrupted" : "complete"},
-      {"steps", done},
-      {"planned_steps", steps},
-      {"time_step_s", scenario.integration.time_step},
-      {"backend", simulation.backend_name()},
-      {"final",
-       {{"tip_m", {last.tip.x(), last.tip.y(), last.tip.z()}},
-        {"distance_mm", 1e3 * last.tip_target_distance},
-        {"angle_rad", last.tip_angle},
-        {"rcm_mm", 1e3 * last.rcm_distance},
-        {"mean_von_mises_Pa", last.mean_von_mises},
-        {"mean_von_mises_net_Pa", number_or_null(last.mean_von_mises_net)},
-        {"mean_von_mises_reference_Pa", number_or_null(last.mean_von_mises_reference)},
-        {"constraints", last.constraint_count},
-        {"insertion_depth_mm", 1e3 * last.insertion_depth}}},
-      {"mean_distance_mm", done ? 1e3 * distance_sum / done : 0.0},
-      {"max_constraints", max_constraints},
-      {"degraded_solves", degraded},
-      {"step_ms", {{"p50", percentile(totals, 0.5)}, {"p99", percentile(totals, 0.99)}, {"max", percentile(totals, 1.0)}}},
-      {"factor_update",
-       {{"mode", to_string(scenario.factor_update.mode)},
-        {"lag", scenario.factor_update.lag},
-        {"max_factor_age", max_factor_age},
-        {"cg_iterations", cg_iterations},
-        {"degraded_steps", factor_degraded}}},
-      {"skin_punctured", simulation.skin_punctured()},
-      {"events", events},
-  };
-  if (options.backends) {
-    nlohmann::json backends = nlohmann::json::array();
-    const auto precision = [](const PrecisionReport& p) {
-      return nlohmann::json{{"max_absolute", p.max_absolute}, {"max_relative", p.max_relative}};
-    };
-    for (const BackendSet::Report& b : options.backends->reports()) {
-      nlohmann::json entry = {{"object", b.object}, {"backend", b.backend}};
-      if (b.W) entry["W"] = precision(*b.W);
-      if (b.W_O) entry["W_O"] = precision(*b.W_O);
-      if (!b.fallback.empty()) entry["fallback"] = b.fallback;
-      backends.push_back(entry);
-    }
-    summary["backends"] = backends;
-  }
-  detail::write_file_atomically(summary_path, summary.dump(2) + '\n');  // last: it marks a complete run
+  RunSummary summary = make_summary(simulation, tally, done, steps, options.backends);
+  // Last: it marks a complete run.
+  detail::write_file_atomically(summary_path, nlohmann::json(summary).dump(2) + '\n');
   return summary;
 }
 

@@ -198,7 +198,7 @@ def _error_text(exception):
 
 def run_distributed_study(client, args, options, names, cluster_description):
     """Submits every trial, writes each trial's folder as its result arrives (progress bar with
-    ETA), aggregates with the C++ study's code; returns (summary, failures)."""
+    ETA), aggregates with the C++ study's code; returns (StudySummary, failures)."""
     import isoneedle
     from distributed import as_completed
     from tqdm import tqdm
@@ -255,14 +255,14 @@ def _cluster_description(client, scheduler):
 
 
 def _print_results(summary, out_dir):
-    # The lines of `isoneedle study`.
-    for sc in summary["scenarios"]:
-        for m in sc["methods"]:
+    # The lines of `isoneedle study`, from the StudySummary.
+    for sc in summary.scenarios:
+        for m in sc.methods:
+            end = m.step_ms_end_p50
             print("%-20s %-13s final distance %.3f mm, mean in window %.3f mm, final angle %.4f rad, "
                   "final stress %.1f Pa, end step MM/Inv/FE %.2f/%.3f/%.3f ms" % (
-                      sc["name"], m["method"], m["final_distance_mm"]["mean"], m["window_mean_distance_mm"]["mean"],
-                      m["final_angle_rad"]["mean"], m["final_mean_von_mises_Pa"]["mean"], m["step_ms_end_p50"]["MM"],
-                      m["step_ms_end_p50"]["Inv"], m["step_ms_end_p50"]["FE"]))
+                      sc.name, m.method, m.final_distance_mm.mean, m.window_mean_distance_mm.mean,
+                      m.final_angle_rad.mean, m.final_mean_von_mises_Pa.mean, end.MM, end.Inv, end.FE))
     print("results and figures written to %s" % out_dir)
 
 

@@ -45,15 +45,15 @@ TEST(VulkanInsertion, CheckedRunReportsVulkanWithinTolerancePerObject) {
   RunOptions options;
   options.out_dir = dir / "out";
   options.backends = &backends;
-  const nlohmann::json summary = run_insertion(simulation, options);
-  ASSERT_TRUE(summary.contains("backends")) << summary.dump(2);
-  ASSERT_EQ(summary["backends"].size(), 2u) << "needle and gel";
-  for (const auto& b : summary["backends"]) {
-    ASSERT_TRUE(b.contains("W") && b.contains("W_O")) << b.dump();
-    EXPECT_LE(b["W"]["max_relative"].get<double>(), 1e-10) << b.dump();
-    EXPECT_LE(b["W_O"]["max_relative"].get<double>(), 1e-10) << b.dump();
+  const RunSummary summary = run_insertion(simulation, options);
+  ASSERT_TRUE(summary.backends.has_value()) << nlohmann::json(summary).dump(2);
+  ASSERT_EQ(summary.backends->size(), 2u) << "needle and gel";
+  for (const BackendSummary& b : *summary.backends) {
+    ASSERT_TRUE(b.W && b.W_O) << nlohmann::json(b).dump();
+    EXPECT_LE(b.W->max_relative, 1e-10) << nlohmann::json(b).dump();
+    EXPECT_LE(b.W_O->max_relative, 1e-10) << nlohmann::json(b).dump();
   }
-  EXPECT_GT(summary["max_constraints"].get<int>(), 4) << "the needle must have entered the block";
+  EXPECT_GT(summary.max_constraints, 4) << "the needle must have entered the block";
   EXPECT_EQ(gpu::process_validation_error_count(), 0u);
 }
 

@@ -124,8 +124,8 @@ TEST(RunInsertion, RejectsARunOfNoStepBeforeWritingAnything) {
   EXPECT_FALSE(fs::exists(out));
   EXPECT_EQ(simulation.step_count(), 0);
   options.duration = 0.1;
-  const nlohmann::json summary = run_insertion(simulation, options);
-  EXPECT_EQ(summary["steps"].get<int>(), 5);
+  const RunSummary summary = run_insertion(simulation, options);
+  EXPECT_EQ(summary.steps, 5);
   EXPECT_TRUE(fs::exists(out / "summary.json"));
   EXPECT_FALSE(fs::exists(out / "summary.json.tmp"));
 }

@@ -50,7 +50,7 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
     EXPECT_LE(done, total);
     if (openblas) { EXPECT_EQ(blas_threads(), 1) << "OpenBLAS must be single-threaded while runs share the cores"; }
   };
-  const nlohmann::json s = run_study(options);
+  const StudySummary s = run_study(options);
   EXPECT_EQ(progress_calls, 4);
   if (openblas) {
     EXPECT_EQ(blas_threads(), 2) << "the study must restore OpenBLAS's thread count";
@@ -58,41 +58,44 @@ TEST(Study, RunsTrialsAndMethodsAggregatesAndPlots) {
   } else {
     EXPECT_NE(blas_vendor(), "OpenBLAS") << "OpenBLAS is loaded but its thread control was not found";
   }
-  ASSERT_EQ(s["scenarios"].size(), 1u);
-  const auto& methods = s["scenarios"][0]["methods"];
+  ASSERT_EQ(s.scenarios.size(), 1u);
+  const std::vector<MethodSummary>& methods = s.scenarios[0].methods;
   ASSERT_EQ(methods.size(), 2u);
-  for (const auto& m : methods) {
-    EXPECT_EQ(m["steps"].get<int>(), 10);
+  for (const MethodSummary& m : methods) {
+    EXPECT_EQ(m.steps, 10u);
     // No respiration in the gel: both trials are the same run, bit for bit (deterministic), so the
     // spread over trials is exactly zero.
-    EXPECT_EQ(m["final_distance_mm"]["std"].get<double>(), 0.0);
-    EXPECT_GT(m["final_distance_mm"]["mean"].get<double>(), 0.0);
-    EXPECT_GT(m["step_ms_p50"]["MM"].get<double>(), 0.0);
-    std::ifstream csv(out / m["aggregate_csv"].get<std::string>());
+    EXPECT_EQ(m.final_distance_mm.std, 0.0);
+    EXPECT_GT(m.final_distance_mm.mean, 0.0);
+    EXPECT_GT(m.step_ms_p50.mm, 0.0);
+    std::ifstream csv(out / m.aggregate_csv);
     int lines = 0;
     for (std::string line; std::getline(csv, line);) ++lines;
     EXPECT_EQ(lines, 11);
   }
   // The gel block's vertex count (Fig. 7's x axis) and the end-of-insertion timing (Table I).
-  EXPECT_EQ(s["scenarios"][0]["vertices"].get<int>(), 2048);
-  EXPECT_NEAR(s["scenarios"][0]["arrival_s"].get<double>(), 30.0, 0.05) << "75 mm at 2.5 mm/s";
-  for (const auto& m : methods) {
-    const auto& end = m["step_ms_end_p50"];
-    EXPECT_GT(end["MM"].get<double>(), 0.0);
-    EXPECT_NEAR(end["total"].get<double>(), end["MM"].get<double>() + end["Inv"].get<double>() + end["FE"].get<double>(),
-                0.5 * end["total"].get<double>());
-    ASSERT_EQ(m["per_trial"].size(), 2u);
-    EXPECT_EQ(m["per_trial"][0]["final_distance_mm"].get<double>(), m["per_trial"][1]["final_distance_mm"].get<double>());
-    EXPECT_EQ(m["window_mean_distance_mm"]["std"].get<double>(), 0.0);
-    EXPECT_LE(m["window_start_s"]["mean"].get<double>(), m["window_end_s"]["mean"].get<double>());
+  EXPECT_EQ(s.scenarios[0].vertices, 2048);
+  ASSERT_TRUE(s.scenarios[0].arrival_s.has_value());
+  EXPECT_NEAR(*s.scenarios[0].arrival_s, 30.0, 0.05) << "75 mm at 2.5 mm/s";
+  for (const MethodSummary& m : methods) {
+    const EndOfInsertion& end = m.step_ms_end_p50;
+    EXPECT_GT(end.mm, 0.0);
+    EXPECT_NEAR(end.total, end.mm + end.inv + end.fe, 0.5 * end.total);
+    ASSERT_EQ(m.per_trial.size(), 2u);
+    EXPECT_EQ(m.per_trial[0].final_distance_mm, m.per_trial[1].final_distance_mm);
+    EXPECT_EQ(m.window_mean_distance_mm.std, 0.0);
+    EXPECT_LE(m.window_start_s.mean, m.window_end_s.mean);
   }
   for (const char* f : {"summary.json", "timing.png", "timing.csv", "end_errors.png", "gel_curve_errors.png",
                         "runs/gel_curve/iso/trial_1/steps.csv", "runs/gel_curve/virtual/trial_0/summary.json"})
     EXPECT_TRUE(fs::exists(out / f)) << f;
   EXPECT_GT(fs::file_size(out / "timing.png"), 1000u);
   EXPECT_FALSE(fs::exists(out / "planted_code_ran")) << "the plotting script imported a module from the output folder";
-  ASSERT_EQ(s["figures"].size(), 3u);
-  for (const auto& f : s["figures"]) EXPECT_TRUE(fs::is_regular_file(out / f.get<std::string>())) << f;
+  ASSERT_TRUE(s.figures.has_value());
+  ASSERT_EQ(s.figures->size(), 3u);
+  for (const std::string& f : *s.figures) EXPECT_TRUE(fs::is_regular_file(out / f)) << f;
+  // The summary returned is the file's content.
+  EXPECT_EQ(nlohmann::json(s), nlohmann::json::parse(std::ifstream(out / "summary.json")));
 }
 
 TEST(Study, ASmallerStudyLeavesNoTrialOfALargerOne) {
@@ -113,8 +116,8 @@ TEST(Study, ASmallerStudyLeavesNoTrialOfALargerOne) {
   std::ofstream(runs / "iso" / "README.txt") << "a user's note\n";
   options.trials = 1;
   options.methods = {ControlMethod::iso};
-  const nlohmann::json s = run_study(options);
-  EXPECT_EQ(s["status"], "complete");
+  const StudySummary s = run_study(options);
+  EXPECT_EQ(s.status, "complete");
   EXPECT_TRUE(fs::exists(runs / "iso" / "trial_0" / "summary.json"));
   EXPECT_FALSE(fs::exists(runs / "iso" / "trial_1"));
   EXPECT_FALSE(fs::exists(runs / "iso" / "trial_2"));
@@ -144,11 +147,11 @@ TEST(Study, TrialsRunInASmallReplicaWithLatency) {
   options.replica = ReplicaScope::small;
   options.latency_steps = 2;
   options.gain = 0.5;
-  const nlohmann::json s = run_study(options);
-  EXPECT_EQ(s["status"], "complete");
-  EXPECT_EQ(s["replica"], "small");
-  EXPECT_EQ(s["scenarios"][0]["latency_steps"].get<int>(), 2);
-  EXPECT_EQ(s["scenarios"][0]["gain"].get<double>(), 0.5);
+  const StudySummary s = run_study(options);
+  EXPECT_EQ(s.status, "complete");
+  EXPECT_EQ(s.replica, "small");
+  EXPECT_EQ(s.scenarios[0].latency_steps, 2);
+  EXPECT_EQ(s.scenarios[0].gain, 0.5);
   options.latency_steps = max_latency_steps + 1;
   EXPECT_THROW(load_study_scenarios(options), InputError);
 }
@@ -174,17 +177,19 @@ TEST(Study, TheNetStressIsAggregatedAndPlotted) {
   options.scenarios = {scenario("with_net", true), scenario("without_net", false)};
   options.methods = {ControlMethod::none};
   options.out_dir = dir / "out";
-  const nlohmann::json s = run_study(options);
-  ASSERT_EQ(s["status"], "complete") << s.dump(2);
+  const StudySummary s = run_study(options);
+  ASSERT_EQ(s.status, "complete") << nlohmann::json(s).dump(2);
   std::string with_header, without_header;
   std::getline(std::ifstream(dir / "out" / "with_net_none.csv"), with_header);
   std::getline(std::ifstream(dir / "out" / "without_net_none.csv"), without_header);
   EXPECT_NE(with_header.find(",mean_von_mises_net_Pa_mean,mean_von_mises_net_Pa_std"), std::string::npos) << with_header;
   EXPECT_EQ(without_header.find("net"), std::string::npos) << without_header;
-  const auto& with = s["scenarios"][0]["methods"][0];
-  EXPECT_NEAR(with["final_mean_von_mises_net_Pa"]["mean"].get<double>(), 0.0, 1e-6) << "the needle does not load the held block";
-  EXPECT_GT(with["final_mean_von_mises_Pa"]["mean"].get<double>(), 1.0) << "gravity does";
-  EXPECT_TRUE(s["scenarios"][1]["methods"][0]["final_mean_von_mises_net_Pa"].is_null());
+  const MethodSummary& with = s.scenarios[0].methods[0];
+  ASSERT_TRUE(with.final_mean_von_mises_net_Pa.has_value());
+  EXPECT_NEAR(with.final_mean_von_mises_net_Pa->mean, 0.0, 1e-6) << "the needle does not load the held block";
+  EXPECT_GT(with.final_mean_von_mises_Pa.mean, 1.0) << "gravity does";
+  EXPECT_FALSE(s.scenarios[1].methods[0].final_mean_von_mises_net_Pa.has_value());
+  EXPECT_TRUE(nlohmann::json(s)["scenarios"][1]["methods"][0]["final_mean_von_mises_net_Pa"].is_null()) << "null, not left out";
   EXPECT_TRUE(fs::is_regular_file(dir / "out" / "with_net_errors.png"));
 }
 
@@ -225,9 +230,9 @@ TEST(Study, AStopWhilePlottingKillsThePlotterAndLeavesNoSummary) {
     while (!fs::exists(started)) std::this_thread::sleep_for(std::chrono::milliseconds(5));
     stop = true;
   });
-  const nlohmann::json s = run_study(options);
+  const StudySummary s = run_study(options);
   stopper.join();
-  EXPECT_EQ(s["status"], "interrupted");
+  EXPECT_TRUE(s.interrupted());
   EXPECT_FALSE(fs::exists(out / "summary.json")) << "an interrupted study writes no summary";
 }
 
@@ -246,12 +251,10 @@ TEST(Study, NoPriorityRunsThePapersSingleLeastSquares) {
     options.no_priority = no_priority;
     return run_study(options);
   };
-  const nlohmann::json with = study(false), without = study(true);
-  EXPECT_TRUE(with["priority"].get<bool>());
-  EXPECT_FALSE(without["priority"].get<bool>());
-  const auto final_of = [](const nlohmann::json& s) {
-    return s["scenarios"][0]["methods"][0]["final_distance_mm"]["mean"].get<double>();
-  };
+  const StudySummary with = study(false), without = study(true);
+  EXPECT_TRUE(with.priority);
+  EXPECT_FALSE(without.priority);
+  const auto final_of = [](const StudySummary& s) { return s.scenarios[0].methods[0].final_distance_mm.mean; };
   EXPECT_GT(std::abs(final_of(with) - final_of(without)), 1e-6) << final_of(with) << " mm both ways";
 }
 
@@ -271,10 +274,10 @@ TEST(Study, AStopRequestEndsTheStudyWithoutASummary) {
   options.out_dir = out;
   options.stop = &stop;
   options.on_progress = [&](int, int) { stop = true; };
-  const nlohmann::json s = run_study(options);
-  EXPECT_EQ(s["status"], "interrupted");
-  EXPECT_EQ(s["runs_done"].get<int>(), 1);
-  EXPECT_EQ(s["runs"].get<int>(), 4);
+  const StudySummary s = run_study(options);
+  EXPECT_EQ(s.status, "interrupted");
+  EXPECT_EQ(s.runs_done.value_or(-1), 1);
+  EXPECT_EQ(s.runs.value_or(-1), 4);
   EXPECT_FALSE(fs::exists(out / "summary.json"));
   EXPECT_TRUE(fs::exists(out / "runs" / "gel_curve" / "iso" / "trial_0" / "summary.json"));
   EXPECT_FALSE(fs::exists(out / "runs" / "gel_curve" / "iso" / "trial_1"));
@@ -282,7 +285,7 @@ TEST(Study, AStopRequestEndsTheStudyWithoutASummary) {
   stop = false;
   options.stop = nullptr;
   options.on_progress = nullptr;
-  EXPECT_EQ(run_study(options)["status"], "complete");
+  EXPECT_EQ(run_study(options).status, "complete");
   EXPECT_TRUE(fs::exists(out / "summary.json"));
 }
 
@@ -443,8 +446,8 @@ TEST(Study, RejectsBadJobsAndDurationsBeforeRunning) {
   }
   EXPECT_FALSE(fs::exists(dir / "out"));
   options.duration = 0.04;
-  const nlohmann::json s = run_study(options);
-  EXPECT_EQ(s["scenarios"][0]["methods"][0]["steps"].get<int>(), 2);
+  const StudySummary s = run_study(options);
+  EXPECT_EQ(s.scenarios[0].methods[0].steps, 2u);
   EXPECT_TRUE(fs::exists(dir / "out" / "runs" / "ok" / "none" / "trial_0" / "summary.json"));
   EXPECT_TRUE(fs::exists(dir / "out" / "summary.json"));
 }
@@ -542,16 +545,22 @@ TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {
   StudyTrial failed;
   failed.scenario = 0, failed.method = ControlMethod::iso, failed.trial = 1, failed.error = "the worker was on fire";
   fs::create_directories(options.out_dir);
-  const nlohmann::json s = aggregate_study(options, scenarios, {failed, ok}, 1, {{"cluster", "test"}});
-  EXPECT_EQ(s["status"], "incomplete");
-  ASSERT_EQ(s["failed_trials"].size(), 1u);
-  EXPECT_EQ(s["failed_trials"][0], (nlohmann::json{{"scenario", "gel_curve"}, {"method", "iso"}, {"trial", 1},
-                                                   {"error", "the worker was on fire"}}));
-  EXPECT_EQ(s["cluster"], "test");
-  const auto& method = s["scenarios"][0]["methods"][0];
-  ASSERT_EQ(method["per_trial"].size(), 1u);
-  EXPECT_EQ(method["per_trial"][0]["trial"], 0);
-  EXPECT_EQ(method["steps"], 5);
+  EXPECT_EQ(ok.summary.steps, 5);
+  EXPECT_EQ(ok.summary.status, "complete");
+  const StudySummary s = aggregate_study(options, scenarios, {failed, ok}, 1, {{"cluster", "test"}});
+  EXPECT_EQ(s.status, "incomplete");
+  ASSERT_EQ(s.failed_trials.size(), 1u);
+  EXPECT_EQ(nlohmann::json(s)["failed_trials"][0], (nlohmann::json{{"scenario", "gel_curve"}, {"method", "iso"}, {"trial", 1},
+                                                                 {"error", "the worker was on fire"}}));
+  EXPECT_EQ(s.extra, (nlohmann::json{{"cluster", "test"}}));
+  EXPECT_EQ(nlohmann::json(s)["cluster"], "test") << "written beside the summary's own keys";
+  EXPECT_EQ(nlohmann::json(s), nlohmann::json::parse(std::ifstream(options.out_dir / "summary.json")));
+  for (const char* own : {"status", "failed_trials", "figures", "runs_done"})
+    EXPECT_THROW(aggregate_study(options, scenarios, {failed, ok}, 1, {{own, 1}}), InputError) << own;
+  const MethodSummary& method = s.scenarios[0].methods[0];
+  ASSERT_EQ(method.per_trial.size(), 1u);
+  EXPECT_EQ(method.per_trial[0].trial, 0);
+  EXPECT_EQ(method.steps, 5u);
   EXPECT_TRUE(fs::exists(options.out_dir / "gel_curve_iso.csv"));
   // Every trial exactly once: a missing, a duplicate or a foreign one is an InputError.
   EXPECT_THROW(aggregate_study(options, scenarios, {ok}, 1), InputError);
@@ -562,9 +571,9 @@ TEST(Study, ATrialAndTheAggregationAreCallableOnTheirOwn) {
   // Every trial of the method failed: no aggregate for it, the study still summarized.
   StudyTrial failed0 = failed;
   failed0.trial = 0;
-  const nlohmann::json none = aggregate_study(options, scenarios, {failed0, failed}, 1);
-  EXPECT_EQ(none["failed_trials"].size(), 2u);
-  EXPECT_TRUE(none["scenarios"][0]["methods"].empty());
+  const StudySummary none = aggregate_study(options, scenarios, {failed0, failed}, 1);
+  EXPECT_EQ(none.failed_trials.size(), 2u);
+  EXPECT_TRUE(none.scenarios[0].methods.empty());
   // A record whose series disagree with its steps, or whose organ entry is no step: an InputError
   // naming the trial and the series, before any index is read.
   StudyTrial short_series = ok;

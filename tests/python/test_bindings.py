@@ -9,6 +9,7 @@ bilateral tip and shaft rows hold it).
 import json
 import math
 import os
+import pickle
 import subprocess
 import sys
 import tempfile
@@ -162,6 +163,54 @@ class BindingsTest(unittest.TestCase):
         kept = before.copy()
         sim.step()
         np.testing.assert_array_equal(before, kept)
+
+    def test_step_record_is_the_row_of_steps_csv(self):
+        sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))
+        r = sim.step()
+        record = sim.last_record()
+        self.assertIsInstance(record, isoneedle.StepRecord)
+        self.assertAlmostEqual(record.distance_mm, 1e3 * r["tip_target_distance"], places=12)
+        self.assertEqual(record.total_ms, r["times_ms"]["total"])
+        self.assertEqual(record.solver_status, r["solver_status"])
+        names = [name for name, _ in isoneedle.StepRecord.fields()]
+        self.assertEqual(len(names), 28)
+        self.assertEqual(isoneedle.steps_csv_header(), ",".join(names) + "\n")
+        self.assertEqual(list(record.to_dict()), sorted(names))  # the JSON object's (sorted) keys
+        self.assertEqual(len(isoneedle.steps_csv_row(record).split(",")), 28)
+        self.assertIn("time_s=0.02", repr(record))
+
+    def test_summaries_are_classes_whose_dicts_are_their_files(self):
+        with tempfile.TemporaryDirectory(prefix="isoneedle_py_results_") as tmp:
+            options = {"scenarios": [self.path], "methods": ["none"], "trials": 1, "plots": False, "duration": 0.06,
+                       "out_dir": os.path.join(tmp, "study")}
+            os.makedirs(options["out_dir"])
+            trial = isoneedle.run_study_trial(options, 0, "none", 0, os.path.join(tmp, "worker"), 1)
+            run = trial["summary"]
+            self.assertIsInstance(run, isoneedle.RunSummary)
+            folder = isoneedle.study_trial_folder(os.path.join(tmp, "worker"), "python_box", "none", 0)
+            with open(os.path.join(folder, "summary.json")) as f:
+                self.assertEqual(run.to_dict(), json.load(f))
+            with open(os.path.join(folder, "steps.csv")) as f:
+                self.assertEqual(f.readline(), isoneedle.steps_csv_header())
+            self.assertEqual((run.scenario, run.status, run.steps), ("python_box", "complete", 3))
+            self.assertIsInstance(run.final, isoneedle.FinalState)
+            self.assertEqual(run.final.distance_mm, run.to_dict()["final"]["distance_mm"])
+            self.assertIsNone(run.final.mean_von_mises_net_Pa)
+            self.assertIsNone(run.backends)
+            self.assertNotIn("backends", run.to_dict())
+            self.assertEqual(pickle.loads(pickle.dumps(run)), run)
+            self.assertTrue(repr(run).startswith("<isoneedle.RunSummary scenario='python_box' status='complete' steps=3"),
+                            repr(run))
+            study = isoneedle.aggregate_study(options, [trial], 1)
+            self.assertIsInstance(study, isoneedle.StudySummary)
+            with open(os.path.join(options["out_dir"], "summary.json")) as f:
+                self.assertEqual(study.to_dict(), json.load(f))
+            method = study.scenarios[0].methods[0]
+            self.assertEqual((method.method, method.steps, method.per_trial[0].trial), ("none", 3, 0))
+            self.assertEqual(method.step_ms_end_p50.MM, study.to_dict()["scenarios"][0]["methods"][0]["step_ms_end_p50"]["MM"])
+            self.assertEqual(study.failed_trials, [])
+            self.assertIsNone(study.figures)
+            self.assertEqual(pickle.loads(pickle.dumps(study)), study)
 
     def test_command_end_effector_moves_the_base(self):
         sim = isoneedle.InsertionSimulation(isoneedle.load_scenario(self.path))

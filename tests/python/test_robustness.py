@@ -175,7 +175,11 @@ class AggregateStudyInputTest(unittest.TestCase):
             isoneedle.aggregate_study(self.options, [failed], 1, {"status": "complete"})
         self.assertIn("key 'status' is the summary's own", str(ctx.exception))
         summary = isoneedle.aggregate_study(self.options, [self.trial], 1, {"cluster": "local"})
-        self.assertEqual(summary["cluster"], "local")
+        self.assertEqual(summary.extra, {"cluster": "local"})
+        self.assertEqual(summary.to_dict()["cluster"], "local")
+        for key in ("failed_trials", "figures", "runs"):  # the summary's own, even when it leaves them out
+            with self.subTest(key=key), self.assertRaises(isoneedle.InputError):
+                isoneedle.aggregate_study(self.options, [self.trial], 1, {key: []})
 
     def test_a_study_option_of_the_wrong_type_is_named(self):
         for key, value, expected in (("trials", "3", "an integer"), ("methods", "iso", "a list of method names"),
@@ -187,7 +191,7 @@ class AggregateStudyInputTest(unittest.TestCase):
 
     def test_a_good_record_is_aggregated(self):
         summary = isoneedle.aggregate_study(self.options, [self.trial], 1)
-        self.assertEqual(summary["status"], "complete")
+        self.assertEqual(summary.status, "complete")
 
 
 if __name__ == "__main__":

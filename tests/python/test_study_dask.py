@@ -319,15 +319,16 @@ class FailedTrialTest(unittest.TestCase):
             self.assertEqual(FLAKY_CALLS[("iso", 1)], 2, "retried once, then given up")
             self.assertEqual(FLAKY_CALLS[("iso", 0)], 2, "the retry succeeded")
             self.assertEqual(FLAKY_CALLS[("virtual", 0)], 1)
-            self.assertEqual(summary["status"], "incomplete")
-            self.assertEqual(len(summary["failed_trials"]), 1)
-            failed = summary["failed_trials"][0]
-            self.assertEqual((failed["scenario"], failed["method"], failed["trial"]), ("gel_curve", "iso", 1))
-            self.assertIn("injected failure 2", failed["error"])
+            self.assertEqual(summary.status, "incomplete")
+            self.assertEqual(len(summary.failed_trials), 1)
+            failed = summary.failed_trials[0]
+            self.assertEqual((failed.scenario, failed.method, failed.trial), ("gel_curve", "iso", 1))
+            self.assertIn("injected failure 2", failed.error)
             self.assertIn("trial failed after 2 tries: scenario gel_curve, method iso, trial 1", stderr.getvalue())
-            iso, virtual = summary["scenarios"][0]["methods"]
-            self.assertEqual([t["trial"] for t in iso["per_trial"]], [0])
-            self.assertEqual([t["trial"] for t in virtual["per_trial"]], [0, 1])
+            iso, virtual = summary.scenarios[0].methods
+            self.assertEqual([t.trial for t in iso.per_trial], [0])
+            self.assertEqual([t.trial for t in virtual.per_trial], [0, 1])
+            self.assertEqual(summary.to_dict(), json.loads((out / "summary.json").read_text()))
             self.assertFalse((out / "runs" / "gel_curve" / "iso" / "trial_1").exists())
             self.assertTrue((out / "runs" / "gel_curve" / "iso" / "trial_0" / "summary.json").is_file())
             self.assertEqual(json.loads((out / "summary.json").read_text())["status"], "incomplete")

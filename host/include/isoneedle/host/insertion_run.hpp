@@ -6,10 +6,9 @@
 #include <functional>
 #include <string>
 
-#include <nlohmann/json_fwd.hpp>
-
 #include "isoneedle/host/backend_factory.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/results.hpp"
 
 namespace isoneedle::host {
 
@@ -21,7 +20,7 @@ struct RunOptions {
   double duration = -1;
   /// Called after every step (e.g. a progress bar); may be empty.
   std::function<void(const StepReport&, int total_steps)> on_step;
-  /// The backends the simulation was made with, reported in summary.json ("backends": per object,
+  /// The backends the simulation was made with, reported in summary.json (RunSummary::backends: per object,
   /// the worst Vulkan-vs-CPU differences of `checked`, the reason of a fallback); may be null.
   const BackendSet* backends = nullptr;
   /// If set, called instead of simulation.step() (e.g. DirectInverseSimulation::step, whose direct
@@ -54,17 +53,15 @@ void check_output_name(const std::string& name, const std::string& where);
 std::filesystem::path output_path_inside(const std::filesystem::path& root, const std::filesystem::path& relative);
 
 /// Runs `simulation` for the duration and writes into `out_dir`:
-/// steps.csv (time_s, tip_x_m, tip_y_m, tip_z_m, distance_mm, angle_rad, mean_von_mises_Pa,
-/// constraints, solver_iterations, solver_status, contact_force_N, free_motion_ms, collision_ms, compliance_ms,
-/// solve_ms, correction_ms, total_ms, inverse_ms, command_dx_m … command_rz_rad, command_saturated,
-/// factor_age, cg_iterations), summary.json, vtu/*.pvd when frames are on.
+/// steps.csv (one StepRecord per step: steps_csv_header(), steps_csv_row()), summary.json (the
+/// RunSummary returned, as JSON), vtu/*.pvd when frames are on.
 /// The step count is checked first (run_step_count), and a summary.json left in `out_dir` by an
 /// earlier run is removed. steps.csv is checked after every row and after it is closed;
 /// summary.json is written last, atomically (summary.json.tmp, flushed, closed, renamed): it exists
 /// only after a run whose every output was written.
 /// Returns the summary. Throws InputError naming the path if `out_dir` or a file in it cannot be
 /// written (disk full included), and for a bad duration or a tissue name unusable in a file name (frames on).
-nlohmann::json run_insertion(InsertionSimulation& simulation, const RunOptions& options);
+RunSummary run_insertion(InsertionSimulation& simulation, const RunOptions& options);
 
 /// Steps `simulation` to step `step` (1 ≤ step ≤ run_step_count(scenario), else InputError naming
 /// "--step") and writes that step's A (per object), H (per object),

@@ -14,6 +14,7 @@
 
 #include "isoneedle/host/direct_inverse.hpp"
 #include "isoneedle/host/insertion_simulation.hpp"
+#include "isoneedle/host/results.hpp"
 
 namespace isoneedle::host {
 
@@ -53,7 +54,7 @@ struct StudyOptions {
   /// Stop request, polled (e.g. set from a signal handler; the CLI's SIGINT/SIGTERM/SIGHUP): once
   /// set, no further run starts, the runs in flight end after their current step (their folders
   /// keep their steps.csv and a summary.json marked interrupted), and run_study returns
-  /// {"status": "interrupted", "runs_done", "runs"} without writing the study's summary.json.
+  /// StudySummary::stopped(runs_done, runs) without writing the study's summary.json.
   const std::atomic<bool>* stop = nullptr;
   /// Called (from worker threads, serialized) after each finished run: done, total.
   std::function<void(int done, int total)> on_progress;
@@ -72,9 +73,9 @@ struct StudyOptions {
 ///                               and p50 over the last `end_steps` steps: "end of insertion")
 ///   *.png                       distance / angle / stress vs time per method (Fig. 6, 8), end-of-
 ///                               insertion errors per mesh size (Fig. 7), timing split (Table I)
-/// Returns the summary ("status": "complete"), or the interrupted marker above. Throws InputError
-/// for bad options or scenarios (before any run starts).
-nlohmann::json run_study(const StudyOptions& options);
+/// Returns the summary (status "complete"; summary.json is its JSON), or the interrupted one above.
+/// Throws InputError for bad options or scenarios (before any run starts).
+StudySummary run_study(const StudyOptions& options);
 
 /// Per-step series of one trial, as the aggregation reads them (the StepReports of its run).
 struct TrialSeries {
@@ -104,7 +105,7 @@ struct StudyTrial {
   ControlMethod method = ControlMethod::iso;
   int trial = 0;
   TrialSeries series;
-  nlohmann::json summary;  ///< the run's summary.json (run_insertion)
+  RunSummary summary;      ///< the run's summary.json (run_insertion); empty (no status) when it failed
   std::string error;       ///< non-empty: the run failed, with this message
   bool input_error = false;  ///< the run failed for its input or an output it could not write
   bool interrupted = false;  ///< stopped by StudyOptions::stop before its end
@@ -139,14 +140,15 @@ StudyTrial run_study_trial(const Scenario& scenario, std::size_t scenario_index,
 /// Aggregates the trials of a study into options.out_dir (the files listed at run_study, except
 /// the runs' folders, which the trials wrote): `trials` holds every trial of every scenario and
 /// method exactly once, in any order (InputError for a missing, duplicate or unknown one); a trial
-/// with an `error` is left out of the aggregates and listed in the summary's "failed_trials"
-/// ({scenario, method, trial, error}), whose "status" is then "incomplete" (else "complete"); a
-/// scenario and method without any trial that succeeded has no CSV and no entry in "methods".
-/// `jobs`: the parallel runs, recorded as "jobs"; `extra`: an object whose keys are added to the
-/// summary (e.g. the cluster a distributed study ran on), none when null. Writes summary.json and,
-/// with options.plots, the figures; returns the summary.
-nlohmann::json aggregate_study(const StudyOptions& options, const std::vector<Scenario>& scenarios,
-                               const std::vector<StudyTrial>& trials, int jobs, const nlohmann::json& extra = nullptr);
+/// with an `error` is left out of the aggregates and listed in the summary's failed_trials
+/// ({scenario, method, trial, error}), whose status is then "incomplete" (else "complete"); a
+/// scenario and method without any trial that succeeded has no CSV and no entry in `methods`.
+/// `jobs`: the parallel runs, recorded as `jobs`; `extra`: an object whose keys are added to the
+/// summary (StudySummary::extra, e.g. the cluster a distributed study ran on; InputError for a key
+/// of the summary's own), none when null. Writes summary.json and, with options.plots, the
+/// figures; returns the summary.
+StudySummary aggregate_study(const StudyOptions& options, const std::vector<Scenario>& scenarios,
+                             const std::vector<StudyTrial>& trials, int jobs, const nlohmann::json& extra = nullptr);
 
 /// The data-collection window of one run (paper §IV: "from alignment to arrival"), in step indices
 /// [first, last] of `distance_mm` (per-step tip–target distance, mm; `time` s, same size, > 0 steps):

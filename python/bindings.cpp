@@ -265,7 +265,8 @@ using host::trial_series_members;
 
 /// StudyOptions from a dict with the keys of `isoneedle study`'s options: scenarios (list of
 /// paths), methods (list of names), trials, duration, jobs, backend, factor_update (None or
-/// sync|async), no_priority, out_dir, plots, end_steps, alignment_mm; missing keys keep the
+/// sync|async), no_priority, out_dir, plots, end_steps, alignment_mm, sweep (None or
+/// "FIELD=v1,v2,...", host::parse_sweep); missing keys keep the
 /// defaults, an unknown one is an InputError.
 /// `value` as a T; InputError naming `where` (the option or the key) and the type it had.
 template <class T>
@@ -302,6 +303,9 @@ host::StudyOptions study_options_from(const py::dict& d) {
     else if (key == "plots") o.plots = cast_named<bool>(value, where, "True or False");
     else if (key == "end_steps") o.end_steps = cast_named<int>(value, where, "an integer");
     else if (key == "alignment_mm") o.alignment_mm = cast_named<double>(value, where, "a number (mm)");
+    else if (key == "sweep") {
+      if (!value.is_none()) o.sweep = host::parse_sweep(cast_named<std::string>(value, where, "FIELD=v1,v2,... or None"), "--sweep");
+    }
     else throw InputError(where, "unknown study option");
   }
   return o;
@@ -374,7 +378,7 @@ void bind_scenarios(py::module_& m) {
       .def_property_readonly("insertion_speed", [](const Scenario& s) { return s.robot.insertion_speed; }, "m/s")
       .def("__repr__", [](const Scenario& s) { return "<isoneedle.Scenario '" + s.name + "'>"; });
 
-  m.def("load_scenario", &host::load_scenario, py::arg("path"),
+  m.def("load_scenario", static_cast<host::Scenario (*)(const std::filesystem::path&)>(&host::load_scenario), py::arg("path"),
         "Reads and validates a scenario file (JSON with comments). Raises InputError naming file:/json/path.");
   m.def("parse_scenario", &host::parse_scenario, py::arg("text"), py::arg("name"), py::arg("base_dir"),
         "Same as load_scenario, from text; relative mesh paths resolve against base_dir.");

@@ -168,6 +168,7 @@ void add_study_command(CLI::App& app) {
   struct StudyArgs {
     std::vector<std::string> scenarios;
     std::string methods = "iso,virtual", out = "out/study", backend = "cpu", factor_update, python = "/usr/bin/python3", replica;
+    std::string sweep;
     int trials = 1, jobs = 0, end_steps = 25;
     double duration = -1, alignment_mm = 1.0;
     std::optional<int> latency_steps;
@@ -190,6 +191,9 @@ void add_study_command(CLI::App& app) {
   st->add_flag("--replica{full}", study->replica,
                "Run each trial's controller in a replica of the world (--replica=small: the needle and the tissues only)");
   st->add_option("--python", study->python, "The python3 (with matplotlib) that draws the figures")->capture_default_str();
+  st->add_option("--sweep", study->sweep,
+                 "FIELD=v1,v2,...: every scenario once per value of that scenario field (e.g. "
+                 "control.model.stiffness_scale=0.5,1,2; names get '~<key>=<value>')");
   st->add_flag("--no-priority", study->no_priority,
                "One weighted least squares over all objectives (the paper's controller) in every run, instead of control.priority");
   st->add_option("--end-steps", study->end_steps, "Steps at the end of each run for the end-of-insertion timing (Table I)")
@@ -217,6 +221,7 @@ void add_study_command(CLI::App& app) {
     if (study->gain) options.gain = *study->gain;
     if (study->no_predictor) options.predictor = false;
     if (!study->replica.empty()) options.replica = host::replica_scope_from_string(study->replica, "--replica");
+    if (!study->sweep.empty()) options.sweep = host::parse_sweep(study->sweep, "--sweep");
     options.end_steps = study->end_steps;
     options.alignment_mm = study->alignment_mm;
     const auto start = std::chrono::steady_clock::now();

@@ -9,6 +9,7 @@
 #include <limits>
 #include <set>
 #include <algorithm>
+#include <charconv>
 #include <string_view>
 #include <unordered_map>
 
@@ -500,6 +501,49 @@ Scenario load_scenario(const std::filesystem::path& file) {
   const std::filesystem::path absolute = std::filesystem::absolute(file).lexically_normal();
   Scenario scenario = parse_scenario(text, absolute.filename().string(), absolute.parent_path());
   scenario.source = absolute;
+  return scenario;
+}
+
+Scenario load_scenario(const std::filesystem::path& file, const ScenarioEdit& edit) {
+  const std::string text = detail::read_input_file(file, "scenario file", max_scenario_file_bytes);
+  const std::filesystem::path absolute = std::filesystem::absolute(file).lexically_normal();
+  const std::string name = absolute.filename().string();
+  const Reader r(name, absolute.parent_path());
+  Json document = parse_json(r, text, name);
+  // The field's keys, split at '.' or '/'.
+  std::vector<std::string> keys;
+  std::string key;
+  for (const char c : edit.field + ".") {
+    if (c != '.' && c != '/') {
+      key += c;
+      continue;
+    }
+    if (key.empty()) throw InputError("--sweep", fmt::format("'{}': expected keys separated by '.' or '/', none empty", edit.field));
+    keys.push_back(std::exchange(key, {}));
+  }
+  Json* at = &document;
+  std::string path;
+  for (const std::string& k : keys) {
+    if (at->is_null()) *at = Json::object();  // a missing object on the way
+    if (at->is_array()) {
+      std::size_t index = 0;
+      const auto [end, ec] = std::from_chars(k.data(), k.data() + k.size(), index);
+      if (ec != std::errc() || end != k.data() + k.size() || index >= at->size())
+        throw InputError(name + ":" + path, fmt::format("--sweep {}: '{}' is not an index of this array of {}", edit.field, k, at->size()));
+      at = &(*at)[index];
+    } else if (at->is_object()) {
+      at = &(*at)[k];
+    } else {
+      throw InputError(name + ":" + path, fmt::format("--sweep {}: {} has no field '{}'", edit.field, describe(*at), k));
+    }
+    path = child(path, k);
+  }
+  // JSON text, or else the word itself as a string ("sync", "iso").
+  Json value = Json::parse(edit.value, nullptr, /*allow_exceptions=*/false);
+  *at = value.is_discarded() ? Json(edit.value) : std::move(value);
+  Scenario scenario = parse_scenario(document.dump(), name, absolute.parent_path());
+  scenario.source = absolute;
+  scenario.name += "~" + keys.back() + "=" + edit.value;
   return scenario;
 }
 

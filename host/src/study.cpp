@@ -56,12 +56,14 @@ std::vector<Scenario> load_study_scenarios(const StudyOptions& options) {
       if (options.methods[i] == options.methods[k])
         throw InputError("--methods", fmt::format("method '{}' is listed twice; expected each method once", to_string(options.methods[i])));
   if (options.trials < 1) throw InputError("--trials", "expected at least one trial");
-  const long long runs = static_cast<long long>(options.scenarios.size()) * static_cast<long long>(options.methods.size()) *
+  if (options.sweep && (options.sweep->field.empty() || options.sweep->values.empty()))
+    throw InputError("--sweep", "expected a field and at least one value: FIELD=v1,v2,...");
+  const long long runs = static_cast<long long>(study_scenario_count(options)) * static_cast<long long>(options.methods.size()) *
                          options.trials;
   if (runs > max_study_runs)
     throw InputError("--trials", fmt::format("{} scenarios x {} methods x {} trials = {} runs; a study has at most {} "
                                              "(split it into several)",
-                                             options.scenarios.size(), options.methods.size(), options.trials, runs,
+                                             study_scenario_count(options), options.methods.size(), options.trials, runs,
                                              max_study_runs));
   if (options.end_steps < 1) throw InputError("StudyOptions.end_steps", "expected at least one step");
   if (!(options.alignment_mm > 0) || !std::isfinite(options.alignment_mm))
@@ -70,8 +72,10 @@ std::vector<Scenario> load_study_scenarios(const StudyOptions& options) {
     throw InputError("--jobs", fmt::format("expected a number of parallel runs >= 1, or 0 for one per core, got {}", options.jobs));
   std::vector<Scenario> scenarios;
   std::map<std::string, std::filesystem::path> names;  // scenario name -> the file that has it
-  for (const auto& file : options.scenarios) {
-    Scenario s = load_scenario(file);
+  for (std::size_t index = 0; index < study_scenario_count(options); ++index) {
+    const std::filesystem::path& file = study_scenario_file(options, index);
+    Scenario s = options.sweep ? load_scenario(file, {options.sweep->field, options.sweep->values[index % options.sweep->values.size()]})
+                               : load_scenario(file);
     // The name becomes part of the output paths (runs/<name>/…, <name>_<method>.csv): it must be
     // one plain path component, and two scenarios must not write into the same place.
     check_output_name(s.name, file.string() + ":/name");
@@ -94,6 +98,33 @@ std::vector<Scenario> load_study_scenarios(const StudyOptions& options) {
   }
   make_compliance_backend(options.backend);  // a bad backend fails here, not in a worker
   return scenarios;
+}
+
+const std::filesystem::path& study_scenario_file(const StudyOptions& options, std::size_t s) {
+  return options.scenarios.at(options.sweep ? s / options.sweep->values.size() : s);
+}
+
+std::size_t study_scenario_count(const StudyOptions& options) {
+  return options.scenarios.size() * (options.sweep ? options.sweep->values.size() : 1);
+}
+
+StudySweep parse_sweep(const std::string& text, const std::string& where) {
+  const std::size_t equals = text.find('=');
+  if (equals == std::string::npos || equals == 0 || equals + 1 == text.size())
+    throw InputError(where, fmt::format("expected FIELD=v1,v2,... (e.g. control.model.stiffness_scale=0.5,1,2), got '{}'", text));
+  StudySweep sweep{text.substr(0, equals), {}};
+  std::string value;
+  for (const char c : text.substr(equals + 1) + ",") {
+    if (c != ',') {
+      value += c;
+      continue;
+    }
+    if (value.empty()) throw InputError(where, fmt::format("'{}': an empty value", text));
+    if (std::find(sweep.values.begin(), sweep.values.end(), value) != sweep.values.end())
+      throw InputError(where, fmt::format("'{}': the value {} is listed twice", text, value));
+    sweep.values.push_back(std::exchange(value, {}));
+  }
+  return sweep;
 }
 
 std::filesystem::path study_trial_folder(const std::filesystem::path& root, const std::string& scenario, ControlMethod method, int trial) {

@@ -294,7 +294,8 @@ bool plot(const StudyOptions& options, const std::vector<Scenario>& scenarios, S
 
 StudySummary aggregate_study(const StudyOptions& options, const std::vector<Scenario>& scenarios,
                              const std::vector<StudyTrial>& all_trials, int jobs, const nlohmann::json& extra) {
-  ISONEEDLE_ASSERT(scenarios.size() == options.scenarios.size(), "aggregate_study: one scenario per file of the options");
+  ISONEEDLE_ASSERT(scenarios.size() == study_scenario_count(options),
+                   "aggregate_study: one scenario per file (and sweep value) of the options");
   if (!extra.is_null() && !extra.is_object()) throw InputError("aggregate_study: extra", "expected an object or null");
   StudySummary summary;
   const TrialSlots slots(options, scenarios, all_trials, summary.failed_trials);
@@ -324,7 +325,11 @@ StudySummary aggregate_study(const StudyOptions& options, const std::vector<Scen
     }
     const double arrival = arrival_time(scenarios[s]);
     scenario.name = scenarios[s].name;
-    scenario.file = options.scenarios[s].string();
+    scenario.file = study_scenario_file(options, s).string();
+    if (options.sweep) {
+      scenario.sweep_field = options.sweep->field;
+      scenario.sweep_value = options.sweep->values[s % options.sweep->values.size()];
+    }
     scenario.latency_steps = scenarios[s].control.latency_steps;
     scenario.gain = scenarios[s].control.gain;
     scenario.predictor = scenarios[s].control.predictor;

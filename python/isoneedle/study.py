@@ -66,6 +66,8 @@ def parse_arguments(argv=None):
     p.add_argument("--no-priority", action="store_true",
                    help="One weighted least squares over all objectives (the paper's controller) in every run")
     p.add_argument("--end-steps", type=int, default=25, help="Steps at the end of each run for the end-of-insertion timing")
+    p.add_argument("--sweep", default=None, metavar="FIELD=v1,v2,...",
+                   help="every scenario once per value of that field (as isoneedle study --sweep)")
     p.add_argument("--alignment-mm", type=float, default=1.0,
                    help="Data collection starts when the tip is this close to the target (mm)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
@@ -128,6 +130,7 @@ def study_options(args):
         "plots": not args.no_plots,
         "end_steps": args.end_steps,
         "alignment_mm": args.alignment_mm,
+        "sweep": args.sweep,
     }
 
 

@@ -156,6 +156,46 @@ TEST(Study, TrialsRunInASmallReplicaWithLatency) {
   EXPECT_THROW(load_study_scenarios(options), InputError);
 }
 
+// --sweep: every scenario once per value of one field, checked as the file's own field; the
+// summary names the field and each scenario's value, and the value has its effect: on gel_curve
+// (closed loop, 1 s) with the controller's model error control.model.stiffness_scale in a small
+// replica, a model at 0.25 of the gel's stiffness steers differently from an exact one.
+TEST(Study, ASweepRunsEveryScenarioOncePerValue) {
+  const fs::path out = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "study_sweep";
+  fs::remove_all(out);
+  StudyOptions options = one_trial_study(out);
+  options.duration = 1.0;
+  options.plots = false;
+  options.replica = ReplicaScope::small;
+  options.sweep = parse_sweep("control.model.stiffness_scale=1,0.25", "--sweep");
+  const StudySummary s = run_study(options);
+  ASSERT_EQ(s.scenarios.size(), 2u);
+  EXPECT_EQ(s.scenarios[0].name, "gel_curve~stiffness_scale=1");
+  EXPECT_EQ(s.scenarios[1].name, "gel_curve~stiffness_scale=0.25");
+  for (const auto& scenario : s.scenarios) {
+    EXPECT_EQ(scenario.sweep_field, "control.model.stiffness_scale");
+    EXPECT_EQ(scenario.file, options.scenarios[0].string());
+    EXPECT_TRUE(fs::exists(out / "runs" / scenario.name / "iso" / "trial_0" / "summary.json"));
+  }
+  EXPECT_EQ(s.scenarios[1].sweep_value, "0.25");
+  const double exact = s.scenarios[0].methods[0].final_distance_mm.mean;
+  const double wrong = s.scenarios[1].methods[0].final_distance_mm.mean;
+  EXPECT_NE(exact, wrong) << "the model error changes the commands";
+  // The value is checked as the file's field would be, naming the field's path.
+  options.sweep = parse_sweep("control.model.stiffness_scale=-1", "--sweep");
+  try {
+    (void)load_study_scenarios(options);
+    ADD_FAILURE() << "a negative stiffness scale was accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.where()).find("/control/model/stiffness_scale"), std::string::npos) << e.where();
+  }
+  options.sweep = parse_sweep("control.modle.stiffness_scale=2", "--sweep");  // a typo: an unknown field
+  EXPECT_THROW((void)load_study_scenarios(options), InputError);
+  options.sweep = parse_sweep("tissues.3.name=x", "--sweep");
+  EXPECT_THROW((void)load_study_scenarios(options), InputError);
+  for (const char* bad : {"stiffness", "=1,2", "a=", "a=1,,2", "a=1,1"}) EXPECT_THROW(parse_sweep(bad, "--sweep"), InputError) << bad;
+}
+
 TEST(Study, TheNetStressIsAggregatedAndPlotted) {
   // output.net_stress: the per-method CSV has the net stress beside the total, the summary its
   // final mean, and the figure a fourth panel (plotted without error); without it the CSV is as before.

@@ -308,13 +308,17 @@ struct ScenarioSummary {
   bool predictor = true;
   std::optional<double> arrival_s;  ///< when the target reaches the end of its trajectory; null if it does not move
   std::vector<MethodSummary> methods;
+  /// With a sweep (StudyOptions::sweep): the field and this scenario's value of it (left out without).
+  std::string sweep_field, sweep_value;
 
   static constexpr auto fields() {
     using R = ScenarioSummary;
     return std::tuple{field("name", "", &R::name),           field("file", "", &R::file),
                       field("vertices", "", &R::vertices),   field("latency_steps", "steps", &R::latency_steps),
                       field("gain", "", &R::gain),           field("predictor", "", &R::predictor),
-                      field("arrival_s", "s", &R::arrival_s), field("methods", "", &R::methods)};
+                      field("arrival_s", "s", &R::arrival_s), field("methods", "", &R::methods),
+                      field_when_set("sweep_field", "", &R::sweep_field),
+                      field_when_set("sweep_value", "", &R::sweep_value)};
   }
 };
 

@@ -173,4 +173,18 @@ Scenario load_scenario(const std::filesystem::path& file);
 /// Same, from text (`name` is used in messages; relative paths resolve against `base_dir`).
 Scenario parse_scenario(const std::string& text, const std::string& name, const std::filesystem::path& base_dir);
 
+/// One field of a scenario set to another value (a study's --sweep): `field` is a path into the
+/// file's document, with '.' or '/' between keys and array indices ("control.model.stiffness_scale",
+/// "tissues.0.material.young_modulus"); `value` is JSON text (a word that is not JSON is a string).
+struct ScenarioEdit {
+  std::string field;
+  std::string value;
+};
+/// load_scenario of the file with the edit applied to its document before it is read and checked
+/// (a missing key is added; the checks then name the field as in the file: ranges, unknown keys),
+/// its name suffixed "~<the field's last key>=<value>" so that each value's outputs have their own
+/// name. InputError naming the field for a path that goes through a value that is no object or
+/// array, or an index past an array's end.
+Scenario load_scenario(const std::filesystem::path& file, const ScenarioEdit& edit);
+
 }  // namespace isoneedle::host

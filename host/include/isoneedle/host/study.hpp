@@ -18,8 +18,19 @@
 
 namespace isoneedle::host {
 
+/// A study's sweep (the CLI's --sweep FIELD=v1,v2,…): every scenario file runs once per value, with
+/// the field set to it (load_scenario with a ScenarioEdit: checked as the file's field, the name
+/// suffixed "~<last key>=<value>").
+struct StudySweep {
+  std::string field;                ///< "control.model.stiffness_scale", "tissues.0.material.young_modulus"
+  std::vector<std::string> values;  ///< JSON texts, at least one
+};
+
 struct StudyOptions {
   std::vector<std::filesystem::path> scenarios;
+  /// The scenarios of the study are then each file × each value, in that order: study scenario s
+  /// is file s / values.size() with value s % values.size() (study_scenario_file).
+  std::optional<StudySweep> sweep;
   std::vector<ControlMethod> methods{ControlMethod::iso, ControlMethod::virtual_rows};
   int trials = 1;              ///< per scenario and method; trial k shifts every respiration phase by 2πk/trials
   double duration = -1;        ///< s; < 0: each scenario's own
@@ -118,6 +129,13 @@ struct StudyTrial {
 /// (name usable as an output path component and unique, duration, a trajectory for the methods
 /// that need one) and the backend. Throws InputError before anything is run or written.
 std::vector<Scenario> load_study_scenarios(const StudyOptions& options);
+
+/// The file of study scenario `s` (one per file, or per file and sweep value: StudyOptions::sweep).
+const std::filesystem::path& study_scenario_file(const StudyOptions& options, std::size_t s);
+/// The number of study scenarios: files × sweep values.
+std::size_t study_scenario_count(const StudyOptions& options);
+/// "FIELD=v1,v2,…" (the CLI's --sweep) as a sweep; InputError naming `where` when malformed.
+StudySweep parse_sweep(const std::string& text, const std::string& where);
 
 /// The most runs (scenarios × methods × trials) one study takes: a day of runs of a second each on
 /// one core, and far beyond the paper's 50 trials. More is refused before anything is loaded or

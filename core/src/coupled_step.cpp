@@ -43,8 +43,6 @@ std::string step_context(const StepReport& r) {
   return "step " + std::to_string(r.step) + " (t = " + std::to_string(r.time) + " s): ";
 }
 
-bool uses_isolated(ControlMethod c) { return c == ControlMethod::iso || c == ControlMethod::linearized; }
-
 }  // namespace
 
 CoupledStep::CoupledStep(CoupledScene scene, std::unique_ptr<NeedleTissueInteraction> interaction,
@@ -241,8 +239,8 @@ void CoupledStep::lines_1_to_14(StepReport& report, bool export_system) {
 
   t0 = Clock::now();
   const ControlSpec& control = m_settings.control;
-  if (m_controller && m_controller->needs_virtual_rows()) m_controller->build_virtual_rows(m_scene.objects, m_time);
-  compliance(uses_isolated(control.method) || uses_isolated(control.cross_check) || export_system);
+  if (m_controller) m_controller->build_objective_rows(m_scene.objects, m_time);
+  compliance((m_controller && m_controller->needs_isolated_compliance()) || export_system);
   report.times.compliance = ms_since(t0);
 
   if (control.method != ControlMethod::none) {
@@ -379,7 +377,8 @@ void CoupledStep::compliance(bool isolate) {
   const Index m = m_rows.size();
   m_W.setZero(m, m);  // reallocates only when m differs from the last step's
   InverseController* controller = m_controller ? &*m_controller : nullptr;
-  const bool virtual_rows = controller && controller->needs_virtual_rows();
+  // The predictor's objective rows H_E per object ([15]), if it has any.
+  const bool objective_rows = controller && controller->has_objective_rows();
   m_jobs.clear();
   for (int o = 0; o < object_count(); ++o) {
     const auto u = static_cast<std::size_t>(o);
@@ -390,19 +389,21 @@ void CoupledStep::compliance(bool isolate) {
     const ImplicitEulerSystem& sys = object(o).system();
     H.prune([&](Index, Index col, double) { return !sys.is_fixed(col); });
     const SparseMatrix& H_O = isolate && m_H_O[u].rows() > 0 ? m_H_O[u] : m_no_objectives[u];
-    const SparseMatrix& H_E = virtual_rows && controller->virtual_rows(o).rows() > 0 ? controller->virtual_rows(o) : m_no_objectives[u];
+    const SparseMatrix& H_E =
+        objective_rows && controller->objective_rows(o).rows() > 0 ? controller->objective_rows(o) : m_no_objectives[u];
     m_W_O[u].setZero(m_H_O[u].rows(), m);
-    if (virtual_rows) controller->virtual_compliance(o).setZero(controller->virtual_rows(o).rows(), m);
+    if (objective_rows) controller->objective_compliance(o).setZero(controller->objective_rows(o).rows(), m);
     if (m == 0 || H.nonZeros() == 0) continue;
     ComplianceBackend& backend = *m_scene.backends[u];
     backend.set_factor(object(o).factor_view());
-    // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor; with [15]'s rows,
-    // the extended compliance W_E = H_E A⁻¹ Hᵀ in the same pass (the rows stacked under H_O).
+    // W and (Algorithm 1 line 4) W_O = H_O A⁻¹ Hᵀ in one pass over the factor; with the predictor's
+    // objective rows ([15]), the extended compliance W_E = H_E A⁻¹ Hᵀ in the same pass (the rows
+    // stacked under H_O).
     if (H_E.rows() == 0) {
       m_jobs.push_back({&backend, &H, &H_O, &m_W_n[u], &m_W_O[u]});
       m_job_output[u] = JobOutput::objectives;
     } else if (H_O.rows() == 0) {
-      m_jobs.push_back({&backend, &H, &H_E, &m_W_n[u], &controller->virtual_compliance(o)});
+      m_jobs.push_back({&backend, &H, &H_E, &m_W_n[u], &controller->objective_compliance(o)});
       m_job_output[u] = JobOutput::objectives;
     } else {
       SparseMatrix& stacked = m_H_stacked[u];
@@ -425,7 +426,7 @@ void CoupledStep::compliance(bool isolate) {
     if (m_job_output[u] == JobOutput::stacked) {
       const Index k = m_H_O[u].rows();
       m_W_O[u] = m_W_stacked[u].topRows(k);
-      controller->virtual_compliance(o) = m_W_stacked[u].bottomRows(m_W_stacked[u].rows() - k);
+      controller->objective_compliance(o) = m_W_stacked[u].bottomRows(m_W_stacked[u].rows() - k);
     }
     m_W += m_W_n[u];
   }

@@ -86,20 +86,20 @@ InverseController::InverseController(const ControlSpec& control, const Trajector
       m_solver_options(solver) {
   const Positions& x = objects[0]->state().positions;
   m_path_chord = (x.row(x.rows() - 1) - x.row(x.rows() - 2)).norm();  // the tip element's rest length
-  if (m_tumour) m_tumour_selector = objective_selectors(objects, m_tumour)[static_cast<std::size_t>(m_tumour->object)];
-  m_parameters = control.parameters;
-  if (m_parameters.objective_weights.size() == 0) m_parameters.objective_weights = default_objective_weights(control.objectives);
   m_priority_levels = priority_levels(control, control.objectives);
-  VirtualObjectives& v = m_virtual;
-  v.needed = control.method == ControlMethod::virtual_rows || control.cross_check == ControlMethod::virtual_rows;
-  v.set = control.objectives;
-  v.groups = objective_groups(v.set);
-  v.weights = m_parameters.objective_weights;
-  v.parameters = control.parameters;
-  v.parameters.objective_weights = v.weights;
-  v.priority_levels = priority_levels(control, v.set);
-  v.H.assign(objects.size(), SparseMatrix());
-  v.W.resize(objects.size());
+  PredictorSpec spec;
+  spec.objectives = control.objectives;
+  spec.parameters = control.parameters;
+  if (spec.parameters.objective_weights.size() == 0)
+    spec.parameters.objective_weights = default_objective_weights(control.objectives);
+  spec.virtual_method = control.virtual_method;
+  spec.tumour = m_tumour;
+  if (m_tumour) spec.tumour_selector = objective_selectors(objects, m_tumour)[static_cast<std::size_t>(m_tumour->object)];
+  spec.object_count = objects.size();
+  m_predictor = make_predictor(control.method, spec);
+  if (control.cross_check != control.method) m_cross_check = make_predictor(control.cross_check, spec);
+  ISONEEDLE_ASSERT(!(m_predictor && m_cross_check && m_predictor->has_objective_rows() && m_cross_check->has_objective_rows()),
+                   "InverseController: objective rows of one predictor at most");
 }
 
 void InverseController::set_measured_target(const Vec3& target) {
@@ -139,188 +139,117 @@ Positions InverseController::current_path(const std::vector<SimulatedObject*>& o
   return out;
 }
 
-void InverseController::build_virtual_rows(const std::vector<SimulatedObject*>& objects, double time) {
-  VirtualObjectives& v = m_virtual;
-  // Linearized at collision detection: the needle at the start of the step, the target of the step's end.
-  const Vec3 end = path_end(objects);
-  const PathPoint planned = m_path.planned_at(target_arc(time + m_h), m_path_chord);
-  const PathPoint target = m_path.motion(m_entry, end).apply(planned);
-  needle_objective_inputs(objects[0]->state().positions, target.point, target.tangent, m_entry, v.at);
-  VirtualObjectiveRows rows = virtual_objective_rows(v.at, v.set, objects[0]->state().dofs_per_node());
-  v.H[0] = std::move(rows.needle);
-  v.free = std::move(rows.value);
-  if (m_tumour) {
-    // The target rides on the tumour's material point: ∂q_target/∂q_tumour (central differences of
-    // the path's motion; exact for a translation-only dependence), then its barycentric selector.
-    Mat3 M;
-    constexpr double d = 1e-6;  // m
-    for (int k = 0; k < 3; ++k)
-      M.col(k) = (m_path.motion(m_entry, end + d * Vec3::Unit(k)).apply(planned).point -
-                  m_path.motion(m_entry, end - d * Vec3::Unit(k)).apply(planned).point) / (2 * d);
-    const MatrixX through = rows.target * M;
-    v.H[static_cast<std::size_t>(m_tumour->object)] = SparseMatrix(through.sparseView()) * m_tumour_selector;
+StepTarget InverseController::step_target(const std::vector<SimulatedObject*>& objects, double time) const {
+  // The path pinned at the entry and at the tumour; the planned target of the step's end.
+  return StepTarget{&m_path, m_entry, path_end(objects), tumour_position(objects),
+                    m_path.planned_at(target_arc(time + m_h), m_path_chord)};
+}
+
+Predictor* InverseController::cross_checker() const {
+  if (m_control.cross_check == ControlMethod::none) return nullptr;
+  return m_cross_check ? m_cross_check.get() : m_predictor.get();
+}
+
+Predictor* InverseController::rows_owner() const {
+  if (m_predictor && m_predictor->has_objective_rows()) return m_predictor.get();
+  if (m_cross_check && m_cross_check->has_objective_rows()) return m_cross_check.get();
+  return nullptr;
+}
+
+bool InverseController::needs_isolated_compliance() const {
+  return (m_predictor && m_predictor->needs_isolated_compliance()) || (m_cross_check && m_cross_check->needs_isolated_compliance());
+}
+
+void InverseController::build_objective_rows(const std::vector<SimulatedObject*>& objects, double time) {
+  if (Predictor* p = rows_owner()) p->build_rows(objects, step_target(objects, time));
+}
+
+const SparseMatrix& InverseController::objective_rows(int o) const {
+  static const SparseMatrix none;
+  const Predictor* p = rows_owner();
+  return p ? p->objective_rows(o) : none;
+}
+
+MatrixX& InverseController::objective_compliance(int o) {
+  Predictor* p = rows_owner();
+  if (!p) throw ContractViolation("InverseController::objective_compliance: no objective rows");
+  return p->objective_compliance(o);
+}
+
+const MatrixX& InverseController::objective_compliance(int o) const {
+  const Predictor* p = rows_owner();
+  if (!p) throw ContractViolation("InverseController::objective_compliance: no objective rows");
+  return p->objective_compliance(o);
+}
+
+void InverseController::respond(const ControlStepInputs& in, const BaseResponse& base, const Vec6& dX) {
+  Workspace& ws = m_ws;
+  const ConstraintRows& rows = *in.rows;
+  const Index m = rows.size();
+  ws.delta.noalias() = ws.delta0 - base.HG() * dX;  // noalias: no temporary for the product
+  VectorX& lambda = ws.response.lambda;
+  lambda.setZero(m);
+  if (m > 0) {
+    m_solver.solve(*in.W, ws.delta, rows.kinds(), rows.normal_rows(), rows.friction_coefficients(), m_solver_options, nullptr,
+                   ws.solution);
+    lambda = ws.solution.lambda;
   }
-  // The RCM point is the fixed initial entry: rows.rcm_point has no DOFs to act on.
+  ws.response.dx.noalias() = (*in.objects)[0]->free_motion() + base.G() * dX;
+}
+
+Vec6 InverseController::command(const MatrixX& J, const VectorX& e, const InverseParameters& parameters, bool* saturated) {
+  Workspace& ws = m_ws;
+  const std::vector<int>& levels = m_priority_levels;
+  if (levels.empty()) {
+    const Vec6 step = damped_least_squares_step(J, e, parameters, ws.step);
+    return saturate(step, m_limits, m_h, saturated);
+  }
+  // By priority (docs/inverse_control.md §8): the steps solving levels 0…k, each with the lower
+  // levels' weights set to 0, so that the rate limits cut the lowest levels first.
+  const int top = *std::max_element(levels.begin(), levels.end());
+  ws.cumulative.clear();
+  for (int k = 0; k <= top; ++k) {
+    if (std::find(levels.begin(), levels.end(), k) == levels.end()) continue;
+    ws.masked = parameters;
+    for (std::size_t r = 0; r < levels.size(); ++r)
+      if (levels[r] > k) ws.masked.objective_weights[static_cast<Index>(r)] = 0.0;
+    ws.cumulative.push_back(prioritized_least_squares_step(J, e, levels, ws.masked, ws.step));
+  }
+  return saturate_by_priority(ws.cumulative, m_limits, m_h, saturated);
 }
 
 void InverseController::step(const ControlStepInputs& in, BaseResponse& base, ControlStepOutputs& out) {
-  Workspace& ws = m_ws;  // every vector below is reused from step to step
-  const std::vector<SimulatedObject*>& objects = *in.objects;
-  SimulatedObject& needle = *objects[0];
-  ConstraintRows& rows = *in.rows;
-  const MatrixX& W = *in.W;
-  const std::vector<SparseMatrix>& H = *in.H;
-  const std::vector<MatrixX>& W_O = *in.W_O;
+  ISONEEDLE_ASSERT(m_predictor, "InverseController::step: a control method");
   const ControlSpec& control = m_control;
-  const Index m = rows.size();
-  const Index nodes = needle.state().node_count();
-  const int d = needle.state().dofs_per_node();
-
-  base.compute(needle, rows);
-  ws.delta0 = rows.violations();
-  const VectorX& delta0 = ws.delta0;
-
-  // Objective inputs: needle nodes, target on the moving path (pinned at the entry and at the
-  // tumour, moved by the tumour's motion within the step too), entry point.
-  const Vec3 tumour_now = tumour_position(objects);
-  const Vec3 end_now = path_end(objects);
-  const PathPoint planned_target = m_path.planned_at(target_arc(in.time + m_h), m_path_chord);
-  const Positions& x = needle.state().positions;
-  const VectorX& dx_free = needle.free_motion();
-  auto inputs_from = [&](const Positions& needle_nodes, const Vec3& tumour, ObjectiveInputs& into) {
-    const PathPoint target = m_path.motion(m_entry, end_now + (tumour - tumour_now)).apply(planned_target);
-    needle_objective_inputs(needle_nodes, target.point, target.tangent, m_entry, into);
-  };
-  inputs_from(x, tumour_now, ws.at_start);
-  const ObjectiveInputs& at_start = ws.at_start;
-
-  ConstraintSolution& solution = ws.solution;
-  Positions& needle_after = ws.needle_after;
-  needle_after.resize(nodes, 3);
-  VectorX& delta = ws.delta;
-  const MatrixX& G = base.G();
-  const MatrixX& HG = base.HG();
-  ControlMethod method = control.method;
+  SimulatedObject& needle = *(*in.objects)[0];
+  base.compute(needle, *in.rows);
+  m_ws.delta0 = in.rows->violations();
+  // What the predictors read of the step: objects, rows, compliance and the step's target on the
+  // moving path (pinned at the entry and at the tumour, moved by the tumour's motion within the step).
+  const PredictionStep at{in.objects, in.H, in.W_O, in.rows->size(), step_target(*in.objects, in.time), in.tip_location};
+  m_predictor->prepare(at);
+  if (m_cross_check) m_cross_check->prepare(at);
+  Predictor* predictor = m_predictor.get();
   // With a lagged command (control.latency_steps) and control.predictor, E is evaluated as if the
   // commands still pending were applied in this step too: the controller solves for what to add
   // to them (a predictor in the model's own terms). Without latency `pending` is zero.
   const Vec6 pending = in.pending;
   auto objectives_into = [&](const Vec6& dX_step, VectorX& e) {
-    const Vec6 dX = dX_step + pending;
-    // Algorithm 1 lines 8–11: violation, constraint solve, positions of the isolated DOFs, E.
-    delta.noalias() = delta0 - HG * dX;  // noalias: no temporary for the product
-    VectorX& lambda = ws.lambda;
-    lambda.setZero(m);
-    if (m > 0) {
-      m_solver.solve(W, delta, rows.kinds(), rows.normal_rows(), rows.friction_coefficients(), m_solver_options, nullptr,
-                     solution);
-      lambda = solution.lambda;
-    }
-    VectorX& dx = ws.dx;
-    dx.noalias() = dx_free + G * dX;
-    if (method == ControlMethod::virtual_rows) {
-      // [15]: E read from the extended constraint space, E(at) + H_E (dx_free(ΔX) + A⁻¹ Hᵀ λ).
-      const VirtualObjectives& v = m_virtual;
-      e = v.free;
-      e.noalias() += v.H[0] * dx;
-      if (m > 0) e.noalias() += v.W_total * lambda;
-      return;
-    }
-    Vec3 tumour = tumour_now;
-    if (method == ControlMethod::reprojection) {
-      // [16]: the full correction over all DOFs of every object, then E.
-      VectorX& needle_dx = ws.needle_dx;
-      needle_dx = dx;
-      if (m > 0 && H[0].nonZeros() > 0) {
-        ws.needle_force.noalias() = H[0].transpose() * lambda;
-        ws.needle_correction.resize(dx.size());
-        needle.solver().solve(ws.needle_force, ws.needle_correction);
-        needle_dx += ws.needle_correction;
-      }
-      for (Index i = 0; i < nodes; ++i) needle_after.row(i) = x.row(i) + needle_dx.segment<3>(d * i).transpose();
-      if (m_tumour) {
-        SimulatedObject& t = *objects[static_cast<std::size_t>(m_tumour->object)];
-        VectorX& tissue_dx = ws.tissue_dx;
-        tissue_dx = t.free_motion();
-        const SparseMatrix& H_t = H[static_cast<std::size_t>(m_tumour->object)];
-        if (m > 0 && H_t.nonZeros() > 0) {
-          ws.tissue_force.noalias() = H_t.transpose() * lambda;
-          ws.tissue_correction.resize(tissue_dx.size());
-          t.solver().solve(ws.tissue_force, ws.tissue_correction);
-          tissue_dx += ws.tissue_correction;
-        }
-        Positions& moved = ws.tissue_positions;
-        moved = t.state().positions;
-        for (Index i = 0; i < moved.rows(); ++i) moved.row(i) += tissue_dx.segment<3>(3 * i).transpose();
-        tumour = tetrahedron_point_position(moved, m_tumour->point);
-      }
-    } else {
-      // The paper (eq. (8)): x_iso = x_free,O + W_O λ on the isolated DOFs only.
-      VectorX& needle_iso = ws.needle_iso;
-      needle_iso.noalias() = W_O[0] * lambda;
-      for (Index i = 0; i < nodes; ++i)
-        needle_after.row(i) = x.row(i) + dx.segment<3>(d * i).transpose() + needle_iso.segment<3>(3 * i).transpose();
-      if (m_tumour) {
-        const SimulatedObject& t = *objects[static_cast<std::size_t>(m_tumour->object)];
-        Positions& free = ws.tissue_positions;
-        free_positions(t, free);
-        ws.tumour_iso.noalias() = W_O[static_cast<std::size_t>(m_tumour->object)] * lambda;
-        tumour = tetrahedron_point_position(free, m_tumour->point) + ws.tumour_iso;
-      }
-    }
-    inputs_from(needle_after, tumour, ws.moved);
-    if (method == ControlMethod::linearized)
-      e = evaluate_linearized(at_start, ws.moved, control.objectives);  // first-order objectives (allocates)
-    else
-      evaluate_objectives(ws.moved, control.objectives, e);
+    respond(in, base, dX_step + pending);           // lines 8–9: δ(ΔX), W λ = δ(ΔX), dx_free(ΔX)
+    predictor->predict(at, m_ws.response, e);        // lines 10–11: the positions, E
   };
-
-  if (m_virtual.needed) {
-    VirtualObjectives& v = m_virtual;
-    v.W_total.setZero(objective_count(v.set), m);
-    for (const MatrixX& part : v.W)
-      if (part.rows() > 0) v.W_total += part;
-    for (std::size_t o = 1; o < objects.size(); ++o)
-      if (v.H[o].rows() > 0) v.free.noalias() += v.H[o] * objects[o]->free_motion();
-    // This step's subset of T by the tip's location (ObjectiveSubset::tip_location).
-    for (std::size_t r = 0; r < v.groups.size(); ++r) {
-      const ObjectiveGroup g = v.groups[r];
-      const bool active = control.virtual_method.objective_subset == ObjectiveSubset::all || in.tip_location == 2 ||
-                          g == ObjectiveGroup::position || (in.tip_location == 1 && g == ObjectiveGroup::rcm);
-      v.parameters.objective_weights[static_cast<Index>(r)] = active ? v.weights[static_cast<Index>(r)] : 0.0;
-    }
-  }
-  const InverseParameters& parameters = control.method == ControlMethod::virtual_rows ? m_virtual.parameters : m_parameters;
+  const InverseParameters& parameters = m_predictor->parameters();
   objectives_into(Vec6::Zero(), *out.objectives);  // line 5
-  if (control.cross_check != ControlMethod::none) {
-    method = control.cross_check;
-    central_difference_jacobian(objectives_into, parameters.perturbation, *out.cross_check_jacobian, ws.step);
-    method = control.method;
+  if (Predictor* cross_check = cross_checker()) {
+    predictor = cross_check;
+    central_difference_jacobian(objectives_into, parameters.perturbation, *out.cross_check_jacobian, m_ws.step);
+    predictor = m_predictor.get();
   }
-  central_difference_jacobian(objectives_into, parameters.perturbation, *out.objective_jacobian, ws.step);  // lines 6–12
-  const std::vector<int>& levels = control.method == ControlMethod::virtual_rows ? m_virtual.priority_levels : m_priority_levels;
-  if (levels.empty()) {
-    const Vec6 step = damped_least_squares_step(*out.objective_jacobian, *out.objectives, parameters, ws.step);  // line 13
-    out.command = saturate(step, m_limits, m_h, &out.saturated);
-  } else {
-    // By priority (docs/inverse_control.md §8): the steps solving levels 0…k, each with the lower
-    // levels' weights set to 0, so that the rate limits cut the lowest levels first.
-    const int top = *std::max_element(levels.begin(), levels.end());
-    ws.cumulative.clear();
-    for (int k = 0; k <= top; ++k) {
-      if (std::find(levels.begin(), levels.end(), k) == levels.end()) continue;
-      ws.masked = parameters;
-      for (std::size_t r = 0; r < levels.size(); ++r)
-        if (levels[r] > k) ws.masked.objective_weights[static_cast<Index>(r)] = 0.0;
-      ws.cumulative.push_back(
-          prioritized_least_squares_step(*out.objective_jacobian, *out.objectives, levels, ws.masked, ws.step));
-    }
-    out.command = saturate_by_priority(ws.cumulative, m_limits, m_h, &out.saturated);
-  }
-
+  central_difference_jacobian(objectives_into, parameters.perturbation, *out.objective_jacobian, m_ws.step);  // lines 6–12
+  out.command = command(*out.objective_jacobian, *out.objectives, parameters, &out.saturated);  // line 13
   if (control.gain != 1.0) out.command *= control.gain;
   // Line 14: send the pose; within the step its effect on the free motion and on δ is linear.
-  if (in.apply_command) base.apply(needle, rows, out.command);
+  if (in.apply_command) base.apply(needle, *in.rows, out.command);
 }
 
 }  // namespace isoneedle

@@ -1,12 +1,14 @@
 // CoupledStep and NeedleTissueInteraction on a scene built in code, without files or CHOLMOD (the
 // core reference solver and the CPU compliance backend): an open-loop insertion punctures the gel
 // and lays coupling points at the law's spacing; the controller's command phase alone
-// (compute_command) gives the command of a full step and leaves the state where it was.
+// (compute_command) gives the command of a full step and leaves the state where it was; the
+// compliance phase stacks the predictor's objective rows ([15]) and computes their W_E.
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <limits>
 #include <string>
+#include <utility>
 
 #include "isoneedle/core/box_mesh.hpp"
 #include "isoneedle/core/coupled_step.hpp"
@@ -46,7 +48,8 @@ struct GelScene {
   CpuComplianceBackend needle_backend, gel_backend;
   std::unique_ptr<CoupledStep> step;
 
-  explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}, const int* fault = nullptr) {
+  explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}, const int* fault = nullptr,
+                    ControlMethod cross_check = ControlMethod::none) {
     ImplicitEulerParameters integration;
     integration.time_step = 0.02;
     integration.rayleigh_mass = 0.1;
@@ -85,6 +88,7 @@ struct GelScene {
     settings.robot.insertion_speed = 0.01;
     settings.robot.insertion_depth = 0.03;
     settings.control.method = method;
+    settings.control.cross_check = cross_check;
     settings.control.objectives.tip_angle = false;
     settings.control.objectives.base_angle = false;
     settings.control.objectives.rcm = false;
@@ -183,6 +187,79 @@ TEST(CoupledStep, AStepThatFailsBeforeTheCorrectionChangesNoState) {
 
 TEST(CoupledStep, AControllerWithoutATrajectoryIsAnInputError) {
   EXPECT_THROW(GelScene(ControlMethod::iso), InputError);
+}
+
+/// A trajectory from the gel's top face down into it, its target moving at 10 mm/s.
+TrajectorySpec into_the_gel() {
+  TrajectorySpec trajectory;
+  trajectory.points = {Vec3(0, 0, 0), Vec3(0.004, 0, -0.025)};
+  trajectory.target_speed = 0.01;
+  return trajectory;
+}
+
+/// rows · A⁻¹ · Hᵀ, dense.
+MatrixX through_inverse(const SparseMatrix& rows, const SparseMatrix& A, const SparseMatrix& H) {
+  return MatrixX(rows) * MatrixX(A).ldlt().solve(MatrixX(H).transpose());
+}
+
+double relative_difference(const MatrixX& a, const MatrixX& b) { return (a - b).norm() / std::max(b.norm(), 1e-300); }
+
+TEST(CoupledStep, TheCompliancePhaseStacksThePredictorsObjectiveRowsUnderTheSelectors) {
+  // [15] alone, [15] as the cross-check of iso (its rows stacked under iso's H_O), and iso alone.
+  for (const auto& [method, cross_check] : {std::pair{ControlMethod::virtual_rows, ControlMethod::none},
+                                            std::pair{ControlMethod::iso, ControlMethod::virtual_rows},
+                                            std::pair{ControlMethod::iso, ControlMethod::none}}) {
+    SCOPED_TRACE(static_cast<int>(method) * 10 + static_cast<int>(cross_check));
+    GelScene scene(method, into_the_gel(), nullptr, cross_check);
+    const InverseController& c = *scene.step->controller();
+    const bool with_rows = method == ControlMethod::virtual_rows || cross_check == ControlMethod::virtual_rows;
+    ASSERT_EQ(c.has_objective_rows(), with_rows);
+    const Predictor* rows_owner = method == ControlMethod::virtual_rows ? c.predictor() : c.cross_check_predictor();
+    StepSystem system;
+    int contact_steps = 0;
+    for (int k = 0; k < 60 && contact_steps < 3; ++k) {
+      const StepReport& r = scene.step->step(&system);
+      if (r.constraint_count == 0) continue;
+      ++contact_steps;
+      for (int o = 0; o < 2; ++o) {
+        const auto u = static_cast<std::size_t>(o);
+        if (system.H_O[u].rows() > 0) {
+          EXPECT_LT(relative_difference(system.W_O[u], through_inverse(system.H_O[u], system.A[u], system.H[u])), 1e-9);
+        }
+        if (!with_rows) {
+          EXPECT_EQ(c.objective_rows(o).rows(), 0);
+          continue;
+        }
+        // The rows the compliance phase stacks are the predictor's own, and W_E = H_E A⁻¹ Hᵀ.
+        const SparseMatrix& H_E = c.objective_rows(o);
+        EXPECT_EQ(&H_E, &rows_owner->objective_rows(o));
+        EXPECT_EQ(H_E.rows(), o == 0 ? objective_count(c.control().objectives) : 0);
+        ASSERT_EQ(c.objective_compliance(o).rows(), H_E.rows());
+        ASSERT_EQ(c.objective_compliance(o).cols(), r.constraint_count);
+        if (H_E.rows() > 0) {
+          EXPECT_LT(relative_difference(c.objective_compliance(o), through_inverse(H_E, system.A[u], system.H[u])), 1e-9);
+        }
+      }
+    }
+    EXPECT_EQ(contact_steps, 3);
+  }
+}
+
+TEST(CoupledStep, ThePredictorsObjectiveComplianceIsTheSameStackedOrAlone) {
+  // Exporting the system computes W_O too, so [15]'s rows go stacked under H_O; without, alone.
+  GelScene stacked(ControlMethod::virtual_rows, into_the_gel()), alone(ControlMethod::virtual_rows, into_the_gel());
+  StepSystem system;
+  int contact_steps = 0;
+  for (int k = 0; k < 30; ++k) {
+    stacked.step->step(&system);
+    const StepReport& r = alone.step->step();
+    if (r.constraint_count == 0) continue;
+    ++contact_steps;
+    const MatrixX& W_E = alone.step->controller()->objective_compliance(0);
+    EXPECT_GT(W_E.norm(), 0.0);
+    EXPECT_LT(relative_difference(W_E, stacked.step->controller()->objective_compliance(0)), 1e-12);
+  }
+  EXPECT_GT(contact_steps, 0);
 }
 
 }  // namespace

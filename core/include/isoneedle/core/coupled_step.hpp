@@ -39,7 +39,8 @@ struct PhaseTimes {
   double free_motion = 0;  ///< assemble + factorize + solve, all objects (Algorithm 1 line 1)
   double collision = 0;    ///< proximity queries and constraint rows (line 2)
   /// W = Σ H A⁻¹ Hᵀ (line 3) and, when the method or the cross-check uses isolated objective
-  /// constraints, W_O = Σ H_O A⁻¹ Hᵀ (line 4); the virtual rows of `virtual` are built here too.
+  /// constraints, W_O = Σ H_O A⁻¹ Hᵀ (line 4); the predictor's objective rows ([15]) and their
+  /// W_E are built here too.
   double compliance = 0;
   double solve = 0;        ///< W λ = δ (line 16)
   double correction = 0;   ///< dx = dx_free + A⁻¹ Hᵀ λ and integration (line 17)

@@ -1,9 +1,11 @@
 #pragma once
 /// The inverse controller inside a step (paper §III, Algorithm 1 lines 4–14; docs/inverse_control.md):
-/// the objectives of the isolated DOFs after the constraint response (x_iso = x_free,O + W_O λ,
-/// eq. (8)), or one of its predecessors' ([15], [16]), their Jacobian in the end-effector pose by
-/// 12 perturbations, the damped (or prioritized) least-squares command, one rate saturation, and the
-/// command's effect within the step (line 14).
+/// the constraint response to a candidate command, the objectives predicted from it by the method's
+/// Predictor (core/predictor.hpp: the isolated DOFs x_iso = x_free,O + W_O λ of eq. (8), or one of
+/// its predecessors' [15], [16]), their Jacobian in the end-effector pose by 12 perturbations, the
+/// damped (or prioritized) least-squares command, one rate saturation, and the command's effect
+/// within the step (line 14).
+#include <memory>
 #include <optional>
 #include <string>
 #include <utility>
@@ -14,43 +16,10 @@
 #include "isoneedle/core/inverse_step.hpp"
 #include "isoneedle/core/moving_path.hpp"
 #include "isoneedle/core/objectives.hpp"
+#include "isoneedle/core/predictor.hpp"
 #include "isoneedle/core/simulated_object.hpp"
 
 namespace isoneedle {
-
-/// The inverse controller (paper §III, Algorithm 1; docs/inverse_control.md).
-enum class ControlMethod {
-  none,          ///< open-loop insertion (robot section)
-  iso,           ///< isolated objective constraints: x_iso = x_free,O + W_O λ, E non-linear (the paper)
-  /// Baksic et al. [15], faithfully: the objectives linearized at collision detection into fixed
-  /// constraint rows H_E (fixed-weight RCM), W_E = H_E A⁻¹ Hᵀ extends the compliance, E is read from
-  /// the constraint solve; the paper's unsigned angles and a subset of T by the tip's location
-  /// (VirtualMethodSpec).
-  virtual_rows,
-  /// An idealized [15]: iso's exact x_iso positions with the objectives expanded to first order at
-  /// the start of the step (re-projected RCM, the scenario's objective set at all times). It
-  /// isolates the linearization error of smooth objectives (second order in the step).
-  linearized,
-  reprojection,  ///< Adagolodjo et al. [16]: full correction over all DOFs per perturbation
-};
-
-/// Which entries of T the `virtual` method ([15]) uses at a step (control.virtual.objective_subset).
-enum class ObjectiveSubset {
-  all,           ///< every active objective, every step
-  /// By the tip's location relative to the organs (the paper: "[15] uses a subset of T based on the
-  /// tip's location relative to organs"; our rule, docs/inverse_control.md): before the tip enters
-  /// the body (the skin, or without a skin any tissue) the position only; in the body but not yet
-  /// in the target tissue (without a target tissue: not yet in any tissue) position and RCM; in the
-  /// target tissue every active objective.
-  tip_location,
-};
-
-/// The `virtual` method's own settings (control.virtual in the scenario; docs/scenario.md). The
-/// angle convention is not one of them: control.objectives.signed_angles holds for every method,
-/// so that the methods are compared on one definition of each objective.
-struct VirtualMethodSpec {
-  ObjectiveSubset objective_subset = ObjectiveSubset::tip_location;
-};
 
 /// Most steps of command latency (ControlSpec::latency_steps): 2 s at 50 Hz.
 inline constexpr int max_latency_steps = 100;
@@ -91,15 +60,6 @@ struct TrajectorySpec {
   double target_speed = 0.0;
   /// Optional: the target is carried by a tissue (material point), e.g. a tumour.
   std::string target_tissue;
-};
-
-/// The material point of a tissue that carries the trajectory's end (a tumour).
-struct TumourPoint {
-  int object = -1;            ///< the tissue's object index
-  int tissue = -1;            ///< the tissue's index among the tissues
-  PointInTetrahedron point;
-  /// The planned end − the material point's rest position (0 when the end is inside the tissue).
-  Vec3 offset = Vec3::Zero();
 };
 
 /// The needle's free motion is linear in the base increment ΔX within the step (A does not depend
@@ -179,49 +139,54 @@ public:
   const MovingPath& path() const { return m_path; }
   const Vec3& entry_point() const { return m_entry; }
 
-  // ---- [15]'s objective rows (method `virtual`) ---------------------------------------------------
-  /// True when the method or the cross-check is `virtual`: build_virtual_rows() every step, and the
-  /// compliance phase computes W_E = H_E A⁻¹ Hᵀ for every object with rows (virtual_rows()).
-  bool needs_virtual_rows() const { return m_virtual.needed; }
-  /// The objectives linearized at collision detection into rows H_E, from the needle at the start of
-  /// the step and the target of the step's end (`time`: start of the step).
-  void build_virtual_rows(const std::vector<SimulatedObject*>& objects, double time);
-  /// H_E of object o this step (0 rows: none).
-  const SparseMatrix& virtual_rows(int o) const { return m_virtual.H[static_cast<std::size_t>(o)]; }
-  /// W_E of object o (`#H_E rows by m`), written by the compliance phase.
-  MatrixX& virtual_compliance(int o) { return m_virtual.W[static_cast<std::size_t>(o)]; }
+  // ---- The predictors (core/predictor.hpp) -------------------------------------------------------
+  /// The method's predictor (null for ControlMethod::none).
+  const Predictor* predictor() const { return m_predictor.get(); }
+  /// The cross-check's (control.cross_check): a second instance, or the method's own when the two
+  /// methods are the same; null for none.
+  const Predictor* cross_check_predictor() const { return cross_checker(); }
+  /// Whether the compliance phase computes W_O = H_O A⁻¹ Hᵀ for the method or the cross-check (line 4).
+  bool needs_isolated_compliance() const;
+  /// Whether the method or the cross-check has objective rows of its own ([15]): then
+  /// build_objective_rows() runs every step, and the compliance phase computes W_E = H_E A⁻¹ Hᵀ for
+  /// every object with rows (objective_rows(), objective_compliance()).
+  bool has_objective_rows() const { return rows_owner() != nullptr; }
+  /// The predictor's objective rows (Predictor::build_rows), from the objects at the start of the
+  /// step and the target of its end (`time`: start of the step); nothing without such rows.
+  void build_objective_rows(const std::vector<SimulatedObject*>& objects, double time);
+  /// H_E of object o this step (0 rows: none; an empty matrix without objective rows).
+  const SparseMatrix& objective_rows(int o) const;
+  /// W_E of object o (`#H_E rows by m`), written by the compliance phase (ContractViolation
+  /// without objective rows).
+  MatrixX& objective_compliance(int o);
+  const MatrixX& objective_compliance(int o) const;
 
   /// Algorithm 1 lines 5–14: E at ΔX = 0, J by central differences (12 perturbations), the
   /// damped (or prioritized) least-squares command, its saturation, and its application within the
-  /// step through `base` (BaseResponse::apply). `base` is computed here.
+  /// step through `base` (BaseResponse::apply). `base` is computed here. The method is not none.
   void step(const ControlStepInputs& in, BaseResponse& base, ControlStepOutputs& out);
 
 private:
   struct Workspace {
-    VectorX delta0, delta, lambda, dx, needle_iso, tumour_iso;
-    VectorX needle_dx, needle_force, needle_correction, tissue_dx, tissue_force, tissue_correction;
-    Positions needle_after, tissue_positions;
-    ObjectiveInputs at_start, moved;
+    VectorX delta0, delta;
     ConstraintSolution solution;
+    ConstraintResponse response;
     InverseStepWorkspace step;
     std::vector<Vec6> cumulative;  // by priority: the steps of levels 0…k
     InverseParameters masked;      // by priority: the weights of levels ≤ k
   };
-  // The faithful [15] (docs/inverse_control.md "The faithful [15] baseline").
-  struct VirtualObjectives {
-    bool needed = false;                 // the method or the cross-check is `virtual`
-    ObjectiveSet set;                    // the scenario's objectives (control.objectives, angles included)
-    std::vector<ObjectiveGroup> groups;  // per entry of `set`
-    VectorX weights;                     // per entry of `set`, before this step's subset
-    InverseParameters parameters;        // with this step's weights (0 outside the subset)
-    std::vector<int> priority_levels;    // per entry of `set` (control.priority), or empty
-    std::vector<SparseMatrix> H;         // per object, this step's rows (0 rows: none)
-    std::vector<MatrixX> W;              // per object, H_E A⁻¹ Hᵀ
-    VectorX free;                        // E(at) + Σ_tissues H_E,o · dx_free,o
-    MatrixX W_total;                     // Σ_o W[o]
-    ObjectiveInputs at;
-  };
   double target_arc(double t) const;
+  /// The step's target (`time`: start of the step) on the path as it is now.
+  StepTarget step_target(const std::vector<SimulatedObject*>& objects, double time) const;
+  /// The cross-check's predictor (see cross_check_predictor()), or null.
+  Predictor* cross_checker() const;
+  /// The predictor with objective rows (the method's or the cross-check's), or null.
+  Predictor* rows_owner() const;
+  /// Lines 8–9 for the candidate ΔX: δ(ΔX) = δ − HG ΔX, W λ = δ(ΔX), dx_free(ΔX) = dx_free + G ΔX,
+  /// into m_ws.response.
+  void respond(const ControlStepInputs& in, const BaseResponse& base, const Vec6& dX);
+  /// Line 13: the damped (or prioritized) least-squares command on J and e, saturated.
+  Vec6 command(const MatrixX& J, const VectorX& e, const InverseParameters& parameters, bool* saturated);
 
   ControlSpec m_control;
   TrajectorySpec m_trajectory;
@@ -234,10 +199,9 @@ private:
   double m_h;
   ConstraintSolverOptions m_solver_options;
   ConstraintSolver m_solver;
-  InverseParameters m_parameters;  // the scenario's, with default objective weights filled in
   std::vector<int> m_priority_levels;  // per entry of T: its level (control.priority), or empty
-  SparseMatrix m_tumour_selector;      // H_O of the tumour's object (for [15]'s target rows)
-  VirtualObjectives m_virtual;
+  std::unique_ptr<Predictor> m_predictor;    // the method's (null for none)
+  std::unique_ptr<Predictor> m_cross_check;  // control.cross_check's when it differs from the method
   Workspace m_ws;
 };
 

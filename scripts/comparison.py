@@ -4,11 +4,12 @@ Each DIR is an `isoneedle study` folder whose methods include iso. For every sce
 other method, the per-trial values of summary.json (`per_trial`: the same trials, so the same
 respiration phases, for every method) give paired differences d_k = other_k - iso_k; their mean and
 sample standard deviation give the verdict of the row:
-  "iso better"      mean(d) > std(d)   (iso's error is smaller by more than the paired std)
-  "<other> better"  mean(d) < -std(d)
-  "tie"             otherwise.
-With one trial (a scenario without respiration: its trials are the same run) there is no std; the
-verdict then needs |d| > 0.01 mm (0.001 rad for the angle), the resolution the tables print.
+  "iso better"      mean(d) > max(std(d), r)   (iso's error smaller by more than the paired std)
+  "<other> better"  mean(d) < -max(std(d), r)
+  "tie"             otherwise,
+r being the resolution the tables print (0.01 mm, 0.001 rad): a difference below it is a tie
+however small its std (deterministic trials). With one trial (a scenario without respiration: its
+trials are the same run) there is no std and r alone decides.
 """
 import math
 
@@ -18,6 +19,20 @@ METRICS = [  # (key in per_trial, label, unit, one-trial resolution)
     ("final_angle_rad", "final tip angle", "rad", 0.001),
     ("max_rcm_mm_in_window", "max RCM distance in the window", "mm", 0.01),
 ]
+SETUPS = {  # name: (title, what it is)
+    "exact": ("(a) The exact set-up", "The controller runs inside the world's step, on the world's own free motion, "
+              "with the shipped controller (objectives by priority): it solves an exact model of the world."),
+    "exact_paper": ("(a') The exact set-up, the paper's controller", "As (a), with the paper's single weighted least "
+                    "squares over all objectives (`--no-priority`)."),
+    "causal1": ("(b) The causal set-up, latency 1", "The paper's small replica (needle and tissues, no skin) receives "
+                "the world's state each step and computes the command; the command is applied one step later "
+                "(`--replica=small --latency-steps 1`, the predictor on)."),
+    "causal2": ("(b') The causal set-up, latency 2", "As (b), the command applied two steps later."),
+    "robust_stiffness": ("(c) Robustness: the tissues' stiffness", "As (b), the replica's tissues 0.5x and 2x as "
+                         "stiff as the world's (`control.model.stiffness_scale`)."),
+    "robust_entry": ("(c') Robustness: a registration error", "As (b), the controller's planned path shifted by 2 mm "
+                     "along x, then along y (`control.model.entry_offset`)."),
+}
 LABEL = {"iso": "iso", "virtual": "[15]", "linearized": "linearized", "reprojection": "[16] reprojection"}
 DASH = "—"
 
@@ -48,7 +63,7 @@ def verdict(d, other, resolution):
     if m is None:
         return DASH
     name = LABEL.get(other, other)
-    bound = s if s is not None else resolution
+    bound = max(s, resolution) if s is not None else resolution
     if m > bound:
         return "iso better"
     if m < -bound:
@@ -79,25 +94,34 @@ def setup_rows(label, summary):
                 o_m, o_s = mean_std([t.get(key) for t in data.get("per_trial", [])])
                 d = paired(methods["iso"]["per_trial"], data.get("per_trial", []), key)
                 d_m, d_s = mean_std(d)
-                rows.append("| %s | %s (%d) | %s (%s) | %s | %s | %s | %s | %s |" % (
-                    label, scenario["name"], trials, metric, unit, number(iso_m, iso_s), LABEL.get(other, other),
+                rows.append("| %s (%d) | %s (%s) | %s | %s | %s | %s | %s |" % (
+                    scenario["name"], trials, metric, unit, number(iso_m, iso_s), LABEL.get(other, other),
                     number(o_m, o_s), number(d_m, d_s), verdict(d, other, resolution)))
     return rows
 
 
 def section(setups):
-    """The comparison section: `setups` is a list of (label, description, summary, command)."""
+    """The comparison section: `setups` is a list of (set-up name, summary, command), several
+    studies (the liver's, the gel's) of one set-up in a row."""
     out = ["## The comparison of the methods", "",
            "Every method runs the same trials (the same respiration phases, trial k of n at 2πk/n) of the same",
            "scenario with the same objectives, angle convention, weights and limits; the tables give the mean ± std",
            "over the trials of each method and of the paired difference (other − iso, per trial), and the verdict",
-           "of scripts/comparison.py: \"iso better\" when the difference's mean exceeds its std, \"tie\" when it",
-           "does not, \"[15] better\" when it is below minus its std (with one trial: beyond the printed resolution).",
+           "of scripts/comparison.py: \"iso better\" when the difference's mean exceeds its std and the printed",
+           "resolution (0.01 mm, 0.001 rad), \"[15] better\" when it is below minus both, \"tie\" otherwise (with",
+           "one trial: the resolution alone).",
            "The number after the scenario is the trial count.", ""]
-    for label, description, summary, command in setups:
-        out += ["### %s" % label, "", description, "", "```sh", command, "```", ""]
-        out += ["| set-up | scenario (trials) | metric | iso | other | other's value | other − iso (paired) | verdict |",
-                "|---|---|---|---|---|---|---|---|"]
-        out += setup_rows(label, summary)
+    names = []
+    for name, _, _ in setups:
+        if name not in names:
+            names.append(name)
+    for name in names:
+        title, description = SETUPS[name]
+        studies = [(summary, command) for n, summary, command in setups if n == name]
+        out += ["### %s" % title, "", description, "", "```sh"] + [c for _, c in studies] + ["```", ""]
+        out += ["| scenario (trials) | metric | iso | other | other's value | other − iso (paired) | verdict |",
+                "|---|---|---|---|---|---|---|"]
+        for summary, _ in studies:
+            out += setup_rows(name, summary)
         out.append("")
     return out

@@ -25,6 +25,8 @@ import platform
 import shutil
 import subprocess
 
+import comparison
+
 PAPER_CURVE = {"iso": {"final": 0.5, "angle": "0.08-0.13", "stress": 0.6e6},
                "virtual": {"final": 2.0, "angle": "0.18", "stress": 1.0e6}}
 PAPER_LIVER = {"iso": 1.0, "virtual": 2.25}
@@ -513,6 +515,9 @@ def main():
     ap.add_argument("--device-timing", action="append", default=[],
                     help="a timing study folder run on the GPU machine (one per backend)")
     ap.add_argument("--device", default="the GPU machine", help="its name and card, for the device section")
+    ap.add_argument("--compare", action="append", default=[], metavar="SETUP=DIR",
+                    help="a study of the comparison of the methods (scripts/comparison.py); SETUP is one of " +
+                         ", ".join(comparison.SETUPS))
     ap.add_argument("--notes")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "RESULTS.md"))
     args = ap.parse_args()
@@ -544,6 +549,15 @@ def main():
              "- Paper's numbers: docs/design.md §8 (the paper's Fig. 6-8, Table I).",
              "- All three experiments and this page in one command: `scripts/run_experiments.sh BINARY OUT TRIALS` "
              "(the commands of the runs are shown with each table).", ""]
+    setups = []
+    for item in args.compare:
+        name, _, folder = item.partition("=")
+        if name not in comparison.SETUPS or not folder:
+            ap.error("--compare %s: expected SETUP=DIR with SETUP one of %s" % (item, ", ".join(comparison.SETUPS)))
+        summary, command = load(folder)
+        setups.append((name, summary, command))
+    if setups:
+        lines += comparison.section(setups)
     get = lambda key: studies[key][0] if key in studies else None  # noqa: E731
     if studies:
         lines += targets_section(get("curve"), get("liver"), get("curve_paper"), get("liver_paper"))

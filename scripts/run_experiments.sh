@@ -11,6 +11,14 @@
 #                   liver        liver_500/1000/1500: iso, virtual, TRIALS trials (by priority)
 #                   liver_paper  the same with --no-priority
 #                   timing       the timing scenarios, iso and virtual
+#                 The comparison of the methods (iso, virtual = [15], reprojection = [16]; liver_500 with
+#                 TRIALS trials, gel_curve with one: it has no respiration), docs/RESULTS.md "The comparison":
+#                   exact        the controller inside the world's step, on the world's own free motion
+#                   exact_paper  the same with the paper's controller (--no-priority)
+#                   causal1      the paper's small replica (needle and tissues, no skin), commands one step late
+#                   causal2      the same, two steps late
+#                   robust_stiffness  causal1 with the controller's model of the tissues 0.5x and 2x as stiff
+#                   robust_entry      causal1 with the planned path registered 2 mm off (x, then y)
 #                   results      docs/RESULTS.md from whatever study folders exist
 #   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
 #                 python3 -m isoneedle.plot FOLDER)
@@ -21,7 +29,7 @@ out=${2:-out/experiments}
 trials=${3:-2}
 jobs=${JOBS:-2}
 sizes=${TIMING_SIZES:-"2000 5000"}
-stages=${STAGES:-"curve curve_paper liver liver_paper timing results"}
+stages=${STAGES:-"curve curve_paper liver liver_paper timing exact exact_paper causal1 causal2 robust_stiffness robust_entry results"}
 plots=()
 [[ ${PLOTS:-1} == 0 ]] && plots=(--no-plots)
 mkdir -p "$out"
@@ -50,10 +58,31 @@ if has timing; then
   run "$out/timing" "$bin" study "${timing[@]}" --methods iso,virtual --trials 1 --jobs "$jobs" "${plots[@]}" \
     --out "$out/timing"
 fi
+compare=(--methods iso,virtual,reprojection --jobs "$jobs" "${plots[@]}")
+causal=(--replica=small --latency-steps 1)
+compare_study() {  # compare_study NAME OPTIONS...: liver_500 with TRIALS trials, gel_curve with one
+  local name=$1; shift
+  has "$name" || return 0
+  run "$out/compare_$name" "$bin" study scenarios/liver_500.jsonc --trials "$trials" "${compare[@]}" "$@" \
+    --out "$out/compare_$name"
+  run "$out/compare_${name}_gel" "$bin" study scenarios/gel_curve.jsonc --trials 1 "${compare[@]}" "$@" \
+    --out "$out/compare_${name}_gel"
+}
+compare_study exact
+compare_study exact_paper --no-priority
+compare_study causal1 "${causal[@]}"
+compare_study causal2 --replica=small --latency-steps 2
+compare_study robust_stiffness "${causal[@]}" --sweep control.model.stiffness_scale=0.5,2
+compare_study robust_entry "${causal[@]}" --sweep "control.model.entry_offset=[0.002,0,0],[0,0.002,0]"
 if has results; then
   args=()
   for f in curve curve_paper liver liver_paper timing; do
     [[ -f $out/$f/summary.json ]] && args+=("--${f//_/-}" "$out/$f")
+  done
+  for f in exact exact_paper causal1 causal2 robust_stiffness robust_entry; do
+    for g in "compare_$f" "compare_${f}_gel"; do
+      [[ -f $out/$g/summary.json ]] && args+=(--compare "$f=$out/$g")
+    done
   done
   /usr/bin/python3 scripts/make_results.py "${args[@]}" --notes docs/results/notes.md --out docs/RESULTS.md
 fi

@@ -114,8 +114,10 @@ StudySweep parse_sweep(const std::string& text, const std::string& where) {
     throw InputError(where, fmt::format("expected FIELD=v1,v2,... (e.g. control.model.stiffness_scale=0.5,1,2), got '{}'", text));
   StudySweep sweep{text.substr(0, equals), {}};
   std::string value;
+  int depth = 0;  // a comma inside [...] or {...} belongs to the value (a vector: [0.002,0,0])
   for (const char c : text.substr(equals + 1) + ",") {
-    if (c != ',') {
+    depth += (c == '[' || c == '{') - (c == ']' || c == '}');
+    if (c != ',' || depth > 0) {
       value += c;
       continue;
     }

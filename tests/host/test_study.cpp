@@ -194,6 +194,8 @@ TEST(Study, ASweepRunsEveryScenarioOncePerValue) {
   options.sweep = parse_sweep("tissues.3.name=x", "--sweep");
   EXPECT_THROW((void)load_study_scenarios(options), InputError);
   for (const char* bad : {"stiffness", "=1,2", "a=", "a=1,,2", "a=1,1"}) EXPECT_THROW(parse_sweep(bad, "--sweep"), InputError) << bad;
+  EXPECT_EQ(parse_sweep("control.model.entry_offset=[0.002,0,0],[0,0.002,0]", "--sweep").values,
+            (std::vector<std::string>{"[0.002,0,0]", "[0,0.002,0]"}));
 }
 
 TEST(Study, TheNetStressIsAggregatedAndPlotted) {

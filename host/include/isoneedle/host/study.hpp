@@ -134,7 +134,9 @@ std::vector<Scenario> load_study_scenarios(const StudyOptions& options);
 const std::filesystem::path& study_scenario_file(const StudyOptions& options, std::size_t s);
 /// The number of study scenarios: files × sweep values.
 std::size_t study_scenario_count(const StudyOptions& options);
-/// "FIELD=v1,v2,…" (the CLI's --sweep) as a sweep; InputError naming `where` when malformed.
+/// "FIELD=v1,v2,…" (the CLI's --sweep) as a sweep, a comma inside brackets belonging to its value
+/// ("control.model.entry_offset=[0.002,0,0],[0,0.002,0]"); InputError naming `where` when malformed
+/// (no field, an empty or a repeated value).
 StudySweep parse_sweep(const std::string& text, const std::string& where);
 
 /// The most runs (scenarios × methods × trials) one study takes: a day of runs of a second each on

@@ -14,6 +14,8 @@ void add_demo_command(CLI::App& app);
 void add_run_commands(CLI::App& app);
 /// `isoneedle view RUN_DIR`: the 3D picture of a run's VTU frames.
 void add_view_command(CLI::App& app);
+/// `isoneedle serve SCENARIO`: a ControlLoop behind the robot bridge's UDP protocol (docs/bridge.md).
+void add_serve_command(CLI::App& app);
 /// `isoneedle info`: version, BLAS, Vulkan devices.
 void add_info_command(CLI::App& app);
 

@@ -14,6 +14,7 @@ int main(int argc, char** argv) {
   isoneedle::cli::add_mesh_commands(app);
   isoneedle::cli::add_run_commands(app);
   isoneedle::cli::add_view_command(app);
+  isoneedle::cli::add_serve_command(app);
   isoneedle::cli::add_info_command(app);
   try {
     app.parse(argc, argv);

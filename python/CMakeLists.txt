@@ -16,11 +16,12 @@ endif()
 
 # The package `isoneedle` (python/isoneedle/): __init__.py re-exports the extension
 # `isoneedle._isoneedle`; study.py is `python3 -m isoneedle.study` (Dask, docs/studies.md); plot.py
-# and view.py draw a study's figures and a run's 3D picture (also embedded in the host library). In the
+# and view.py draw a study's figures and a run's 3D picture (also embedded in the host library);
+# bridge.py is the robot bridge's client, `python3 -m isoneedle.bridge` (docs/bridge.md). In the
 # build tree it is build/python/isoneedle/ (PYTHONPATH=build/python): the .py files are copied there
 # whenever they change, before the extension is linked.
 set(ISONEEDLE_PYTHON_PACKAGE_DIR ${PROJECT_BINARY_DIR}/python/isoneedle)
-set(ISONEEDLE_PYTHON_SOURCES __init__.py study.py plot.py view.py)
+set(ISONEEDLE_PYTHON_SOURCES __init__.py study.py plot.py view.py bridge.py)
 set(ISONEEDLE_PYTHON_COPIES)
 foreach(file IN LISTS ISONEEDLE_PYTHON_SOURCES)
   add_custom_command(OUTPUT ${ISONEEDLE_PYTHON_PACKAGE_DIR}/${file}
@@ -80,6 +81,16 @@ if(ISONEEDLE_BUILD_TESTS)
              COMMAND ${Python3_EXECUTABLE} -m unittest -v test_study_dask
              WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
     set_tests_properties(python.study_dask PROPERTIES LABELS python TIMEOUT 600 RUN_SERIAL ON
+      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  endif()
+  # The robot bridge (docs/bridge.md): `isoneedle serve` on 127.0.0.1 (port chosen by the system)
+  # closed through isoneedle.bridge.BridgeClient equals a direct ControlLoop; bad messages get error
+  # replies and are counted; the demo robot; bad options.
+  if(TARGET isoneedle)
+    add_test(NAME python.bridge
+             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_bridge
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+    set_tests_properties(python.bridge PROPERTIES LABELS python TIMEOUT 600
       ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
   endif()
 endif()

@@ -284,7 +284,6 @@ BridgeReply RobotBridge::handle(std::string_view datagram) {
 }
 
 BridgeReply RobotBridge::step(std::uint64_t seq, const Measurement& measurement) {
-  if (m_failure) refuse(BridgeRejection::step_failed, *m_failure);
   if (m_last_seq && seq <= *m_last_seq)
     refuse(BridgeRejection::sequence, fmt::format("seq {} is not after the last accepted seq {} ({})", seq, *m_last_seq,
                                                   seq == *m_last_seq ? "a duplicate" : "out of order"));
@@ -293,6 +292,7 @@ BridgeReply RobotBridge::step(std::uint64_t seq, const Measurement& measurement)
   } catch (const InputError& e) {
     refuse(BridgeRejection::measurement, e.what());
   }
+  if (m_failure) refuse(BridgeRejection::step_failed, *m_failure);
   try {
     const ControlOutput& out = m_loop.update(measurement);
     m_last_seq = seq;

@@ -313,6 +313,10 @@ TEST(RobotBridge, AFailedStepIsReportedForEveryLaterMeasurement) {
       bridge.handle(Json{{"v", 1}, {"type", "measurement"}, {"seq", seq + 1}, {"t", 10.0}}.dump());
   EXPECT_EQ(later.rejection, BridgeRejection::step_failed);
   EXPECT_EQ(later.message, reply.message);
+  // The checks before the step still name their own reasons.
+  const BridgeReply duplicate =
+      bridge.handle(Json{{"v", 1}, {"type", "measurement"}, {"seq", seq - 1}, {"t", 10.0}}.dump());
+  EXPECT_EQ(duplicate.rejection, BridgeRejection::sequence);
   EXPECT_EQ(bridge.counters().of(BridgeRejection::step_failed), 2u);
   const Json status = parsed(bridge.handle(R"({"v":1,"type":"status"})"));
   EXPECT_EQ(status["failed"], reply.message);

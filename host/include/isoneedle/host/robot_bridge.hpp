@@ -68,7 +68,8 @@ public:
   const BridgeCounters& counters() const { return m_counters; }
   /// The sequence number of the last accepted measurement (empty before the first).
   std::optional<std::uint64_t> last_seq() const { return m_last_seq; }
-  /// Set once a step has failed: every later measurement is answered with step_failed.
+  /// Set once a step has failed: every later measurement that passes the other checks is answered
+  /// with step_failed.
   const std::optional<std::string>& failure() const { return m_failure; }
   const ControlLoop& loop() const { return m_loop; }
 

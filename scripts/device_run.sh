@@ -179,15 +179,25 @@ for stage in "${stages[@]}"; do
       echo "peers rc=${PIPESTATUS[0]}" ;;
     experiments)
       # The paper's experiments on the machine's cores (scripts/run_experiments.sh): EXP_STAGES (default
-      # "liver"), EXP_TRIALS (default 50), EXP_JOBS (default: the cores). Each study folder comes back
-      # as <study>.tar.xz: summary.json, the aggregate CSVs, command.txt and every run's steps.csv
-      # reduced to the columns docs/RESULTS.md reads. Plot here afterwards (python3 -m isoneedle.plot).
+      # "liver"), EXP_TRIALS (default 50), EXP_JOBS (default: the cores), EXP_DEADLINE (s from the
+      # stage's start, default 3000: a stage still running then is stopped, so that what finished comes
+      # back), COMPARE_GEL (run_experiments.sh's). One stage at a time; each study folder that finished
+      # comes back as <study>.tar.xz at once: summary.json, the aggregate CSVs, command.txt and every
+      # run's steps.csv reduced to the columns docs/RESULTS.md reads. Plot here afterwards
+      # (python3 -m isoneedle.plot).
       printf '#!/bin/bash\nexec %s "%s" "$@"\n' "${X[*]}" "$I" >"$T/isoneedle" && chmod +x "$T/isoneedle"
-      JOBS=${EXP_JOBS:-$(nproc)} STAGES=${EXP_STAGES:-liver} PLOTS=0 \
-        bash scripts/run_experiments.sh "$T/isoneedle" "$T/exp" "${EXP_TRIALS:-50}" 2>&1 | tail -n 20 | tee -a "$OUT/experiments.txt"
-      for d in "$T"/exp/*/; do
-        n=$(basename "$d")
-        python3 - "$d" <<'PY'
+      start=$SECONDS
+      for exp_stage in ${EXP_STAGES:-liver}; do
+        left=$(( ${EXP_DEADLINE:-3000} - (SECONDS - start) ))
+        ((left > 10)) || { echo "experiments: no time left for $exp_stage"; break; }
+        JOBS=${EXP_JOBS:-$(nproc)} STAGES=$exp_stage PLOTS=0 timeout "$left" \
+          bash scripts/run_experiments.sh "$T/isoneedle" "$T/exp" "${EXP_TRIALS:-50}" >"$T/exp_$exp_stage.txt" 2>&1
+        echo "experiments: $exp_stage rc=$? after $((SECONDS - start)) s" | tee -a "$OUT/experiments.txt"
+        tail -n 3 "$T/exp_$exp_stage.txt" >>"$OUT/experiments.txt"
+        for d in "$T"/exp/*/; do
+          n=$(basename "$d")
+          [[ -f $d/summary.json && ! -f $OUT/$n.tar.xz ]] || continue
+          python3 - "$d" <<'PY'
 import csv, glob, os, sys
 keep = ["time_s", "distance_mm", "angle_rad", "rcm_mm", "mean_von_mises_Pa", "constraints", "command_dx_m", "command_dy_m",
         "command_dz_m", "command_rx_rad", "command_ry_rad", "command_rz_rad", "command_saturated"]
@@ -198,7 +208,8 @@ for path in glob.glob(os.path.join(sys.argv[1], "runs", "*", "*", "trial_*", "st
         w.writeheader()
         w.writerows(rows)
 PY
-        (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
+          (cd "$T/exp" && tar -cJf "$OUT/$n.tar.xz" --exclude=vtu "$n")
+        done
       done
       ls -la "$OUT" ;;
     *) echo "device_run.sh: unknown stage '$stage' (probe tests bench sweep baseline factor step runs study experiments peers)" >&2; exit 2 ;;

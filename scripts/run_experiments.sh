@@ -20,6 +20,7 @@
 #                   robust_stiffness  causal1 with the controller's model of the tissues 0.5x and 2x as stiff
 #                   robust_entry      causal1 with the planned path registered 2 mm off (x, then y)
 #                   results      docs/RESULTS.md from whatever study folders exist
+#   COMPARE_GEL   0: the comparison's set-ups without their gel_curve study (liver_500 only)
 #   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
 #                 python3 -m isoneedle.plot FOLDER)
 set -euo pipefail
@@ -65,6 +66,7 @@ compare_study() {  # compare_study NAME OPTIONS...: liver_500 with TRIALS trials
   has "$name" || return 0
   run "$out/compare_$name" "$bin" study scenarios/liver_500.jsonc --trials "$trials" "${compare[@]}" "$@" \
     --out "$out/compare_$name"
+  [[ ${COMPARE_GEL:-1} == 0 ]] && return 0
   run "$out/compare_${name}_gel" "$bin" study scenarios/gel_curve.jsonc --trials 1 "${compare[@]}" "$@" \
     --out "$out/compare_${name}_gel"
 }

@@ -380,9 +380,23 @@ OutputSpec read_output(const Reader& r, const Json& j, const std::string& path) 
 
 }  // namespace
 
+Json parse_scenario_json(const std::string& text, const std::string& name) {
+  const Reader r(name, {});
+  return parse_json(r, text, name);
+}
+
+Json read_scenario_json(const std::filesystem::path& file) {
+  // A regular file of at most max_scenario_file_bytes (ISONEEDLE_MAX_INPUT_BYTES), checked before it is opened.
+  const std::string text = detail::read_input_file(file, "scenario file", max_scenario_file_bytes);
+  return parse_scenario_json(text, std::filesystem::absolute(file).lexically_normal().filename().string());
+}
+
 Scenario parse_scenario(const std::string& text, const std::string& name, const std::filesystem::path& base_dir) {
+  return parse_scenario_document(parse_scenario_json(text, name), name, base_dir);
+}
+
+Scenario parse_scenario_document(const Json& root, const std::string& name, const std::filesystem::path& base_dir) {
   const Reader r(name, base_dir);
-  const Json root = parse_json(r, text, name);
   const Section s(r, root, "",
                   {"name", "duration", "time_step", "gravity", "integration", "tissues", "skin", "needle", "robot",
                    "interaction", "trajectory", "solver", "control", "output", "factorization",
@@ -495,10 +509,9 @@ Scenario parse_scenario(const std::string& text, const std::string& name, const 
 }
 
 Scenario load_scenario(const std::filesystem::path& file) {
-  // A regular file of at most max_scenario_file_bytes (ISONEEDLE_MAX_INPUT_BYTES), checked before it is opened.
-  const std::string text = detail::read_input_file(file, "scenario file", max_scenario_file_bytes);
+  const Json document = read_scenario_json(file);
   const std::filesystem::path absolute = std::filesystem::absolute(file).lexically_normal();
-  Scenario scenario = parse_scenario(text, absolute.filename().string(), absolute.parent_path());
+  Scenario scenario = parse_scenario_document(document, absolute.filename().string(), absolute.parent_path());
   scenario.source = absolute;
   return scenario;
 }

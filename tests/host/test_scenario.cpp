@@ -62,6 +62,9 @@ void expect_document_error(const std::function<void(Json&)>& mutate, const std::
   mutate(document);
   SCOPED_TRACE(document.dump());
   expect_input_error([&] { parse(document); }, "case.jsonc:" + pointer, message);
+  // The document validated in memory (parse_scenario_document, the Python API's Scenario.from_dict)
+  // fails exactly as its text does.
+  expect_input_error([&] { parse_scenario_document(document, "case.jsonc", k_data); }, "case.jsonc:" + pointer, message);
 }
 
 void expect_text_error(const std::string& text, const std::string& where, const std::string& message) {
@@ -546,6 +549,27 @@ TEST(Scenario, EveryShippedScenarioLoads) {
   for (std::size_t k = 0; k + 1 < curve.trajectory->points.size(); ++k)
     length += (curve.trajectory->points[k + 1] - curve.trajectory->points[k]).norm();
   EXPECT_NEAR(length, 0.075, 1e-4) << "the paper's 7.5 cm curve";
+}
+
+TEST(Scenario, DocumentStagesEqualTheFileLoad) {
+  // read_scenario_json + parse_scenario_document is load_scenario; the document keeps the file's
+  // values (comments removed) and relative mesh paths as written.
+  const fs::path file = k_source / "scenarios" / "quickstart.jsonc";
+  const Json document = read_scenario_json(file);
+  EXPECT_EQ(document.at("tissues").at(0).at("mesh").at("file"), "../data/meshes/gel_block.msh");
+  const Scenario a = load_scenario(file);
+  const Scenario b = parse_scenario_document(document, "quickstart.jsonc", file.parent_path());
+  EXPECT_EQ(a.name, b.name);
+  EXPECT_EQ(a.source, b.source);
+  EXPECT_EQ(a.tissues.at(0).mesh.file, b.tissues.at(0).mesh.file);
+  EXPECT_DOUBLE_EQ(a.tissues.at(0).material.young_modulus, b.tissues.at(0).material.young_modulus);
+  // The stem of the name is the scenario's name when the document has none.
+  Json unnamed = document;
+  unnamed.erase("name");
+  EXPECT_EQ(parse_scenario_document(unnamed, "edited.json", file.parent_path()).name, "edited");
+  // Syntax errors of the text stage name the line and column.
+  expect_input_error([] { parse_scenario_json("{\n  \"duration\": ,\n}", "case.jsonc"); }, "case.jsonc:2:15",
+                     "JSON syntax error at line 2");
 }
 
 TEST(Scenario, ControlSectionIsValidated) {

@@ -4,6 +4,7 @@
 /// otherwise; mesh files carry no unit, each mesh declares one (`unit`: "m", "cm" or "mm").
 #include <cstdint>
 #include <filesystem>
+#include <nlohmann/json_fwd.hpp>
 #include <optional>
 #include <string>
 #include <vector>
@@ -172,5 +173,23 @@ inline constexpr std::uint64_t max_scenario_file_bytes = std::uint64_t{16} << 20
 Scenario load_scenario(const std::filesystem::path& file);
 /// Same, from text (`name` is used in messages; relative paths resolve against `base_dir`).
 Scenario parse_scenario(const std::string& text, const std::string& name, const std::filesystem::path& base_dir);
+
+// A scenario in two stages: its JSON document (parsed, not yet validated), then the document
+// validated. load_scenario(file) is parse_scenario_document(read_scenario_json(file), its file
+// name, its folder); parse_scenario(text, …) is the same of parse_scenario_json(text, name).
+
+/// The JSON document of a scenario text (comments removed), unvalidated. Throws what
+/// parse_scenario throws for the text's syntax: "name:line:column" for a syntax error,
+/// "name:/json/pointer" for a duplicate key or a document nested too deep.
+nlohmann::json parse_scenario_json(const std::string& text, const std::string& name);
+/// The JSON document of a scenario file: the file checked and read as load_scenario does, then
+/// parse_scenario_json of its text under its file name.
+nlohmann::json read_scenario_json(const std::filesystem::path& file);
+/// Validates a scenario document, e.g. one built or edited in memory (the Python API's
+/// Scenario.from_dict and Scenario.replace): every check and message of a file, where() being
+/// "name:/json/pointer"; the stem of `name` is the scenario's name unless the document has one;
+/// relative mesh paths resolve against `base_dir`; source = base_dir / name.
+Scenario parse_scenario_document(const nlohmann::json& document, const std::string& name,
+                                 const std::filesystem::path& base_dir);
 
 }  // namespace isoneedle::host

@@ -33,6 +33,7 @@
 #include "isoneedle/host/study.hpp"
 #include "isoneedle/host/version.hpp"
 #include "result_classes.hpp"
+#include "scenario_object.hpp"
 
 namespace py = pybind11;
 using namespace isoneedle;
@@ -40,16 +41,25 @@ using host::ControlLoop;
 using host::InsertionSimulation;
 using host::Scenario;
 using isoneedle::python::json_value_of;
+using isoneedle::python::ScenarioObject;
+using isoneedle::python::scenario_argument;
 
 namespace {
 
-/// The bound objects: the library's classes with the per-object lock of the bindings.
+/// The bound objects: the library's classes with the per-object lock of the bindings and the
+/// Scenario (with its document) they were built from.
 struct LockedSimulation : InsertionSimulation {
-  using InsertionSimulation::InsertionSimulation;
+  LockedSimulation(const ScenarioObject& s, host::ComplianceBackendFactory backends)
+      : InsertionSimulation(s.scenario, std::move(backends)), scenario_object(s) {}
+  ScenarioObject scenario_object;
   std::mutex mutex;
 };
-struct LockedControlLoop : ControlLoop {
-  using ControlLoop::ControlLoop;
+/// The control loop is held through a pointer that close() (and a `with` block's end) resets: its
+/// simulation, factor-update worker and buffers are released there, not when Python collects the
+/// object; every later call raises isoneedle.Error.
+struct LockedControlLoop {
+  std::unique_ptr<ControlLoop> loop;
+  ScenarioObject scenario;
   std::mutex mutex;
 };
 
@@ -60,6 +70,17 @@ auto locked(Object& object, F&& f) {
   py::gil_scoped_release release;
   std::lock_guard<std::mutex> lock(object.mutex);
   return f();
+}
+
+/// locked() for a ControlLoop: f(loop), or isoneedle.Error naming `method` once it is closed.
+template <class F>
+auto with_loop(LockedControlLoop& handle, const char* method, F&& f) {
+  return locked(handle, [&] {
+    if (!handle.loop)
+      throw Error(std::string("ControlLoop.") + method +
+                  ": the control loop is closed (its `with` block ended or close() was called); make a new ControlLoop");
+    return f(*handle.loop);
+  });
 }
 
 /// An index into the tissues, checked: IndexError naming the index and the count.
@@ -242,20 +263,19 @@ std::unique_ptr<LockedControlLoop> make_control_loop(const py::object& scenario,
   }
   o.timing_window = timing_window;
   o.record_system = record_system;
-  if (py::isinstance<Scenario>(scenario)) return std::make_unique<LockedControlLoop>(scenario.cast<const Scenario&>(), o);
-  // A path: a str or an os.PathLike, never the str() of anything else (None would open "None").
-  if (!py::isinstance<py::str>(scenario) && !py::hasattr(scenario, "__fspath__"))
-    throw InputError("ControlLoop: scenario", "expected a Scenario or a path (str or os.PathLike), got " +
-                                                  py::str(py::type::handle_of(scenario).attr("__name__")).cast<std::string>());
-  const py::object path = py::module_::import("os").attr("fspath")(scenario);
-  if (!py::isinstance<py::str>(path)) throw InputError("ControlLoop: scenario", "expected a text path, got bytes");
-  return std::make_unique<LockedControlLoop>(std::filesystem::path(path.cast<std::string>()), o);
+  auto handle = std::make_unique<LockedControlLoop>();
+  handle->scenario = scenario_argument(scenario, "ControlLoop: scenario");
+  py::gil_scoped_release release;  // the meshes are read and every object built here
+  handle->loop = std::make_unique<ControlLoop>(handle->scenario.scenario, o);
+  return handle;
 }
 
-std::unique_ptr<LockedSimulation> make_simulation(const Scenario& scenario, const std::string& backend) {
+std::unique_ptr<LockedSimulation> make_simulation(const py::object& scenario, const std::string& backend) {
+  const ScenarioObject s = scenario_argument(scenario, "InsertionSimulation: scenario");
+  py::gil_scoped_release release;
   host::make_compliance_backend(backend);  // rejects an unknown or unusable backend before building anything
   return std::make_unique<LockedSimulation>(
-      scenario, [backend](const std::string&) { return host::make_compliance_backend(backend); });
+      s, [backend](const std::string&) { return host::make_compliance_backend(backend); });
 }
 
 // ---- studies: the options as a dict --------------------------------------------------------------
@@ -355,29 +375,9 @@ host::StudyTrial trial_from(const py::handle& handle, std::size_t index) {
   return t;
 }
 
-/// Scenario, scenario loading and the backends.
+/// Scenario (scenario_object.cpp), scenario loading and the backends.
 void bind_scenarios(py::module_& m) {
-  py::class_<Scenario>(m, "Scenario", "A loaded and validated scenario (docs/scenario.md)")
-      .def_readonly("name", &Scenario::name)
-      .def_readonly("duration", &Scenario::duration, "s")
-      .def_property_readonly("source", [](const Scenario& s) { return s.source.string(); })
-      .def_property_readonly("time_step", [](const Scenario& s) { return s.integration.time_step; }, "s")
-      .def_property_readonly("tissue_names",
-                             [](const Scenario& s) {
-                               std::vector<std::string> names;
-                               for (const auto& t : s.tissues) names.push_back(t.name);
-                               return names;
-                             })
-      .def_property_readonly("has_skin", [](const Scenario& s) { return s.skin.has_value(); })
-      .def_property_readonly("needle_direction", [](const Scenario& s) { return VectorX(s.needle.direction.normalized()); })
-      .def_property_readonly("insertion_depth", [](const Scenario& s) { return s.robot.insertion_depth; }, "m")
-      .def_property_readonly("insertion_speed", [](const Scenario& s) { return s.robot.insertion_speed; }, "m/s")
-      .def("__repr__", [](const Scenario& s) { return "<isoneedle.Scenario '" + s.name + "'>"; });
-
-  m.def("load_scenario", &host::load_scenario, py::arg("path"),
-        "Reads and validates a scenario file (JSON with comments). Raises InputError naming file:/json/path.");
-  m.def("parse_scenario", &host::parse_scenario, py::arg("text"), py::arg("name"), py::arg("base_dir"),
-        "Same as load_scenario, from text; relative mesh paths resolve against base_dir.");
+  isoneedle::python::bind_scenario(m);
   m.def("compliance_backend_kinds", &host::compliance_backend_kinds);
   m.def("vulkan_available", [] {
     std::string reason;
@@ -392,7 +392,8 @@ void bind_simulation(py::module_& m) {
                                "The direct simulation: needle held by the end effector, tissues, skin. Calls from "
                                "several threads on one object take turns.")
       .def(py::init(&make_simulation), py::arg("scenario"), py::arg("backend") = "cpu",
-           "Builds every object; backend: 'cpu', 'vulkan', 'auto' or 'checked' (one backend per object).")
+           "scenario: a Scenario or a path. Builds every object (the meshes are read here); backend: 'cpu', "
+           "'vulkan', 'auto' or 'checked' (one backend per object).")
       .def(
           "step",
           [](LockedSimulation& sim, bool export_system) {
@@ -429,7 +430,8 @@ void bind_simulation(py::module_& m) {
            })
       .def_property_readonly("time", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.time(); }); }, "s")
       .def_property_readonly("step_count", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.step_count(); }); })
-      .def_property_readonly("scenario", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.scenario(); }); })
+      .def_property_readonly("scenario", [](const LockedSimulation& sim) { return sim.scenario_object; },  // fixed at construction
+                             "The Scenario it was built from.")
       .def_property_readonly("backend_name", [](LockedSimulation& sim) { return locked(sim, [&] { return sim.backend_name(); }); })
       .def_property_readonly("tissue_count", &InsertionSimulation::tissue_count)  // fixed at construction
       .def("needle_positions",
@@ -475,7 +477,9 @@ void bind_simulation(py::module_& m) {
 void bind_control_loop(py::module_& m) {
   py::class_<LockedControlLoop>(m, "ControlLoop",
                                 "The embedding facade: one update() per control period (docs/api.md, 'Control loop'). "
-                                "Calls from several threads on one object take turns.")
+                                "Calls from several threads on one object take turns. A context manager: the end of "
+                                "a `with` block (or close()) releases the simulation and its worker threads at once; "
+                                "any later call raises isoneedle.Error.")
       .def(py::init(&make_control_loop), py::arg("scenario"), py::arg("backend") = "cpu", py::arg("method") = "iso",
            py::arg("deadline_ms") = 20.0, py::arg("workspace_radius") = 0.25, py::arg("workspace_box") = py::none(),
            py::arg("timing_window") = 3000, py::arg("record_system") = false,
@@ -484,7 +488,7 @@ void bind_control_loop(py::module_& m) {
            "step's matrices for system() (allocates every update).")
       .def(
           "update",
-          [](LockedControlLoop& loop, double time, const py::object& ee_position, const py::object& ee_orientation_wxyz,
+          [](LockedControlLoop& handle, double time, const py::object& ee_position, const py::object& ee_orientation_wxyz,
              const py::object& target) {
             // Python values converted with the GIL held; the rest (the last command for a missing pose
             // part, the update, the copy of its output) under the object's lock.
@@ -499,7 +503,7 @@ void bind_control_loop(py::module_& m) {
               orientation = Quat(q[0], q[1], q[2], q[3]);
             }
             if (!target.is_none()) m.target = vec3_from(target, "measurement.target");
-            const host::ControlOutput output = locked(loop, [&] {
+            const host::ControlOutput output = with_loop(handle, "update()", [&](ControlLoop& loop) {
               if (position || orientation) {
                 host::EndEffectorPose p = loop.last_output().command;
                 if (position) p.position = *position;
@@ -518,36 +522,76 @@ void bind_control_loop(py::module_& m) {
           "tip_target_distance, tip_angle, solver_status, degraded {...}, times_ms, update_ms. "
           "Raises InputError, with nothing changed, for an invalid measurement.")
       .def("__repr__",
-           [](LockedControlLoop& loop) {
-             return locked(loop, [&] {
-               const host::InsertionSimulation& sim = loop.simulation();
+           [](LockedControlLoop& handle) {
+             return locked(handle, [&] {
+               if (!handle.loop) return fmt::format("<isoneedle.ControlLoop '{}': closed>", handle.scenario.scenario.name);
+               const host::InsertionSimulation& sim = handle.loop->simulation();
                return fmt::format("<isoneedle.ControlLoop '{}': method {}, step {}, t = {:.4f} s>", sim.scenario().name,
                                   host::to_string(sim.scenario().control.method), sim.step_count(), sim.time());
              });
            })
-      .def("timing", [](LockedControlLoop& loop) { return timing_dict(locked(loop, [&] { return loop.timing(); })); },
+      .def("close", [](LockedControlLoop& handle) { locked(handle, [&] { handle.loop.reset(); }); },
+           "Releases the simulation, its factor-update worker and its buffers now; any later call but close() and "
+           "closed raises isoneedle.Error. Closing twice is allowed.")
+      .def_property_readonly("closed", [](LockedControlLoop& handle) { return locked(handle, [&] { return !handle.loop; }); })
+      .def("__enter__", [](const py::object& self) { return self; })
+      .def(
+          "__exit__",
+          [](LockedControlLoop& handle, const py::object&, const py::object&, const py::object&) {
+            locked(handle, [&] { handle.loop.reset(); });  // returns None: an exception of the block goes on
+          },
+          py::arg("exc_type"), py::arg("exc_value"), py::arg("traceback"), "close(); the block's exception, if any, propagates.")
+      .def_property_readonly("scenario", [](const LockedControlLoop& handle) { return handle.scenario; },
+                             "The Scenario it was built from (its control.method as given; the loop steers with `method`).")
+      .def("timing",
+           [](LockedControlLoop& handle) { return timing_dict(with_loop(handle, "timing()", [](ControlLoop& l) { return l.timing(); })); },
            "{steps, window, p50_ms, p99_ms, max_ms, mean_ms, overruns, deadline_ms}")
-      .def("last_output", [](LockedControlLoop& loop) { return output_dict(locked(loop, [&] { return loop.last_output(); })); })
-      .def("last_report", [](LockedControlLoop& loop) { return report_dict(locked(loop, [&] { return loop.last_report(); })); },
+      .def("last_output",
+           [](LockedControlLoop& handle) {
+             return output_dict(with_loop(handle, "last_output()", [](ControlLoop& l) { return l.last_output(); }));
+           })
+      .def("last_report",
+           [](LockedControlLoop& handle) {
+             return report_dict(with_loop(handle, "last_report()", [](ControlLoop& l) { return l.last_report(); }));
+           },
            "The StepReport dict, with objectives and objective_jacobian (#objectives, 6).")
       .def("last_record",
-           [](LockedControlLoop& loop) { return locked(loop, [&] { return host::StepRecord::from(loop.last_report()); }); },
+           [](LockedControlLoop& handle) {
+             return with_loop(handle, "last_record()", [](ControlLoop& l) { return host::StepRecord::from(l.last_report()); });
+           },
            "The last step as its row of steps.csv (StepRecord).")
-      .def("system", [](LockedControlLoop& loop) { return system_dict(locked(loop, [&] { return loop.last_system(); })); },
-           "The last step's matrices (record_system=True): A, H, H_O (CSC tuples), W, W_O, delta, lambda.")
+      .def("system",
+           [](LockedControlLoop& handle) {
+             return system_dict(with_loop(handle, "system()", [](ControlLoop& l) {
+               if (!l.options().record_system)
+                 throw Error("ControlLoop.system(): the step's matrices are kept only when the loop is made with "
+                             "record_system=True (ControlLoop(scenario, ..., record_system=True)); this one was made "
+                             "without it");
+               if (l.last_output().step == 0) throw Error("ControlLoop.system(): no update has run yet (call update() first)");
+               return l.last_system();
+             }));
+           },
+           "The last step's matrices: A, H, H_O (CSC tuples), W, W_O, delta, lambda. isoneedle.Error unless the loop "
+           "was made with record_system=True and an update has run.")
       .def_property_readonly("initial_end_effector_position",
-                             [](const LockedControlLoop& loop) { return VectorX(loop.initial_end_effector_position()); })
-      .def_property_readonly("time_step",
-                             [](const LockedControlLoop& loop) { return loop.simulation().scenario().integration.time_step; })
+                             [](LockedControlLoop& handle) {
+                               return VectorX(with_loop(handle, "initial_end_effector_position",
+                                                        [](ControlLoop& l) { return l.initial_end_effector_position(); }));
+                             })
+      .def_property_readonly("time_step", [](const LockedControlLoop& handle) { return handle.scenario.scenario.integration.time_step; })
       .def("needle_positions",
-           [](LockedControlLoop& loop) { return locked(loop, [&] { return Positions(loop.simulation().needle().state().positions); }); })
+           [](LockedControlLoop& handle) {
+             return with_loop(handle, "needle_positions()",
+                              [](ControlLoop& l) { return Positions(l.simulation().needle().state().positions); });
+           })
       .def("tissue_positions",
-           [](LockedControlLoop& loop, std::size_t i) {
-             check_tissue_index(i, loop.simulation().tissue_count());
-             return locked(loop, [&] { return Positions(loop.simulation().tissue(i).state().positions); });
+           [](LockedControlLoop& handle, std::size_t i) {
+             return with_loop(handle, "tissue_positions()", [&](ControlLoop& l) {
+               check_tissue_index(i, l.simulation().tissue_count());  // a py::index_error: pure C++ until translated
+               return Positions(l.simulation().tissue(i).state().positions);
+             });
            },
            py::arg("i"), "Node positions of tissue i, (N, 3), m. IndexError for i out of range.");
-
 }
 
 /// The study's pieces (docs/studies.md).

@@ -13,7 +13,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   libvulkan-dev glslang-tools mesa-vulkan-drivers vulkan-validationlayers
   python3 python3-dev pybind11-dev python3-numpy python3-scipy python3-matplotlib python3-meshio
-  python3-dask python3-distributed python3-tqdm
+  python3-dask python3-distributed python3-tqdm python3-mypy
   gmsh
 )
 missing=()

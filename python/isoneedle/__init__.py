@@ -4,7 +4,8 @@ The package re-exports the compiled extension `isoneedle._isoneedle` (python/bin
 loading, the direct simulation, the control loop, and the study's trial and aggregation. Its
 submodules are imported only when asked for: `isoneedle.study` runs studies on a Dask cluster
 (`python3 -m isoneedle.study`, docs/studies.md), `isoneedle.plot` draws a study's figures and
-`isoneedle.view` a run's 3D picture (matplotlib; docs/outputs.md).
+`isoneedle.view` a run's 3D picture (matplotlib; docs/outputs.md). The extension's types are in
+its stubs, _isoneedle.pyi (PEP 561: py.typed).
 """
 try:
     import numpy as _numpy  # noqa: F401  (the extension returns and takes numpy arrays)

@@ -4,7 +4,8 @@ Run by ctest (python.control_loop) as `/usr/bin/python3 -m unittest test_control
 pointing at the built module. The scenario is test_bindings.py's box with a short needle above it and
 a straight trajectory; the loop is closed through a simulated robot that lags one period behind its
 commands, and each step's W and W_O are checked against numpy/scipy: W = sum H A^-1 H^T,
-W_O = sum H_O A^-1 H^T.
+W_O = sum H_O A^-1 H^T. Also: the loop as a context manager (closed at the end of its `with` block)
+and system() without record_system.
 """
 import math
 import pathlib
@@ -122,6 +123,47 @@ class ControlLoopTest(unittest.TestCase):
                 isoneedle.ControlLoop(not_a_path)
             self.assertIn("expected a Scenario or a path", str(ctx.exception))
         self.assertIsNotNone(isoneedle.ControlLoop(pathlib.Path(self.path)))
+
+    def test_context_manager_releases_the_loop(self):
+        with isoneedle.ControlLoop(self.path, method="iso") as loop:
+            self.assertFalse(loop.closed)
+            out = loop.update(loop.time_step)
+            self.assertEqual(out["step"], 1)
+        self.assertTrue(loop.closed)
+        self.assertEqual(repr(loop), "<isoneedle.ControlLoop 'python_box': closed>")
+        calls = [lambda: loop.update(2 * loop.time_step), loop.timing, loop.last_output, loop.last_report,
+                 loop.last_record, loop.system, loop.needle_positions, lambda: loop.tissue_positions(0),
+                 lambda: loop.initial_end_effector_position]
+        for call in calls:
+            with self.assertRaises(isoneedle.Error) as ctx:
+                call()
+            self.assertIn("the control loop is closed", str(ctx.exception))
+        loop.close()  # closing twice is allowed
+        # What is fixed at construction stays readable.
+        self.assertEqual(loop.scenario.name, "python_box")
+        self.assertGreater(loop.time_step, 0)
+        # An exception of the block propagates, and the loop is closed all the same.
+        with self.assertRaises(ZeroDivisionError):
+            with isoneedle.ControlLoop(self.path) as other:
+                1 / 0
+        self.assertTrue(other.closed)
+        explicit = isoneedle.ControlLoop(self.path)
+        explicit.close()
+        with self.assertRaises(isoneedle.Error):
+            explicit.update(0.02)
+
+    def test_system_needs_record_system(self):
+        with isoneedle.ControlLoop(self.path) as loop:
+            loop.update(loop.time_step)
+            with self.assertRaises(isoneedle.Error) as ctx:
+                loop.system()
+            self.assertIn("record_system=True", str(ctx.exception))
+        with isoneedle.ControlLoop(self.path, record_system=True) as loop:
+            with self.assertRaises(isoneedle.Error) as ctx:
+                loop.system()
+            self.assertIn("no update has run yet", str(ctx.exception))
+            loop.update(loop.time_step)
+            self.assertEqual(loop.system()["object_names"][0], "needle")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ loading, the direct simulation, the control loop, and the study's trial and aggr
 submodules are imported only when asked for: `isoneedle.study` runs studies on a Dask cluster
 (`python3 -m isoneedle.study`, docs/studies.md), `isoneedle.plot` draws a study's figures and
 `isoneedle.view` a run's 3D picture (matplotlib; docs/outputs.md), and `isoneedle.bridge` is the
-client of `isoneedle serve` (`python3 -m isoneedle.bridge`, docs/bridge.md).
+client of `isoneedle serve` (`python3 -m isoneedle.bridge`, docs/bridge.md). The extension's types
+are in its stubs, _isoneedle.pyi (PEP 561: py.typed).
 """
 try:
     import numpy as _numpy  # noqa: F401  (the extension returns and takes numpy arrays)

@@ -173,7 +173,7 @@ void add_study_command(CLI::App& app) {
     double duration = -1, alignment_mm = 1.0;
     std::optional<int> latency_steps;
     std::optional<double> gain;
-    bool no_plots = false, no_priority = false, no_predictor = false;
+    bool no_plots = false, no_priority = false, no_predictor = false, view = false;
   };
   auto study = std::make_shared<StudyArgs>();
   CLI::App* st = app.add_subcommand("study", "Trials x methods x scenarios, aggregated, with figures (the paper's experiments)");
@@ -191,6 +191,8 @@ void add_study_command(CLI::App& app) {
   st->add_flag("--replica{full}", study->replica,
                "Run each trial's controller in a replica of the world (--replica=small: the needle and the tissues only)");
   st->add_option("--python", study->python, "The python3 (with matplotlib) that draws the figures")->capture_default_str();
+  st->add_flag("--view", study->view,
+               "Trial 0 of every method writes VTU frames, and the study draws <scenario>_view.png: them side by side in 3D");
   st->add_option("--sweep", study->sweep,
                  "FIELD=v1,v2,...: every scenario once per value of that scenario field (e.g. "
                  "control.model.stiffness_scale=0.5,1,2; names get '~<key>=<value>')");
@@ -215,6 +217,7 @@ void add_study_command(CLI::App& app) {
       options.factor_update = host::factor_update_mode_from_string(study->factor_update, "--factor-update");
     options.out_dir = study->out;
     options.plots = !study->no_plots;
+    options.view = study->view;
     options.python = study->python;
     options.no_priority = study->no_priority;
     if (study->latency_steps) options.latency_steps = *study->latency_steps;

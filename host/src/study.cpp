@@ -203,6 +203,7 @@ StudyTrial run_study_trial(const Scenario& prepared, std::size_t scenario_index,
         job.vertices = simulation.tissue_mesh(i).vertices.rows();
     RunOptions run;
     run.out_dir = study_trial_folder(out_root, scenario.name, method, trial);
+    run.write_frames = options.view && trial == 0;
     run.duration = options.duration;
     run.stop = options.stop;
     if (replica) run.step = [&replica]() -> const StepReport& { return replica->step(); };

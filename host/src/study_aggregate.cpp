@@ -267,21 +267,49 @@ bool plot(const StudyOptions& options, const std::vector<Scenario>& scenarios, S
     write_summary(summary_path, summary);
     throw Error("plotting failed: " + why);
   };
-  std::string failure;
-  try {
-    failure = detail::run_python_tool(plotter);
-  } catch (const Error& e) {
-    if (options.stop != nullptr && options.stop->load()) {
-      detail::remove_stale_output(summary_path);
-      return false;
+  // Runs a tool; false when a stop interrupted it (summary.json removed), fail() when it failed.
+  auto run = [&](const detail::PythonToolRun& tool) {
+    std::string failure;
+    try {
+      failure = detail::run_python_tool(tool);
+    } catch (const Error& e) {
+      if (options.stop != nullptr && options.stop->load()) {
+        detail::remove_stale_output(summary_path);
+        return false;
+      }
+      fail(e.what());
     }
-    fail(e.what());
+    if (!failure.empty()) fail(failure);
+    return true;
+  };
+  if (!run(plotter)) return false;
+  // With `view`: per scenario, trial 0 of every method side by side (isoneedle.view).
+  for (std::size_t s = 0; options.view && s < scenarios.size(); ++s) {
+    detail::PythonToolRun view = plotter;
+    view.tool = detail::PythonTool::view;
+    view.log = options.out_dir / "view.log";
+    view.name = "the viewer";
+    view.args.clear();
+    std::string labels;
+    for (const MethodSummary& m : summary.scenarios[s].methods) {
+      const std::filesystem::path trial =
+          study_trial_folder(options.out_dir, scenarios[s].name, control_method_from_string(m.method, "method"), 0);
+      std::error_code ec;
+      if (!std::filesystem::is_regular_file(trial / "vtu" / "run.pvd", ec)) continue;  // trial 0 failed
+      view.args.push_back(trial.string());
+      labels += (labels.empty() ? "" : ",") + m.method;
+    }
+    if (view.args.empty()) continue;
+    view.args.insert(view.args.end(), {"--out", (options.out_dir / (scenarios[s].name + "_view.png")).string(), "--labels", labels});
+    if (!run(view)) return false;
   }
-  if (!failure.empty()) fail(failure);
-  // Only the figures the script wrote.
+  // Only the figures the tools wrote.
   summary.figures.emplace();
   std::vector<std::string> expected{"timing.png", "end_errors.png"};
-  for (const Scenario& s : scenarios) expected.push_back(s.name + "_errors.png");
+  for (const Scenario& s : scenarios) {
+    expected.push_back(s.name + "_errors.png");
+    if (options.view) expected.push_back(s.name + "_view.png");
+  }
   for (const std::string& f : expected) {
     std::error_code ec;
     if (std::filesystem::is_regular_file(std::filesystem::symlink_status(options.out_dir / f, ec))) summary.figures->push_back(f);

@@ -1,4 +1,5 @@
-"""The 3D picture of an isoneedle run: `python3 -m isoneedle.view RUN_DIR [--frame K] [--gif]`.
+"""The 3D picture of an isoneedle run: `python3 -m isoneedle.view RUN_DIR [--frame K] [--gif]`, and
+of several runs side by side: `python3 -m isoneedle.view RUN_DIR... --out PNG [--labels A,B,...]`.
 
 Reads the run's VTU frames (RUN_DIR/vtu/run.pvd, written by `isoneedle run --vtu`) and writes
 RUN_DIR/view.png: on the left the organ's surface coloured by von Mises stress, the needle, the
@@ -239,6 +240,35 @@ def render(run_dir, frame_index=-1, path=None, dpi=110):
     return path, pixels
 
 
+def compare(run_dirs, path, labels=None, dpi=100):
+    """One 3D panel per run (its last frame), side by side, on one stress scale: e.g. one trial of
+    every method of a study. Returns `path`."""
+    labels = labels or [os.path.basename(os.path.normpath(d)) for d in run_dirs]
+    if len(labels) != len(run_dirs):
+        raise ViewError("%d labels for %d runs" % (len(labels), len(run_dirs)))
+    frames = [load_frame(read_collection(d)[-1][1]) for d in run_dirs]
+    stresses = np.concatenate([cell_values(m, "von_mises", "tetra") for f in frames for _, m in f["tissues"]
+                               if cell_values(m, "von_mises", "tetra") is not None] or [np.zeros(1)])
+    stress_norm = plt.Normalize(float(np.min(stresses)), float(max(np.max(stresses), np.min(stresses) + 1e-9)))
+    # One region for all panels: the union of each run's, so that the needles compare.
+    regions = [region_of_interest(f) for f in frames]
+    lo = np.min([c - h for c, h in regions], axis=0)
+    hi = np.max([c + h for c, h in regions], axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo))
+    fig = plt.figure(figsize=(4.6 * len(frames), 5))
+    for k, (frame, label) in enumerate(zip(frames, labels)):
+        ax = fig.add_subplot(1, len(frames), k + 1, projection="3d")
+        draw_3d(ax, frame, centre, half, stress_norm)
+        ax.set_title(label)
+    fig.colorbar(plt.cm.ScalarMappable(norm=stress_norm, cmap="viridis"), ax=fig.axes, fraction=0.02,
+                 label="von Mises (Pa)")
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
 def animate(run_dir, path=None, max_frames=40, dpi=70):
     """RUN_DIR/view.gif: the frames (at most `max_frames`, evenly spaced) as an animation."""
     try:
@@ -262,14 +292,21 @@ def animate(run_dir, path=None, max_frames=40, dpi=70):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python3 -m isoneedle.view", description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", help="the output folder of `isoneedle run --vtu`")
+    parser.add_argument("run_dir", nargs="+", help="the output folder of `isoneedle run --vtu` (several: side by side)")
     parser.add_argument("--frame", type=int, default=-1, help="frame index (default: the last; negative from the end)")
     parser.add_argument("--gif", action="store_true", help="also write view.gif, every frame (at most 40)")
+    parser.add_argument("--out", help="the PNG of the runs' last frames side by side (needed with several runs)")
+    parser.add_argument("--labels", help="with --out: the panels' titles, comma-separated")
     args = parser.parse_args(argv)
     try:
-        print(render(args.run_dir, args.frame)[0])
+        if args.out or len(args.run_dir) > 1:
+            if not args.out:
+                raise ViewError("several runs need --out PNG")
+            print(compare(args.run_dir, args.out, args.labels.split(",") if args.labels else None))
+            return 0
+        print(render(args.run_dir[0], args.frame)[0])
         if args.gif:
-            print(animate(args.run_dir))
+            print(animate(args.run_dir[0]))
     except (ViewError, OSError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 1

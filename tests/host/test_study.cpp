@@ -2,6 +2,7 @@
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -196,6 +197,28 @@ TEST(Study, ASweepRunsEveryScenarioOncePerValue) {
   for (const char* bad : {"stiffness", "=1,2", "a=", "a=1,,2", "a=1,1"}) EXPECT_THROW(parse_sweep(bad, "--sweep"), InputError) << bad;
   EXPECT_EQ(parse_sweep("control.model.entry_offset=[0.002,0,0],[0,0.002,0]", "--sweep").values,
             (std::vector<std::string>{"[0.002,0,0]", "[0,0.002,0]"}));
+}
+
+// --view: trial 0 of every method writes frames (the other trials none), and the study draws the
+// scenario's <name>_view.png from them, listed among its figures.
+TEST(Study, TheViewShowsTrialZeroOfEveryMethodSideBySide) {
+  const fs::path out = fs::path(ISONEEDLE_BINARY_DIR) / "test_scratch" / "study_view";
+  fs::remove_all(out);
+  StudyOptions options = one_trial_study(out);
+  options.methods = {ControlMethod::iso, ControlMethod::virtual_rows};
+  options.trials = 2;
+  options.duration = 0.1;
+  options.view = true;
+  const StudySummary s = run_study(options);
+  ASSERT_EQ(s.status, "complete") << s.plot_error.value_or("");
+  const fs::path runs = out / "runs" / "gel_curve";
+  for (const char* method : {"iso", "virtual"}) {
+    EXPECT_TRUE(fs::exists(runs / method / "trial_0" / "vtu" / "run.pvd")) << method;
+    EXPECT_FALSE(fs::exists(runs / method / "trial_1" / "vtu")) << method;
+  }
+  ASSERT_TRUE(s.figures.has_value());
+  EXPECT_NE(std::find(s.figures->begin(), s.figures->end(), "gel_curve_view.png"), s.figures->end());
+  EXPECT_GT(fs::file_size(out / "gel_curve_view.png"), 10000u);
 }
 
 TEST(Study, TheNetStressIsAggregatedAndPlotted) {

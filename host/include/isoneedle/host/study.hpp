@@ -51,6 +51,9 @@ struct StudyOptions {
   std::optional<ReplicaScope> replica;
   std::filesystem::path out_dir;
   bool plots = true;           ///< draw the figures (the module isoneedle.plot, Debian python3-matplotlib)
+  /// Trial 0 of every method writes VTU frames, and with `plots` the study draws
+  /// <scenario>_view.png: those trials' last frames side by side, in 3D (isoneedle.view; the CLI's --view).
+  bool view = false;
   /// The interpreter that draws them, run isolated (-I) as a child process (fork + exec, no shell)
   /// bounded in time (600 s) and log (16 MiB), killed on `stop` (the CLI's --python).
   std::string python = "/usr/bin/python3";

@@ -110,7 +110,11 @@ def section(setups):
            "of scripts/comparison.py: \"iso better\" when the difference's mean exceeds its std and the printed",
            "resolution (0.01 mm, 0.001 rad), \"[15] better\" when it is below minus both, \"tie\" otherwise (with",
            "one trial: the resolution alone).",
-           "The number after the scenario is the trial count.", ""]
+           "The number after the scenario is the trial count. The paper's own numbers, for its set-up (a real",
+           "robot, the controller in a replica over ROS 2): final tip-target distance in the gel (Fig. 6) iso 0.5 mm,",
+           "[15] 2.0 mm; mean error in the liver (Fig. 7) iso 1.0 mm, [15] 2.25 mm; [16] is not in the paper's",
+           "comparison. iso and [16] reprojection predict the same objectives by construction (W_O λ is the",
+           "isolated rows of A⁻¹Hᵀλ): their rows differ only by rounding, and [16] costs more (docs/inverse_control.md).", ""]
     names = []
     for name, _, _ in setups:
         if name not in names:

@@ -20,6 +20,7 @@
 #                   robust_stiffness  causal1 with the controller's model of the tissues 0.5x and 2x as stiff
 #                   robust_entry      causal1 with the planned path registered 2 mm off (x, then y)
 #                   results      docs/RESULTS.md from whatever study folders exist
+#                   comparison   docs/COMPARISON.md from the comparison's study folders only
 #   COMPARE_GEL   0: the comparison's set-ups without their gel_curve study (liver_500 only)
 #   PLOTS         0: studies without figures (a machine without matplotlib; plot later with
 #                 python3 -m isoneedle.plot FOLDER)
@@ -87,4 +88,13 @@ if has results; then
     done
   done
   /usr/bin/python3 scripts/make_results.py "${args[@]}" --notes docs/results/notes.md --out docs/RESULTS.md
+fi
+if has comparison; then
+  args=()
+  for f in exact exact_paper causal1 causal2 robust_stiffness robust_entry; do
+    for g in "compare_$f" "compare_${f}_gel"; do
+      [[ -f $out/$g/summary.json ]] && args+=(--compare "$f=$out/$g")
+    done
+  done
+  /usr/bin/python3 scripts/make_results.py "${args[@]}" --out docs/COMPARISON.md
 fi

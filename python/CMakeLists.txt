@@ -66,57 +66,50 @@ message(STATUS "isoneedle: the Python package installs into <prefix>/${ISONEEDLE
 install(TARGETS isoneedle_python LIBRARY DESTINATION ${ISONEEDLE_PYTHON_SITE_DIR}/isoneedle COMPONENT python OPTIONAL)
 install(FILES ${ISONEEDLE_PYTHON_COPIES} DESTINATION ${ISONEEDLE_PYTHON_SITE_DIR}/isoneedle COMPONENT python OPTIONAL)
 
+# isoneedle_python_test(NAME TIMEOUT [SERIAL] [CLI] [ONE_THREAD]): python.NAME runs
+# `python3 -m unittest -v test_NAME` in tests/python with the built package on PYTHONPATH; CLI adds
+# ISONEEDLE_CLI (the built tool), ONE_THREAD sets OMP_NUM_THREADS and OPENBLAS_NUM_THREADS to 1
+# (ctest runs two tests at once on two cores), SERIAL runs it alone.
+function(isoneedle_python_test name timeout)
+  cmake_parse_arguments(PARSE_ARGV 2 arg "SERIAL;CLI;ONE_THREAD" "" "")
+  set(environment "PYTHONPATH=${PROJECT_BINARY_DIR}/python")
+  if(arg_CLI)
+    list(APPEND environment "ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>")
+  endif()
+  if(arg_ONE_THREAD)
+    list(APPEND environment OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1)
+  endif()
+  add_test(NAME python.${name} COMMAND ${Python3_EXECUTABLE} -m unittest -v test_${name}
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+  set_tests_properties(python.${name} PROPERTIES LABELS python TIMEOUT ${timeout} ENVIRONMENT "${environment}")
+  if(arg_SERIAL)
+    set_tests_properties(python.${name} PROPERTIES RUN_SERIAL ON)
+  endif()
+endfunction()
+
 if(ISONEEDLE_BUILD_TESTS)
-  add_test(NAME python.bindings
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_bindings
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.bindings PROPERTIES LABELS python TIMEOUT 300
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python")
+  isoneedle_python_test(bindings 300)
   # The embedding facade (ControlLoop): a closed loop, W and W_O against numpy/scipy, validation.
-  add_test(NAME python.control_loop
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_control_loop
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.control_loop PROPERTIES LABELS python TIMEOUT 300
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  isoneedle_python_test(control_loop 300 ONE_THREAD)
   # Two threads stepping one object take turns (the per-object lock); every C++ error reaches Python
   # with a valid, non-empty message; indices out of range are IndexErrors naming index and count.
-  add_test(NAME python.robustness
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_robustness
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.robustness PROPERTIES LABELS python TIMEOUT 300
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  isoneedle_python_test(robustness 300 ONE_THREAD)
   # The editable Scenario: to_dict, from_dict and replace, validated as a file is.
-  add_test(NAME python.scenario_edit
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_scenario_edit
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.scenario_edit PROPERTIES LABELS python TIMEOUT 300
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  isoneedle_python_test(scenario_edit 300 ONE_THREAD)
   # The stubs against the built module: every public name, member and parameter (no stale stub).
-  add_test(NAME python.stubs
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_stubs
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.stubs PROPERTIES LABELS python TIMEOUT 120
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python")
+  isoneedle_python_test(stubs 120)
   # mypy --strict through the stubs: an example must pass (and run), misuses must be reported.
   # Registered only where the interpreter has mypy (Debian python3-mypy).
   execute_process(COMMAND ${Python3_EXECUTABLE} -m mypy --version RESULT_VARIABLE mypy_result
                   OUTPUT_VARIABLE mypy_version OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
   if(mypy_result EQUAL 0)
-    add_test(NAME python.typing
-             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_typing
-             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-    set_tests_properties(python.typing PROPERTIES LABELS python TIMEOUT 600
-      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+    isoneedle_python_test(typing 600 ONE_THREAD)
   else()
     message(STATUS "isoneedle: python.typing (mypy --strict through the stubs) not registered: "
                    "${Python3_EXECUTABLE} has no mypy (Debian: python3-mypy)")
   endif()
   # examples/python/sweep_stiffness.py, short: its PNG, and a stiffer gel deflects the tip less.
-  add_test(NAME python.example_sweep
-           COMMAND ${Python3_EXECUTABLE} -m unittest -v test_example_sweep
-           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-  set_tests_properties(python.example_sweep PROPERTIES LABELS python TIMEOUT 600
-    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+  isoneedle_python_test(example_sweep 600 ONE_THREAD)
   set(python_install_override)
   if(ISONEEDLE_PYTHON_INSTALL_DIR)
     set(python_install_override --override)
@@ -133,11 +126,7 @@ if(ISONEEDLE_BUILD_TESTS)
   # A run's VTU frames, its 3D picture (python3 -m isoneedle.view) and its ParaView script: meshio
   # reads every frame, the needle is drawn where it projects (Debian python3-meshio).
   if(TARGET isoneedle)
-    add_test(NAME python.view
-             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_view
-             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-    set_tests_properties(python.view PROPERTIES LABELS python TIMEOUT 600
-      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>")
+    isoneedle_python_test(view 600 CLI)
   endif()
   # Distributed studies (python3 -m isoneedle.study, docs/studies.md): a dask-scheduler and two
   # dask-worker processes on 127.0.0.1, a study equal to `isoneedle study` of the same inputs, a
@@ -145,20 +134,12 @@ if(ISONEEDLE_BUILD_TESTS)
   # python3-distributed, python3-tqdm (scripts/bootstrap.sh). RUN_SERIAL: its worker processes
   # would share the two cores with other tests.
   if(TARGET isoneedle)
-    add_test(NAME python.study_dask
-             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_study_dask
-             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-    set_tests_properties(python.study_dask PROPERTIES LABELS python TIMEOUT 600 RUN_SERIAL ON
-      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+    isoneedle_python_test(study_dask 600 SERIAL CLI ONE_THREAD)
   endif()
   # The robot bridge (docs/bridge.md): `isoneedle serve` on 127.0.0.1 (port chosen by the system)
   # closed through isoneedle.bridge.BridgeClient equals a direct ControlLoop; bad messages get error
   # replies and are counted; the demo robot; bad options.
   if(TARGET isoneedle)
-    add_test(NAME python.bridge
-             COMMAND ${Python3_EXECUTABLE} -m unittest -v test_bridge
-             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
-    set_tests_properties(python.bridge PROPERTIES LABELS python TIMEOUT 600
-      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;ISONEEDLE_CLI=$<TARGET_FILE:isoneedle>;OMP_NUM_THREADS=1;OPENBLAS_NUM_THREADS=1")
+    isoneedle_python_test(bridge 600 CLI ONE_THREAD)
   endif()
 endif()

@@ -2,6 +2,7 @@
 
 #include <Eigen/LU>
 #include <algorithm>
+#include <cstring>
 #include <Eigen/SVD>
 #include <cmath>
 #include <string>
@@ -169,18 +170,27 @@ CorotationalTetrahedra::CorotationalTetrahedra(const Positions& rest_positions, 
   }
 }
 
-void CorotationalTetrahedra::element_kinematics(const ObjectState& state, Index e, Mat3& R, Vec12& u) const {
+void CorotationalTetrahedra::element_kinematics(const ObjectState& state, Index e, Mat3& R, Vec12& u,
+                                                const Mat3* remembered) const {
   const auto k = static_cast<std::size_t>(e);
   const auto x0 = state.positions.row(m_tets(e, 0));
   const auto X0 = m_rest.row(m_tets(e, 0));
   Mat3 Ds;
   for (int a = 1; a < 4; ++a) Ds.col(a - 1) = (state.positions.row(m_tets(e, a)) - x0).transpose();
-  R = polar_rotation(Ds * m_rest_shape_inverse[k]);
+  R = remembered != nullptr ? remembered[k] : polar_rotation(Ds * m_rest_shape_inverse[k]);
   // Centred at node 0 (K₀ annihilates translations, so this equals Rᵀx − X) to keep rounding
   // independent of where the mesh sits in space.
   u.segment<3>(0).setZero();
   for (int a = 1; a < 4; ++a)
     u.segment<3>(3 * a) = R.transpose() * Ds.col(a - 1) - (m_rest.row(m_tets(e, a)) - X0).transpose();
+}
+
+const Mat3* CorotationalTetrahedra::remembered_rotations(const ObjectState& state) const {
+  const Positions& x = state.positions;
+  if (!m_memo.valid || x.rows() != m_memo.positions.rows() || x.cols() != m_memo.positions.cols()) return nullptr;
+  if (std::memcmp(x.data(), m_memo.positions.data(), sizeof(double) * static_cast<std::size_t>(x.size())) != 0)
+    return nullptr;
+  return m_memo.rotations.data();
 }
 
 double CorotationalTetrahedra::potential_energy(const ObjectState& state) const {
@@ -206,10 +216,11 @@ void CorotationalTetrahedra::add_force_elements(const ObjectState& state, Index 
                                                 Eigen::Ref<VectorX> f) const {
   ISONEEDLE_ASSERT(0 <= begin && begin <= end && end <= m_tets.rows(), "element range out of bounds");
   ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  const Mat3* remembered = remembered_rotations(state);
   Mat3 R;
   Vec12 u;
   for (Index e = begin; e < end; ++e) {
-    element_kinematics(state, e, R, u);
+    element_kinematics(state, e, R, u, remembered);
     const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
     for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
   }
@@ -231,10 +242,11 @@ void CorotationalTetrahedra::add_force_and_stiffness(const ObjectState& state, d
   ISONEEDLE_ASSERT(state.orientations.empty(), "tetrahedra take a 3-DOF state (no orientations)");
   ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
   ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  const Mat3* remembered = remembered_rotations(state);
   Mat3 R;
   Vec12 u;
   for (Index e = 0; e < m_tets.rows(); ++e) {
-    element_kinematics(state, e, R, u);  // one polar decomposition for both
+    element_kinematics(state, e, R, u, remembered);  // one polar decomposition (or none) for both
     const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
     for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
     append_element_stiffness(e, R, u, ku, scale, K);
@@ -245,10 +257,11 @@ void CorotationalTetrahedra::add_force_and_stiffness_elements(const ObjectState&
                                                               Index end, Eigen::Ref<VectorX> f, Triplet* K) const {
   ISONEEDLE_ASSERT(0 <= begin && begin <= end && end <= m_tets.rows(), "element range out of bounds");
   ISONEEDLE_ASSERT(f.size() == 3 * m_rest.rows(), "force vector must have 3 entries per node");
+  const Mat3* remembered = remembered_rotations(state);
   Mat3 R;
   Vec12 u;
   for (Index e = begin; e < end; ++e) {
-    element_kinematics(state, e, R, u);
+    element_kinematics(state, e, R, u, remembered);
     const Vec12 ku = m_stiffness[static_cast<std::size_t>(e)] * u;
     for (int a = 0; a < 4; ++a) f.segment<3>(3 * Index{m_tets(e, a)}) -= R * ku.segment<3>(3 * a);
     write_element_stiffness(e, R, u, ku, scale, K + (e - begin) * 144);
@@ -325,8 +338,11 @@ Mat3 CorotationalTetrahedra::element_stress(const ObjectState& state, Index e) c
   Mat3 R;
   Vec12 u;
   element_kinematics(state, e, R, u);
-  const auto k = static_cast<std::size_t>(e);
-  const Eigen::Matrix<double, 6, 1> sigma = m_hooke * (m_strain_displacement[k] * u);
+  return corotated_stress(e, u);
+}
+
+Mat3 CorotationalTetrahedra::corotated_stress(Index e, const Vec12& u) const {
+  const Eigen::Matrix<double, 6, 1> sigma = m_hooke * (m_strain_displacement[static_cast<std::size_t>(e)] * u);
   return voigt_to_tensor(sigma);
 }
 
@@ -336,16 +352,31 @@ VectorX CorotationalTetrahedra::element_von_mises(const ObjectState& state) cons
   return out;
 }
 
-void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner) const {
+void CorotationalTetrahedra::element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner,
+                                               bool remember_rotations) const {
+  ISONEEDLE_ASSERT(state.node_count() == m_rest.rows(), "state node count must match the rest mesh");
   out.resize(m_tets.rows());
   const Index elements = m_tets.rows();
   const int tasks = element_task_count(runner, elements);
+  Mat3* kept = nullptr;
+  if (remember_rotations) {
+    m_memo.valid = false;  // until every element's rotation is written
+    m_memo.positions = state.positions;  // same size after the first call: no allocation
+    m_memo.rotations.resize(static_cast<std::size_t>(elements));
+    kept = m_memo.rotations.data();
+  }
   auto range = [&](int t) {
-    for (Index e = elements * t / tasks; e < elements * (t + 1) / tasks; ++e)
-      out(e) = von_mises_stress(element_stress(state, e));
+    Mat3 R;
+    Vec12 u;
+    for (Index e = elements * t / tasks; e < elements * (t + 1) / tasks; ++e) {
+      element_kinematics(state, e, R, u);
+      if (kept != nullptr) kept[e] = R;
+      out(e) = von_mises_stress(corotated_stress(e, u));
+    }
   };
   if (tasks <= 1) range(0);
   else runner->for_each(tasks, range);
+  if (remember_rotations) m_memo.valid = true;
 }
 
 }  // namespace isoneedle

@@ -549,7 +549,8 @@ void CoupledStep::bookkeeping(StepReport& report) {
   for (std::size_t i = 0; i < m_scene.tissue_elements.size(); ++i) {
     const CorotationalTetrahedra& elements = *m_scene.tissue_elements[i];
     const SimulatedObject& tissue = object(1 + static_cast<int>(i));
-    elements.element_von_mises(tissue.state(), m_von_mises[i], tissue.system().task_runner());
+    // Keeps the rotations: the next step's forces are of this state (one decomposition a step).
+    elements.element_von_mises(tissue.state(), m_von_mises[i], tissue.system().task_runner(), true);
     stress_sum += m_von_mises[i].sum();
     tets += m_von_mises[i].size();
   }

@@ -2,6 +2,8 @@
 // the same A and b as the sequential assembly, up to the rounding of the force sums.
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <vector>
 
 #include "isoneedle/core/box_mesh.hpp"
 #include "isoneedle/core/corotational_tetrahedra.hpp"
@@ -81,6 +83,51 @@ TEST(ParallelAssembly, ElementVonMisesOnThreadsGivesTheSameBits) {
   ASSERT_EQ(parallel.size(), sequential.size());
   EXPECT_TRUE((parallel.array() == sequential.array()).all());
   EXPECT_GT(sequential.maxCoeff(), 0.0) << "a deformed block is stressed";
+}
+
+// The stress pass keeps its rotations (the step's stress metric): the next force pass at the same
+// positions takes them — the same bits as decomposing again — and any other positions decompose.
+TEST(ParallelAssembly, RotationsKeptByTheStressPassGiveTheSameForcesAndStiffness) {
+  Block block;
+  const CorotationalTetrahedra fresh{block.mesh.vertices, block.mesh.tetrahedra, block.tets.material()};
+  ThreadPerTask runner(3);
+  VectorX stress;
+  block.tets.element_von_mises(block.state, stress, &runner);
+  EXPECT_FALSE(block.tets.remembers_rotations_of(block.state)) << "kept without being asked";
+  block.tets.element_von_mises(block.state, stress, &runner, true);
+  ASSERT_TRUE(block.tets.remembers_rotations_of(block.state));
+
+  auto same_force_and_stiffness = [&](const ObjectState& state, const char* what) {
+    const Index n = state.dof_count();
+    VectorX f_kept = VectorX::Zero(n), f_fresh = VectorX::Zero(n), f_range = VectorX::Zero(n);
+    block.tets.add_force(state, f_kept);
+    fresh.add_force(state, f_fresh);
+    EXPECT_TRUE((f_kept.array() == f_fresh.array()).all()) << what;
+    const Index elements = block.tets.element_count();
+    std::vector<Triplet> K_kept(static_cast<std::size_t>(elements * 144)), K_fresh;
+    block.tets.add_force_and_stiffness_elements(state, 1.0, 0, elements, f_range, K_kept.data());
+    EXPECT_TRUE((f_range.array() == f_fresh.array()).all()) << what;
+    VectorX f_both = VectorX::Zero(n);
+    fresh.add_force_and_stiffness(state, 1.0, f_both, K_fresh);
+    ASSERT_EQ(K_kept.size(), K_fresh.size());
+    bool same = true;
+    for (std::size_t k = 0; k < K_kept.size(); ++k) same = same && K_kept[k].value() == K_fresh[k].value();
+    EXPECT_TRUE(same) << what;
+  };
+  same_force_and_stiffness(block.state, "the kept rotations");
+
+  ObjectState moved = block.state;
+  moved.positions(7, 1) = std::nextafter(moved.positions(7, 1), 1.0);  // one node, one ulp
+  EXPECT_FALSE(block.tets.remembers_rotations_of(moved)) << "rotations of other positions taken";
+  same_force_and_stiffness(moved, "positions one ulp away");
+
+  // The reference tissue's pass (no keeping) leaves the kept rotations alone; keeping at other
+  // positions replaces them.
+  block.tets.element_von_mises(moved, stress, &runner);
+  EXPECT_TRUE(block.tets.remembers_rotations_of(block.state));
+  block.tets.element_von_mises(moved, stress, &runner, true);
+  EXPECT_TRUE(block.tets.remembers_rotations_of(moved));
+  EXPECT_FALSE(block.tets.remembers_rotations_of(block.state));
 }
 
 }  // namespace

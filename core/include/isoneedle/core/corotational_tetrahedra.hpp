@@ -88,7 +88,18 @@ public:
   /// Same, into `out` (resized to `#T` only if its size differs: no allocation per step); with a
   /// `runner`, the elements in ranges of at least 1000 on its threads (each element's value is its
   /// own: the same bits for any thread count).
-  void element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner = nullptr) const;
+  ///
+  /// With `remember_rotations`, the element rotations are kept with a copy of `state.positions`
+  /// (allocated once): a later force pass (add_force*, add_force_and_stiffness*) at the very same
+  /// positions, bit for bit, takes them instead of a new polar decomposition — the same bits,
+  /// because R is a function of the positions alone. The step's stress metric runs at the end of
+  /// a step and the next step's forces at the same state, so each step decomposes once. Must not
+  /// run while a force pass of this object runs on another thread; add_stiffness() (a background
+  /// assembly) never reads the kept rotations.
+  void element_von_mises(const ObjectState& state, VectorX& out, TaskRunner* runner = nullptr,
+                         bool remember_rotations = false) const;
+  /// Whether a force pass at `state` would take the kept rotations (see element_von_mises()).
+  bool remembers_rotations_of(const ObjectState& state) const { return remembered_rotations(state) != nullptr; }
 
   TetrahedronTangent tangent() const { return m_tangent; }
   void set_tangent(TetrahedronTangent tangent) { m_tangent = tangent; }
@@ -103,8 +114,14 @@ public:
   const Mat12& element_stiffness(Index e) const { return m_stiffness[static_cast<std::size_t>(e)]; }
 
 private:
-  /// Current F, R and corotated displacement ū of element e.
-  void element_kinematics(const ObjectState& state, Index e, Mat3& R, Eigen::Matrix<double, 12, 1>& u) const;
+  /// Current F, R and corotated displacement ū of element e; R = remembered[e] when given (the
+  /// kept rotations of these positions) instead of a polar decomposition.
+  void element_kinematics(const ObjectState& state, Index e, Mat3& R, Eigen::Matrix<double, 12, 1>& u,
+                          const Mat3* remembered = nullptr) const;
+  /// σ = C B ū of element e (the element_stress() of its corotated displacement ū).
+  Mat3 corotated_stress(Index e, const Eigen::Matrix<double, 12, 1>& u) const;
+  /// The kept rotations when they are of `state.positions` (bit for bit), else nullptr.
+  const Mat3* remembered_rotations(const ObjectState& state) const;
   /// Appends scale·K_e of element e given its rotation R, corotated displacement u and K₀u.
   void append_element_stiffness(Index e, const Mat3& R, const Eigen::Matrix<double, 12, 1>& u,
                                 const Eigen::Matrix<double, 12, 1>& ku, double scale, Triplets& K) const;
@@ -120,6 +137,13 @@ private:
   std::vector<Mat12> m_stiffness;          ///< K₀ per element, N/m
   std::vector<Eigen::Matrix<double, 6, 12>> m_strain_displacement;  ///< B per element, 1/m
   Eigen::Matrix<double, 6, 6> m_hooke;  ///< C (Voigt), Pa: the material's, made once
+  /// Rotations kept by element_von_mises(remember_rotations) and the positions they are of.
+  struct RotationMemo {
+    Positions positions;
+    std::vector<Mat3> rotations;
+    bool valid = false;
+  };
+  mutable RotationMemo m_memo;
 };
 
 /// Polar rotation of a 3×3 deformation gradient: R ∈ SO(3) with F = R S, S symmetric. For

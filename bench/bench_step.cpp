@@ -60,7 +60,7 @@ Options parse(int argc, char** argv) {
   app.add_option("scenarios", o.scenarios, "scenario files (.jsonc)")->required()->check(CLI::ExistingFile);
   app.add_option("--modes", o.modes, "factor update modes, comma-separated")
       ->delimiter(',')
-      ->check(CLI::IsMember({"sync", "async"}))
+      ->check(CLI::IsMember({"sync", "async", "ahead"}))
       ->capture_default_str();
   app.add_option("--backends", o.backends, "backends, comma-separated (cpu, vulkan, auto, checked)")
       ->delimiter(',')

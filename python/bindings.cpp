@@ -285,7 +285,7 @@ using host::trial_series_members;
 
 /// StudyOptions from a dict with the keys of `isoneedle study`'s options: scenarios (list of
 /// paths), methods (list of names), trials, duration, jobs, backend, factor_update (None or
-/// sync|async), no_priority, out_dir, plots, end_steps, alignment_mm, sweep (None or
+/// sync|async|ahead), no_priority, out_dir, plots, end_steps, alignment_mm, sweep (None or
 /// "FIELD=v1,v2,...", host::parse_sweep); missing keys keep the
 /// defaults, an unknown one is an InputError.
 /// `value` as a T; InputError naming `where` (the option or the key) and the type it had.
@@ -317,7 +317,7 @@ host::StudyOptions study_options_from(const py::dict& d) {
     else if (key == "backend") o.backend = cast_named<std::string>(value, where, "a backend name");
     else if (key == "factor_update") {
       if (!value.is_none())
-        o.factor_update = host::factor_update_mode_from_string(cast_named<std::string>(value, where, "sync, async or None"), "--factor-update");
+        o.factor_update = host::factor_update_mode_from_string(cast_named<std::string>(value, where, "sync, async, ahead or None"), "--factor-update");
     } else if (key == "no_priority") o.no_priority = cast_named<bool>(value, where, "True or False");
     else if (key == "out_dir") o.out_dir = cast_named<std::string>(value, where, "a path");
     else if (key == "plots") o.plots = cast_named<bool>(value, where, "True or False");

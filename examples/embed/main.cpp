@@ -76,7 +76,7 @@ int main(int argc, char** argv) {
     options.deadline_ms = 1e3 * period;  // the control period
     options.workspace.max_distance = 0.15;  // m around the initial EE position
     host::ControlLoop loop(scenario, options);
-    std::printf("factor update: %s\n", scenario.factor_update.mode == host::FactorUpdateMode::async ? "async" : "sync");
+    std::printf("factor update: %s\n", host::to_string(scenario.factor_update.mode));
 
     // The arm: one period of latency, 80 % of the speed the solver plans with.
     SimulatedRobot robot(loop.last_output().command, 1, 0.8 * scenario.robot.max_linear_speed,

@@ -82,7 +82,8 @@ void add_run_command(CLI::App& app) {
       "Simulated time in s, finite and > 0, at least one time step and at most 10000000 steps (default: the scenario's)");
   cmd->add_option("--factor-update", run->factor_update,
                   "Factor of the tissues: sync (refactorized in every step) | async (a background worker "
-                  "refactorizes, the step uses the newest factor; default: the scenario's)");
+                  "refactorizes, the step uses the newest factor) | ahead (a background worker factorizes the next "
+                  "step's A between steps; default: the scenario's)");
   cmd->add_flag("--vtu", run->vtu, "Write VTU/PVD frames for ParaView, and the 3D picture view.png");
   cmd->add_flag("--no-view", run->no_view, "With frames: no view.png (isoneedle view draws it later)");
   cmd->add_option("--python", run->python, "The python3 (with matplotlib, numpy and meshio) that draws view.png")
@@ -189,7 +190,7 @@ void add_study_command(CLI::App& app) {
                  "--backend cpu")
       ->capture_default_str();
   st->add_option("--out", study->out, "Output folder")->capture_default_str();
-  st->add_option("--factor-update", study->factor_update, "sync|async for every run (default: each scenario's)");
+  st->add_option("--factor-update", study->factor_update, "sync|async|ahead for every run (default: each scenario's)");
   st->add_flag("--no-plots", study->no_plots, "Do not call the plotting script");
   add_control_options(*st, study->latency_steps, study->gain, study->no_predictor);
   st->add_flag("--replica{full}", study->replica,

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <exception>
 #include <utility>
 
@@ -19,7 +20,8 @@ AsyncFactor::AsyncFactor(CholmodOptions factor_options, FactorUpdateOptions opti
     : m_options(options),
       m_current(std::make_unique<Slot>(factor_options)),
       m_work(std::make_unique<Slot>(factor_options)) {
-  ISONEEDLE_ASSERT(options.mode == FactorUpdateMode::async, "AsyncFactor needs FactorUpdateMode::async");
+  ISONEEDLE_ASSERT(options.mode == FactorUpdateMode::async || options.mode == FactorUpdateMode::ahead,
+                   "AsyncFactor needs FactorUpdateMode::async or ahead");
   ISONEEDLE_ASSERT(options.lag >= -1 && options.cg_max_iterations >= 0 && options.cg_tolerance > 0,
                    "AsyncFactor: lag ≥ −1, cg_max_iterations ≥ 0, cg_tolerance > 0");
   m_thread = std::thread([this] { work(); });
@@ -196,8 +198,50 @@ void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& 
   report.factor_age = static_cast<int>(s - m_current->step);
 }
 
+namespace {
+/// Whether `a` and `b` hold the same positions and orientations, bit for bit (what A is of).
+bool same_configuration(const ObjectState& a, const ObjectState& b) {
+  auto same = [](const auto& x, const auto& y) {
+    return x.size() == y.size() &&
+           std::memcmp(x.data(), y.data(), sizeof(*x.data()) * static_cast<std::size_t>(x.size())) == 0;
+  };
+  return same(a.positions, b.positions) && same(a.orientations, b.orientations);
+}
+}  // namespace
+
+void AsyncFactor::end_step(const ImplicitEulerSystem& system, const ObjectState& state) {
+  if (m_options.mode != FactorUpdateMode::ahead || m_in_flight || !m_current->factor.is_analyzed()) return;
+  m_snapshot = state;  // same sizes after the first step: no allocation
+  m_assemble_from = &system;
+  submit(m_step + 1);
+}
+
+const MatrixAssembly& AsyncFactor::begin_ahead_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                                    FactorUpdateReport& report) {
+  m_fork.check("this object's background factorization (factor_update ahead)");
+  ++m_step;
+  report = FactorUpdateReport{};
+  const auto t0 = Clock::now();
+  if (m_in_flight) wait_and_take();  // the factor of the state the last step ended at
+  if (m_current->step != m_step || !same_configuration(m_snapshot, state)) {
+    // The first step, or the state changed between steps: A of this state, here (as `sync`).
+    if (!m_current->factor.is_analyzed()) {
+      system.assemble_matrix(state, m_current->matrix);
+      m_current->factor.analyze(m_current->matrix.A);
+      m_work->factor = m_current->factor.copy_analysis();
+    } else {
+      system.assemble_matrix(state, m_current->matrix);
+    }
+    refactorize_here(m_current->matrix.A);
+    report.degraded = true;
+  }
+  report.wait_ms = ms_since(t0);
+  return m_current->matrix;
+}
+
 const MatrixAssembly& AsyncFactor::begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
                                               FactorUpdateReport& report) {
+  if (m_options.mode == FactorUpdateMode::ahead) return begin_ahead_step(system, state, report);
   ISONEEDLE_ASSERT(m_options.solve == StaleSolve::direct, "a matrix-free step solves with the stale factor directly");
   if (!m_current->factor.is_analyzed()) {
     // First step: A assembled here once for the symbolic analysis of both factors.

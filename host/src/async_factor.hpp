@@ -1,7 +1,8 @@
 #pragma once
 // The asynchronous factor update of one object (FactorUpdateMode::async): a background thread
 // refactorizes the system matrix off the step's critical path, the step solves with the newest
-// finished factor. Private to the host library; docs/factorization.md "Asynchronous factor update".
+// finished factor; or (FactorUpdateMode::ahead) the thread factorizes the next step's matrix
+// between steps. Private to the host library; docs/factorization.md "Asynchronous factor update".
 #include <condition_variable>
 #include <memory>
 #include <mutex>
@@ -27,7 +28,7 @@ namespace isoneedle::host {
 /// free_motion() is called once per step, from one thread at a time.
 class AsyncFactor {
 public:
-  /// options.mode must be async. Errors name the step, not the object (SimulatedObject adds it).
+  /// options.mode must be async or ahead. Errors name the step, not the object (SimulatedObject adds it).
   AsyncFactor(CholmodOptions factor_options, FactorUpdateOptions options);
   ~AsyncFactor();  // stops and joins the worker (waits for a factorization in progress)
   AsyncFactor(const AsyncFactor&) = delete;
@@ -44,8 +45,14 @@ public:
   /// A from it (system.assemble_matrix()) and factorizes it — and returns the matrix the current
   /// factor is of. The first call assembles A here once, for the symbolic analysis. Solve with
   /// current() afterwards. Throws NumericalError as free_motion().
+  /// `ahead`: begin_step() returns the matrix of `state` itself, factorized: the worker's, handed
+  /// over by end_step() of the previous step, when `state` is the one it was handed (positions and
+  /// orientations bit for bit), else assembled and factorized here.
   const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
                                    FactorUpdateReport& report);
+  /// `ahead`: the step ended at `state`; the worker assembles and factorizes A from a copy of it.
+  /// Nothing for `async`.
+  void end_step(const ImplicitEulerSystem& system, const ObjectState& state);
 
   /// The factor the current step uses, and its view (extracted by the worker, off the step).
   /// Require a free_motion() first.
@@ -69,6 +76,8 @@ private:
   void wait_and_take();                            // worker in flight: waits, takes a newer factor
   void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
   bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
+  const MatrixAssembly& begin_ahead_step(const ImplicitEulerSystem& system, const ObjectState& state,
+                                         FactorUpdateReport& report);
 
   FactorUpdateOptions m_options;
   std::unique_ptr<Slot> m_current, m_work;

@@ -8,7 +8,7 @@ namespace isoneedle::host {
 
 CholmodSystemSolver::CholmodSystemSolver(CholmodOptions factor_options, FactorUpdateOptions factor_update)
     : m_factor(factor_options), m_factor_update(factor_update) {
-  if (factor_update.mode == FactorUpdateMode::async) m_async = std::make_unique<AsyncFactor>(factor_options, factor_update);
+  if (factor_update.mode != FactorUpdateMode::sync) m_async = std::make_unique<AsyncFactor>(factor_options, factor_update);
 }
 
 CholmodSystemSolver::~CholmodSystemSolver() = default;
@@ -28,12 +28,16 @@ void CholmodSystemSolver::solve_free_motion(const SparseMatrix& A, const VectorX
 }
 
 bool CholmodSystemSolver::assembles_matrix() const {
-  return m_async != nullptr && m_factor_update.solve == StaleSolve::direct;
+  return m_async != nullptr && (m_factor_update.mode == FactorUpdateMode::ahead || m_factor_update.solve == StaleSolve::direct);
+}
+
+void CholmodSystemSolver::end_step(const ImplicitEulerSystem& system, const ObjectState& state) {
+  if (m_async) m_async->end_step(system, state);
 }
 
 const MatrixAssembly& CholmodSystemSolver::begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
                                                       FactorUpdateReport& report) {
-  ISONEEDLE_ASSERT(assembles_matrix(), "begin_step() needs async with the direct stale solve");
+  ISONEEDLE_ASSERT(assembles_matrix(), "begin_step() needs ahead, or async with the direct stale solve");
   return m_async->begin_step(system, state, report);
 }
 

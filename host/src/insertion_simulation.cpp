@@ -202,10 +202,12 @@ InsertionSimulation::InsertionSimulation(const Scenario& scenario, ComplianceBac
     naming_the_mesh(ks.mesh.file, "the skin", [&] {
       std::vector<std::unique_ptr<ForceField>> fields;
       fields.push_back(std::make_unique<CorotationalMembrane>(mesh.vertices, mesh.triangles, ks.material));
-      // The skin's factor is always refreshed in the step (docs/factorization.md "Asynchronous
+      // The skin's factor is always of the step's own A (docs/factorization.md "Asynchronous
       // factor update": a membrane has no stiffness normal to its plane, a stale factor is a poor
-      // model of its A).
-      s.skin = make_simulated_object("skin", rest, std::move(fields), integration, factor_options);
+      // model of its A); made between steps (`ahead`) where the thread budget says so.
+      FactorUpdateOptions skin_update;
+      if (m_threads.skin_ahead) skin_update.mode = FactorUpdateMode::ahead;
+      s.skin = make_simulated_object("skin", rest, std::move(fields), integration, factor_options, skin_update);
     });
     for (Index n : select_nodes(ks.fixed, mesh.vertices, mesh, file + ":/skin/fixed")) s.skin->system().fix_node(n);
     s.skin_backend = backends("skin");

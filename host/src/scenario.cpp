@@ -498,7 +498,7 @@ Scenario parse_scenario_document(const Json& root, const std::string& name, cons
   s.integer("assembly_threads", scenario.assembly_threads, 0, 1024);
   s.integer("blas_threads", scenario.blas_threads, 0, 1024);
   if (s.has("factor_update")) {
-    // "sync" | "async" | {"mode": "sync" | "async", "lag", "solve", "cg_tolerance", "cg_max_iterations"}.
+    // "sync" | "async" | "ahead" | {"mode": "sync" | "async" | "ahead", "lag", "solve", "cg_tolerance", "cg_max_iterations"}.
     const Json& j = s.at("factor_update");
     FactorUpdateOptions& u = scenario.factor_update;
     auto mode = [&](const Json& value, const std::string& path) {
@@ -584,13 +584,20 @@ const char* to_string(ControlMethod method) {
   return "?";
 }
 
-const char* to_string(FactorUpdateMode mode) { return mode == FactorUpdateMode::sync ? "sync" : "async"; }
+const char* to_string(FactorUpdateMode mode) {
+  switch (mode) {
+    case FactorUpdateMode::sync: return "sync";
+    case FactorUpdateMode::async: return "async";
+    case FactorUpdateMode::ahead: return "ahead";
+  }
+  return "?";
+}
 const char* to_string(StaleSolve solve) { return solve == StaleSolve::direct ? "direct" : "cg"; }
 
 FactorUpdateMode factor_update_mode_from_string(const std::string& name, const std::string& where) {
-  for (FactorUpdateMode m : {FactorUpdateMode::sync, FactorUpdateMode::async})
+  for (FactorUpdateMode m : {FactorUpdateMode::sync, FactorUpdateMode::async, FactorUpdateMode::ahead})
     if (name == to_string(m)) return m;
-  throw InputError(where, "unknown factor update '" + name + "'; expected one of sync, async");
+  throw InputError(where, "unknown factor update '" + name + "'; expected one of sync, async, ahead");
 }
 
 ControlMethod control_method_from_string(const std::string& name, const std::string& where) {

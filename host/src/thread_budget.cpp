@@ -36,8 +36,12 @@ int available_cpus() {
 ThreadBudget thread_budget(const Scenario& scenario, int cpus) {
   ThreadBudget b;
   b.cpus = std::max(1, cpus);
-  const bool async = scenario.factor_update.mode == FactorUpdateMode::async;
+  // The tissues' workers of `async` and `ahead` (the skin's `ahead` worker factorizes a small
+  // membrane once a step, between steps: not counted).
+  const bool async = scenario.factor_update.mode != FactorUpdateMode::sync;
   b.workers = async ? static_cast<int>(scenario.tissues.size()) : 0;
+  b.skin_ahead = scenario.skin && (scenario.factor_update.mode == FactorUpdateMode::ahead ||
+                                   (async && b.cpus - b.workers >= 2));
 
   if (scenario.blas_threads > 0) {
     b.blas = scenario.blas_threads;

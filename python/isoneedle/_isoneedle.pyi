@@ -152,7 +152,7 @@ class _StudyOptions(TypedDict, total=False):
     duration: float
     jobs: int
     backend: str
-    factor_update: Literal["sync", "async"] | None
+    factor_update: Literal["sync", "async", "ahead"] | None
     no_priority: bool
     out_dir: str
     plots: bool

@@ -61,7 +61,7 @@ def parse_arguments(argv=None):
                    help="Worker processes of the local cluster, >= 1, or 0 for the number of cores (not with --scheduler)")
     p.add_argument("--backend", default="cpu", help="Compliance backend: cpu|vulkan|auto|checked")
     p.add_argument("--out", default="out/study", help="Output folder")
-    p.add_argument("--factor-update", default=None, help="sync|async for every run (default: each scenario's)")
+    p.add_argument("--factor-update", default=None, help="sync|async|ahead for every run (default: each scenario's)")
     p.add_argument("--no-plots", action="store_true", help="Do not call the plotting script")
     p.add_argument("--no-priority", action="store_true",
                    help="One weighted least squares over all objectives (the paper's controller) in every run")

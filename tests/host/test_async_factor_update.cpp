@@ -1,6 +1,7 @@
 // The asynchronous factor update (FactorUpdateMode::async, docs/factorization.md "Asynchronous
 // factor update"): a background worker refactorizes, the step solves by CG preconditioned with the
-// newest finished factor, the compliance and the correction use that same factor.
+// newest finished factor, the compliance and the correction use that same factor; and
+// FactorUpdateMode::ahead, the worker factorizing the next step's matrix between steps.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -259,6 +260,60 @@ TEST(AsyncFactorUpdate, AFailedBackgroundFactorizationIsAClearErrorNotAHang) {
   // The worker is idle again: the object is destroyed without a hang (the test ends).
 }
 
+// `ahead`: the factor of the state a step ended at, made by the worker between steps, is the
+// next step's when the state is still that one; a state changed between steps is factorized in
+// the step. Either way the free motion is `sync`'s.
+TEST(AsyncFactorUpdate, TheAheadFactorIsOfTheStepsOwnState) {
+  SwingingColumn sync({}), ahead({.mode = FactorUpdateMode::ahead});
+  ASSERT_TRUE(ahead.object->solver().assembles_matrix());
+  int degraded = 0;
+  for (int k = 0; k < 12; ++k) {
+    if (k == 7) {  // the caller moves a node between steps: the worker's factor is not of this state
+      for (SwingingColumn* c : {&sync, &ahead}) c->object->state().positions(c->top[0], 0) += 2e-4;
+    }
+    sync.prescribe(k);
+    ahead.prescribe(k);
+    sync.object->compute_free_motion();
+    ahead.object->compute_free_motion();
+    const FactorUpdateReport& r = ahead.object->factor_update_report();
+    EXPECT_EQ(r.factor_age, 0) << "step " << k;
+    EXPECT_EQ(r.degraded, k == 0 || k == 7) << "step " << k << ": the factor was " << (r.degraded ? "made here" : "the worker's");
+    degraded += r.degraded;
+    const VectorX& expected = sync.object->free_motion();
+    EXPECT_LE((ahead.object->free_motion() - expected).cwiseAbs().maxCoeff(), 1e-12 * expected.cwiseAbs().maxCoeff())
+        << "step " << k;
+    EXPECT_TRUE((ahead.object->system_matrix().toDense().array() == sync.object->system_matrix().toDense().array()).all())
+        << "step " << k << ": the factor is of this step's A";
+    sync.object->finish_step();
+    ahead.object->finish_step();
+  }
+  EXPECT_EQ(degraded, 2);
+}
+
+TEST(AsyncFactorUpdate, AheadEqualsSyncInTheLiverUnderTheSkin) {
+  Scenario s = load_scenario(fs::path(ISONEEDLE_SOURCE_DIR) / "scenarios" / "liver_500.jsonc");
+  s.duration = 1.2;
+  ASSERT_TRUE(s.skin.has_value());
+  Scenario a = s;
+  a.factor_update.mode = FactorUpdateMode::ahead;
+  InsertionSimulation sync(s), ahead(a);
+  ASSERT_TRUE(ahead.threads().skin_ahead);
+  ASSERT_NE(ahead.skin(), nullptr);
+  EXPECT_TRUE(ahead.skin()->solver().assembles_matrix()) << "the skin's factor is made between steps";
+  auto worst = [](const SimulatedObject& x, const SimulatedObject& y) {
+    return (x.state().positions - y.state().positions).cwiseAbs().maxCoeff();
+  };
+  for (int k = 0; k < steps_of(s); ++k) {
+    sync.step();
+    ahead.step();
+    EXPECT_EQ(ahead.last_report().factor_age, 0);
+    ASSERT_LE(worst(sync.needle(), ahead.needle()), 1e-12) << "step " << k;
+    ASSERT_LE(worst(sync.tissue(0), ahead.tissue(0)), 1e-12) << "step " << k;
+    ASSERT_LE(worst(*sync.skin(), *ahead.skin()), 1e-12) << "step " << k;
+  }
+  EXPECT_TRUE(sync.skin_punctured()) << "the needle never went through the skin: no coupled step was compared";
+}
+
 TEST(AsyncFactorUpdate, TheScenarioSelectsAndValidatesTheMode) {
   const fs::path dir = scratch_dir("async_parse");
   block_scenario(dir);  // writes block.msh
@@ -273,6 +328,7 @@ TEST(AsyncFactorUpdate, TheScenarioSelectsAndValidatesTheMode) {
   EXPECT_EQ(s.factor_update.cg_tolerance, 1e-8);
   EXPECT_EQ(s.factor_update.cg_max_iterations, 7);
   EXPECT_EQ(parse_scenario(base + "\"name\": \"x\"}", "a.jsonc", dir).factor_update.mode, FactorUpdateMode::sync);
+  EXPECT_EQ(parse_scenario(base + R"("factor_update": "ahead"})", "a.jsonc", dir).factor_update.mode, FactorUpdateMode::ahead);
   auto error = [&](const std::string& field) {
     try {
       parse_scenario(base + "\"factor_update\": " + field + "}", "a.jsonc", dir);
@@ -281,7 +337,7 @@ TEST(AsyncFactorUpdate, TheScenarioSelectsAndValidatesTheMode) {
     }
     return std::string("accepted");
   };
-  EXPECT_NE(error(R"("later")").find("expected one of sync, async"), std::string::npos) << error(R"("later")");
+  EXPECT_NE(error(R"("later")").find("expected one of sync, async, ahead"), std::string::npos) << error(R"("later")");
   EXPECT_NE(error(R"({"mode": "async", "lag": -2})").find("lag"), std::string::npos);
   EXPECT_NE(error(R"({"mode": "async", "cg_tolerance": 0})").find("cg_tolerance"), std::string::npos);
   EXPECT_NE(error(R"({"mode": "async", "lags": 1})").find("lags"), std::string::npos);

@@ -46,13 +46,14 @@ Scenario scenario_with(FactorUpdateMode mode, bool skin) {
   const std::string name = ::testing::UnitTest::GetInstance()->current_test_info()->name();
   Scenario s = test::block_scenario(test::scratch_dir("thread_budget_" + name));
   s.factor_update.mode = mode;
-  if (!skin) s.skin.reset();
+  if (skin) s.skin.emplace();  // the budget reads only whether there is one
+  else s.skin.reset();
   return s;
 }
 
 TEST(ThreadBudget, AutomaticCountsNeverExceedTheCpus) {
   NoBlasEnvironment clean;
-  for (FactorUpdateMode mode : {FactorUpdateMode::sync, FactorUpdateMode::async})
+  for (FactorUpdateMode mode : {FactorUpdateMode::sync, FactorUpdateMode::async, FactorUpdateMode::ahead})
     for (int cpus : {1, 2, 3, 4, 8, 16, 64}) {
       const ThreadBudget b = thread_budget(scenario_with(mode, false), cpus);
       EXPECT_EQ(b.blas, 1) << cpus;
@@ -75,6 +76,16 @@ TEST(ThreadBudget, TwoCoresRunTheStepOnOneThreadAndSixteenSpreadTheAsyncForces) 
   const ThreadBudget big_sync = thread_budget(scenario_with(FactorUpdateMode::sync, false), 16);
   EXPECT_EQ(big_sync.workers, 0);
   EXPECT_EQ(big_sync.assembly, 1) << "sync keeps the one-thread force sums (results as before)";
+}
+
+TEST(ThreadBudget, TheSkinIsFactorizedBetweenStepsWhereACpuIsLeftForIt) {
+  NoBlasEnvironment clean;
+  EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::sync, true), 16).skin_ahead) << "sync stays as it is";
+  EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::async, true), 2).skin_ahead)
+      << "2 CPUs: the stepping thread and the gel's worker";
+  EXPECT_TRUE(thread_budget(scenario_with(FactorUpdateMode::async, true), 3).skin_ahead);
+  EXPECT_TRUE(thread_budget(scenario_with(FactorUpdateMode::ahead, true), 2).skin_ahead) << "ahead: every object";
+  EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::ahead, false), 16).skin_ahead) << "no skin";
 }
 
 TEST(ThreadBudget, ExplicitCountsAndTheUsersEnvironmentAreKept) {

@@ -54,6 +54,10 @@ public:
   /// `report` says how old it is. Throws NumericalError if a factorization failed.
   virtual const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
                                            FactorUpdateReport& report);
+  /// assembles_matrix() solvers: the step has ended at `state` (the next step's, unless the caller
+  /// changes it). A solver may start assembling and factorizing the next step's A from a copy of
+  /// it now (the runtime's `ahead`). The default does nothing.
+  virtual void end_step(const ImplicitEulerSystem& /*system*/, const ObjectState& /*state*/) {}
 };
 
 /// The core reference: Eigen's simplicial LDLᵀ with its AMD ordering, refactorized every step,

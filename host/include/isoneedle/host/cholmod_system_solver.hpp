@@ -1,7 +1,7 @@
 #pragma once
-/// The runtime's solver of an object's system A dx = b: CHOLMOD, refactorized in the step (`sync`)
-/// or by a background worker while the step uses the newest finished factor (`async`;
-/// docs/factorization.md "Asynchronous factor update").
+/// The runtime's solver of an object's system A dx = b: CHOLMOD, refactorized in the step (`sync`),
+/// by a background worker while the step uses the newest finished factor (`async`), or by a
+/// background worker between steps (`ahead`; docs/factorization.md "Asynchronous factor update").
 #include <memory>
 #include <string>
 #include <vector>
@@ -31,11 +31,14 @@ public:
   /// `sync`: extracted on the first call after solve_free_motion() and cached for the rest of the
   /// step; `async`: extracted by the worker.
   const SparseFactor& factor_view() override;
-  /// True for `async` with StaleSolve::direct: the worker assembles A from a copy of the state and
-  /// factorizes it; the step computes b matrix-free (docs/factorization.md "Matrix-free step").
+  /// True for `ahead`, and for `async` with StaleSolve::direct: the worker assembles A from a copy
+  /// of the state and factorizes it; the step computes b matrix-free (docs/factorization.md
+  /// "Matrix-free step").
   bool assembles_matrix() const override;
   const MatrixAssembly& begin_step(const ImplicitEulerSystem& system, const ObjectState& state,
                                    FactorUpdateReport& report) override;
+  /// `ahead`: hands the state the step ended at to the worker (the next step's A).
+  void end_step(const ImplicitEulerSystem& system, const ObjectState& state) override;
 
   /// The factor the current step uses (of this step's A with `sync`; of the A of
   /// FactorUpdateReport::factor_age steps ago with `async`).
@@ -45,7 +48,7 @@ public:
 private:
   CholmodFactorization m_factor;  // sync
   FactorUpdateOptions m_factor_update;
-  std::unique_ptr<AsyncFactor> m_async;  // async
+  std::unique_ptr<AsyncFactor> m_async;  // async, ahead
   SparseFactor m_factor_view;
   bool m_factor_view_ready = false;
 };

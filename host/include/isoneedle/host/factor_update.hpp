@@ -14,6 +14,14 @@ enum class FactorUpdateMode {
   /// motion with the newest finished factor L_k (StaleSolve), and W, W_O and the correction use
   /// that same L_k (after Courtecuisse et al. 2010, as SOFA's AsyncSparseLDLSolver).
   async,
+  /// The factor of this very step's A, made between steps: when a step ends, a worker thread
+  /// assembles A from the state it ended at and factorizes it, and the next step takes that
+  /// factor if its state is still that one, bit for bit (else it assembles and factorizes A
+  /// itself, as `sync`). The results are `sync`'s (b is assembled matrix-free, equal to rounding);
+  /// the factorization leaves the step whenever the caller has time between steps (a 50 Hz
+  /// loop) or other objects to step meanwhile. Under `async` the skin uses it (its factor must
+  /// be fresh: docs/factorization.md).
+  ahead,
 };
 
 /// How an `async` step solves its free motion A dx_free = b with a factor L_k of an older A_k.
@@ -53,7 +61,7 @@ struct FactorUpdateOptions {
 using isoneedle::FactorUpdateReport;
 
 
-/// "sync" / "async".
+/// "sync" / "async" / "ahead".
 const char* to_string(FactorUpdateMode mode);
 /// "direct" / "cg".
 const char* to_string(StaleSolve solve);

@@ -11,10 +11,14 @@ struct Scenario;
 /// The threads of one simulation. Every count is ≥ 1.
 struct ThreadBudget {
   int cpus = 1;         ///< CPUs this budget shares out (available_cpus(), or a study run's share)
-  int workers = 0;      ///< background factorizations (one thread each: the `async` tissues)
+  int workers = 0;      ///< background factorizations (one thread each: the `async` / `ahead` tissues)
   int blas = 1;         ///< OpenBLAS's team, process-wide (CHOLMOD's supernodal kernels)
   int free_motion = 1;  ///< objects whose free motions run at once (1: in order on the stepping thread)
   int assembly = 1;     ///< threads per tissue for its element forces (and, `sync`, its stiffness)
+  /// The skin's factor made between steps (FactorUpdateMode::ahead, a worker thread of its own)
+  /// rather than in the step: under `ahead`, and under `async` when a CPU is left beside the
+  /// stepping thread and the tissues' workers (on fewer, its worker would compete with them).
+  bool skin_ahead = false;
   /// Where `blas` came from: "scenario", "OPENBLAS_NUM_THREADS" (the user's environment, kept),
   /// or "automatic".
   std::string blas_source = "automatic";
@@ -30,11 +34,12 @@ int available_cpus();
 ///   on a shared machine a spinning team collapses the step (docs/threads.md). An
 ///   OPENBLAS_NUM_THREADS (or GOTO_NUM_THREADS, OMP_NUM_THREADS) in the environment is the user's
 ///   choice and is kept.
-/// - workers: the `async` tissues; they take their CPUs first.
+/// - workers: the `async` / `ahead` tissues; they take their CPUs first.
+/// - skin_ahead: see ThreadBudget.
 /// - free_motion: with at least 4 CPUs left, min(objects, 3) (the needle and the skin beside the
 ///   largest tissue); else 1.
 /// - assembly: `sync`: 1 (the step is the factorization's; results stay those of one thread);
-///   `async`: the CPUs left beside the workers and the other free motions, at most 8.
+///   `async`, `ahead`: the CPUs left beside the workers and the other free motions, at most 8.
 ThreadBudget thread_budget(const Scenario& scenario, int cpus);
 
 /// Applies the budget's BLAS team (set_blas_threads) unless it came from the environment; returns

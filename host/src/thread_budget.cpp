@@ -41,7 +41,7 @@ ThreadBudget thread_budget(const Scenario& scenario, int cpus) {
   const bool async = scenario.factor_update.mode != FactorUpdateMode::sync;
   b.workers = async ? static_cast<int>(scenario.tissues.size()) : 0;
   b.skin_ahead = scenario.skin && (scenario.factor_update.mode == FactorUpdateMode::ahead ||
-                                   (async && b.cpus - b.workers >= 2));
+                                   (async && b.cpus - b.workers >= 1));
 
   if (scenario.blas_threads > 0) {
     b.blas = scenario.blas_threads;

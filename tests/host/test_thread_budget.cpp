@@ -78,12 +78,12 @@ TEST(ThreadBudget, TwoCoresRunTheStepOnOneThreadAndSixteenSpreadTheAsyncForces) 
   EXPECT_EQ(big_sync.assembly, 1) << "sync keeps the one-thread force sums (results as before)";
 }
 
-TEST(ThreadBudget, TheSkinIsFactorizedBetweenStepsWhereACpuIsLeftForIt) {
+TEST(ThreadBudget, TheSkinIsFactorizedBetweenStepsBesideTheTissuesWorkers) {
   NoBlasEnvironment clean;
   EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::sync, true), 16).skin_ahead) << "sync stays as it is";
-  EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::async, true), 2).skin_ahead)
-      << "2 CPUs: the stepping thread and the gel's worker";
-  EXPECT_TRUE(thread_budget(scenario_with(FactorUpdateMode::async, true), 3).skin_ahead);
+  EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::async, true), 1).skin_ahead)
+      << "1 CPU: the gel's worker already shares it with the stepping thread";
+  EXPECT_TRUE(thread_budget(scenario_with(FactorUpdateMode::async, true), 2).skin_ahead);
   EXPECT_TRUE(thread_budget(scenario_with(FactorUpdateMode::ahead, true), 2).skin_ahead) << "ahead: every object";
   EXPECT_FALSE(thread_budget(scenario_with(FactorUpdateMode::ahead, false), 16).skin_ahead) << "no skin";
 }

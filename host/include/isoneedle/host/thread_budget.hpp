@@ -16,8 +16,8 @@ struct ThreadBudget {
   int free_motion = 1;  ///< objects whose free motions run at once (1: in order on the stepping thread)
   int assembly = 1;     ///< threads per tissue for its element forces (and, `sync`, its stiffness)
   /// The skin's factor made between steps (FactorUpdateMode::ahead, a worker thread of its own)
-  /// rather than in the step: under `ahead`, and under `async` when a CPU is left beside the
-  /// stepping thread and the tissues' workers (on fewer, its worker would compete with them).
+  /// rather than in the step: under `ahead`, and under `async` unless the tissues' workers take
+  /// every CPU (docs/threads.md).
   bool skin_ahead = false;
   /// Where `blas` came from: "scenario", "OPENBLAS_NUM_THREADS" (the user's environment, kept),
   /// or "automatic".

@@ -179,6 +179,9 @@ const StepReport& CoupledStep::step(StepSystem* system) {
   bookkeeping(report);
   m_time = report.time;
   m_step = report.step;
+  // Last, so that factorizations made between steps do not compete with this step's own work.
+  for (int o = 0; o < object_count(); ++o) object(o).end_step();
+  for (SimulatedObject* reference : m_scene.reference_tissues) reference->end_step();
   return m_report;
 }
 

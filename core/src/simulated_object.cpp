@@ -62,6 +62,9 @@ void SimulatedObject::finish_step(const Eigen::Ref<const VectorX>& correction) {
   m_state.velocity = m_increment / m_system.parameters().time_step;
   apply_increment(m_state, m_increment);
   m_free_motion_ready = false;
+}
+
+void SimulatedObject::end_step() {
   if (m_solver->assembles_matrix()) m_solver->end_step(m_system, m_state);
 }
 

@@ -277,7 +277,8 @@ TEST(AsyncFactorUpdate, TheAheadFactorIsOfTheStepsOwnState) {
     ahead.object->compute_free_motion();
     const FactorUpdateReport& r = ahead.object->factor_update_report();
     EXPECT_EQ(r.factor_age, 0) << "step " << k;
-    EXPECT_EQ(r.degraded, k == 0 || k == 7) << "step " << k << ": the factor was " << (r.degraded ? "made here" : "the worker's");
+    EXPECT_EQ(r.degraded, k == 0 || k == 7 || k == 10)
+        << "step " << k << ": the factor was " << (r.degraded ? "made here" : "the worker's");
     degraded += r.degraded;
     const VectorX& expected = sync.object->free_motion();
     EXPECT_LE((ahead.object->free_motion() - expected).cwiseAbs().maxCoeff(), 1e-12 * expected.cwiseAbs().maxCoeff())
@@ -286,8 +287,9 @@ TEST(AsyncFactorUpdate, TheAheadFactorIsOfTheStepsOwnState) {
         << "step " << k << ": the factor is of this step's A";
     sync.object->finish_step();
     ahead.object->finish_step();
+    if (k != 9) ahead.object->end_step();  // step 10 without the hand-over: made in the step
   }
-  EXPECT_EQ(degraded, 2);
+  EXPECT_EQ(degraded, 3);
 }
 
 TEST(AsyncFactorUpdate, AheadEqualsSyncInTheLiverUnderTheSkin) {

@@ -59,6 +59,10 @@ public:
   /// Ends the step: dx = dx_free + `correction` (`#dofs` or empty), v = dx/h, x ⊕= dx
   /// (rotations by the exponential map). Requires compute_free_motion() first.
   void finish_step(const Eigen::Ref<const VectorX>& correction = VectorX());
+  /// The caller is done with this step (its reports and metrics are read): a solver that makes
+  /// the next step's factor between steps (SystemSolver::end_step, the runtime's `ahead`) starts
+  /// from the state now. Without this call such a solver factorizes in the next step instead.
+  void end_step();
 
 private:
   std::string m_name;

@@ -314,6 +314,13 @@ TEST(AsyncFactorUpdate, AheadEqualsSyncInTheLiverUnderTheSkin) {
     ASSERT_LE(worst(*sync.skin(), *ahead.skin()), 1e-12) << "step " << k;
   }
   EXPECT_TRUE(sync.skin_punctured()) << "the needle never went through the skin: no coupled step was compared";
+
+  // Under `async` the skin's factor is made between steps exactly where the budget says so.
+  Scenario stale = s;
+  stale.factor_update.mode = FactorUpdateMode::async;
+  const InsertionSimulation async(stale);
+  EXPECT_EQ(async.skin()->solver().assembles_matrix(), async.threads().skin_ahead);
+  EXPECT_FALSE(sync.skin()->solver().assembles_matrix()) << "sync: the skin's factor is made in the step";
 }
 
 TEST(AsyncFactorUpdate, TheScenarioSelectsAndValidatesTheMode) {

@@ -410,30 +410,42 @@ TEST(Realtime, FreeMotionThreadsAddNoAllocation) {
 
 // The asynchronous factor update (docs/factorization.md "Asynchronous factor update"): the step's
 // CG, the hand-over of the factor and the worker's factorization and factor view add no
-// allocation. The worker's CHOLMOD temporaries come from the SuiteSparse pool while the step's own
-// factorization of the needle runs: as with two free-motion threads, how the two interleave sets
-// the pool's peak, so a cache miss is counted and reported, not asserted.
+// allocation; nor does `ahead`'s hand-over of the state a step ended at. The worker's CHOLMOD
+// temporaries come from the SuiteSparse pool while the step's own factorization of the needle
+// runs: as with two free-motion threads, how the two interleave sets the pool's peak, so a cache
+// miss is counted and reported, not asserted.
 TEST(Realtime, AsyncFactorUpdateAddsNoAllocation) {
   using SetThreads = void (*)(int);
   if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(1);
-  for (int lag : {1, -1}) {
+  struct Case {
+    FactorUpdateOptions update;
+    const char* name;
+  };
+  for (const Case& k : {Case{{.mode = FactorUpdateMode::async, .lag = 1}, "InsertionSimulation::step (async, lag 1)"},
+                        Case{{.mode = FactorUpdateMode::async, .lag = -1}, "InsertionSimulation::step (async, latest factor)"},
+                        Case{{.mode = FactorUpdateMode::ahead}, "InsertionSimulation::step (ahead)"}}) {
     Scenario scenario = closed_loop_scenario("realtime_async", FactorKind::supernodal_llt);
-    scenario.factor_update = {.mode = FactorUpdateMode::async, .lag = lag};
+    scenario.factor_update = k.update;
     InsertionSimulation sim(scenario);
-    int stale = 0;
+    int stale = 0, made_in_step = 0;
     const auto counts = steady_step_counts(
         [&] {
           sim.step();
           stale += sim.last_report().factor_age > 0;
+          made_in_step += sim.last_report().factor_degraded;
         },
         [&] { return sim.last_report().constraint_count; }, 40, 8);
     ASSERT_FALSE(counts.empty());
-    EXPECT_GT(stale, 0) << "no step used a stale factor: the CG path was not exercised";
-    print_counts(lag < 0 ? "InsertionSimulation::step (async, latest factor)" : "InsertionSimulation::step (async, lag 1)",
-                 counts);
+    if (k.update.mode == FactorUpdateMode::async) {
+      EXPECT_GT(stale, 0) << "no step used a stale factor: the CG path was not exercised";
+    } else {
+      EXPECT_EQ(stale, 0);
+      EXPECT_EQ(made_in_step, 1) << "a step after the first did not take the worker's factor";
+    }
+    print_counts(k.name, counts);
     for (const auto& c : counts) {
-      EXPECT_EQ(c.cxx, 0) << "run with ISONEEDLE_ALLOC_TRACE=1 for a backtrace of each allocation";
-      EXPECT_EQ(c.heap - c.suitesparse, 0) << "an allocation outside CHOLMOD's temporaries";
+      EXPECT_EQ(c.cxx, 0) << k.name << ": run with ISONEEDLE_ALLOC_TRACE=1 for a backtrace of each allocation";
+      EXPECT_EQ(c.heap - c.suitesparse, 0) << k.name << ": an allocation outside CHOLMOD's temporaries";
     }
   }
 }

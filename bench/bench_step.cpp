@@ -100,7 +100,7 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
   host::InsertionSimulation sim(scenario, backends.factory());
   Run run;
   std::vector<double> total, free_motion, collision, compliance, inverse, solve, correction, wall;
-  std::vector<double> cg, age;
+  std::vector<double> cg, age, wait;
   int degraded = 0;
   for (int k = 0; k < steps; ++k) {
     const auto t0 = Clock::now();
@@ -120,6 +120,7 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
       correction.push_back(r.times.correction);
       cg.push_back(r.cg_iterations);
       age.push_back(r.factor_age);
+      wait.push_back(r.factor_wait_ms);
     }
     if (o.idle_ms > 0) std::this_thread::sleep_for(std::chrono::duration<double, std::milli>(o.idle_ms));
   }
@@ -150,6 +151,7 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
                   {"correction", spread(correction)}}},
                 {"cg_iterations", {{"p50", percentile(cg, 0.5)}, {"max", percentile(cg, 1.0)}}},
                 {"factor_age", {{"p50", percentile(age, 0.5)}, {"max", percentile(age, 1.0)}}},
+                {"factor_wait_ms", spread(wait)},
                 {"degraded_steps", degraded},
                 {"final_distance_mm", 1e3 * last.tip_target_distance}};
   return run;
@@ -200,11 +202,11 @@ int run(const Options& o) {
         const nlohmann::json& j = r.result;
         const double sync_p50 = reference ? reference->result["step_ms"]["p50"].get<double>() : NAN;
         table.push_back(fmt::format(
-            "{:<18} {:>6} {:<7} {:<6} {:>4} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>5.1f} {:>4.0f} {:>4} {:>7.2f} {:>9.2e}",
+            "{:<18} {:>6} {:<7} {:<6} {:>4} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>8.2f} {:>5.1f} {:>4.0f} {:>4} {:>7.2f} {:>9.2e}",
             j["scenario"].get<std::string>(), j["tissue_vertices"].get<long>(), backend, j["mode"].get<std::string>(),
             j["end_constraints"].get<long>(), j["step_ms"]["p50"].get<double>(), j["step_ms"]["p99"].get<double>(),
             j["step_ms"]["max"].get<double>(), j["phases_ms"]["free_motion"]["p50"].get<double>(),
-            j["phases_ms"]["compliance"]["p50"].get<double>(), j["phases_ms"]["inverse"]["p50"].get<double>(),
+            j["factor_wait_ms"]["p50"].get<double>(), j["phases_ms"]["compliance"]["p50"].get<double>(), j["phases_ms"]["inverse"]["p50"].get<double>(),
             j["cg_iterations"]["p50"].get<double>(), j["factor_age"]["max"].get<double>(), j["degraded_steps"].get<int>(),
             sync_p50 / j["step_ms"]["p50"].get<double>(), 1e3 * d_tip));
         out["cases"].push_back(r.result);
@@ -219,8 +221,8 @@ int run(const Options& o) {
   }
   std::printf("step at the end of insertion (last %d steps), ms; BLAS %s, %u hardware threads\n", o.end_steps,
               host::blas_vendor().c_str(), std::thread::hardware_concurrency());
-  std::printf("%-18s %6s %-7s %-6s %4s %8s %8s %8s %8s %8s %8s %5s %4s %4s %7s %9s\n", "scenario", "verts", "backend",
-              "mode", "rows", "p50", "p99", "max", "free p50", "W p50", "inv p50", "cg", "age", "degr", "sync/x",
+  std::printf("%-18s %6s %-7s %-6s %4s %8s %8s %8s %8s %8s %8s %8s %5s %4s %4s %7s %9s\n", "scenario", "verts", "backend",
+              "mode", "rows", "p50", "p99", "max", "free p50", "wait p50", "W p50", "inv p50", "cg", "age", "degr", "sync/x",
               "dtip mm");
   for (const auto& line : table) std::printf("%s\n", line.c_str());
   return 0;

@@ -353,6 +353,7 @@ void CoupledStep::free_motion(StepReport& report) {
     report.factor_age = std::max(report.factor_age, u.factor_age);
     report.cg_iterations += u.cg_iterations;
     report.factor_degraded = report.factor_degraded || u.degraded;
+    report.factor_wait_ms = std::max(report.factor_wait_ms, u.wait_ms);
   }
 }
 

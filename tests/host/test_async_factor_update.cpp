@@ -308,6 +308,10 @@ TEST(AsyncFactorUpdate, AheadEqualsSyncInTheLiverUnderTheSkin) {
   for (int k = 0; k < steps_of(s); ++k) {
     sync.step();
     ahead.step();
+    EXPECT_EQ(sync.last_report().factor_wait_ms, 0.0) << "sync has no worker to wait for";
+    if (k == 0) {
+      EXPECT_GT(ahead.last_report().factor_wait_ms, 0.0) << "the first step makes its factors itself";
+    }
     EXPECT_EQ(ahead.last_report().factor_age, 0);
     ASSERT_LE(worst(sync.needle(), ahead.needle()), 1e-12) << "step " << k;
     ASSERT_LE(worst(sync.tissue(0), ahead.tissue(0)), 1e-12) << "step " << k;

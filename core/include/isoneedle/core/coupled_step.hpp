@@ -96,6 +96,9 @@ struct StepReport {
   int factor_age = 0;
   int cg_iterations = 0;
   bool factor_degraded = false;
+  /// The longest time one object's free motion waited this step for its background factorization
+  /// or made its factor itself (FactorUpdateReport::wait_ms), ms; 0 with `sync`.
+  double factor_wait_ms = 0;
 };
 
 /// The matrices of one step, for export and inspection (paper eq. (1)–(2)).

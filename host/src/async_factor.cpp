@@ -90,6 +90,13 @@ void AsyncFactor::wait_and_take() {
   if (m_work->step > m_current->step) std::swap(m_current, m_work);
 }
 
+void AsyncFactor::analyze_once(const SparseMatrix& A) {
+  if (m_current->factor.is_analyzed()) return;
+  // One symbolic analysis for both factors.
+  m_current->factor.analyze(A);
+  m_work->factor = m_current->factor.copy_analysis();
+}
+
 void AsyncFactor::refactorize_here(const SparseMatrix& A) {
   Slot& c = *m_current;
   try {
@@ -172,11 +179,7 @@ void AsyncFactor::advance(FactorUpdateReport& report, Prepare&& prepare) {
 }
 
 void AsyncFactor::free_motion(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report) {
-  if (!m_current->factor.is_analyzed()) {
-    // First step: one symbolic analysis for both factors.
-    m_current->factor.analyze(A);
-    m_work->factor = m_current->factor.copy_analysis();
-  }
+  analyze_once(A);
   advance(report, [&] {
     SparseMatrix& input = m_work->matrix.A;
     if (input.nonZeros() != A.nonZeros() || input.rows() != A.rows()) input = A;  // first use
@@ -225,13 +228,8 @@ const MatrixAssembly& AsyncFactor::begin_ahead_step(const ImplicitEulerSystem& s
   if (m_in_flight) wait_and_take();  // the factor of the state the last step ended at
   if (m_current->step != m_step || !same_configuration(m_snapshot, state)) {
     // The first step, or the state changed between steps: A of this state, here (as `sync`).
-    if (!m_current->factor.is_analyzed()) {
-      system.assemble_matrix(state, m_current->matrix);
-      m_current->factor.analyze(m_current->matrix.A);
-      m_work->factor = m_current->factor.copy_analysis();
-    } else {
-      system.assemble_matrix(state, m_current->matrix);
-    }
+    system.assemble_matrix(state, m_current->matrix);
+    analyze_once(m_current->matrix.A);
     refactorize_here(m_current->matrix.A);
     report.degraded = true;
   }
@@ -246,8 +244,7 @@ const MatrixAssembly& AsyncFactor::begin_step(const ImplicitEulerSystem& system,
   if (!m_current->factor.is_analyzed()) {
     // First step: A assembled here once for the symbolic analysis of both factors.
     system.assemble_matrix(state, m_current->matrix);
-    m_current->factor.analyze(m_current->matrix.A);
-    m_work->factor = m_current->factor.copy_analysis();
+    analyze_once(m_current->matrix.A);
   }
   advance(report, [&] {
     m_snapshot = state;  // same sizes after the first step: no allocation

@@ -74,6 +74,7 @@ private:
   void advance(FactorUpdateReport& report, Prepare&& prepare);  // the schedule of one step
   void submit(long step);  // worker idle, its input prepared: hands it over
   void wait_and_take();                            // worker in flight: waits, takes a newer factor
+  void analyze_once(const SparseMatrix& A);       // first use: the symbolic analysis of both factors
   void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
   bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);
   const MatrixAssembly& begin_ahead_step(const ImplicitEulerSystem& system, const ObjectState& state,

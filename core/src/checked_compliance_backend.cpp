@@ -144,12 +144,24 @@ void FallbackComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
   }
 }
 
-bool FallbackComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
+bool FallbackComplianceBackend::begin_correction(const VectorX& lambda) {
   if (fell_back()) return false;
   try {
-    return m_primary->correction(lambda, dx);
+    return m_primary->begin_correction(lambda);
   } catch (const Error& e) {
     fail_over(e);
+    m_fallback->set_factor(m_factor_copy);  // the next compute() is the fallback's
+    return false;
+  }
+}
+
+bool FallbackComplianceBackend::finish_correction(VectorX& dx) {
+  if (fell_back()) return false;
+  try {
+    return m_primary->finish_correction(dx);
+  } catch (const Error& e) {
+    fail_over(e);
+    m_fallback->set_factor(m_factor_copy);  // the next compute() is the fallback's
     return false;
   }
 }

@@ -60,8 +60,10 @@ void append_elimination_order(const std::vector<std::uint32_t>& walk, const std:
 
 }  // namespace
 
-FactorPlan::FactorPlan(const SparseFactor& f, std::uint32_t width) : n(f.n), panel_width(width) {
+FactorPlan::FactorPlan(const SparseFactor& f, std::uint32_t width, std::uint32_t backward_columns)
+    : n(f.n), panel_width(width) {
   ISONEEDLE_ASSERT(width >= 1, "FactorPlan: the panel width must be at least 1");
+  if (backward_columns == 0) backward_columns = width;
   inverse_perm = validate_factor_pattern(f);
   perm = f.perm;
   parent = f.parent;
@@ -106,7 +108,8 @@ FactorPlan::FactorPlan(const SparseFactor& f, std::uint32_t width) : n(f.n), pan
     for (std::uint32_t r = 0; r < rows; r += panel_width)
       inverse_runs.insert(inverse_runs.end(), {first, size, r, std::min(r + panel_width, rows)});
   }
-  // The backward solve of the correction: every panel, by height (leaves 0), from the root down.
+  // The backward solve of the correction: every panel, by height (leaves 0), from the root down,
+  // cut into blocks of columns (the columns of a panel are independent there).
   std::vector<std::uint32_t> height(panels.size(), 0);
   std::uint32_t levels = 0;
   for (std::size_t k = 0; k < panels.size(); ++k) {
@@ -117,8 +120,11 @@ FactorPlan::FactorPlan(const SparseFactor& f, std::uint32_t width) : n(f.n), pan
   for (std::size_t k = 0; k < panels.size(); ++k) by_height[height[k]].push_back(static_cast<std::uint32_t>(k));
   backward_level_begin.assign(1, 0);
   for (std::uint32_t h = levels; h-- > 0;) {
-    for (const std::uint32_t k : by_height[h]) backward_panels.insert(backward_panels.end(), {panels[k].first, panels[k].size, 0u, 0u});
-    backward_level_begin.push_back(static_cast<std::uint32_t>(backward_panels.size() / 4));
+    for (const std::uint32_t k : by_height[h])
+      for (std::uint32_t c = 0; c < panels[k].size; c += backward_columns)
+        backward_blocks.insert(backward_blocks.end(),
+                               {panels[k].first, panels[k].size, c, std::min(c + backward_columns, panels[k].size)});
+    backward_level_begin.push_back(static_cast<std::uint32_t>(backward_blocks.size() / 4));
   }
 }
 

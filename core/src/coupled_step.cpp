@@ -80,6 +80,7 @@ CoupledStep::CoupledStep(CoupledScene scene, std::unique_ptr<NeedleTissueInterac
     m_no_objectives.emplace_back(0, d);
     m_constraint_force.emplace_back(d);
     m_correction.emplace_back(d);
+    m_on_device.push_back(0);
   }
   for (int o = 0; o < object_count(); ++o) m_free_motion_order.push_back(o);
   for (const SimulatedObject* o : m_scene.objects) {
@@ -496,23 +497,34 @@ void CoupledStep::fill_system(StepSystem& system, const StepReport& report) cons
 void CoupledStep::correct(StepReport& report) {
   const auto t0 = Clock::now();
   const Index m = m_rows.size();
+  const VectorX& lambda = report.solution.lambda;
+  auto constrained = [&](int o) { return m > 0 && m_H[static_cast<std::size_t>(o)].nonZeros() > 0 && lambda.size() == m; };
+  // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
+  // the correction see one operator (docs/factorization.md "Asynchronous factor update"). On the
+  // device where the backend holds that factor and X, else with the object's solver: the device's
+  // corrections are begun first and run while the CPU solves the others.
+  for (int o = 0; o < object_count(); ++o)
+    m_on_device[static_cast<std::size_t>(o)] = constrained(o) && m_scene.backends[static_cast<std::size_t>(o)]->begin_correction(lambda);
+  auto solve_on_cpu = [&](int o, VectorX& correction) {
+    VectorX& force = m_constraint_force[static_cast<std::size_t>(o)];
+    force.noalias() = m_H[static_cast<std::size_t>(o)].transpose() * lambda;
+    object(o).solver().solve(force, correction);
+  };
   for (int o = 0; o < object_count(); ++o) {
-    SimulatedObject& obj = object(o);
-    const SparseMatrix& H = m_H[static_cast<std::size_t>(o)];
-    if (m == 0 || H.nonZeros() == 0 || report.solution.lambda.size() != m) {
-      obj.finish_step();
+    if (m_on_device[static_cast<std::size_t>(o)]) continue;
+    if (!constrained(o)) {
+      object(o).finish_step();
       continue;
     }
     VectorX& correction = m_correction[static_cast<std::size_t>(o)];
-    // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
-    // the correction see one operator (docs/factorization.md "Asynchronous factor update"). On
-    // the device where the backend holds that factor and X, else with the object's solver.
-    if (!m_scene.backends[static_cast<std::size_t>(o)]->correction(report.solution.lambda, correction)) {
-      VectorX& force = m_constraint_force[static_cast<std::size_t>(o)];
-      force.noalias() = H.transpose() * report.solution.lambda;
-      obj.solver().solve(force, correction);
-    }
-    obj.finish_step(correction);
+    solve_on_cpu(o, correction);
+    object(o).finish_step(correction);
+  }
+  for (int o = 0; o < object_count(); ++o) {
+    if (!m_on_device[static_cast<std::size_t>(o)]) continue;
+    VectorX& correction = m_correction[static_cast<std::size_t>(o)];
+    if (!m_scene.backends[static_cast<std::size_t>(o)]->finish_correction(correction)) solve_on_cpu(o, correction);
+    object(o).finish_step(correction);
   }
   report.times.correction = ms_since(t0);
   // A diverged step (non-finite forces, an overflowing load) must not be reported as converged:

@@ -28,7 +28,7 @@ void* ComplianceBuffers::ensure_factor(DeviceBuffer& b, DeviceBuffer& stage, std
 
 std::size_t ComplianceBuffers::device_bytes() const {
   std::size_t total = 0;
-  for (const DeviceBuffer* b : {&perm, &backward_panels, &lambda, &z, &w, &dx, &col_ptr, &row_index, &values, &diagonal, &h_ptr,
+  for (const DeviceBuffer* b : {&perm, &backward_blocks, &lambda, &z, &w, &dx, &col_ptr, &row_index, &values, &diagonal, &h_ptr,
                                 &h_index, &h_value, &reach_ptr, &reach, &active_rows, &tasks, &pairs, &sync, &counters, &y, &x,
                                 &result, &q, &q_table, &col_ptr_stage, &row_index_stage, &values_stage, &diagonal_stage})
     total += b->size();

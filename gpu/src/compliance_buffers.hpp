@@ -27,9 +27,9 @@ struct ComplianceBuffers {
   // is in the pair); the counters (zeroed per solve), the last of which counts the waits that ran
   // out, copied to wait_status for the host.
   DeviceBuffer sync, counters, wait_status;
-  // The correction: perm and the panels level by level from the root (per factor pattern), λ, z
+  // The correction: perm and the panels' column blocks level by level from the root (per factor pattern), λ, z
   // and w, dx (read back).
-  DeviceBuffer perm, backward_panels, lambda, z, w, dx;
+  DeviceBuffer perm, backward_blocks, lambda, z, w, dx;
 
   bool staging = false;
   bool pattern_dirty = false;  ///< col_ptr/row_index staged, not yet copied

@@ -2,6 +2,7 @@
 #include "compliance_kernels.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <string>
 
 #include "isoneedle/gpu/vulkan_error.hpp"
@@ -41,6 +42,10 @@ KernelShape KernelShape::resolve(const VkPhysicalDeviceLimits& limits, const Vul
   s.prefetch_columns = (solve_wg + s.solve_parts - 1u) / s.solve_parts <= 32u ? options.solve_prefetch_columns : 0u;
   s.panel_cap = solve_wg;
   s.gram_workgroup = clamp_wg(options.gram_workgroup_size);
+  // The backward solve: 32 lanes per column (coalesced reads of a column of Q), 8 columns per
+  // workgroup where the device holds 256 invocations; powers of two for the lanes' tree sum.
+  s.backward_workgroup = std::bit_floor(std::min(max_wg, 256u));
+  s.backward_lanes = std::min(32u, s.backward_workgroup);
   return s;
 }
 
@@ -61,7 +66,8 @@ CompliancePipelines::CompliancePipelines(VkDevice device, const KernelShape& sha
   m_correction_rhs = ComputePipeline(device, layout, isoneedle_spv_compliance_correction_rhs,
                                      sizeof(isoneedle_spv_compliance_correction_rhs), wg);
   m_backward_solve = ComputePipeline(device, layout, isoneedle_spv_compliance_backward_solve,
-                                     sizeof(isoneedle_spv_compliance_backward_solve), wg);
+                                     sizeof(isoneedle_spv_compliance_backward_solve), shape.backward_workgroup,
+                                     {shape.backward_lanes});
 }
 
 ComputePipeline CompliancePipelines::solve_pipeline(bool prefetch) const {

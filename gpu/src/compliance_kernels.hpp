@@ -43,8 +43,8 @@ struct CorrectionRhsPush {
 };
 /// shaders/compliance_backward_solve.comp
 struct BackwardSolvePush {
-  VkDeviceAddress col_ptr, row_index, q, panels, perm, z, w, dx;
-  std::uint32_t panel_base;
+  VkDeviceAddress col_ptr, row_index, q, blocks, perm, z, w, dx;
+  std::uint32_t block_base;
 };
 constexpr std::uint32_t k_push_bytes = 128;  // the layout's range: the minimum of maxPushConstantsSize
 static_assert(sizeof(PartitionedInversePush) <= k_push_bytes && sizeof(ScatterPush) <= k_push_bytes &&
@@ -98,6 +98,9 @@ struct KernelShape {
   std::uint32_t task_rows = 1;          ///< rows per solve pair (the solve's workgroup: task_rows × solve_parts)
   std::uint32_t reduction_columns = 1;  ///< columns per round of the parts' reduction (specialization constant 4)
   std::uint32_t gram_workgroup = 1;     ///< invocations per output entry of the W/W_O pass
+  /// The correction's backward solve: invocations per panel column (a power of two, specialization
+  /// constant 1) and per workgroup (a block of backward_workgroup / backward_lanes columns).
+  std::uint32_t backward_lanes = 1, backward_workgroup = 1;
   bool dataflow = false;                ///< every level in one dispatch (specialization constant 5)
   /// The solve with Q loaded before its waits for at most this many columns (0: never).
   std::uint32_t prefetch_columns = 0;

@@ -142,15 +142,15 @@ void record_correction(VkCommandBuffer c, const VkPhysicalDeviceLimits& limits, 
   shader_to_shader(c);  // Reason: the backward solve reads z
   // Lᵀ w = z level by level from the root; dx = Pᵀ w.
   vkCmdBindPipeline(c, VK_PIPELINE_BIND_POINT_COMPUTE, kernels.backward_solve().get());
-  BackwardSolvePush bpc{b.col_ptr.address(), b.row_index.address(), b.q.address(), b.backward_panels.address(),
+  BackwardSolvePush bpc{b.col_ptr.address(), b.row_index.address(), b.q.address(), b.backward_blocks.address(),
                         b.perm.address(), b.z.address(), b.w.address(), b.dx.address(), 0};
   const std::uint32_t max_x = limits.maxComputeWorkGroupCount[0];
   const std::vector<std::uint32_t>& level = plan.backward_level_begin;
   for (std::size_t h = 0; h + 1 < level.size(); ++h) {
-    for (std::uint32_t p = level[h]; p < level[h + 1]; p += max_x) {
-      bpc.panel_base = p;
+    for (std::uint32_t k = level[h]; k < level[h + 1]; k += max_x) {
+      bpc.block_base = k;
       push_constants(c, kernels.layout(), bpc);
-      vkCmdDispatch(c, std::min(level[h + 1] - p, max_x), 1, 1);
+      vkCmdDispatch(c, std::min(level[h + 1] - k, max_x), 1, 1);
     }
     shader_to_shader(c);  // Reason: the next level reads this level's w
   }

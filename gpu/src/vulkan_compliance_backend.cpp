@@ -92,9 +92,11 @@ struct VulkanComplianceBackend::Impl {
                       r == VK_TIMEOUT ? std::string(what) + ": fence deadline of " + std::to_string(ms) + " ms passed"
                                       : std::string(what));
   }
-  /// Waits for a submission left running by an earlier timeout before touching its buffers.
+  /// Waits for a submission left running (by an earlier timeout, or a correction begun and not
+  /// finished) before touching its buffers.
   void finish_in_flight() {
     if (lost) throw VulkanError("VulkanComplianceBackend", VK_ERROR_DEVICE_LOST, "device was lost earlier");
+    correction_begun = false;
     if (!pending) return;
     const VkFence f = pending->fence.get();
     const VkResult r = vkWaitForFences(device, 1, &f, VK_TRUE, ctx->timeout_ns());
@@ -117,6 +119,17 @@ struct VulkanComplianceBackend::Impl {
   /// Submits the command buffer of `submission` (the commands of the jobs of `members`) and waits
   /// for it; every member holds the submission as pending until then, and is lost with the device.
   void submit(std::span<Impl* const> members, const std::shared_ptr<Submission>& submission, const char* what);
+  /// The two halves of submit(): launch() submits and leaves the submission pending in every
+  /// member; land() waits for it (the first member's pending) and clears it.
+  void launch(std::span<Impl* const> members, const std::shared_ptr<Submission>& submission);
+  void land(std::span<Impl* const> members, const char* what);
+  /// After a failed launch() or land(): the members' test hook restored, the device marked lost,
+  /// and pending cleared where nothing was submitted.
+  static void abandon(std::span<Impl* const> members, const VulkanError& e);
+  /// The correction (device_correction()) in its two halves: recorded and launched; landed and dx read.
+  void begin_correction(const VectorX& lambda);
+  void finish_correction(VectorX& dx);
+  bool correction_begun = false;  // begin_correction() launched, finish_correction() not yet
   /// Timestamps 0..count-1 of `pool` from the last submission; false where the queue has none or not yet.
   bool read_timestamps(VkQueryPool pool, std::uint64_t* t, std::uint32_t count);
   double ticks_ms(std::uint64_t ticks) const;
@@ -164,8 +177,8 @@ std::string VulkanComplianceBackend::name() const { return "vulkan (" + m_contex
 /// A new factor pattern: its plan (panels, their parents and updates, the partitioned-inverse
 /// table and the correction's level schedule; docs/gpu.md "The algorithm") and its device arrays.
 void VulkanComplianceBackend::Impl::analyse_factor_pattern(const SparseFactor& f) {
-  plan = FactorPlan(f, shape.panel_cap);
-  buffers.upload(buffers.backward_panels, plan.backward_panels);
+  plan = FactorPlan(f, shape.panel_cap, shape.backward_workgroup / shape.backward_lanes);
+  buffers.upload(buffers.backward_blocks, plan.backward_blocks);
   buffers.upload(buffers.perm, plan.perm);
   buffers.upload(buffers.q_table, plan.inverse_runs);
   buffers.ensure(buffers.q, sizeof(double) * f.values.size(), detail::BufferMemory::device);
@@ -318,18 +331,36 @@ void VulkanComplianceBackend::Impl::record(VkCommandBuffer c, bool one_dispatch)
 
 void VulkanComplianceBackend::Impl::submit(std::span<Impl* const> members, const std::shared_ptr<Submission>& submission,
                                            const char* what) {
+  launch(members, submission);
+  land(members, what);
+}
+
+void VulkanComplianceBackend::Impl::launch(std::span<Impl* const> members, const std::shared_ptr<Submission>& submission) {
   for (Impl* member : members) member->pending = submission;
   try {
-    ctx->submit_and_wait(submission->cb.get(), submission->fence.get(), what);
+    ctx->submit(submission->cb.get(), submission->fence.get());
   } catch (const VulkanError& e) {
-    for (Impl* member : members) {
-      if (member->stuck_slot != nullptr) *std::exchange(member->stuck_slot, nullptr) = member->stuck_kept;
-      if (e.device_lost()) member->lost = true;
-      if (e.call() != "vkWaitForFences") member->pending.reset();  // not submitted: nothing runs
-    }
+    abandon(members, e);
+    throw;
+  }
+}
+
+void VulkanComplianceBackend::Impl::land(std::span<Impl* const> members, const char* what) {
+  try {
+    ctx->wait(members.front()->pending->fence.get(), what);
+  } catch (const VulkanError& e) {
+    abandon(members, e);
     throw;
   }
   for (Impl* member : members) member->pending.reset();
+}
+
+void VulkanComplianceBackend::Impl::abandon(std::span<Impl* const> members, const VulkanError& e) {
+  for (Impl* member : members) {
+    if (member->stuck_slot != nullptr) *std::exchange(member->stuck_slot, nullptr) = member->stuck_kept;
+    if (e.device_lost()) member->lost = true;
+    if (e.call() != "vkWaitForFences") member->pending.reset();  // not submitted: nothing runs
+  }
 }
 
 void VulkanComplianceBackend::Impl::finish(MatrixX& W, MatrixX& W_O) {
@@ -437,37 +468,55 @@ void VulkanComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
   if (failure) std::rethrow_exception(failure);
 }
 
-bool VulkanComplianceBackend::correction(const VectorX& lambda, VectorX& dx) {
-  const Impl& s = *m_impl;
+bool VulkanComplianceBackend::begin_correction(const VectorX& lambda) {
+  Impl& s = *m_impl;
   if (!s.x_valid || s.factor_nonzeros < s.correction_min_nonzeros || lambda.size() != s.rows.m) return false;
-  device_correction(lambda, dx);
+  s.begin_correction(lambda);
+  return true;
+}
+
+bool VulkanComplianceBackend::finish_correction(VectorX& dx) {
+  m_impl->finish_correction(dx);
   return true;
 }
 
 void VulkanComplianceBackend::device_correction(const VectorX& lambda, VectorX& dx) {
   Impl& s = *m_impl;
-  detail::ComplianceBuffers& b = s.buffers;
   ISONEEDLE_ASSERT(s.x_valid, "VulkanComplianceBackend::device_correction() needs a compute() with rows on the held factor");
   ISONEEDLE_ASSERT(lambda.size() == s.rows.m, "lambda must have one entry per row of the last compute()'s H");
-  s.finish_in_flight();
-  s.last_correction_ms = k_nan;
-  const auto dofs = static_cast<std::uint32_t>(s.n);
-  const auto m = static_cast<std::uint32_t>(s.rows.m);
+  s.begin_correction(lambda);
+  s.finish_correction(dx);
+}
+
+void VulkanComplianceBackend::Impl::begin_correction(const VectorX& lambda) {
+  detail::ComplianceBuffers& b = buffers;
+  finish_in_flight();
+  last_correction_ms = k_nan;
+  const auto dofs = static_cast<std::uint32_t>(n);
+  const auto m = static_cast<std::uint32_t>(rows.m);
   b.ensure(b.lambda, sizeof(double) * m);
   double* l = b.lambda.data<double>();
-  for (std::uint32_t r = 0; r < m; ++r) l[s.rows.column_of_row[r]] = lambda[r];  // λ in the columns' order
+  for (std::uint32_t r = 0; r < m; ++r) l[rows.column_of_row[r]] = lambda[r];  // λ in the columns' order
   b.ensure(b.z, sizeof(double) * dofs, detail::BufferMemory::device);
   b.ensure(b.w, sizeof(double) * dofs, detail::BufferMemory::device);
   b.ensure(b.dx, sizeof(double) * dofs, detail::BufferMemory::readback);
-  VkCommandBuffer c = s.own->cb.get();
+  VkCommandBuffer c = own->cb.get();
   detail::begin_commands(c);
-  detail::record_correction(c, s.ctx->limits, *s.kernels, b, s.plan, static_cast<std::uint32_t>(s.rows.active_rows.size()), dofs, m,
-                            s.timestamps ? s.queries.get() : VK_NULL_HANDLE);
-  Impl* self = &s;
-  s.submit(std::span<Impl* const>(&self, 1), s.own, "correction");
+  detail::record_correction(c, ctx->limits, *kernels, b, plan, static_cast<std::uint32_t>(rows.active_rows.size()), dofs, m,
+                            timestamps ? queries.get() : VK_NULL_HANDLE);
+  Impl* self = this;
+  launch(std::span<Impl* const>(&self, 1), own);
+  correction_begun = true;
+}
+
+void VulkanComplianceBackend::Impl::finish_correction(VectorX& dx) {
+  ISONEEDLE_ASSERT(correction_begun, "VulkanComplianceBackend::finish_correction() without a begun correction");
+  correction_begun = false;
+  Impl* self = this;
+  land(std::span<Impl* const>(&self, 1), "correction");
   std::uint64_t t[2] = {};
-  if (s.read_timestamps(s.queries.get(), t, 2)) s.last_correction_ms = s.ticks_ms(t[1] - t[0]);
-  dx = Eigen::Map<const VectorX>(b.dx.data<double>(), s.n);
+  if (read_timestamps(queries.get(), t, 2)) last_correction_ms = ticks_ms(t[1] - t[0]);
+  dx = Eigen::Map<const VectorX>(buffers.dx.data<double>(), n);
 }
 
 ComplianceStats VulkanComplianceBackend::stats() const {

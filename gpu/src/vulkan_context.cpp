@@ -334,6 +334,11 @@ std::uint64_t VulkanContext::Impl::timeout_ns() const {
 }
 
 void VulkanContext::Impl::submit_and_wait(VkCommandBuffer c, VkFence fence, const char* what) {
+  submit(c, fence);
+  wait(fence, what);
+}
+
+void VulkanContext::Impl::submit(VkCommandBuffer c, VkFence fence) {
   detail::check(vkEndCommandBuffer(c), "vkEndCommandBuffer");
   detail::check(vkResetFences(device.get(), 1, &fence), "vkResetFences");
   VkSubmitInfo submit{VK_STRUCTURE_TYPE_SUBMIT_INFO};
@@ -347,6 +352,9 @@ void VulkanContext::Impl::submit_and_wait(VkCommandBuffer c, VkFence fence, cons
   }
   detail::check(sr, "vkQueueSubmit");
   submissions.fetch_add(1);
+}
+
+void VulkanContext::Impl::wait(VkFence fence, const char* what) {
   const VkResult wr = vkWaitForFences(device.get(), 1, &fence, VK_TRUE, timeout_ns());
   if (wr == VK_SUCCESS) return;
   const double ms = static_cast<double>(fence_timeout.count()) * 1e-6;

@@ -55,6 +55,10 @@ struct VulkanContext::Impl {
   /// wait's ("vkWaitForFences", VK_TIMEOUT: "<what>: fence deadline of … ms passed"; the submission
   /// may then still run, so the caller must wait for `fence` before it touches its buffers).
   void submit_and_wait(VkCommandBuffer c, VkFence fence, const char* what);
+  /// The two halves of submit_and_wait(): submit() ends `c` and submits it with `fence` (reset
+  /// first); wait() waits for `fence` with the deadline. The same errors.
+  void submit(VkCommandBuffer c, VkFence fence);
+  void wait(VkFence fence, const char* what);
   /// The deadline of a fence wait, in ns.
   std::uint64_t timeout_ns() const;
 };

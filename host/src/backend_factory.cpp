@@ -89,7 +89,8 @@ public:
       m_gpu.reset();  // releases the device memory
     }
   }
-  bool correction(const VectorX& lambda, VectorX& dx) override { return m_chosen && m_chosen->correction(lambda, dx); }
+  bool begin_correction(const VectorX& lambda) override { return m_chosen && m_chosen->begin_correction(lambda); }
+  bool finish_correction(VectorX& dx) override { return m_chosen && m_chosen->finish_correction(dx); }
   /// The placed backends of a batch: those still measuring compute alone (each is timed); the
   /// chosen ones' jobs go to their backends in one compute_compliance() call.
   const void* batch_key() const override { return &k_batch; }

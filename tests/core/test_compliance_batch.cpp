@@ -204,5 +204,49 @@ TEST(ComplianceBatch, AFailedBatchMovesEachFallbackOfItToItsFallback) {
   for (int i = 0; i < 3; ++i) EXPECT_TRUE(same_bits(W[i], o.W[i])) << "object " << i;
 }
 
+/// Computes on the CPU and takes the correction, which fails in `failing` half with an
+/// isoneedle::Error, as a device lost during the correction does.
+class FailingCorrection final : public ComplianceBackend {
+public:
+  explicit FailingCorrection(bool in_finish) : m_in_finish(in_finish) {}
+  std::string name() const override { return "failing correction"; }
+  void set_factor(const SparseFactor& f) override { m_inner.set_factor(f); }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override { m_inner.compute(H, H_O, W, W_O); }
+  bool begin_correction(const VectorX&) override {
+    if (!m_in_finish) throw NumericalError("the begin failed");
+    return true;
+  }
+  bool finish_correction(VectorX&) override { throw NumericalError("the finish failed"); }
+
+private:
+  bool m_in_finish;
+  CpuComplianceBackend m_inner;
+};
+
+// A correction that fails in either half is declined (the caller solves with its own factor) and
+// switches the backend to its fallback for good; dx is left alone.
+TEST(ComplianceBatch, AFailedCorrectionIsDeclinedAndFallsBack) {
+  SEEDED_RNG(rng);
+  const Objects o = make_objects(1, rng);
+  for (const bool in_finish : {false, true}) {
+    FallbackComplianceBackend b(std::make_unique<FailingCorrection>(in_finish), std::make_unique<CpuComplianceBackend>());
+    b.set_factor(o.factors[0]);
+    MatrixX W, W_O;
+    b.compute(o.H[0], o.H_O[0], W, W_O);
+    const VectorX lambda = VectorX::Ones(o.H[0].rows());
+    VectorX dx = VectorX::Constant(3, 7.0);
+    EXPECT_EQ(b.begin_correction(lambda), in_finish);
+    if (in_finish) {
+      EXPECT_FALSE(b.finish_correction(dx));
+    }
+    EXPECT_TRUE(b.fell_back());
+    EXPECT_NE(b.failure().find(in_finish ? "the finish failed" : "the begin failed"), std::string::npos) << b.failure();
+    EXPECT_TRUE((dx.array() == 7.0).all());
+    EXPECT_FALSE(b.correction(lambda, dx)) << "the fallback declines: the CPU backend has no device correction";
+    b.compute(o.H[0], o.H_O[0], W, W_O);
+    EXPECT_TRUE(same_bits(W, o.W[0])) << "the fallback computes";
+  }
+}
+
 }  // namespace
 }  // namespace isoneedle

@@ -14,6 +14,7 @@
 #include <set>
 #include <string>
 #include <span>
+#include <utility>
 #include <vector>
 
 #include "isoneedle/core/box_mesh.hpp"
@@ -193,7 +194,41 @@ TEST(CompliancePlan, FactorPlanPanelsFollowTheSupernodeRuleAndTheTree) {
         EXPECT_EQ(covered, static_cast<std::uint32_t>(c.factor.col_ptr[expected[p].first + 1] - c.factor.col_ptr[expected[p].first]));
       }
       EXPECT_TRUE(plan.has_pattern_of(c.factor));
-      EXPECT_EQ(plan.backward_panels.size(), 4 * plan.panels.size()) << "every panel once in the backward solve";
+    }
+}
+
+// The correction's backward solve: every column of every panel in exactly one block of at most
+// the block width, and a panel's blocks in a later level than its parent panel's (from the root).
+TEST(CompliancePlan, BackwardBlocksCoverEveryColumnOnceAfterTheirAncestors) {
+  SEEDED_RNG(rng);
+  for (const PlanCase& c : plan_cases(rng))
+    for (const auto& [width, columns] : {std::pair{1u, 0u}, {32u, 8u}, {128u, 8u}, {128u, 3u}, {4u, 16u}}) {
+      SCOPED_TRACE(std::string(c.name) + ", panel width " + std::to_string(width) + ", block " + std::to_string(columns));
+      const FactorPlan plan(c.factor, width, columns);
+      const std::uint32_t block_width = columns == 0 ? width : columns;
+      std::vector<int> seen(static_cast<std::size_t>(c.factor.n), 0);
+      std::vector<int> level_of_panel(plan.panels.size(), -1);
+      ASSERT_EQ(plan.backward_level_begin.front(), 0u);
+      ASSERT_EQ(plan.backward_level_begin.back() * 4, plan.backward_blocks.size());
+      for (std::size_t h = 0; h + 1 < plan.backward_level_begin.size(); ++h)
+        for (std::uint32_t k = plan.backward_level_begin[h]; k < plan.backward_level_begin[h + 1]; ++k) {
+          const std::uint32_t f = plan.backward_blocks[4 * k], s = plan.backward_blocks[4 * k + 1];
+          const std::uint32_t c0 = plan.backward_blocks[4 * k + 2], c1 = plan.backward_blocks[4 * k + 3];
+          const std::uint32_t p = plan.panel_of[f];
+          ASSERT_EQ(plan.panels[p].first, f);
+          ASSERT_EQ(plan.panels[p].size, s);
+          ASSERT_LT(c0, c1);
+          ASSERT_LE(c1, s);
+          EXPECT_LE(c1 - c0, block_width);
+          for (std::uint32_t t = c0; t < c1; ++t) ++seen[f + t];
+          EXPECT_TRUE(level_of_panel[p] < 0 || level_of_panel[p] == static_cast<int>(h)) << "a panel's blocks share a level";
+          level_of_panel[p] = static_cast<int>(h);
+        }
+      for (int j = 0; j < c.factor.n; ++j) EXPECT_EQ(seen[j], 1) << "column " << j;
+      for (std::size_t p = 0; p < plan.panels.size(); ++p) {
+        if (plan.panel_parent[p] < 0) continue;
+        EXPECT_GT(level_of_panel[p], level_of_panel[plan.panel_parent[p]]) << "panel " << p << " after its parent";
+      }
     }
 }
 

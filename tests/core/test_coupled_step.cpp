@@ -48,8 +48,9 @@ struct GelScene {
   CpuComplianceBackend needle_backend, gel_backend;
   std::unique_ptr<CoupledStep> step;
 
+  /// `gel_compliance`: the gel's backend instead of gel_backend.
   explicit GelScene(ControlMethod method, std::optional<TrajectorySpec> trajectory = {}, const int* fault = nullptr,
-                    ControlMethod cross_check = ControlMethod::none) {
+                    ControlMethod cross_check = ControlMethod::none, ComplianceBackend* gel_compliance = nullptr) {
     ImplicitEulerParameters integration;
     integration.time_step = 0.02;
     integration.rayleigh_mass = 0.1;
@@ -79,7 +80,7 @@ struct GelScene {
     interaction->add_tissue("gel", 1, block.vertices, block.tetrahedra);
     CoupledScene scene;
     scene.objects = {needle.get(), gel.get()};
-    scene.backends = {&needle_backend, &gel_backend};
+    scene.backends = {&needle_backend, gel_compliance ? gel_compliance : &gel_backend};
     scene.tissue_elements = {tetrahedra};
     scene.respiration = {std::nullopt};
     scene.insertion_axis = Vec3(0, 0, -1);
@@ -183,6 +184,90 @@ TEST(CoupledStep, AStepThatFailsBeforeTheCorrectionChangesNoState) {
   const StepReport& r = s.step->step();  // the failed step is retried as if it had not happened
   EXPECT_EQ(r.step, 31);
   EXPECT_NEAR(r.insertion_depth - depth, 0.01 * 0.02, 1e-15);
+}
+
+/// A = Pᵀ L D Lᵀ P solved with `f` (L in CSC, diagonal first; D = 1 for LLᵀ).
+VectorX solve_with(const SparseFactor& f, const VectorX& b) {
+  VectorX y(f.n);
+  for (int k = 0; k < f.n; ++k) y[k] = b[f.perm[k]];
+  for (int j = 0; j < f.n; ++j) {
+    y[j] /= f.values[f.col_ptr[j]];
+    for (int p = f.col_ptr[j] + 1; p < f.col_ptr[j + 1]; ++p) y[f.row_index[p]] -= f.values[p] * y[j];
+  }
+  if (f.is_ldlt())
+    for (int j = 0; j < f.n; ++j) y[j] /= f.diagonal[j];
+  for (int j = f.n; j-- > 0;) {
+    for (int p = f.col_ptr[j] + 1; p < f.col_ptr[j + 1]; ++p) y[j] -= f.values[p] * y[f.row_index[p]];
+    y[j] /= f.values[f.col_ptr[j]];
+  }
+  VectorX x(f.n);
+  for (int k = 0; k < f.n; ++k) x[f.perm[k]] = y[k];
+  return x;
+}
+
+/// The CPU backend that also takes the correction, in two halves like a device, and notes what
+/// the other objects' corrections did in between: begin_correction() keeps λ and the needle's
+/// positions, finish_correction() solves with the factor it was given, or, every `give_up`-th
+/// call, gives the correction up (the caller then solves).
+class TakingCorrections final : public ComplianceBackend {
+public:
+  explicit TakingCorrections(int give_up) : m_give_up(give_up) {}
+  void watch(const SimulatedObject* needle) { m_needle = needle; }
+  std::string name() const override { return "taking corrections"; }
+  void set_factor(const SparseFactor& f) override {
+    m_factor = f;
+    m_inner.set_factor(f);
+  }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
+    m_H = H;
+    m_inner.compute(H, H_O, W, W_O);
+  }
+  bool begin_correction(const VectorX& lambda) override {
+    m_lambda = lambda;
+    m_needle_at_begin = m_needle->state().positions;
+    return true;
+  }
+  bool finish_correction(VectorX& dx) override {
+    ++finished;
+    if ((m_needle->state().positions - m_needle_at_begin).norm() > 0) ++needle_corrected_meanwhile;
+    if (m_give_up > 0 && finished % m_give_up == 0) return false;
+    dx = solve_with(m_factor, m_H.transpose() * m_lambda);
+    return true;
+  }
+  int finished = 0, needle_corrected_meanwhile = 0;
+
+private:
+  const SimulatedObject* m_needle = nullptr;
+  int m_give_up;
+  CpuComplianceBackend m_inner;
+  SparseFactor m_factor;
+  SparseMatrix m_H;
+  VectorX m_lambda;
+  Positions m_needle_at_begin;
+};
+
+// A backend's correction is begun before, and finished after, the CPU's corrections of the other
+// objects (the device works while the CPU solves); a taken or given-up correction gives the
+// steps of the CPU's own solve to rounding.
+TEST(CoupledStep, BegunCorrectionsFinishAfterTheCpuCorrectsTheOtherObjects) {
+  for (const int give_up : {0, 3}) {
+    SCOPED_TRACE("give up every " + std::to_string(give_up) + "th");
+    GelScene reference(ControlMethod::none);
+    TakingCorrections taking(give_up);
+    GelScene taken(ControlMethod::none, {}, nullptr, ControlMethod::none, &taking);
+    taking.watch(taken.needle.get());
+    double worst = 0;
+    for (int k = 0; k < 120; ++k) {
+      const StepReport& a = reference.step->step();
+      const StepReport& b = taken.step->step();
+      ASSERT_EQ(a.constraint_count, b.constraint_count) << "step " << k;
+      worst = std::max(worst, (a.tip - b.tip).norm());
+      worst = std::max(worst, (reference.gel->state().positions - taken.gel->state().positions).cwiseAbs().maxCoeff());
+    }
+    EXPECT_LE(worst, 1e-10);
+    EXPECT_GT(taking.finished, 20) << "the gel had constraint rows for most steps";
+    EXPECT_EQ(taking.needle_corrected_meanwhile, taking.finished);
+  }
 }
 
 TEST(CoupledStep, AControllerWithoutATrajectoryIsAnInputError) {

@@ -714,6 +714,22 @@ TEST_F(VulkanBackendTest, TheStepsCorrectionRunsOnTheDeviceFromItsThresholdUp) {
     else EXPECT_TRUE((dx.array() == 7.0).all()) << "a declined correction leaves dx alone";
     EXPECT_FALSE(gpu.correction(VectorX::Ones(29), dx)) << "λ of another H: declined, not solved";
   }
+  // The two halves: a finish needs its begin; a begun correction that is not finished is waited
+  // for by the next call, and then cannot be finished.
+  VulkanBackendOptions o;
+  o.correction_min_factor_nonzeros = 0;
+  VulkanComplianceBackend gpu(m_context, o);
+  gpu.set_factor(f);
+  MatrixX W, W_O;
+  gpu.compute(H, H_O, W, W_O);
+  VectorX dx;
+  EXPECT_THROW(gpu.finish_correction(dx), ContractViolation);
+  ASSERT_TRUE(gpu.begin_correction(lambda));
+  gpu.compute(H, H_O, W, W_O);
+  EXPECT_THROW(gpu.finish_correction(dx), ContractViolation) << "abandoned by the compute() after it";
+  ASSERT_TRUE(gpu.begin_correction(lambda));
+  ASSERT_TRUE(gpu.finish_correction(dx));
+  EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10);
 }
 
 TEST_F(VulkanBackendTest, HandlesNoObjectivesAndEmptyConstraintRows) {

@@ -88,8 +88,9 @@ public:
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
     m_inner->compute(H, H_O, W, W_O);
   }
-  bool correction(const VectorX& lambda, VectorX& dx) override {
-    const bool done = m_inner->correction(lambda, dx);
+  bool begin_correction(const VectorX& lambda) override { return m_inner->begin_correction(lambda); }
+  bool finish_correction(VectorX& dx) override {
+    const bool done = m_inner->finish_correction(dx);
     *m_count += done;
     return done;
   }

@@ -7,6 +7,7 @@
 // them on fixed nodes; H_O selects 10 DOFs. Validation layer on, zero validation errors required.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <memory>
@@ -14,6 +15,7 @@
 #include <string>
 
 #include "isoneedle/core/checked_compliance_backend.hpp"
+#include "isoneedle/core/compliance_plan.hpp"
 #include "isoneedle/gpu/vulkan_compliance_backend.hpp"
 #include "isoneedle/core/cpu_compliance_backend.hpp"
 #include "isoneedle/host/mesh_reader.hpp"
@@ -121,6 +123,17 @@ TEST_P(VulkanLiver, MatchesCpuReferenceOverSteps) {
       VectorX dx, expected(n);
       gpu.device_correction(lambda, dx);
       host::cholmod_factorization(*object).solve(VectorX(H.transpose() * lambda), expected);
+      if (c.kind == host::FactorKind::supernodal_llt) {
+        // The backward solve's paths are taken: a panel of more columns than a block of the
+        // shader (8) and a column of more rows than a column's lanes (32).
+        const FactorPlan plan(f, 128);
+        std::uint32_t widest = 0;
+        int tallest = 0;
+        for (const FactorPanel& p : plan.panels) widest = std::max(widest, p.size);
+        for (int j = 0; j < f.n; ++j) tallest = std::max(tallest, f.col_ptr[j + 1] - f.col_ptr[j]);
+        EXPECT_GT(widest, 8u);
+        EXPECT_GT(tallest, 32);
+      }
       EXPECT_LE((dx - expected).cwiseAbs().maxCoeff() / expected.cwiseAbs().maxCoeff(), 1e-10) << "step " << step;
     }
 

@@ -53,9 +53,10 @@ public:
   std::string name() const override;
   void set_factor(const SparseFactor& factor) override;
   void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override;
-  /// The primary's, while it works; a failure switches to the fallback and returns false (the
-  /// caller solves on the CPU; the fallback's X is not the primary's).
-  bool correction(const VectorX& lambda, VectorX& dx) override;
+  /// The primary's, while it works; a failure (in either half) switches to the fallback and
+  /// returns false (the caller solves on the CPU; the fallback's X is not the primary's).
+  bool begin_correction(const VectorX& lambda) override;
+  bool finish_correction(VectorX& dx) override;
   /// The fallback backends of a batch: the primaries' jobs in one compute_compliance() call. If it
   /// throws, every backend of the batch whose primary was in it switches to its fallback (they
   /// share the failed device) and computes its job there.

@@ -40,9 +40,17 @@ public:
   /// The correction dx = A⁻¹ Hᵀ λ (Algorithm 1 line 17; `lambda`: m, N → `dx`: n) with the factor
   /// and the H of the last compute(), where this backend computes it faster than the object's own
   /// solver (the Vulkan backend, from the X = L⁻¹ P Hᵀ it holds on the device, for a large factor).
-  /// Returns false, leaving `dx` alone, where it does not (the default): the caller then solves
-  /// with the object's factor. Either way the same factor, so the same dx to rounding.
-  virtual bool correction(const VectorX& /*lambda*/, VectorX& /*dx*/) { return false; }
+  /// In two halves, so that the caller's other work runs while the device computes:
+  /// begin_correction() starts it and returns true where this backend takes it (false, the
+  /// default: the caller solves with the object's factor); finish_correction(), after a begin that
+  /// returned true, waits for it and writes `dx`, or returns false, leaving `dx` alone, where the
+  /// backend gave it up (a failed device): the caller then solves. Either way the same factor, so
+  /// the same dx to rounding. A begun correction that is never finished is waited for by the
+  /// backend's next call.
+  virtual bool begin_correction(const VectorX& /*lambda*/) { return false; }
+  virtual bool finish_correction(VectorX& /*dx*/) { return false; }
+  /// Both halves at once: true with `dx` written where the backend computed it.
+  bool correction(const VectorX& lambda, VectorX& dx) { return begin_correction(lambda) && finish_correction(dx); }
 
   /// Which batch this backend's jobs may join: the jobs of backends that give the same non-null
   /// key are computed together by one compute_all() of any of them (compute_compliance()). The

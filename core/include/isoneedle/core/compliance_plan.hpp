@@ -32,8 +32,9 @@ struct PanelUpdate {
 struct FactorPlan {
   FactorPlan() = default;
   /// Validates the pattern (validate_factor_pattern(): InputError naming what is wrong) and builds
-  /// the plan. `panel_width` ≥ 1 (ContractViolation otherwise).
-  FactorPlan(const SparseFactor& factor, std::uint32_t panel_width);
+  /// the plan. `panel_width` ≥ 1 and `backward_columns` ≥ 1 (ContractViolation otherwise; 0: the
+  /// panel width, one block per panel).
+  FactorPlan(const SparseFactor& factor, std::uint32_t panel_width, std::uint32_t backward_columns = 0);
 
   /// True if `factor` has this plan's pattern: n, perm, col_ptr, row_index (parent follows).
   bool has_pattern_of(const SparseFactor& factor) const;
@@ -51,9 +52,10 @@ struct FactorPlan {
   /// The partitioned inverse's table: (first, size, row_begin, row_end) per run of at most
   /// panel_width rows of a panel (shaders/compliance_partitioned_inverse.comp).
   std::vector<std::uint32_t> inverse_runs;
-  /// The backward solve: (first, size, 0, 0) per panel, by height from the root down; level h is
-  /// panels backward_level_begin[h] .. backward_level_begin[h+1] (shaders/compliance_backward_solve.comp).
-  std::vector<std::uint32_t> backward_panels, backward_level_begin;
+  /// The backward solve: (first, size, c0, c1) per block of at most `backward_columns` columns
+  /// c0..c1-1 of a panel, by the panel's height from the root down; level h is blocks
+  /// backward_level_begin[h] .. backward_level_begin[h+1] (shaders/compliance_backward_solve.comp).
+  std::vector<std::uint32_t> backward_blocks, backward_level_begin;
 };
 
 /// Which rows of [H; H_O] share a column chunk of the solve (docs/gpu.md "The level schedule", step 0).

@@ -110,8 +110,11 @@ public:
   void device_correction(const VectorX& lambda, VectorX& dx);
   /// The step's correction: device_correction() for a factor of at least
   /// VulkanBackendOptions::correction_min_factor_nonzeros nonzeros and a compute() with rows on it;
-  /// false (the caller solves on the CPU) otherwise.
-  bool correction(const VectorX& lambda, VectorX& dx) override;
+  /// false (the caller solves on the CPU) otherwise. begin_correction() records and submits it
+  /// and returns without waiting; finish_correction() waits for its fence (the context's deadline)
+  /// and reads dx (ContractViolation without a begun correction; VulkanError as compute()).
+  bool begin_correction(const VectorX& lambda) override;
+  bool finish_correction(VectorX& dx) override;
   /// What the backend did and holds, as one value (counted on request).
   ComplianceStats stats() const;
 

@@ -84,7 +84,10 @@ for stage in "${stages[@]}"; do
   case $stage in
     probe)
       { cat "$T/info.txt"; if [[ -d $B/vkprobe ]]; then (cd "$B/vkprobe" && "${X[@]}" ./probe); fi
-        nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv; nproc; } >"$OUT/device.txt" 2>&1
+        nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv; nproc
+        # The CPU bandwidth limit the thread budget honours (docs/threads.md).
+        echo "cgroup:"; cat /proc/self/cgroup; cat /sys/fs/cgroup/cpu.max /sys/fs/cgroup/cpu/cpu.cfs_quota_us \
+          /sys/fs/cgroup/cpu,cpuacct/cpu.cfs_quota_us 2>/dev/null; } >"$OUT/device.txt" 2>&1
       tail -n 25 "$OUT/device.txt" ;;
     tests)
       # GPU_TESTS: the test binaries to run, space-separated, in that order (default: all); GTEST_ARGS

@@ -278,7 +278,7 @@ StudySummary run_study(const StudyOptions& options) {
       }
   remove_stale_trials(options.out_dir, trial_folders);
 
-  const int hardware = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  const int hardware = available_cpus();
   const int threads = std::clamp(options.jobs > 0 ? options.jobs : hardware, 1, static_cast<int>(jobs.size()));
 
   std::atomic<std::size_t> next{0};

@@ -4,6 +4,9 @@
 
 #include <algorithm>
 #include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <string>
 #include <thread>
 
 #include "isoneedle/host/blas.hpp"
@@ -11,6 +14,8 @@
 
 namespace isoneedle::host {
 namespace {
+
+namespace fs = std::filesystem;
 
 /// A positive whole number in environment variable `name`, or 0.
 int environment_threads(const char* name) {
@@ -21,16 +26,84 @@ int environment_threads(const char* name) {
   return (*end == '\0' && n >= 1 && n <= 4096) ? static_cast<int>(n) : 0;
 }
 
+/// At most `limit` bytes of `file` ("" where it cannot be read): the cgroup files are one line.
+std::string read_small_file(const fs::path& file, std::size_t limit = 64) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) return {};
+  std::string text(limit, '\0');
+  in.read(text.data(), static_cast<std::streamsize>(limit));
+  text.resize(static_cast<std::size_t>(in.gcount()));
+  return text;
+}
+
+/// The whole number that `text` starts with (after blanks), or −1.
+long long parse_count(const std::string& text) {
+  std::istringstream in(text);
+  long long v = -1;
+  return in >> v ? v : -1;
+}
+
 }  // namespace
 
+int cgroup_cpu_limit(const fs::path& cgroup_root, std::string_view self_cgroup) {
+  int tightest = 0;
+  auto consider = [&](long long quota, long long period) {
+    if (quota <= 0 || period <= 0) return;
+    const long long cpus = std::clamp<long long>((quota + period - 1) / period, 1, 1 << 16);
+    if (tightest == 0 || cpus < tightest) tightest = static_cast<int>(cpus);
+  };
+  // The cgroup's directory under `top` (a controller's root) and each parent up to `top`.
+  auto walk_up = [](const fs::path& top, std::string_view path, auto&& at) {
+    fs::path relative = fs::path(std::string(path)).lexically_normal().relative_path();
+    for (;;) {
+      at(top / relative);
+      if (relative.empty()) break;
+      relative = relative.parent_path();
+    }
+  };
+  std::size_t start = 0;
+  while (start < self_cgroup.size()) {
+    std::size_t end = self_cgroup.find('\n', start);
+    if (end == std::string_view::npos) end = self_cgroup.size();
+    const std::string_view line = self_cgroup.substr(start, end - start);
+    start = end + 1;
+    // "<id>:<controllers>:<path>"
+    const std::size_t a = line.find(':'), b = a == std::string_view::npos ? a : line.find(':', a + 1);
+    if (b == std::string_view::npos) continue;
+    const std::string_view controllers = line.substr(a + 1, b - a - 1), path = line.substr(b + 1);
+    if (path.empty() || path.front() != '/') continue;
+    if (controllers.empty()) {  // cgroup v2: cpu.max
+      walk_up(cgroup_root, path, [&](const fs::path& dir) {
+        std::istringstream in(read_small_file(dir / "cpu.max"));
+        std::string quota;
+        long long period = 0;
+        if (in >> quota >> period && quota != "max") consider(parse_count(quota), period);
+      });
+      continue;
+    }
+    bool cpu = false;  // v1: is "cpu" one of the line's controllers?
+    for (std::size_t c = 0; c <= controllers.size();) {
+      std::size_t e = controllers.find(',', c);
+      if (e == std::string_view::npos) e = controllers.size();
+      cpu = cpu || controllers.substr(c, e - c) == "cpu";
+      c = e + 1;
+    }
+    if (!cpu) continue;
+    for (const std::string_view mount : {controllers, std::string_view("cpu")})
+      walk_up(cgroup_root / std::string(mount), path, [&](const fs::path& dir) {
+        consider(parse_count(read_small_file(dir / "cpu.cfs_quota_us")), parse_count(read_small_file(dir / "cpu.cfs_period_us")));
+      });
+  }
+  return tightest;
+}
+
 int available_cpus() {
+  int cpus = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
   cpu_set_t set;
   CPU_ZERO(&set);
-  if (sched_getaffinity(0, sizeof(set), &set) == 0) {
-    const int n = CPU_COUNT(&set);
-    if (n >= 1) return n;
-  }
-  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+  if (sched_getaffinity(0, sizeof(set), &set) == 0 && CPU_COUNT(&set) >= 1) cpus = CPU_COUNT(&set);
+  const int limit = cgroup_cpu_limit("/sys/fs/cgroup", read_small_file("/proc/self/cgroup", 4096));
+  return limit > 0 ? std::min(cpus, limit) : cpus;
 }
 
 ThreadBudget thread_budget(const Scenario& scenario, int cpus) {

@@ -5,7 +5,11 @@
 
 #include <sched.h>
 
+#include <algorithm>
 #include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <optional>
 #include <string>
 #include <vector>
@@ -115,7 +119,48 @@ TEST(ThreadBudget, TheCpusAreThoseThisProcessMayRunOn) {
   cpu_set_t set;
   CPU_ZERO(&set);
   ASSERT_EQ(sched_getaffinity(0, sizeof(set), &set), 0);
-  EXPECT_EQ(cpus, CPU_COUNT(&set));
+  std::ifstream self("/proc/self/cgroup");
+  const std::string text((std::istreambuf_iterator<char>(self)), std::istreambuf_iterator<char>());
+  const int limit = cgroup_cpu_limit("/sys/fs/cgroup", text);
+  EXPECT_EQ(cpus, limit > 0 ? std::min(limit, CPU_COUNT(&set)) : CPU_COUNT(&set));
+}
+
+/// Writes `text` to `file`, making its directories.
+void write_file(const std::filesystem::path& file, const std::string& text) {
+  std::filesystem::create_directories(file.parent_path());
+  std::ofstream(file) << text;
+}
+
+// A cgroup's CPU bandwidth limit (a container's --cpus) caps the CPUs, the tightest on the path up
+// to the root, rounded up; no limit, "max", or unreadable files give 0.
+TEST(ThreadBudget, ACgroupCpuLimitCapsTheCpus) {
+  const std::filesystem::path root = test::scratch_dir("cgroup_limit");
+  // cgroup v2.
+  const std::filesystem::path v2 = root / "v2";
+  write_file(v2 / "cpu.max", "max 100000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/\n"), 0);
+  write_file(v2 / "system.slice/box/cpu.max", "250000 100000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/system.slice/box\n"), 3) << "2.5 CPUs: 3 threads";
+  write_file(v2 / "system.slice/cpu.max", "100000 100000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/system.slice/box\n"), 1) << "a parent's tighter limit holds";
+  write_file(v2 / "cpu.max", "50000 100000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/\n"), 1) << "half a CPU: at least one";
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/elsewhere\n"), 1) << "a cgroup without its own file: the root's";
+  write_file(v2 / "cpu.max", "lots 100000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/\n"), 0) << "not a number: no limit read";
+  write_file(v2 / "cpu.max", std::string(1 << 20, '9'));
+  EXPECT_EQ(cgroup_cpu_limit(v2, "0::/\n"), 0) << "a file without a period: no limit (read to 64 bytes)";
+  // cgroup v1: the cpu controller's directory ("cpu,cpuacct" or "cpu"), quota −1 for none.
+  const std::filesystem::path v1 = root / "v1";
+  write_file(v1 / "cpu,cpuacct/docker/abc/cpu.cfs_quota_us", "-1\n");
+  write_file(v1 / "cpu,cpuacct/docker/abc/cpu.cfs_period_us", "100000\n");
+  const std::string self = "12:memory:/docker/abc\n4:cpu,cpuacct:/docker/abc\n0::/\n";
+  EXPECT_EQ(cgroup_cpu_limit(v1, self), 0);
+  write_file(v1 / "cpu,cpuacct/docker/abc/cpu.cfs_quota_us", "400000\n");
+  EXPECT_EQ(cgroup_cpu_limit(v1, self), 4);
+  EXPECT_EQ(cgroup_cpu_limit(v1, "4:cpuacct:/docker/abc\n"), 0) << "not the cpu controller";
+  EXPECT_EQ(cgroup_cpu_limit(v1, "no colons here\n"), 0);
+  EXPECT_EQ(cgroup_cpu_limit(root / "absent", self), 0);
 }
 
 TEST(ThreadBudget, ASimulationAppliesItsBlasTeam) {

@@ -2,7 +2,9 @@
 /// One thread budget for a simulation: how many threads OpenBLAS, the objects' free motions and
 /// each tissue's element forces may use, chosen together from the CPUs this process may run on so
 /// that, with the background factorizations, they never oversubscribe them (docs/threads.md).
+#include <filesystem>
 #include <string>
+#include <string_view>
 
 namespace isoneedle::host {
 
@@ -25,8 +27,19 @@ struct ThreadBudget {
 };
 
 /// CPUs this process may run on: its affinity mask (sched_getaffinity; taskset, cgroup cpusets),
-/// else std::thread::hardware_concurrency(); at least 1.
+/// else std::thread::hardware_concurrency(), and no more than its cgroup's CPU bandwidth limit
+/// allows (cgroup_cpu_limit()); at least 1.
 int available_cpus();
+
+/// The CPUs that a cgroup CPU bandwidth limit allows this process (a container's `--cpus`, a
+/// Kubernetes CPU limit, systemd's CPUQuota): ceil(quota / period) of the tightest limit on the
+/// path of its cgroup, from that cgroup up to the root. `self_cgroup` is the text of
+/// /proc/self/cgroup and `cgroup_root` the cgroup file system (/sys/fs/cgroup): cgroup v2's
+/// cpu.max ("max 100000" or "<quota> <period>"), else v1's cpu.cfs_quota_us and
+/// cpu.cfs_period_us under the cpu controller's directory. 0 where no limit is set or none can be
+/// read (each file is read to at most 64 bytes). The affinity mask does not show such a limit, and
+/// threads counted from it would oversubscribe the quota, which stalls them all.
+int cgroup_cpu_limit(const std::filesystem::path& cgroup_root, std::string_view self_cgroup);
 
 /// The budget of `scenario` on `cpus` CPUs. A field the scenario sets (> 0: "blas_threads",
 /// "free_motion_threads", "assembly_threads") is kept as it is; an automatic one (0) is chosen:

@@ -102,6 +102,11 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
   Run run;
   std::vector<double> total, free_motion, collision, compliance, inverse, solve, correction, wall;
   std::vector<double> cg, age, wait;
+  // Per object: its free motion's wait for its factor and its worker's time for the factor taken.
+  std::vector<const SimulatedObject*> objects{&sim.needle()};
+  for (std::size_t i = 0; i < sim.tissue_count(); ++i) objects.push_back(&sim.tissue(i));
+  if (sim.skin()) objects.push_back(sim.skin());
+  std::vector<std::vector<double>> object_wait(objects.size()), object_work(objects.size());
   int degraded = 0;
   for (int k = 0; k < steps; ++k) {
     const auto t0 = Clock::now();
@@ -122,6 +127,11 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
       cg.push_back(r.cg_iterations);
       age.push_back(r.factor_age);
       wait.push_back(r.factor_wait_ms);
+      for (std::size_t i = 0; i < objects.size(); ++i) {
+        const FactorUpdateReport& u = objects[i]->factor_update_report();
+        object_wait[i].push_back(u.wait_ms);
+        if (u.work_ms > 0) object_work[i].push_back(u.work_ms);
+      }
     }
     if (o.idle_ms > 0) std::this_thread::sleep_for(std::chrono::duration<double, std::milli>(o.idle_ms));
   }
@@ -154,6 +164,15 @@ Run run_one(host::Scenario scenario, const std::string& mode, const std::string&
                 {"factor_age", {{"p50", percentile(age, 0.5)}, {"max", percentile(age, 1.0)}}},
                 {"factor_wait_ms", spread(wait)},
                 {"degraded_steps", degraded},
+                {"objects", [&] {
+                   nlohmann::json list = nlohmann::json::array();
+                   for (std::size_t i = 0; i < objects.size(); ++i)
+                     list.push_back({{"name", objects[i]->name()},
+                                     {"factor_wait_ms", spread(object_wait[i])},
+                                     {"worker_ms", spread(object_work[i])},
+                                     {"factors_taken", object_work[i].size()}});
+                   return list;
+                 }()},
                 {"final_distance_mm", 1e3 * last.tip_target_distance}};
   return run;
 }

@@ -50,6 +50,7 @@ void AsyncFactor::work() {
     // Between submit() and the hand-back, only this thread touches m_work and m_input.
     Slot& w = *m_work;
     w.error.clear();
+    const auto t0 = Clock::now();
     try {
       if (m_assemble_from != nullptr) m_assemble_from->assemble_matrix(m_snapshot, w.matrix);
       const FactorStatus status = w.factor.try_factorize(w.matrix.A);
@@ -60,6 +61,7 @@ void AsyncFactor::work() {
     } catch (const std::exception& e) {
       w.error = e.what();
     }
+    w.work_ms = ms_since(t0);
     lock.lock();
     m_done = true;
     m_finished.notify_all();
@@ -77,7 +79,7 @@ void AsyncFactor::submit(long step) {
   m_wake.notify_all();
 }
 
-void AsyncFactor::wait_and_take() {
+double AsyncFactor::wait_and_take() {
   {
     std::unique_lock lock(m_mutex);
     m_finished.wait(lock, [this] { return m_done; });
@@ -87,7 +89,9 @@ void AsyncFactor::wait_and_take() {
   if (!m_work->error.empty())
     throw NumericalError("the background factorization of the system matrix of step " +
                          std::to_string(m_work->step + 1) + " failed: " + m_work->error);
+  const double work_ms = m_work->work_ms;
   if (m_work->step > m_current->step) std::swap(m_current, m_work);
+  return work_ms;
 }
 
 void AsyncFactor::analyze_once(const SparseMatrix& A) {
@@ -165,7 +169,7 @@ void AsyncFactor::advance(FactorUpdateReport& report, Prepare&& prepare) {
       std::lock_guard lock(m_mutex);
       take = lag < 0 && m_done;
     }
-    if (take) waited([this] { wait_and_take(); });
+    if (take) waited([&] { report.work_ms = wait_and_take(); });
   }
   // (b) Hand it this step's input when the schedule says so (latest: whenever it is idle).
   if (!m_in_flight && (lag < 0 || m_last_submit < 0 || s - m_last_submit >= std::max(lag, 1))) {
@@ -174,7 +178,7 @@ void AsyncFactor::advance(FactorUpdateReport& report, Prepare&& prepare) {
   }
   // (c) Lag 0, or no factor at all yet (the first step): wait for this one.
   const bool first = m_current->step < 0;
-  if (m_in_flight && (first || (lag >= 0 && s - m_work->step >= lag))) waited([this] { wait_and_take(); });
+  if (m_in_flight && (first || (lag >= 0 && s - m_work->step >= lag))) waited([&] { report.work_ms = wait_and_take(); });
   report.degraded = first;
 }
 
@@ -225,7 +229,7 @@ const MatrixAssembly& AsyncFactor::begin_ahead_step(const ImplicitEulerSystem& s
   ++m_step;
   report = FactorUpdateReport{};
   const auto t0 = Clock::now();
-  if (m_in_flight) wait_and_take();  // the factor of the state the last step ended at
+  if (m_in_flight) report.work_ms = wait_and_take();  // the factor of the state the last step ended at
   if (m_current->step != m_step || !same_configuration(m_snapshot, state)) {
     // The first step, or the state changed between steps: A of this state, here (as `sync`).
     system.assemble_matrix(state, m_current->matrix);

@@ -66,6 +66,7 @@ private:
     SparseFactor view;
     MatrixAssembly matrix;  // the A this factor is of (and, matrix-free, its fixed columns)
     long step = -1;     // the step whose A this factor is of (−1: none)
+    double work_ms = 0;  // worker: its time for this factor (assembly and factorization)
     std::string error;  // worker: why the factorization failed (empty: it did not)
   };
 
@@ -73,7 +74,7 @@ private:
   template <class Prepare>
   void advance(FactorUpdateReport& report, Prepare&& prepare);  // the schedule of one step
   void submit(long step);  // worker idle, its input prepared: hands it over
-  void wait_and_take();                            // worker in flight: waits, takes a newer factor
+  double wait_and_take();  // worker in flight: waits, takes a newer factor; returns the worker's time for it (ms)
   void analyze_once(const SparseMatrix& A);       // first use: the symbolic analysis of both factors
   void refactorize_here(const SparseMatrix& A);   // degraded path: `current` from this step's A
   bool conjugate_gradients(const SparseMatrix& A, const VectorX& b, VectorX& x, FactorUpdateReport& report);

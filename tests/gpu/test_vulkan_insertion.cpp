@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstdio>
+#include <limits>
 #include <memory>
 #include <cstdlib>
 #include <cstring>
@@ -131,15 +132,17 @@ TEST(VulkanInsertion, TheDeviceCorrectionInTheStepFollowsTheCpuStep) {
 
 // A step with rows submits once for all of its Vulkan objects (the needle and the gel here, each
 // behind the CPU fallback as `--backend vulkan` makes them): CoupledStep::compliance makes one
-// batched backend call, and the correction runs on the CPU below its threshold. The run follows
-// the CPU run.
+// batched backend call (the corrections are kept on the CPU here: each device correction is a
+// submission of its own, after the constraint solve). The run follows the CPU run.
 TEST(VulkanInsertion, AStepSubmitsOnceForAllItsVulkanObjects) {
   if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
   const auto dir = test::scratch_dir("vulkan_one_submission");
   const Scenario scenario = closed_loop_block(dir);
   auto context = std::make_shared<gpu::VulkanContext>();
+  gpu::VulkanBackendOptions options;
+  options.correction_min_factor_nonzeros = std::numeric_limits<std::size_t>::max();
   auto vulkan = [&](const std::string&) -> std::unique_ptr<ComplianceBackend> {
-    return std::make_unique<FallbackComplianceBackend>(std::make_unique<gpu::VulkanComplianceBackend>(context),
+    return std::make_unique<FallbackComplianceBackend>(std::make_unique<gpu::VulkanComplianceBackend>(context, options),
                                                        std::make_unique<CpuComplianceBackend>());
   };
   InsertionSimulation on_gpu(scenario, vulkan), on_cpu(scenario);

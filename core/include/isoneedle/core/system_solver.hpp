@@ -23,6 +23,9 @@ struct FactorUpdateReport {
   double cg_residual = 0;   ///< async: ‖b − A dx_free‖ / ‖b‖ reached (0 for `sync`)
   bool degraded = false;    ///< async: the step waited for, or made, a fresh factor on its own thread
   double wait_ms = 0;       ///< time the step spent waiting for the worker or factorizing itself
+  /// The worker's own time (its assembly of A and the factorization) for the factor the step took
+  /// from it (0: none taken this step): with wait_ms, whether a wait is a slow job or a late one.
+  double work_ms = 0;
 };
 
 /// The solver of one object's system. Per step: solve_free_motion() once (Algorithm 1 line 1),

@@ -63,10 +63,11 @@ struct VulkanBackendOptions {
   /// up (more tasks hold their registers while they wait; docs/BENCHMARKS.md "Pair records, Q
   /// before the waits, 32-row tasks").
   std::uint32_t solve_prefetch_columns = 40;
-  /// The step's correction (ComplianceBackend::correction) runs on the device for a factor with at
-  /// least this many nonzeros in L, below it on the object's CPU solver (0: always on the device).
-  /// Measured crossover: docs/BENCHMARKS.md "The correction on the device".
-  std::size_t correction_min_factor_nonzeros = 1'000'000;
+  /// The step's correction (ComplianceBackend::begin_correction) runs on the device for a factor
+  /// with at least this many nonzeros in L, below it on the object's CPU solver (0: always on the
+  /// device). On an H200 host the device's is faster than CHOLMOD's solve from the smallest liver
+  /// up (0.136 against 0.224 ms at 146 k nonzeros; docs/BENCHMARKS.md "The correction on the device").
+  std::size_t correction_min_factor_nonzeros = 0;
   /// Writes a timestamp after every level of the solve (last_level_times_ms()): where the solve's
   /// time goes, level by level, for the bench; off by default. Only with the levels schedule.
   bool time_levels = false;

@@ -155,6 +155,29 @@ bool FallbackComplianceBackend::begin_correction(const VectorX& lambda) {
   }
 }
 
+void FallbackComplianceBackend::begin_correction_all(std::span<CorrectionJob> jobs) {
+  m_inner_corrections.clear();
+  for (CorrectionJob& job : jobs) {
+    auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);  // the key is this type's
+    job.begun = false;
+    if (!b.fell_back()) m_inner_corrections.push_back({b.m_primary.get(), job.lambda, job.object});
+  }
+  try {
+    begin_corrections(m_inner_corrections);
+  } catch (const Error& e) {
+    for (const CorrectionJob& job : jobs) {
+      auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
+      if (b.fell_back()) continue;
+      b.fail_over(e);
+      b.m_fallback->set_factor(b.m_factor_copy);  // the next compute() is the fallback's
+    }
+    return;
+  }
+  for (const CorrectionJob& inner : m_inner_corrections)  // in their batch's order: matched by primary
+    for (CorrectionJob& job : jobs)
+      if (static_cast<FallbackComplianceBackend&>(*job.backend).m_primary.get() == inner.backend) job.begun = inner.begun;
+}
+
 bool FallbackComplianceBackend::finish_correction(VectorX& dx) {
   if (fell_back()) return false;
   try {

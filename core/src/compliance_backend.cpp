@@ -11,9 +11,16 @@ void ComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
   for (ComplianceJob& job : jobs) job.backend->compute(*job.H, *job.H_O, *job.W, *job.W_O);
 }
 
-void compute_compliance(std::span<ComplianceJob> jobs) {
-  for (const ComplianceJob& job : jobs)
-    ISONEEDLE_ASSERT(job.backend && job.H && job.H_O && job.W && job.W_O, "compute_compliance: a job lacks its backend or a matrix");
+void ComplianceBackend::begin_correction_all(std::span<CorrectionJob> jobs) {
+  for (CorrectionJob& job : jobs) job.begun = job.backend->begin_correction(*job.lambda);
+}
+
+namespace {
+
+/// Calls `alone(job)` for a job whose backend has no batch key and `batch(group)` for the jobs of
+/// one key, moved up behind the first of them in their order.
+template <class Job, class Alone, class Batch>
+void by_batch(std::span<Job> jobs, Alone&& alone, Batch&& batch) {
   for (std::size_t i = 0; i < jobs.size();) {
     const void* key = jobs[i].backend->batch_key();
     std::size_t end = i + 1;
@@ -24,12 +31,30 @@ void compute_compliance(std::span<ComplianceJob> jobs) {
                       jobs.begin() + static_cast<std::ptrdiff_t>(j) + 1);
           ++end;
         }
-    if (key == nullptr)
-      jobs[i].backend->compute(*jobs[i].H, *jobs[i].H_O, *jobs[i].W, *jobs[i].W_O);
-    else
-      jobs[i].backend->compute_all(jobs.subspan(i, end - i));
+    if (key == nullptr) alone(jobs[i]);
+    else batch(jobs.subspan(i, end - i));
     i = end;
   }
+}
+
+}  // namespace
+
+void compute_compliance(std::span<ComplianceJob> jobs) {
+  for (const ComplianceJob& job : jobs)
+    ISONEEDLE_ASSERT(job.backend && job.H && job.H_O && job.W && job.W_O, "compute_compliance: a job lacks its backend or a matrix");
+  by_batch(
+      jobs, [](ComplianceJob& job) { job.backend->compute(*job.H, *job.H_O, *job.W, *job.W_O); },
+      [](std::span<ComplianceJob> group) { group.front().backend->compute_all(group); });
+}
+
+void begin_corrections(std::span<CorrectionJob> jobs) {
+  for (CorrectionJob& job : jobs) {
+    ISONEEDLE_ASSERT(job.backend && job.lambda, "begin_corrections: a job lacks its backend or its lambda");
+    job.begun = false;
+  }
+  by_batch(
+      jobs, [](CorrectionJob& job) { job.begun = job.backend->begin_correction(*job.lambda); },
+      [](std::span<CorrectionJob> group) { group.front().backend->begin_correction_all(group); });
 }
 
 }  // namespace isoneedle

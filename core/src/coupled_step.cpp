@@ -76,6 +76,7 @@ CoupledStep::CoupledStep(CoupledScene scene, std::unique_ptr<NeedleTissueInterac
   m_W_n.resize(n);
   m_job_output.assign(n, JobOutput::none);
   m_jobs.reserve(n);
+  m_correction_jobs.reserve(n);
   for (Index d : dofs) {
     m_no_objectives.emplace_back(0, d);
     m_constraint_force.emplace_back(d);
@@ -502,9 +503,15 @@ void CoupledStep::correct(StepReport& report) {
   // The factor W was built from (with `async`, L_k, possibly steps old): the constraint solve and
   // the correction see one operator (docs/factorization.md "Asynchronous factor update"). On the
   // device where the backend holds that factor and X, else with the object's solver: the device's
-  // corrections are begun first and run while the CPU solves the others.
-  for (int o = 0; o < object_count(); ++o)
-    m_on_device[static_cast<std::size_t>(o)] = constrained(o) && m_scene.backends[static_cast<std::size_t>(o)]->begin_correction(lambda);
+  // corrections are begun first, those of one device in one submission, and run while the CPU
+  // solves the others.
+  m_correction_jobs.clear();
+  for (int o = 0; o < object_count(); ++o) {
+    m_on_device[static_cast<std::size_t>(o)] = 0;
+    if (constrained(o)) m_correction_jobs.push_back({m_scene.backends[static_cast<std::size_t>(o)], &lambda, o});
+  }
+  begin_corrections(m_correction_jobs);
+  for (const CorrectionJob& job : m_correction_jobs) m_on_device[static_cast<std::size_t>(job.object)] = job.begun;
   auto solve_on_cpu = [&](int o, VectorX& correction) {
     VectorX& force = m_constraint_force[static_cast<std::size_t>(o)];
     force.noalias() = m_H[static_cast<std::size_t>(o)].transpose() * lambda;

@@ -126,7 +126,11 @@ struct VulkanComplianceBackend::Impl {
   /// After a failed launch() or land(): the members' test hook restored, the device marked lost,
   /// and pending cleared where nothing was submitted.
   static void abandon(std::span<Impl* const> members, const VulkanError& e);
-  /// The correction (device_correction()) in its two halves: recorded and launched; landed and dx read.
+  /// The correction (device_correction()) in its two halves: takes(): whether this backend takes
+  /// the correction of `lambda`; record_correction(): λ uploaded and the commands recorded into
+  /// `c`, begun; finish_correction(): its submission landed and dx read.
+  bool takes(const VectorX& lambda) const { return x_valid && factor_nonzeros >= correction_min_nonzeros && lambda.size() == rows.m; }
+  void record_correction(VkCommandBuffer c, const VectorX& lambda);
   void begin_correction(const VectorX& lambda);
   void finish_correction(VectorX& dx);
   bool correction_begun = false;  // begin_correction() launched, finish_correction() not yet
@@ -470,9 +474,29 @@ void VulkanComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
 
 bool VulkanComplianceBackend::begin_correction(const VectorX& lambda) {
   Impl& s = *m_impl;
-  if (!s.x_valid || s.factor_nonzeros < s.correction_min_nonzeros || lambda.size() != s.rows.m) return false;
+  if (!s.takes(lambda)) return false;
   s.begin_correction(lambda);
   return true;
+}
+
+void VulkanComplianceBackend::begin_correction_all(std::span<CorrectionJob> jobs) {
+  std::vector<Impl*>& members = m_impl->batch;
+  members.clear();
+  for (CorrectionJob& job : jobs) {
+    Impl& s = *static_cast<VulkanComplianceBackend&>(*job.backend).m_impl;  // the key is this context's
+    ISONEEDLE_ASSERT(s.ctx == m_impl->ctx, "VulkanComplianceBackend::begin_correction_all: a job on another device");
+    job.begun = s.takes(*job.lambda);
+    if (job.begun) members.push_back(&s);
+  }
+  if (members.empty()) return;
+  for (Impl* s : members) s->finish_in_flight();  // before their buffers are written
+  const std::shared_ptr<Impl::Submission> submission = members.front()->own;
+  VkCommandBuffer c = submission->cb.get();
+  detail::begin_commands(c);
+  for (std::size_t j = 0, k = 0; j < jobs.size(); ++j)
+    if (jobs[j].begun) members[k++]->record_correction(c, *jobs[j].lambda);
+  members.front()->launch(members, submission);
+  for (Impl* s : members) s->correction_begun = true;
 }
 
 bool VulkanComplianceBackend::finish_correction(VectorX& dx) {
@@ -489,8 +513,17 @@ void VulkanComplianceBackend::device_correction(const VectorX& lambda, VectorX& 
 }
 
 void VulkanComplianceBackend::Impl::begin_correction(const VectorX& lambda) {
-  detail::ComplianceBuffers& b = buffers;
   finish_in_flight();
+  VkCommandBuffer c = own->cb.get();
+  detail::begin_commands(c);
+  record_correction(c, lambda);
+  Impl* self = this;
+  launch(std::span<Impl* const>(&self, 1), own);
+  correction_begun = true;
+}
+
+void VulkanComplianceBackend::Impl::record_correction(VkCommandBuffer c, const VectorX& lambda) {
+  detail::ComplianceBuffers& b = buffers;
   last_correction_ms = k_nan;
   const auto dofs = static_cast<std::uint32_t>(n);
   const auto m = static_cast<std::uint32_t>(rows.m);
@@ -500,13 +533,8 @@ void VulkanComplianceBackend::Impl::begin_correction(const VectorX& lambda) {
   b.ensure(b.z, sizeof(double) * dofs, detail::BufferMemory::device);
   b.ensure(b.w, sizeof(double) * dofs, detail::BufferMemory::device);
   b.ensure(b.dx, sizeof(double) * dofs, detail::BufferMemory::readback);
-  VkCommandBuffer c = own->cb.get();
-  detail::begin_commands(c);
   detail::record_correction(c, ctx->limits, *kernels, b, plan, static_cast<std::uint32_t>(rows.active_rows.size()), dofs, m,
                             timestamps ? queries.get() : VK_NULL_HANDLE);
-  Impl* self = this;
-  launch(std::span<Impl* const>(&self, 1), own);
-  correction_begun = true;
 }
 
 void VulkanComplianceBackend::Impl::finish_correction(VectorX& dx) {

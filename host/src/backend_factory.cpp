@@ -91,6 +91,19 @@ public:
   }
   bool begin_correction(const VectorX& lambda) override { return m_chosen && m_chosen->begin_correction(lambda); }
   bool finish_correction(VectorX& dx) override { return m_chosen && m_chosen->finish_correction(dx); }
+  /// The chosen backends' corrections of a batch in one begin_corrections() call (none while measuring).
+  void begin_correction_all(std::span<CorrectionJob> jobs) override {
+    m_inner_corrections.clear();
+    for (CorrectionJob& job : jobs) {
+      auto& placed = static_cast<PlacedComplianceBackend&>(*job.backend);  // the key is this type's
+      job.begun = false;
+      if (placed.m_chosen) m_inner_corrections.push_back({placed.m_chosen.get(), job.lambda, job.object});
+    }
+    begin_corrections(m_inner_corrections);
+    for (const CorrectionJob& inner : m_inner_corrections)  // in their batch's order: matched by backend
+      for (CorrectionJob& job : jobs)
+        if (static_cast<PlacedComplianceBackend&>(*job.backend).m_chosen.get() == inner.backend) job.begun = inner.begun;
+  }
   /// The placed backends of a batch: those still measuring compute alone (each is timed); the
   /// chosen ones' jobs go to their backends in one compute_compliance() call.
   const void* batch_key() const override { return &k_batch; }
@@ -121,6 +134,7 @@ private:
   std::unique_ptr<ComplianceBackend> m_cpu, m_gpu, m_chosen;
   MatrixX m_W, m_W_O;  // the GPU's results while measuring
   std::vector<ComplianceJob> m_inner;  // compute_all()'s jobs for the chosen backends
+  std::vector<CorrectionJob> m_inner_corrections;
   int m_calls = 0;
   double m_cpu_ms = 0, m_gpu_ms = 0;
 };

@@ -246,6 +246,26 @@ TEST(ComplianceBatch, AFailedCorrectionIsDeclinedAndFallsBack) {
     b.compute(o.H[0], o.H_O[0], W, W_O);
     EXPECT_TRUE(same_bits(W, o.W[0])) << "the fallback computes";
   }
+  // A failure in a batch's begin (begin_corrections) moves every backend of it to its fallback.
+  const Objects two = make_objects(2, rng);
+  std::vector<std::unique_ptr<FallbackComplianceBackend>> backends;
+  std::vector<VectorX> lambdas;
+  std::vector<CorrectionJob> jobs;
+  for (int i = 0; i < 2; ++i) {
+    backends.push_back(std::make_unique<FallbackComplianceBackend>(std::make_unique<FailingCorrection>(false),
+                                                                   std::make_unique<CpuComplianceBackend>()));
+    backends[i]->set_factor(two.factors[i]);
+    lambdas.push_back(VectorX::Ones(two.H[i].rows()));
+  }
+  for (int i = 0; i < 2; ++i) jobs.push_back({backends[i].get(), &lambdas[i], i, true});
+  begin_corrections(jobs);
+  for (const CorrectionJob& job : jobs) {
+    EXPECT_FALSE(job.begun);
+    EXPECT_TRUE(backends[job.object]->fell_back());
+    MatrixX W, W_O;
+    backends[job.object]->compute(two.H[job.object], two.H_O[job.object], W, W_O);
+    EXPECT_TRUE(same_bits(W, two.W[job.object])) << "the fallback has the factor";
+  }
 }
 
 }  // namespace

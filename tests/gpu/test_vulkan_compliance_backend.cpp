@@ -770,6 +770,7 @@ TEST_F(VulkanBackendTest, RejectsMalformedFactorAndCallOrder) {
 bool same_bits(const MatrixX& a, const MatrixX& b) {
   return a.rows() == b.rows() && a.cols() == b.cols() && (a.array() == b.array()).all();
 }
+bool same_bits(const VectorX& a, const VectorX& b) { return a.size() == b.size() && (a.array() == b.array()).all(); }
 
 /// Three objects on one device (different factors, sizes, LDLᵀ and LLᵀ, the level and the
 /// one-dispatch schedules, with and without objectives) and a CPU object among them: one
@@ -792,12 +793,15 @@ TEST_F(VulkanBackendTest, OneBatchGivesThePerObjectBitsInOneSubmission) {
     if (o == 2) b.solve_schedule = SolveSchedule::dataflow;
     return b;
   };
-  // Per object, one call each.
+  // Per object, one call each; the corrections too.
   std::vector<MatrixX> W(4), W_O(4);
+  std::vector<VectorX> lambda(4), dx(4);
+  for (int o = 0; o < 4; ++o) lambda[o] = VectorX::LinSpaced(problems[o].H.rows(), -1.0, 1.0 + o);
   for (int o = 0; o < 3; ++o) {
     VulkanComplianceBackend alone(m_context, options(o));
     alone.set_factor(factors[o]);
     alone.compute(problems[o].H, problems[o].H_O, W[o], W_O[o]);
+    ASSERT_TRUE(alone.correction(lambda[o], dx[o]));
   }
   CpuComplianceBackend cpu_alone(factors[3]);
   cpu_alone.compute(problems[3].H, problems[3].H_O, W[3], W_O[3]);
@@ -827,6 +831,21 @@ TEST_F(VulkanBackendTest, OneBatchGivesThePerObjectBitsInOneSubmission) {
       for (int o = 0; o < 4; ++o) {
         EXPECT_TRUE(same_bits(BW[o], W[o])) << "W of object " << o << (decorated ? " (fallback decorator)" : "");
         EXPECT_TRUE(same_bits(BW_O[o], W_O[o])) << "W_O of object " << o << (decorated ? " (fallback decorator)" : "");
+      }
+      // The corrections: the three Vulkan objects' in one submission, the same bits as alone; the
+      // CPU backend declines.
+      std::vector<CorrectionJob> corrections;
+      for (int b = 0; b < 4; ++b) corrections.push_back({backends[b].get(), &lambda[object_of[b]], b});
+      const std::uint64_t before_corrections = m_context->submission_count();
+      begin_corrections(corrections);
+      EXPECT_EQ(m_context->submission_count() - before_corrections, 1u) << "one submission for the three corrections";
+      for (const CorrectionJob& job : corrections) {
+        const int o = object_of[job.object];
+        EXPECT_EQ(job.begun, o != 3) << "object " << o;
+        if (!job.begun) continue;
+        VectorX batched;
+        ASSERT_TRUE(backends[job.object]->finish_correction(batched));
+        EXPECT_TRUE(same_bits(batched, dx[o])) << "dx of object " << o << (decorated ? " (fallback decorator)" : "");
       }
     }
     if (decorated) {

@@ -132,33 +132,38 @@ TEST(VulkanInsertion, TheDeviceCorrectionInTheStepFollowsTheCpuStep) {
 
 // A step with rows submits once for all of its Vulkan objects (the needle and the gel here, each
 // behind the CPU fallback as `--backend vulkan` makes them): CoupledStep::compliance makes one
-// batched backend call (the corrections are kept on the CPU here: each device correction is a
-// submission of its own, after the constraint solve). The run follows the CPU run.
+// batched backend call, and the corrections of both, on the device after the constraint solve,
+// one more (begin_corrections). With the corrections kept on the CPU, the compliance's alone. The
+// run follows the CPU run.
 TEST(VulkanInsertion, AStepSubmitsOnceForAllItsVulkanObjects) {
   if (cpu_only()) GTEST_SKIP() << "ISONEEDLE_CPU_ONLY=1: no Vulkan device expected";
-  const auto dir = test::scratch_dir("vulkan_one_submission");
-  const Scenario scenario = closed_loop_block(dir);
-  auto context = std::make_shared<gpu::VulkanContext>();
-  gpu::VulkanBackendOptions options;
-  options.correction_min_factor_nonzeros = std::numeric_limits<std::size_t>::max();
-  auto vulkan = [&](const std::string&) -> std::unique_ptr<ComplianceBackend> {
-    return std::make_unique<FallbackComplianceBackend>(std::make_unique<gpu::VulkanComplianceBackend>(context, options),
-                                                       std::make_unique<CpuComplianceBackend>());
-  };
-  InsertionSimulation on_gpu(scenario, vulkan), on_cpu(scenario);
-  int steps_with_rows = 0;
-  double worst = 0;
-  while (on_cpu.time() < scenario.duration - 1e-9) {
-    const std::uint64_t before = context->submission_count();
-    const StepReport& g = on_gpu.step();
-    const StepReport& c = on_cpu.step();
-    ASSERT_EQ(g.constraint_count, c.constraint_count) << "step " << c.step;
-    EXPECT_EQ(context->submission_count() - before, g.constraint_count > 0 ? 1u : 0u) << "step " << g.step;
-    steps_with_rows += g.constraint_count > 0;
-    worst = std::max(worst, (g.tip - c.tip).norm());
+  for (const bool device_corrections : {true, false}) {
+    SCOPED_TRACE(device_corrections ? "corrections on the device" : "corrections on the CPU");
+    const auto dir = test::scratch_dir("vulkan_one_submission");
+    const Scenario scenario = closed_loop_block(dir);
+    auto context = std::make_shared<gpu::VulkanContext>();
+    gpu::VulkanBackendOptions options;
+    if (!device_corrections) options.correction_min_factor_nonzeros = std::numeric_limits<std::size_t>::max();
+    auto vulkan = [&](const std::string&) -> std::unique_ptr<ComplianceBackend> {
+      return std::make_unique<FallbackComplianceBackend>(std::make_unique<gpu::VulkanComplianceBackend>(context, options),
+                                                         std::make_unique<CpuComplianceBackend>());
+    };
+    InsertionSimulation on_gpu(scenario, vulkan), on_cpu(scenario);
+    int steps_with_rows = 0;
+    double worst = 0;
+    while (on_cpu.time() < scenario.duration - 1e-9) {
+      const std::uint64_t before = context->submission_count();
+      const StepReport& g = on_gpu.step();
+      const StepReport& c = on_cpu.step();
+      ASSERT_EQ(g.constraint_count, c.constraint_count) << "step " << c.step;
+      const std::uint64_t per_step = g.constraint_count > 0 ? (device_corrections ? 2u : 1u) : 0u;
+      EXPECT_EQ(context->submission_count() - before, per_step) << "step " << g.step;
+      steps_with_rows += g.constraint_count > 0;
+      worst = std::max(worst, (g.tip - c.tip).norm());
+    }
+    EXPECT_GT(steps_with_rows, 10);
+    EXPECT_LE(worst, 1e-9) << "m, tip position Vulkan vs CPU";
   }
-  EXPECT_GT(steps_with_rows, 10);
-  EXPECT_LE(worst, 1e-9) << "m, tip position Vulkan vs CPU";
 }
 
 // `auto` times the CPU and the Vulkan backend on each object's first steps and keeps the faster;

@@ -57,6 +57,9 @@ public:
   /// returns false (the caller solves on the CPU; the fallback's X is not the primary's).
   bool begin_correction(const VectorX& lambda) override;
   bool finish_correction(VectorX& dx) override;
+  /// The primaries' corrections of a batch begun in one begin_corrections() call; a failure moves
+  /// every backend of the batch whose primary was in it to its fallback (their jobs not begun).
+  void begin_correction_all(std::span<CorrectionJob> jobs) override;
   /// The fallback backends of a batch: the primaries' jobs in one compute_compliance() call. If it
   /// throws, every backend of the batch whose primary was in it switches to its fallback (they
   /// share the failed device) and computes its job there.
@@ -71,6 +74,7 @@ private:
   SparseFactor m_factor_copy;
   std::string m_failure;
   std::vector<ComplianceJob> m_inner;  ///< compute_all()'s jobs for the primaries
+  std::vector<CorrectionJob> m_inner_corrections;  ///< begin_correction_all()'s, likewise
 };
 
 /// max |a − b| and max |a − b| / max(max |b|, tiny): the precision of `a` against reference `b`.

@@ -21,6 +21,15 @@ struct ComplianceJob {
   MatrixX* W_O = nullptr;
 };
 
+/// One object's correction for begin_corrections(): its backend (after its compute()), its λ, and
+/// whether the backend took it (written by begin_corrections()). `object` is the caller's tag.
+struct CorrectionJob {
+  ComplianceBackend* backend = nullptr;
+  const VectorX* lambda = nullptr;
+  int object = -1;
+  bool begun = false;
+};
+
 /// Computes, for one object with system matrix A = Pᵀ L D Lᵀ P (paper eq. (2), Algorithm 1 lines 3–4):
 ///   W   = H A⁻¹ Hᵀ      (`m by m`, m/N: compliance in constraint space, the Delassus operator)
 ///   W_O = H_O A⁻¹ Hᵀ    (`k by m`: isolated objective constraint compliance)
@@ -51,6 +60,11 @@ public:
   virtual bool finish_correction(VectorX& /*dx*/) { return false; }
   /// Both halves at once: true with `dx` written where the backend computed it.
   bool correction(const VectorX& lambda, VectorX& dx) { return begin_correction(lambda) && finish_correction(dx); }
+  /// begin_correction() of every job (each on its own backend, every one with this backend's
+  /// batch_key()), setting each job's `begun`; each is finished by its backend's
+  /// finish_correction(). The default begins them one by one; the Vulkan backend records them
+  /// into one submission. Throws what begin_correction() throws.
+  virtual void begin_correction_all(std::span<CorrectionJob> jobs);
 
   /// Which batch this backend's jobs may join: the jobs of backends that give the same non-null
   /// key are computed together by one compute_all() of any of them (compute_compliance()). The
@@ -64,6 +78,10 @@ public:
   /// the jobs are unspecified.
   virtual void compute_all(std::span<ComplianceJob> jobs);
 };
+
+/// The corrections of several objects begun in one call per batch, grouped as compute_compliance()
+/// groups (reordering the span, stably, without allocating).
+void begin_corrections(std::span<CorrectionJob> jobs);
 
 /// The compliance of several objects in one call: groups `jobs` by their backends' batch_key()
 /// (reordering the span, stably, without allocating) and hands each group to one compute_all();

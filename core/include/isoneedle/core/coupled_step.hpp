@@ -272,6 +272,7 @@ private:
   std::vector<MatrixX> m_W_O, m_W_stacked, m_W_n;
   std::vector<VectorX> m_constraint_force, m_correction;
   std::vector<std::uint8_t> m_on_device;  ///< per object: its correction begun on its backend's device
+  std::vector<CorrectionJob> m_correction_jobs;  ///< correct()'s jobs (kept: no allocation per step)
   enum class JobOutput : std::uint8_t { none, objectives, stacked };
   std::vector<JobOutput> m_job_output;
   std::vector<ComplianceJob> m_jobs;

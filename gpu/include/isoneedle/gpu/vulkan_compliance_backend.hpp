@@ -115,6 +115,10 @@ public:
   /// and reads dx (ContractViolation without a begun correction; VulkanError as compute()).
   bool begin_correction(const VectorX& lambda) override;
   bool finish_correction(VectorX& dx) override;
+  /// The corrections of every job that its backend takes (as begin_correction() decides) recorded
+  /// into one command buffer and submitted once, with one fence; each is finished by its backend's
+  /// finish_correction().
+  void begin_correction_all(std::span<CorrectionJob> jobs) override;
   /// What the backend did and holds, as one value (counted on request).
   ComplianceStats stats() const;
 

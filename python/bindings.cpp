@@ -148,6 +148,10 @@ py::dict report_dict(const host::StepReport& r) {
   d["max_bilateral_violation"] = r.max_bilateral_violation;
   d["insertion_depth"] = r.insertion_depth;
   d["times_ms"] = times_dict(r.times);
+  d["factor_age"] = r.factor_age;
+  d["cg_iterations"] = r.cg_iterations;
+  d["factor_degraded"] = r.factor_degraded;
+  d["factor_wait_ms"] = r.factor_wait_ms;
   py::list events;
   for (const StepEvent& e : r.events) events.append(e.text());
   d["events"] = events;

@@ -150,8 +150,11 @@ class BindingsTest(unittest.TestCase):
         self.assertIsNone(sim.skin_positions())
         r = sim.step()
         for key in ("step", "time", "tip", "target", "tip_target_distance", "constraint_count", "solver_status",
-                    "lambda", "times_ms", "events", "insertion_depth"):
+                    "lambda", "times_ms", "events", "insertion_depth", "factor_age", "cg_iterations", "factor_degraded",
+                    "factor_wait_ms"):
             self.assertIn(key, r)
+        self.assertGreaterEqual(r["factor_wait_ms"], 0.0)
+        self.assertIsInstance(r["factor_degraded"], bool)
         self.assertEqual(r["step"], 1)
         self.assertAlmostEqual(r["time"], 0.02)
         self.assertEqual(r["tip"].shape, (3,))

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <limits>
+#include <utility>
 
 #include "isoneedle/core/assert.hpp"
 #include "isoneedle/core/error.hpp"
@@ -131,16 +132,51 @@ void FallbackComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
   try {
     compute_compliance(m_inner);
   } catch (const Error& e) {
-    for (const ComplianceJob& job : jobs) {
-      auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
-      if (b.fell_back()) continue;
-      b.fail_over(e);
-      b.m_fallback->set_factor(b.m_factor_copy);
-    }
+    fail_over_batch(jobs, e);
+    return;
   }
   for (const ComplianceJob& job : jobs) {
     auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
     if (b.fell_back()) b.m_fallback->compute(*job.H, *job.H_O, *job.W, *job.W_O);
+  }
+}
+
+void FallbackComplianceBackend::fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e) {
+  for (const ComplianceJob& job : jobs) {
+    auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
+    if (b.fell_back()) continue;
+    b.fail_over(e);
+    b.m_fallback->set_factor(b.m_factor_copy);
+  }
+  for (const ComplianceJob& job : jobs) static_cast<FallbackComplianceBackend&>(*job.backend).m_fallback->compute(*job.H, *job.H_O, *job.W, *job.W_O);
+}
+
+bool FallbackComplianceBackend::begin_compute_all(std::span<ComplianceJob> jobs) {
+  m_inner_begun = false;
+  m_inner.clear();
+  for (const ComplianceJob& job : jobs) {
+    auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);  // the key is this type's
+    if (b.fell_back()) return false;
+    m_inner.push_back({b.m_primary.get(), job.H, job.H_O, job.W, job.W_O});
+  }
+  const void* key = m_inner.front().backend->batch_key();
+  for (const ComplianceJob& job : m_inner)
+    if (key == nullptr || job.backend->batch_key() != key) return false;  // not one device's batch: compute_all()
+  try {
+    m_inner_begun = m_inner.front().backend->begin_compute_all(m_inner);
+  } catch (const Error& e) {
+    fail_over_batch(jobs, e);  // computed: finish_compute_all() has nothing left to do
+    return true;
+  }
+  return m_inner_begun;
+}
+
+void FallbackComplianceBackend::finish_compute_all(std::span<ComplianceJob> jobs) {
+  if (!std::exchange(m_inner_begun, false)) return;
+  try {
+    m_inner.front().backend->finish_compute_all(m_inner);
+  } catch (const Error& e) {
+    fail_over_batch(jobs, e);
   }
 }
 

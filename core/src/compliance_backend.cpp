@@ -2,6 +2,8 @@
 #include "isoneedle/core/compliance_backend.hpp"
 
 #include <algorithm>
+#include <array>
+#include <exception>
 
 #include "isoneedle/core/assert.hpp"
 
@@ -42,9 +44,39 @@ void by_batch(std::span<Job> jobs, Alone&& alone, Batch&& batch) {
 void compute_compliance(std::span<ComplianceJob> jobs) {
   for (const ComplianceJob& job : jobs)
     ISONEEDLE_ASSERT(job.backend && job.H && job.H_O && job.W && job.W_O, "compute_compliance: a job lacks its backend or a matrix");
-  by_batch(
-      jobs, [](ComplianceJob& job) { job.backend->compute(*job.H, *job.H_O, *job.W, *job.W_O); },
-      [](std::span<ComplianceJob> group) { group.front().backend->compute_all(group); });
+  // The batches a device computes are submitted first (at most k_most: the others synchronously),
+  // then the CPU's jobs and the other batches run while the devices work, then the devices' are
+  // read. The first pass leaves the span grouped, so the second meets the same groups in order.
+  constexpr std::size_t k_most = 8;
+  std::array<std::span<ComplianceJob>, k_most> begun;
+  std::size_t count = 0, next = 0;
+  try {
+    by_batch(
+        jobs, [](ComplianceJob&) {},
+        [&](std::span<ComplianceJob> group) {
+          if (count < k_most && group.front().backend->begin_compute_all(group)) begun[count++] = group;
+        });
+    by_batch(
+        jobs, [](ComplianceJob& job) { job.backend->compute(*job.H, *job.H_O, *job.W, *job.W_O); },
+        [&](std::span<ComplianceJob> group) {
+          if (next < count && group.data() == begun[next].data()) ++next;
+          else group.front().backend->compute_all(group);
+        });
+  } catch (const std::exception&) {
+    // The begun batches are still waited for (their buffers stay consistent); the first failure is thrown.
+    for (std::size_t b = 0; b < count; ++b) try {
+        begun[b].front().backend->finish_compute_all(begun[b]);
+      } catch (const std::exception&) {
+      }
+    throw;
+  }
+  std::exception_ptr failure;  // every begun batch is finished before the first failure is thrown
+  for (std::size_t b = 0; b < count; ++b) try {
+      begun[b].front().backend->finish_compute_all(begun[b]);
+    } catch (const std::exception&) {
+      if (!failure) failure = std::current_exception();
+    }
+  if (failure) std::rethrow_exception(failure);
 }
 
 void begin_corrections(std::span<CorrectionJob> jobs) {

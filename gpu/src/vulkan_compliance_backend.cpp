@@ -439,8 +439,13 @@ void VulkanComplianceBackend::compute(const SparseMatrix& H, const SparseMatrix&
 const void* VulkanComplianceBackend::batch_key() const { return m_impl->ctx; }
 
 void VulkanComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
+  begin_compute_all(jobs);
+  finish_compute_all(jobs);
+}
+
+bool VulkanComplianceBackend::begin_compute_all(std::span<ComplianceJob> jobs) {
   // Kompute's record-then-evaluate: every job's commands into one command buffer, one submission,
-  // one fence (the first recorded job's), then each job reads its results.
+  // one fence (the first recorded job's); finish_compute_all() waits and each job reads its results.
   std::vector<Impl*>& members = m_impl->batch;
   std::vector<ComplianceJob*>& recorded = m_impl->batch_jobs;
   members.clear();
@@ -454,12 +459,20 @@ void VulkanComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
     members.push_back(&s);
     recorded.push_back(&job);
   }
-  if (members.empty()) return;
+  if (members.empty()) return true;
   const std::shared_ptr<Impl::Submission> submission = members.front()->own;
   VkCommandBuffer c = submission->cb.get();
   detail::begin_commands(c);
   for (Impl* s : members) s->record(c, s->shape.dataflow);
-  members.front()->submit(members, submission, "W/W_O assembly");
+  members.front()->launch(members, submission);
+  return true;
+}
+
+void VulkanComplianceBackend::finish_compute_all(std::span<ComplianceJob> /*jobs*/) {
+  std::vector<Impl*>& members = m_impl->batch;
+  std::vector<ComplianceJob*>& recorded = m_impl->batch_jobs;
+  if (members.empty()) return;
+  members.front()->land(members, "W/W_O assembly");
   // Every job is finished (its test hooks reset, its results read) before the first failure is thrown.
   std::exception_ptr failure;
   for (std::size_t j = 0; j < members.size(); ++j) {
@@ -469,6 +482,7 @@ void VulkanComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
       if (!failure) failure = std::current_exception();
     }
   }
+  members.clear();  // finished: a second finish_compute_all() has nothing to read
   if (failure) std::rethrow_exception(failure);
 }
 

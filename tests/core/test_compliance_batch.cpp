@@ -268,5 +268,96 @@ TEST(ComplianceBatch, AFailedCorrectionIsDeclinedAndFallsBack) {
   }
 }
 
+/// A device-like batch: begin_compute_all() notes "begin" (and, with `fail_in_finish`, that its
+/// finish will throw an isoneedle::Error), finish_compute_all() notes "finish" and computes the
+/// jobs on the CPU. Alone (compute()), it notes "alone".
+class DeviceLike final : public ComplianceBackend {
+public:
+  DeviceLike(std::vector<std::string>* log, bool fail_in_finish) : m_log(log), m_fail(fail_in_finish) {}
+  std::string name() const override { return "device-like"; }
+  void set_factor(const SparseFactor& f) override { m_cpu.set_factor(f); }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
+    m_log->push_back("alone");
+    m_cpu.compute(H, H_O, W, W_O);
+  }
+  const void* batch_key() const override { return &k_key; }
+  bool begin_compute_all(std::span<ComplianceJob> jobs) override {
+    m_log->push_back("begin " + std::to_string(jobs.size()));
+    return true;
+  }
+  void finish_compute_all(std::span<ComplianceJob> jobs) override {
+    m_log->push_back("finish");
+    if (m_fail) throw NumericalError("the device's batch failed");
+    for (ComplianceJob& job : jobs) static_cast<DeviceLike&>(*job.backend).m_cpu.compute(*job.H, *job.H_O, *job.W, *job.W_O);
+  }
+
+private:
+  static constexpr char k_key = 0;
+  std::vector<std::string>* m_log;
+  bool m_fail;
+  CpuComplianceBackend m_cpu;
+};
+
+/// A CPU backend that notes "cpu" for each job it computes.
+class NotingCpu final : public ComplianceBackend {
+public:
+  explicit NotingCpu(std::vector<std::string>* log) : m_log(log) {}
+  std::string name() const override { return "noting cpu"; }
+  void set_factor(const SparseFactor& f) override { m_cpu.set_factor(f); }
+  void compute(const SparseMatrix& H, const SparseMatrix& H_O, MatrixX& W, MatrixX& W_O) override {
+    m_log->push_back("cpu");
+    m_cpu.compute(H, H_O, W, W_O);
+  }
+
+private:
+  std::vector<std::string>* m_log;
+  CpuComplianceBackend m_cpu;
+};
+
+// A batch that computes asynchronously is begun before the CPU's jobs and finished after them, with
+// the bits of each job's own compute(); behind the fallback decorator too, where a failure in the
+// finish moves the batch to its fallbacks, which compute the same W.
+TEST(ComplianceBatch, ADevicesBatchRunsWhileTheCpuComputesTheOtherJobs) {
+  SEEDED_RNG(rng);
+  const Objects o = make_objects(4, rng);
+  for (const int variant : {0, 1, 2}) {  // bare, behind the fallback, behind the fallback and failing
+    SCOPED_TRACE("variant " + std::to_string(variant));
+    std::vector<std::string> log;
+    std::vector<std::unique_ptr<ComplianceBackend>> backends;
+    for (int i = 0; i < 4; ++i) {
+      if (i == 0 || i == 2) {
+        backends.push_back(std::make_unique<NotingCpu>(&log));
+        continue;
+      }
+      auto device = std::make_unique<DeviceLike>(&log, variant == 2);
+      if (variant == 0) backends.push_back(std::move(device));
+      else backends.push_back(std::make_unique<FallbackComplianceBackend>(std::move(device), std::make_unique<CpuComplianceBackend>()));
+    }
+    std::vector<MatrixX> W(4), W_O(4);
+    std::vector<ComplianceJob> jobs;
+    for (int i = 0; i < 4; ++i) {
+      backends[i]->set_factor(o.factors[i]);
+      jobs.push_back({backends[i].get(), &o.H[i], &o.H_O[i], &W[i], &W_O[i]});
+    }
+    compute_compliance(jobs);
+    EXPECT_EQ(log, (std::vector<std::string>{"begin 2", "cpu", "cpu", "finish"}));
+    for (int i = 0; i < 4; ++i) {
+      EXPECT_TRUE(same_bits(W[i], o.W[i])) << "object " << i;
+      EXPECT_TRUE(same_bits(W_O[i], o.W_O[i])) << "object " << i;
+    }
+    for (int i : {1, 3}) {
+      if (variant > 0) {
+        EXPECT_EQ(static_cast<FallbackComplianceBackend&>(*backends[i]).fell_back(), variant == 2);
+      }
+    }
+    if (variant == 2) {
+      log.clear();
+      compute_compliance(jobs);  // on the fallbacks now: synchronously, the same W
+      EXPECT_EQ(log, (std::vector<std::string>{"cpu", "cpu"}));
+      for (int i = 0; i < 4; ++i) EXPECT_TRUE(same_bits(W[i], o.W[i])) << "object " << i;
+    }
+  }
+}
+
 }  // namespace
 }  // namespace isoneedle

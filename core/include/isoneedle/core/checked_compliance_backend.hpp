@@ -60,6 +60,12 @@ public:
   /// The primaries' corrections of a batch begun in one begin_corrections() call; a failure moves
   /// every backend of the batch whose primary was in it to its fallback (their jobs not begun).
   void begin_correction_all(std::span<CorrectionJob> jobs) override;
+  /// compute_all() in two halves where every job's primary works and all share one batch (one
+  /// device): the primaries' batch begun, then finished; a failure in either half moves the
+  /// batch to its fallbacks, which compute the jobs (the same W as compute_all()). False, doing
+  /// nothing, otherwise.
+  bool begin_compute_all(std::span<ComplianceJob> jobs) override;
+  void finish_compute_all(std::span<ComplianceJob> jobs) override;
   /// The fallback backends of a batch: the primaries' jobs in one compute_compliance() call. If it
   /// throws, every backend of the batch whose primary was in it switches to its fallback (they
   /// share the failed device) and computes its job there.
@@ -75,6 +81,10 @@ private:
   std::string m_failure;
   std::vector<ComplianceJob> m_inner;  ///< compute_all()'s jobs for the primaries
   std::vector<CorrectionJob> m_inner_corrections;  ///< begin_correction_all()'s, likewise
+  bool m_inner_begun = false;  ///< begin_compute_all() left the primaries' batch (m_inner) running
+  /// After a failure of the primaries' batch: every backend of `jobs` whose primary was in it
+  /// switches to its fallback, which then computes its job.
+  static void fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e);
 };
 
 /// max |a − b| and max |a − b| / max(max |b|, tiny): the precision of `a` against reference `b`.

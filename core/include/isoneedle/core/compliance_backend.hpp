@@ -77,13 +77,21 @@ public:
   /// the default does, job after job. Throws what compute() throws; after a throw the outputs of
   /// the jobs are unspecified.
   virtual void compute_all(std::span<ComplianceJob> jobs);
+  /// compute_all() in two halves, so that the caller's other jobs run while a device computes
+  /// (compute_compliance() does so): begin_compute_all() prepares, records and submits every job
+  /// and returns true, or returns false having done nothing (the default: the caller then calls
+  /// compute_all()); finish_compute_all(), with the same jobs after a begin that returned true,
+  /// waits for them and writes their W and W_O. The same bits as compute_all(); throws what it throws.
+  virtual bool begin_compute_all(std::span<ComplianceJob> /*jobs*/) { return false; }
+  virtual void finish_compute_all(std::span<ComplianceJob> /*jobs*/) {}
 };
 
 /// The corrections of several objects begun in one call per batch, grouped as compute_compliance()
 /// groups (reordering the span, stably, without allocating).
 void begin_corrections(std::span<CorrectionJob> jobs);
 
-/// The compliance of several objects in one call: groups `jobs` by their backends' batch_key()
+/// The compliance of several objects in one call (the batches that compute asynchronously are
+/// begun first, the other jobs computed meanwhile, then the begun ones finished): groups `jobs` by their backends' batch_key()
 /// (reordering the span, stably, without allocating) and hands each group to one compute_all();
 /// a job whose backend has no key is computed alone by compute(). W and W_O of every job are
 /// those of compute() on its backend, to the bit.

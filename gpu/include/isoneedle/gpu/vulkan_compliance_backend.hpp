@@ -101,6 +101,10 @@ public:
   /// into one command buffer and submitted once, with one fence (Kompute's record-then-evaluate
   /// sequence); then each job's W and W_O are read back. The same bits as compute() per job.
   void compute_all(std::span<ComplianceJob> jobs) override;
+  /// compute_all()'s two halves: the jobs prepared, recorded and submitted (true); then the fence
+  /// waited and each job's W and W_O read.
+  bool begin_compute_all(std::span<ComplianceJob> jobs) override;
+  void finish_compute_all(std::span<ComplianceJob> jobs) override;
 
   /// dx = A⁻¹ Hᵀ λ (Algorithm 1 lines 15–17: the correction) with the factor and the H of the
   /// last compute(), from its X left on the device: Pᵀ L⁻ᵀ D⁻¹ X λ, a backward solve level by level

@@ -8,7 +8,9 @@
 //
 // Per scenario and configuration: p50 / p99 / max over the last `end-steps` steps (the end of
 // insertion, paper Table I) of the step and of each phase and of the longest wait of an object for
-// its worker (StepReport::factor_wait_ms); the median and max CG iterations and factor age there;
+// its worker (StepReport::factor_wait_ms), and per object (`objects`) its wait and its worker's
+// time for the factors it took (FactorUpdateReport::work_ms); the median and max CG iterations and
+// factor age there;
 // degraded steps over the whole run; and the accuracy of the configuration
 // against `sync` on the same backend: the largest difference of the tip–target distance and of the
 // tip position over all steps. --idle-ms sleeps that long between steps (a 50 Hz loop leaves the

@@ -141,13 +141,18 @@ void FallbackComplianceBackend::compute_all(std::span<ComplianceJob> jobs) {
   }
 }
 
-void FallbackComplianceBackend::fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e) {
-  for (const ComplianceJob& job : jobs) {
-    auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
+template <class Job>
+void FallbackComplianceBackend::fail_over_all(std::span<Job> jobs, const std::exception& e) {
+  for (const Job& job : jobs) {
+    auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);  // the key is this type's
     if (b.fell_back()) continue;
     b.fail_over(e);
-    b.m_fallback->set_factor(b.m_factor_copy);
+    b.m_fallback->set_factor(b.m_factor_copy);  // the next compute() is the fallback's
   }
+}
+
+void FallbackComplianceBackend::fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e) {
+  fail_over_all(jobs, e);
   for (const ComplianceJob& job : jobs) static_cast<FallbackComplianceBackend&>(*job.backend).m_fallback->compute(*job.H, *job.H_O, *job.W, *job.W_O);
 }
 
@@ -201,12 +206,7 @@ void FallbackComplianceBackend::begin_correction_all(std::span<CorrectionJob> jo
   try {
     begin_corrections(m_inner_corrections);
   } catch (const Error& e) {
-    for (const CorrectionJob& job : jobs) {
-      auto& b = static_cast<FallbackComplianceBackend&>(*job.backend);
-      if (b.fell_back()) continue;
-      b.fail_over(e);
-      b.m_fallback->set_factor(b.m_factor_copy);  // the next compute() is the fallback's
-    }
+    fail_over_all(jobs, e);
     return;
   }
   for (const CorrectionJob& inner : m_inner_corrections)  // in their batch's order: matched by primary

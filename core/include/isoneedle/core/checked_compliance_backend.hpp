@@ -83,7 +83,9 @@ private:
   std::vector<CorrectionJob> m_inner_corrections;  ///< begin_correction_all()'s, likewise
   bool m_inner_begun = false;  ///< begin_compute_all() left the primaries' batch (m_inner) running
   /// After a failure of the primaries' batch: every backend of `jobs` whose primary was in it
-  /// switches to its fallback, which then computes its job.
+  /// switches to its fallback (given the held factor); fail_over_batch() then computes each job on it.
+  template <class Job>
+  static void fail_over_all(std::span<Job> jobs, const std::exception& e);
   static void fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e);
 };
 

@@ -185,15 +185,20 @@ void FallbackComplianceBackend::finish_compute_all(std::span<ComplianceJob> jobs
   }
 }
 
-bool FallbackComplianceBackend::begin_correction(const VectorX& lambda) {
+template <class Call>
+bool FallbackComplianceBackend::primary_correction(Call&& call) {
   if (fell_back()) return false;
   try {
-    return m_primary->begin_correction(lambda);
+    return call(*m_primary);
   } catch (const Error& e) {
     fail_over(e);
     m_fallback->set_factor(m_factor_copy);  // the next compute() is the fallback's
     return false;
   }
+}
+
+bool FallbackComplianceBackend::begin_correction(const VectorX& lambda) {
+  return primary_correction([&](ComplianceBackend& primary) { return primary.begin_correction(lambda); });
 }
 
 void FallbackComplianceBackend::begin_correction_all(std::span<CorrectionJob> jobs) {
@@ -215,14 +220,7 @@ void FallbackComplianceBackend::begin_correction_all(std::span<CorrectionJob> jo
 }
 
 bool FallbackComplianceBackend::finish_correction(VectorX& dx) {
-  if (fell_back()) return false;
-  try {
-    return m_primary->finish_correction(dx);
-  } catch (const Error& e) {
-    fail_over(e);
-    m_fallback->set_factor(m_factor_copy);  // the next compute() is the fallback's
-    return false;
-  }
+  return primary_correction([&](ComplianceBackend& primary) { return primary.finish_correction(dx); });
 }
 
 }  // namespace isoneedle

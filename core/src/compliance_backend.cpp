@@ -50,6 +50,16 @@ void compute_compliance(std::span<ComplianceJob> jobs) {
   constexpr std::size_t k_most = 8;
   std::array<std::span<ComplianceJob>, k_most> begun;
   std::size_t count = 0, next = 0;
+  // Every begun batch is finished (its buffers stay consistent); the first failure is returned.
+  auto finish_begun = [&] {
+    std::exception_ptr failure;
+    for (std::size_t b = 0; b < count; ++b) try {
+        begun[b].front().backend->finish_compute_all(begun[b]);
+      } catch (const std::exception&) {
+        if (!failure) failure = std::current_exception();
+      }
+    return failure;
+  };
   try {
     by_batch(
         jobs, [](ComplianceJob&) {},
@@ -63,20 +73,10 @@ void compute_compliance(std::span<ComplianceJob> jobs) {
           else group.front().backend->compute_all(group);
         });
   } catch (const std::exception&) {
-    // The begun batches are still waited for (their buffers stay consistent); the first failure is thrown.
-    for (std::size_t b = 0; b < count; ++b) try {
-        begun[b].front().backend->finish_compute_all(begun[b]);
-      } catch (const std::exception&) {
-      }
+    finish_begun();  // the passes' failure comes first
     throw;
   }
-  std::exception_ptr failure;  // every begun batch is finished before the first failure is thrown
-  for (std::size_t b = 0; b < count; ++b) try {
-      begun[b].front().backend->finish_compute_all(begun[b]);
-    } catch (const std::exception&) {
-      if (!failure) failure = std::current_exception();
-    }
-  if (failure) std::rethrow_exception(failure);
+  if (const std::exception_ptr failure = finish_begun()) std::rethrow_exception(failure);
 }
 
 void begin_corrections(std::span<CorrectionJob> jobs) {

@@ -128,11 +128,14 @@ struct VulkanComplianceBackend::Impl {
   static void abandon(std::span<Impl* const> members, const VulkanError& e);
   /// The correction (device_correction()) in its two halves: takes(): whether this backend takes
   /// the correction of `lambda`; record_correction(): λ uploaded and the commands recorded into
-  /// `c`, begun; finish_correction(): its submission landed and dx read.
+  /// `c`, begun; launch_corrections(): the corrections of `members` (λ `lambdas[j]` each) recorded
+  /// into the first one's command buffer and submitted once; finish_correction(): its submission
+  /// landed and dx read.
   bool takes(const VectorX& lambda) const { return x_valid && factor_nonzeros >= correction_min_nonzeros && lambda.size() == rows.m; }
   void record_correction(VkCommandBuffer c, const VectorX& lambda);
-  void begin_correction(const VectorX& lambda);
+  static void launch_corrections(std::span<Impl* const> members, std::span<const VectorX* const> lambdas);
   void finish_correction(VectorX& dx);
+  std::vector<const VectorX*> batch_lambdas;  // begin_correction_all()'s (kept: no allocation per step)
   bool correction_begun = false;  // begin_correction() launched, finish_correction() not yet
   /// Timestamps 0..count-1 of `pool` from the last submission; false where the queue has none or not yet.
   bool read_timestamps(VkQueryPool pool, std::uint64_t* t, std::uint32_t count);
@@ -487,30 +490,25 @@ void VulkanComplianceBackend::finish_compute_all(std::span<ComplianceJob> /*jobs
 }
 
 bool VulkanComplianceBackend::begin_correction(const VectorX& lambda) {
-  Impl& s = *m_impl;
-  if (!s.takes(lambda)) return false;
-  s.begin_correction(lambda);
-  return true;
+  CorrectionJob job{this, &lambda};
+  begin_correction_all(std::span<CorrectionJob>(&job, 1));
+  return job.begun;
 }
 
 void VulkanComplianceBackend::begin_correction_all(std::span<CorrectionJob> jobs) {
   std::vector<Impl*>& members = m_impl->batch;
+  std::vector<const VectorX*>& lambdas = m_impl->batch_lambdas;
   members.clear();
+  lambdas.clear();
   for (CorrectionJob& job : jobs) {
     Impl& s = *static_cast<VulkanComplianceBackend&>(*job.backend).m_impl;  // the key is this context's
     ISONEEDLE_ASSERT(s.ctx == m_impl->ctx, "VulkanComplianceBackend::begin_correction_all: a job on another device");
     job.begun = s.takes(*job.lambda);
-    if (job.begun) members.push_back(&s);
+    if (!job.begun) continue;
+    members.push_back(&s);
+    lambdas.push_back(job.lambda);
   }
-  if (members.empty()) return;
-  for (Impl* s : members) s->finish_in_flight();  // before their buffers are written
-  const std::shared_ptr<Impl::Submission> submission = members.front()->own;
-  VkCommandBuffer c = submission->cb.get();
-  detail::begin_commands(c);
-  for (std::size_t j = 0, k = 0; j < jobs.size(); ++j)
-    if (jobs[j].begun) members[k++]->record_correction(c, *jobs[j].lambda);
-  members.front()->launch(members, submission);
-  for (Impl* s : members) s->correction_begun = true;
+  if (!members.empty()) Impl::launch_corrections(members, lambdas);
 }
 
 bool VulkanComplianceBackend::finish_correction(VectorX& dx) {
@@ -522,18 +520,20 @@ void VulkanComplianceBackend::device_correction(const VectorX& lambda, VectorX& 
   Impl& s = *m_impl;
   ISONEEDLE_ASSERT(s.x_valid, "VulkanComplianceBackend::device_correction() needs a compute() with rows on the held factor");
   ISONEEDLE_ASSERT(lambda.size() == s.rows.m, "lambda must have one entry per row of the last compute()'s H");
-  s.begin_correction(lambda);
+  Impl* self = &s;
+  const VectorX* l = &lambda;
+  Impl::launch_corrections(std::span<Impl* const>(&self, 1), std::span<const VectorX* const>(&l, 1));
   s.finish_correction(dx);
 }
 
-void VulkanComplianceBackend::Impl::begin_correction(const VectorX& lambda) {
-  finish_in_flight();
-  VkCommandBuffer c = own->cb.get();
+void VulkanComplianceBackend::Impl::launch_corrections(std::span<Impl* const> members, std::span<const VectorX* const> lambdas) {
+  for (Impl* s : members) s->finish_in_flight();  // before their buffers are written
+  const std::shared_ptr<Submission> submission = members.front()->own;
+  VkCommandBuffer c = submission->cb.get();
   detail::begin_commands(c);
-  record_correction(c, lambda);
-  Impl* self = this;
-  launch(std::span<Impl* const>(&self, 1), own);
-  correction_begun = true;
+  for (std::size_t j = 0; j < members.size(); ++j) members[j]->record_correction(c, *lambdas[j]);
+  members.front()->launch(members, submission);
+  for (Impl* s : members) s->correction_begun = true;
 }
 
 void VulkanComplianceBackend::Impl::record_correction(VkCommandBuffer c, const VectorX& lambda) {

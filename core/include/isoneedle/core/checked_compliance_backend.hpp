@@ -87,6 +87,10 @@ private:
   template <class Job>
   static void fail_over_all(std::span<Job> jobs, const std::exception& e);
   static void fail_over_batch(std::span<ComplianceJob> jobs, const std::exception& e);
+  /// `call(primary)` for a half of the correction while the primary works; a failure switches to
+  /// the fallback (given the held factor) and declines (false), as does a fallen-back backend.
+  template <class Call>
+  bool primary_correction(Call&& call);
 };
 
 /// max |a − b| and max |a − b| / max(max |b|, tiny): the precision of `a` against reference `b`.
